@@ -1,0 +1,692 @@
+"""rosbag2 input/output for the analysis (no rclpy): read complete bags, build recordings, CSV.
+
+Reading never drops data silently. :func:`read_bag` compares the number of messages it obtained
+per topic with the counts the bag itself declares (``metadata.yaml`` and the storage file) and, when
+short, retries on a lower-level path before raising :class:`BagReadError` with expected and read
+counts per topic.
+
+Why the lower-level path exists: ``rosbags`` (0.11.x) ``Reader``/``AnyReader`` on a bag *directory*
+only yields a storage file's messages for a connection whose topic, type **and** QoS profiles equal
+those in ``metadata.yaml``. The official rosbag2 ``talker_*`` test bags store the "infinite"
+durations (deadline, lifespan, lease duration) as ``2147483647 s / 4294967295 ns`` in the storage
+file but as ``0 s / 0 ns`` in ``metadata.yaml``; every connection then fails to match and rosbags
+yields 0 of their 20 messages without an error. Reading each storage file directly (its own topic
+table or mcap channels) and matching topics by name and type reads all 20.
+
+Time stamps: receive times from the bag in ns (int64). Recording time (s) is relative to ``t0_ns``
+(stored in ``Recording.meta``); a message's time is its ``header.stamp`` when nonzero, otherwise its
+bag receive time.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import sqlite3
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Mapping, Sequence
+
+import numpy as np
+
+from shoulder_ros.analysis.family import Recording
+from shoulder_ros.model.yamlio import safe_load_file
+
+__all__ = [
+    "BagReadError",
+    "CsvFormatError",
+    "TopicData",
+    "BagData",
+    "read_bag",
+    "joint_state_table",
+    "recording_from_bag",
+    "write_csv",
+    "read_csv",
+    "BagWriter",
+    "export_bag_csv",
+    "JOINT_STATE",
+    "DEFAULT_ZOH_TOPICS",
+]
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+FIELDS = ("position", "velocity", "effort")
+#: Topics carrying model inputs (held constant between samples: zero-order hold).
+DEFAULT_ZOH_TOPICS = ("motor_driver/applied", "motor_commands")
+
+
+class BagReadError(RuntimeError):
+    """A bag could not be read completely (message carries expected vs read counts per topic)."""
+
+
+class CsvFormatError(ValueError):
+    """A CSV file is not a valid recording (message names line and column)."""
+
+
+def _norm(topic: str) -> str:
+    """Topic name without leading slash (contract names are relative)."""
+    return topic.lstrip("/")
+
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+# --------------------------------------------------------------------------------------------
+# reading
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TopicData:
+    """All messages of one topic: receive times (ns), deserialised messages, counts."""
+
+    name: str  # contract name (after remap, no leading slash)
+    recorded_name: str  # name as recorded in the bag
+    msgtype: str
+    expected: int  # count the bag declares (max of metadata.yaml and storage)
+    t_ns: np.ndarray  # receive times, int64 ns, bag order (sorted)
+    messages: list[Any]
+    raw: list[bytes] | None = None
+
+    @property
+    def count(self) -> int:
+        return len(self.t_ns)
+
+    def rate_hz(self) -> float:
+        """Achieved rate: (count - 1) intervals over the receive-time span (0 if < 2 messages)."""
+        if self.count < 2 or self.t_ns[-1] == self.t_ns[0]:
+            return 0.0
+        return (self.count - 1) / ((self.t_ns[-1] - self.t_ns[0]) * 1e-9)
+
+
+@dataclass
+class BagData:
+    """A completely read bag."""
+
+    path: Path
+    storage: str
+    topics: dict[str, TopicData]
+    metadata_counts: dict[str, int]  # recorded topic name -> count in metadata.yaml
+    metadata_message_count: int
+    reader_path: str  # "rosbags.Reader" | "storage-files" | "sqlite3-raw"
+    notes: list[str] = field(default_factory=list)
+
+    def __getitem__(self, topic: str) -> TopicData:
+        try:
+            return self.topics[_norm(topic)]
+        except KeyError:
+            raise KeyError(f"topic {topic!r} not in bag {self.path} (has {sorted(self.topics)})") from None
+
+    def __contains__(self, topic: str) -> bool:
+        return _norm(topic) in self.topics
+
+    def counts(self) -> dict[str, int]:
+        return {k: v.count for k, v in self.topics.items()}
+
+
+@dataclass
+class _ConnInfo:
+    topic: str  # recorded
+    msgtype: str
+    msgdef_format: str  # "msg" | "idl" | ""
+    msgdef: str
+
+
+def _metadata(path: Path) -> dict[str, Any]:
+    meta_file = path / "metadata.yaml"
+    if not meta_file.exists():
+        raise BagReadError(f"{path}: no metadata.yaml (not a rosbag2 directory, or the recorder "
+                           "was killed before closing the bag)")
+    data = safe_load_file(meta_file)
+    try:
+        return data["rosbag2_bagfile_information"]
+    except (KeyError, TypeError):
+        raise BagReadError(f"{meta_file}: missing 'rosbag2_bagfile_information'") from None
+
+
+def _storage_files(path: Path, info: Mapping[str, Any]) -> list[Path]:
+    files = [path / Path(p).name for p in info.get("relative_file_paths", [])]
+    missing = [str(f) for f in files if not f.exists()]
+    if missing:
+        raise BagReadError(f"{path}: storage files listed in metadata.yaml are missing: {missing}")
+    if info.get("compression_mode", "") not in ("", None, "none", "NONE"):
+        # rosbags handles zstd file/message compression only through the directory reader.
+        pass
+    return files
+
+
+def _conn_info(conn) -> _ConnInfo:
+    from rosbags.interfaces import MessageDefinitionFormat
+
+    fmt = {MessageDefinitionFormat.MSG: "msg", MessageDefinitionFormat.IDL: "idl"}.get(conn.msgdef.format, "")
+    return _ConnInfo(conn.topic, conn.msgtype, fmt, conn.msgdef.data)
+
+
+def _iter_directory(path: Path, wanted: set[str] | None):
+    """Tier 1: rosbags Reader on the directory (honours compression)."""
+    from rosbags.rosbag2 import Reader
+
+    reader = Reader(path)
+    reader.open()
+    try:
+        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        infos = {c.id: _conn_info(c) for c in conns}
+        # Definitions from storage files (the directory reader copies them onto its connections).
+        for cid, t, raw in reader.messages(connections=conns) if conns else ():
+            yield infos[cid.id], t, raw
+    finally:
+        reader.close()
+
+
+def _iter_storage_files(files: Sequence[Path], wanted: set[str] | None):
+    """Tier 2: rosbags Reader on each storage file (its own topic table / mcap channels)."""
+    from rosbags.rosbag2 import Reader
+
+    for f in files:
+        reader = Reader(f)
+        reader.open()
+        try:
+            conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+            infos = {c.id: _conn_info(c) for c in conns}
+            for conn, t, raw in reader.messages(connections=conns) if conns else ():
+                yield infos[conn.id], t, raw
+        finally:
+            reader.close()
+
+
+def _iter_sqlite_raw(files: Sequence[Path], wanted: set[str] | None):
+    """Tier 3 (sqlite3 only): the ``topics``/``messages`` tables through the stdlib driver."""
+    for f in files:
+        if f.suffix != ".db3":
+            raise BagReadError(f"raw fallback only reads sqlite3 files, not {f}")
+        con = sqlite3.connect(f"file:{f}?mode=ro&immutable=1", uri=True)
+        try:
+            topics = {tid: (name, typ) for tid, name, typ in con.execute("SELECT id, name, type FROM topics")}
+            defs: dict[str, tuple[str, str]] = {}
+            try:
+                for typ, enc, text in con.execute(
+                        "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"):
+                    defs[typ] = ({"ros2msg": "msg", "ros2idl": "idl"}.get(enc, ""), text)
+            except sqlite3.OperationalError:
+                pass
+            infos = {tid: _ConnInfo(name, typ, *defs.get(typ, ("", ""))) for tid, (name, typ) in topics.items()
+                     if wanted is None or name in wanted}
+            for tid, t, raw in con.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id"):
+                if tid in infos:
+                    yield infos[tid], int(t), bytes(raw)
+        finally:
+            con.close()
+
+
+def _storage_counts(files: Sequence[Path], storage: str) -> dict[str, int]:
+    """Per-topic message counts the storage files declare (sqlite COUNT, mcap statistics)."""
+    from rosbags.rosbag2 import Reader
+
+    counts: dict[str, int] = {}
+    for f in files:
+        try:
+            with Reader(f) as r:
+                for c in r.connections:
+                    counts[c.topic] = counts.get(c.topic, 0) + int(c.msgcount)
+        except Exception:  # noqa: BLE001 - a storage we cannot open is reported by the reading tiers
+            continue
+    return counts
+
+
+def _register_types(typestore, infos: Iterable[_ConnInfo]) -> None:
+    """Add message types the Jazzy typestore lacks from the definitions stored in the bag."""
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
+
+    typs: dict[str, Any] = {}
+    for info in infos:
+        if info.msgtype in typestore.fielddefs or not info.msgdef:
+            continue
+        if info.msgdef_format == "msg":
+            typs.update(get_types_from_msg(info.msgdef, info.msgtype))
+        elif info.msgdef_format == "idl":
+            sep = "=" * 80 + "\n"
+            if info.msgdef.startswith(f"{sep}IDL: "):
+                for block in info.msgdef.split(sep)[1:]:
+                    _hdr, idl = block.split("\n", 1)
+                    typs.update(get_types_from_idl(idl))
+            else:
+                typs.update(get_types_from_idl(info.msgdef))
+    new = {k: v for k, v in typs.items() if k not in typestore.fielddefs}
+    if new:
+        typestore.register(new)
+
+
+def read_bag(path: str | Path, topics: Iterable[str] | None = None, remap: Mapping[str, str] | None = None,
+             *, keep_raw: bool = False, deserialize: bool = True) -> BagData:
+    """Read a rosbag2 directory (sqlite3 or mcap, from ``metadata.yaml``) completely.
+
+    Args:
+        path: bag directory.
+        topics: topics to read (contract or recorded names, leading '/' optional); None = all.
+        remap: recorded topic name -> contract name (leading '/' tolerated either way).
+        keep_raw: also keep each message's CDR bytes.
+        deserialize: deserialise messages (types from the Jazzy typestore, or from the definitions
+            stored in the bag); False keeps only raw bytes and times.
+
+    Raises:
+        BagReadError: the bag declares more messages than every reading path produced (the message
+            lists expected vs read per topic), a type cannot be deserialised, or no metadata.yaml.
+    """
+    path = Path(path)
+    info = _metadata(path)
+    storage = str(info.get("storage_identifier", ""))
+    files = _storage_files(path, info)
+    remap_n = {_norm(k): _norm(v) for k, v in (remap or {}).items()}
+    inverse = {v: k for k, v in remap_n.items()}
+
+    meta_counts: dict[str, int] = {}
+    meta_types: dict[str, str] = {}
+    for entry in info.get("topics_with_message_count", []) or []:
+        tm = entry["topic_metadata"]
+        meta_counts[tm["name"]] = meta_counts.get(tm["name"], 0) + int(entry.get("message_count", 0))
+        meta_types[tm["name"]] = tm["type"]
+
+    store_counts = _storage_counts(files, storage)
+    recorded = set(meta_counts) | set(store_counts)
+    if topics is None:
+        wanted = None
+    else:
+        wanted = set()
+        for t in topics:
+            n = _norm(t)
+            cands = {n, inverse.get(n, n)}
+            hit = {r for r in recorded if _norm(r) in cands}
+            if not hit:
+                raise BagReadError(f"{path}: topic {t!r} not in bag (recorded: {sorted(recorded)})")
+            wanted |= hit
+    expected = {t: max(meta_counts.get(t, 0), store_counts.get(t, 0))
+                for t in recorded if wanted is None or t in wanted}
+
+    tiers = [("rosbags.Reader", lambda: _iter_directory(path, wanted)),
+             ("storage-files", lambda: _iter_storage_files(files, wanted))]
+    if storage == "sqlite3":
+        tiers.append(("sqlite3-raw", lambda: _iter_sqlite_raw(files, wanted)))
+    notes: list[str] = []
+    attempts: list[str] = []
+    result = None
+    for tier_name, make_iter in tiers:
+        try:
+            got: dict[str, tuple[_ConnInfo, list[int], list[bytes]]] = {}
+            for cinfo, t, raw in make_iter():
+                slot = got.get(cinfo.topic)
+                if slot is None:
+                    slot = got[cinfo.topic] = (cinfo, [], [])
+                slot[1].append(t)
+                slot[2].append(bytes(raw))
+        except BagReadError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - try the next tier, report all at the end
+            attempts.append(f"{tier_name}: error {type(exc).__name__}: {exc}")
+            continue
+        short = {t: (n, len(got[t][1]) if t in got else 0) for t, n in expected.items()
+                 if (len(got[t][1]) if t in got else 0) < n}
+        if not short:
+            result = (tier_name, got)
+            break
+        attempts.append(f"{tier_name}: short on " + ", ".join(
+            f"{t} expected {n} read {r}" for t, (n, r) in sorted(short.items())))
+    if result is None:
+        raise BagReadError(f"{path}: could not read the bag completely; " + "; ".join(attempts))
+    tier_name, got = result
+    notes.extend(attempts)
+    if attempts:
+        notes.append(f"read completely through {tier_name}")
+    for t, n in expected.items():
+        r = len(got[t][1]) if t in got else 0
+        if r > meta_counts.get(t, 0) and t in meta_counts:
+            notes.append(f"{t}: read {r} > metadata.yaml count {meta_counts[t]} (stale metadata)")
+
+    typestore = _typestore() if deserialize else None
+    if typestore is not None:
+        _register_types(typestore, [g[0] for g in got.values()])
+    out: dict[str, TopicData] = {}
+    for rec_name in sorted(expected):
+        cinfo, ts, raws = got.get(rec_name, (_ConnInfo(rec_name, meta_types.get(rec_name, ""), "", ""), [], []))
+        name = remap_n.get(_norm(rec_name), _norm(rec_name))
+        order = np.argsort(np.asarray(ts, dtype=np.int64), kind="stable")
+        t_ns = np.asarray(ts, dtype=np.int64)[order]
+        raws = [raws[i] for i in order]
+        msgs: list[Any] = []
+        if typestore is not None and raws:
+            if cinfo.msgtype not in typestore.fielddefs:
+                raise BagReadError(f"{path}: cannot deserialise {rec_name} ({cinfo.msgtype}): the type is "
+                                   "neither in the Jazzy typestore nor defined in the bag "
+                                   f"({len(raws)} messages); pass topics= or deserialize=False")
+            des = typestore.deserialize_cdr
+            try:
+                msgs = [des(r, cinfo.msgtype) for r in raws]
+            except Exception as exc:  # noqa: BLE001
+                raise BagReadError(f"{path}: deserialising {rec_name} ({cinfo.msgtype}) failed after "
+                                   f"{len(msgs)} of {len(raws)} messages: {exc}") from exc
+        if name in out:
+            raise BagReadError(f"{path}: remap makes two recorded topics map to {name!r}")
+        out[name] = TopicData(name, rec_name, cinfo.msgtype or meta_types.get(rec_name, ""),
+                              expected[rec_name], t_ns, msgs, raws if keep_raw else None)
+    return BagData(path, storage, out, meta_counts, int(info.get("message_count", 0)), tier_name, notes)
+
+
+# --------------------------------------------------------------------------------------------
+# JointState tables and recordings
+# --------------------------------------------------------------------------------------------
+
+
+def joint_state_table(bag: BagData, topic: str) -> dict[str, Any]:
+    """JointState messages of ``topic`` as arrays.
+
+    Returns a dict with ``names`` (joint order of first appearance), ``receive_ns`` and
+    ``stamp_ns`` (int64, per message), ``time_ns`` (stamp if nonzero else receive time) and
+    ``position``/``velocity``/``effort`` arrays of shape (messages, joints) in rad, rad/s, N·m
+    (NaN where a message omits a joint or a field array is empty).
+    """
+    td = bag[topic]
+    if td.msgtype != JOINT_STATE:
+        raise ValueError(f"{topic}: type {td.msgtype}, expected {JOINT_STATE}")
+    names: list[str] = []
+    index: dict[str, int] = {}
+    for m in td.messages:
+        for n in m.name:
+            if n not in index:
+                index[n] = len(names)
+                names.append(n)
+    n_msg, n_j = len(td.messages), len(names)
+    arrays = {f: np.full((n_msg, n_j), np.nan) for f in FIELDS}
+    stamp = np.zeros(n_msg, dtype=np.int64)
+    for i, m in enumerate(td.messages):
+        stamp[i] = int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+        cols = [index[n] for n in m.name]
+        for f in FIELDS:
+            vals = np.asarray(getattr(m, f), dtype=float)
+            if len(vals) == len(cols) and len(cols):
+                arrays[f][i, cols] = vals
+            elif len(vals):
+                k = min(len(vals), len(cols))
+                arrays[f][i, cols[:k]] = vals[:k]
+    time_ns = np.where(stamp != 0, stamp, td.t_ns)
+    return {"names": names, "receive_ns": td.t_ns.copy(), "stamp_ns": stamp, "time_ns": time_ns, **arrays}
+
+
+def _zoh(t_src: np.ndarray, y: np.ndarray, t_grid: np.ndarray) -> np.ndarray:
+    idx = np.searchsorted(t_src, t_grid, side="right") - 1
+    out = y[np.clip(idx, 0, len(y) - 1)].astype(float)
+    out[idx < 0] = np.nan
+    return out
+
+
+def _linear(t_src: np.ndarray, y: np.ndarray, t_grid: np.ndarray) -> np.ndarray:
+    ok = np.isfinite(y)
+    if ok.sum() == 0:
+        return np.full(len(t_grid), np.nan)
+    if ok.sum() == 1:
+        return np.full(len(t_grid), y[ok][0])
+    return np.interp(t_grid, t_src[ok], y[ok])
+
+
+def _monotone(time_ns: np.ndarray) -> np.ndarray:
+    """Indices sorting the samples by time, dropping exact duplicate times (keeps the last)."""
+    order = np.argsort(time_ns, kind="stable")
+    t = time_ns[order]
+    keep = np.ones(len(t), dtype=bool)
+    keep[:-1] = t[1:] != t[:-1]
+    return order[keep]
+
+
+def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
+                       topics: Sequence[str] = ("joint_states", "motor_driver/applied"),
+                       rate_hz: float | None = None,
+                       zoh_topics: Sequence[str] = DEFAULT_ZOH_TOPICS) -> Recording:
+    """A :class:`Recording` on a uniform grid from JointState topics of a bag.
+
+    Channels ``<topic>/<joint>/<field>``. The grid spans the first topic (``joint_states``) with its
+    median period (or ``1/rate_hz``), starting no earlier than the first message of every topic so
+    no channel starts undefined. Topics in ``zoh_topics`` (inputs) are zero-order held; the others
+    (measurements) are linearly interpolated. ``meta`` holds ``bag_path``, ``t0_ns`` (epoch of
+    t = 0), per-topic ``counts``, ``rates_hz`` (achieved, receive times), ``time_base`` (how many
+    messages used the header stamp) and ``grid_period_s``.
+    """
+    bag = read_bag(path, topics=topics, remap=remap)
+    tables = {}
+    for topic in topics:
+        tab = joint_state_table(bag, topic)
+        if len(tab["time_ns"]) < 2:
+            raise ValueError(f"{path}: topic {topic} has {len(tab['time_ns'])} messages; need at least 2")
+        tables[_norm(topic)] = tab
+    base = tables[_norm(topics[0])]
+    tb = base["time_ns"][_monotone(base["time_ns"])]
+    start = max(int(tab["time_ns"].min()) for tab in tables.values())
+    end = int(tb[-1])
+    if end <= start:
+        raise ValueError(f"{path}: topics do not overlap in time")
+    period_ns = 1e9 / rate_hz if rate_hz else float(np.median(np.diff(tb)))
+    if not period_ns > 0:
+        raise ValueError(f"{path}: cannot determine a grid period")
+    n = int(math.floor((end - start) / period_ns + 1e-9)) + 1
+    t0 = start
+    grid_s = np.arange(n) * (period_ns * 1e-9)
+    channels: dict[str, np.ndarray] = {}
+    zoh = {_norm(z) for z in zoh_topics}
+    for topic, tab in tables.items():
+        keep = _monotone(tab["time_ns"])
+        ts = (tab["time_ns"][keep] - t0) * 1e-9
+        for j, joint in enumerate(tab["names"]):
+            for f in FIELDS:
+                y = tab[f][keep, j]
+                if not np.isfinite(y).any():
+                    continue
+                channels[f"{topic}/{joint}/{f}"] = (_zoh if topic in zoh else _linear)(ts, y, grid_s)
+    meta = {
+        "bag_path": str(Path(path).resolve()),
+        "storage": bag.storage,
+        "t0_ns": int(t0),
+        "grid_period_s": period_ns * 1e-9,
+        "counts": {t: bag[t].count for t in tables},
+        "expected_counts": {t: bag[t].expected for t in tables},
+        "rates_hz": {t: bag[t].rate_hz() for t in tables},
+        "time_base": {t: {"header_stamp": int((tab["stamp_ns"] != 0).sum()),
+                          "receive_time": int((tab["stamp_ns"] == 0).sum())} for t, tab in tables.items()},
+        "zoh_topics": sorted(zoh & set(tables)),
+        "reader_path": bag.reader_path,
+        "notes": list(bag.notes),
+    }
+    return Recording(grid_s, channels, source=str(path), meta=meta)
+
+
+# --------------------------------------------------------------------------------------------
+# CSV
+# --------------------------------------------------------------------------------------------
+
+
+def write_csv(recording: Recording, path: str | Path) -> Path:
+    """Write ``t`` (s) and every channel as columns, full double precision; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    names = list(recording.channels)
+    cols = [np.asarray(recording.t, dtype=float)] + [np.asarray(recording.channels[k], dtype=float) for k in names]
+    for k, c in zip(["t", *names], cols):
+        if c.shape != cols[0].shape:
+            raise ValueError(f"channel {k} has {c.shape} samples, t has {cols[0].shape}")
+    data = np.column_stack(cols) if cols[0].size else np.zeros((0, len(cols)))
+    with path.open("w", newline="") as fh:
+        fh.write(",".join(["t", *names]) + "\n")
+        np.savetxt(fh, data, fmt="%.17g", delimiter=",")
+    return path
+
+
+def read_csv(path: str | Path) -> Recording:
+    """Read a CSV written by :func:`write_csv` (or by hand): header ``t,<topic>/<joint>/<field>,...``.
+
+    Raises:
+        CsvFormatError: no ``t`` column, duplicate columns, wrong number of cells, a non-numeric
+            cell (line and column named) or time not strictly increasing.
+    """
+    path = Path(path)
+    with path.open(newline="") as fh:
+        rows = [(i + 1, r) for i, r in enumerate(csv.reader(fh))]
+    rows = [(ln, r) for ln, r in rows if r and not (len(r) == 1 and not r[0].strip()) and not r[0].startswith("#")]
+    if not rows:
+        raise CsvFormatError(f"{path}: empty file (no header line)")
+    hdr_line, header = rows[0]
+    header = [h.strip() for h in header]
+    if "t" not in header:
+        raise CsvFormatError(f"{path}:{hdr_line}: no 't' column in header {header}")
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        raise CsvFormatError(f"{path}:{hdr_line}: duplicate columns {dup}")
+    data = np.empty((len(rows) - 1, len(header)))
+    for r, (ln, row) in enumerate(rows[1:]):
+        if len(row) != len(header):
+            raise CsvFormatError(f"{path}:{ln}: {len(row)} cells, header has {len(header)}")
+        for c, cell in enumerate(row):
+            try:
+                data[r, c] = float(cell)
+            except ValueError:
+                raise CsvFormatError(f"{path}:{ln}: column {header[c]!r}: non-numeric cell {cell!r}") from None
+    ti = header.index("t")
+    t = data[:, ti]
+    if not np.isfinite(t).all():
+        bad = int(np.flatnonzero(~np.isfinite(t))[0])
+        raise CsvFormatError(f"{path}:{rows[bad + 1][0]}: column 't': non-finite time {t[bad]}")
+    d = np.diff(t)
+    if (d <= 0).any():
+        bad = int(np.flatnonzero(d <= 0)[0]) + 1
+        raise CsvFormatError(f"{path}:{rows[bad + 1][0]}: column 't': time not strictly increasing "
+                             f"({t[bad - 1]!r} then {t[bad]!r})")
+    channels = {h: data[:, c].copy() for c, h in enumerate(header) if c != ti}
+    return Recording(t.copy(), channels, source=str(path), meta={"csv_path": str(path.resolve())})
+
+
+# --------------------------------------------------------------------------------------------
+# writing
+# --------------------------------------------------------------------------------------------
+
+
+def _default_qos(depth: int = 1000):
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    zero = QosTime(0, 0)
+    return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, QosDurability.VOLATILE,
+               zero, zero, QosLiveliness.AUTOMATIC, zero, False)
+
+
+class BagWriter:
+    """Write a rosbag2 directory (metadata version 8 = Jazzy, cdr, offered QoS recorded).
+
+    Use as a context manager; the bag is closed (metadata.yaml written, data committed) on exit even
+    when the block raises, so whatever was written stays readable. Topic names get a leading '/'.
+    """
+
+    def __init__(self, path: str | Path, storage: str = "sqlite3", *, version: int = 8, qos_depth: int = 1000):
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        if storage not in ("sqlite3", "mcap"):
+            raise ValueError(f"storage must be 'sqlite3' or 'mcap', not {storage!r}")
+        self.path = Path(path)
+        self.storage = storage
+        self._writer = Writer(self.path, version=version,
+                              storage_plugin=StoragePlugin.SQLITE3 if storage == "sqlite3" else StoragePlugin.MCAP)
+        self._typestore = _typestore()
+        self._qos = _default_qos(qos_depth)
+        self._conns: dict[str, Any] = {}
+        self._counts: dict[str, int] = {}
+        self._js_cls = None
+        self._open = False
+        self._closed = False
+
+    # lifecycle -------------------------------------------------------------------------------
+    def open(self) -> "BagWriter":
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer.open()
+        self._open = True
+        return self
+
+    def close(self) -> None:
+        """Flush and close (idempotent)."""
+        if self._open and not self._closed:
+            self._closed = True
+            self._writer.close()
+
+    def __enter__(self) -> "BagWriter":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic (names as given to :meth:`add_topic`, leading '/')."""
+        return dict(self._counts)
+
+    # topics ----------------------------------------------------------------------------------
+    @staticmethod
+    def _name(name: str) -> str:
+        return "/" + name.lstrip("/")
+
+    def add_topic(self, name: str, msgtype: str):
+        """Register ``name`` with ``msgtype`` (e.g. ``sensor_msgs/msg/JointState``); returns the connection."""
+        key = self._name(name)
+        if key in self._conns:
+            conn = self._conns[key]
+            if conn.msgtype != msgtype:
+                raise ValueError(f"topic {key} already added with type {conn.msgtype}")
+            return conn
+        if msgtype not in self._typestore.fielddefs:
+            raise ValueError(f"unknown message type {msgtype!r} (not in the Jazzy typestore)")
+        conn = self._writer.add_connection(key, msgtype, typestore=self._typestore,
+                                           offered_qos_profiles=[self._qos])
+        self._conns[key] = conn
+        self._counts[key] = 0
+        return conn
+
+    def write_raw(self, name: str, t_ns: int, cdr_bytes: bytes | memoryview) -> None:
+        """Write one serialised (CDR, with encapsulation header) message received at ``t_ns``."""
+        key = self._name(name)
+        conn = self._conns.get(key)
+        if conn is None:
+            raise KeyError(f"topic {key} not added (call add_topic first)")
+        self._writer.write(conn, int(t_ns), cdr_bytes)
+        self._counts[key] += 1
+
+    def write_joint_state(self, name: str, t_ns: int, names: Sequence[str], position: Sequence[float],
+                          velocity: Sequence[float] | None = None, effort: Sequence[float] | None = None,
+                          stamp_ns: int | None = None, frame_id: str = "") -> None:
+        """Serialise and write a JointState (rad, rad/s, N·m). Missing/empty arrays become NaN-filled
+        so every array has one entry per joint; ``stamp_ns`` defaults to ``t_ns``."""
+        ts = self._typestore
+        if self._js_cls is None:
+            self._js_cls = (ts.types["sensor_msgs/msg/JointState"], ts.types["std_msgs/msg/Header"],
+                            ts.types["builtin_interfaces/msg/Time"])
+        js, header, time_cls = self._js_cls
+        key = self._name(name)
+        if key not in self._conns:
+            self.add_topic(key, JOINT_STATE)
+        n = len(names)
+
+        def arr(v):
+            if v is None or len(v) == 0:
+                return np.full(n, np.nan)
+            a = np.asarray(v, dtype=np.float64)
+            if a.shape != (n,):
+                raise ValueError(f"{key}: array of shape {a.shape} for {n} joints")
+            return a
+
+        s = int(t_ns if stamp_ns is None else stamp_ns)
+        msg = js(header(time_cls(s // 1_000_000_000, s % 1_000_000_000), frame_id), list(names),
+                 arr(position), arr(velocity), arr(effort))
+        self.write_raw(key, t_ns, ts.serialize_cdr(msg, JOINT_STATE))
+
+
+def export_bag_csv(bag_path: str | Path, csv_path: str | Path, remap: Mapping[str, str] | None = None,
+                   rate_hz: float | None = None) -> Recording:
+    """Read ``joint_states`` + ``motor_driver/applied`` from a bag and write them as a CSV recording."""
+    rec = recording_from_bag(bag_path, remap=remap, rate_hz=rate_hz)
+    write_csv(rec, csv_path)
+    return rec
