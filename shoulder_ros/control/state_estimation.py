@@ -1,0 +1,97 @@
+"""Joint-state estimation from raw encoder counts and measured currents (no rclpy).
+
+Counts convention (shared with the sensor model): angle_rad = counts * 2 pi / counts_per_rev.
+Link angles come from the link encoders when fitted, else from the motor encoders through the ideal
+kinematics (Eqs. 1-6). Velocities are filtered differences: a first-order low-pass (cut-off
+``velocity_cutoff_hz``) applied to the backward difference of each position, discretised exactly
+for the actual sample interval (so irregular sample times are handled). Motor effort is K_t times
+the measured current (N m).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from shoulder_ros.model.kinematics import motor_to_joint
+
+__all__ = ["EncoderReading", "JointEstimate", "counts_to_rad", "FilteredDifference", "JointStateEstimator"]
+
+
+@dataclass(frozen=True)
+class EncoderReading:
+    """One raw hardware sample: time (s), counts, measured currents (A)."""
+
+    stamp_s: float
+    motor_counts: np.ndarray  # [right, left]
+    current_a: np.ndarray  # [right, left]
+    link_counts: np.ndarray | None = None  # [pitch, yaw] when link encoders are fitted
+
+
+@dataclass(frozen=True)
+class JointEstimate:
+    """Estimated state in SI units, joint_states order pieces."""
+
+    stamp_s: float
+    link_position_rad: np.ndarray
+    link_velocity_rad_s: np.ndarray
+    motor_position_rad: np.ndarray
+    motor_velocity_rad_s: np.ndarray
+    motor_effort_nm: np.ndarray
+    link_from_link_encoders: bool
+
+
+def counts_to_rad(counts, counts_per_rev: float) -> np.ndarray:
+    """Encoder counts -> angle (rad)."""
+    return np.asarray(counts, dtype=float) * (2.0 * math.pi / counts_per_rev)
+
+
+class FilteredDifference:
+    """Velocity by backward difference through a first-order low-pass (cut-off in Hz)."""
+
+    def __init__(self, cutoff_hz: float, size: int = 2) -> None:
+        if cutoff_hz <= 0:
+            raise ValueError("cutoff_hz must be positive")
+        self.tau_s = 1.0 / (2.0 * math.pi * cutoff_hz)
+        self._last_t: float | None = None
+        self._last_x = np.zeros(size)
+        self.value = np.zeros(size)
+
+    def update(self, t_s: float, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if self._last_t is None:
+            self._last_t, self._last_x = t_s, x.copy()
+            return self.value
+        dt = t_s - self._last_t
+        if dt <= 0.0:
+            return self.value
+        raw = (x - self._last_x) / dt
+        alpha = 1.0 - math.exp(-dt / self.tau_s)
+        self.value = self.value + alpha * (raw - self.value)
+        self._last_t, self._last_x = t_s, x.copy()
+        return self.value
+
+
+class JointStateEstimator:
+    """Counts + currents -> :class:`JointEstimate`."""
+
+    def __init__(self, motor_counts_per_rev: float, link_counts_per_rev: float, torque_constant_nm_per_a: float,
+                 velocity_cutoff_hz: float = 100.0, use_link_encoders: bool = True) -> None:
+        self.motor_cpr = float(motor_counts_per_rev)
+        self.link_cpr = float(link_counts_per_rev)
+        self.kt = float(torque_constant_nm_per_a)
+        self.use_link_encoders = use_link_encoders
+        self._motor_vel = FilteredDifference(velocity_cutoff_hz)
+        self._link_vel = FilteredDifference(velocity_cutoff_hz)
+
+    def update(self, r: EncoderReading) -> JointEstimate:
+        mp = counts_to_rad(r.motor_counts, self.motor_cpr)
+        mv = self._motor_vel.update(r.stamp_s, mp).copy()
+        from_link = self.use_link_encoders and r.link_counts is not None
+        if from_link:
+            lp = counts_to_rad(r.link_counts, self.link_cpr)
+        else:
+            lp = np.array(motor_to_joint(mp[0], mp[1]), dtype=float)
+        lv = self._link_vel.update(r.stamp_s, lp).copy()
+        return JointEstimate(r.stamp_s, lp, lv, mp, mv, self.kt * np.asarray(r.current_a, dtype=float), from_link)
