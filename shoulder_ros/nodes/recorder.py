@@ -1,0 +1,161 @@
+"""Recorder node: writes the exact wire bytes of the contract topics to a rosbag2 bag.
+
+Parameters:
+    output (string): bag directory to create; default ``./bags/shoulder_<YYYYmmdd_HHMMSS>``.
+    storage (string): ``sqlite3`` or ``mcap``.
+    topics (string[]): topics to record; default the ``record:`` list of msg_config/contract.yaml.
+        Each topic's type comes from the contract (``topics:`` or ``hardware_topics:``).
+    qos_depth (int): subscription queue depth (default 1000, enough for 1 kHz topics).
+    reliability (string): ``reliable`` (default) or ``best_effort``.
+
+Subscriptions are ``raw=True`` (no deserialisation, and none of rclpy's re-serialisation problems
+with empty float64[] arrays); each message is written with its receive time (the node clock, ns).
+``diagnostics`` (diagnostic_msgs/DiagnosticArray) carries the per-topic counts at 1 Hz. The bag is
+flushed and closed in :meth:`Recorder.destroy_node` (idempotent), which ``main`` always reaches
+on SIGINT, SIGTERM or shutdown.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+
+from shoulder_ros.analysis.bag_io import BagWriter
+from shoulder_ros.model.yamlio import safe_load_file
+
+__all__ = ["Recorder", "main", "load_contract", "message_class"]
+
+
+def _contract_path() -> Path:
+    here = Path(__file__).resolve().parents[2] / "msg_config" / "contract.yaml"
+    if here.exists():
+        return here
+    from ament_index_python.packages import get_package_share_directory  # installed package
+
+    return Path(get_package_share_directory("shoulder_ros")) / "msg_config" / "contract.yaml"
+
+
+def load_contract() -> dict[str, Any]:
+    """The topic contract (msg_config/contract.yaml) as a dict."""
+    return safe_load_file(str(_contract_path()))
+
+
+def message_class(type_name: str):
+    """Python message class for ``pkg/msg/Type``."""
+    pkg, kind, cls = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), cls)
+
+
+class Recorder(Node):
+    """Record contract topics to a bag (see module docstring for parameters)."""
+
+    def __init__(self, *, context=None, parameter_overrides=None, node_name: str = "recorder", **kwargs):
+        super().__init__(node_name, context=context, parameter_overrides=parameter_overrides, **kwargs)
+        contract = load_contract()
+        types = {**{k: v["type"] for k, v in contract.get("topics", {}).items()},
+                 **{k: v["type"] for k, v in contract.get("hardware_topics", {}).items()}}
+        self.declare_parameter("output", "")
+        self.declare_parameter("storage", "sqlite3")
+        self.declare_parameter("topics", list(contract.get("record", [])))
+        self.declare_parameter("qos_depth", 1000)
+        self.declare_parameter("reliability", "reliable")
+        output = self.get_parameter("output").value or str(
+            Path("bags") / time.strftime("shoulder_%Y%m%d_%H%M%S"))
+        storage = self.get_parameter("storage").value
+        topics = [t.lstrip("/") for t in self.get_parameter("topics").value]
+        rel = self.get_parameter("reliability").value
+        if rel not in ("reliable", "best_effort"):
+            raise ValueError(f"reliability must be 'reliable' or 'best_effort', not {rel!r}")
+        unknown = [t for t in topics if t not in types]
+        if unknown:
+            raise ValueError(f"topics not in the contract (no type known): {unknown}")
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(self.get_parameter("qos_depth").value),
+                         reliability=ReliabilityPolicy.RELIABLE if rel == "reliable" else ReliabilityPolicy.BEST_EFFORT)
+        self.output_path = Path(output)
+        self._writer = BagWriter(self.output_path, storage).open()
+        self._counts: dict[str, int] = {}
+        self._topic_names: dict[str, str] = {}
+        for topic in topics:
+            sub = None
+
+            def callback(data: bytes, _topic: str = topic) -> None:
+                self._on_message(_topic, data)
+
+            sub = self.create_subscription(message_class(types[topic]), topic, callback, qos, raw=True)
+            resolved = sub.topic_name  # fully qualified, after namespace and remapping
+            self._topic_names[topic] = resolved
+            self._writer.add_topic(resolved, types[topic])
+            self._counts[topic] = 0
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
+        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self._closed = False
+        self.get_logger().info(f"recording {topics} to {self.output_path} ({storage})")
+
+    # ------------------------------------------------------------------------------------------
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic (topic names as in the ``topics`` parameter)."""
+        return dict(self._counts)
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        if self._closed:
+            return
+        self._writer.write_raw(self._topic_names[topic], self.get_clock().now().nanoseconds, data)
+        self._counts[topic] += 1
+
+    def _publish_diagnostics(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        st = DiagnosticStatus(level=DiagnosticStatus.OK, name=f"{self.get_name()}: recorder",
+                              message=f"recording to {self.output_path}", hardware_id="")
+        st.values = [KeyValue(key=t, value=str(n)) for t, n in self._counts.items()]
+        st.values.append(KeyValue(key="output", value=str(self.output_path)))
+        arr.status = [st]
+        self._diag_pub.publish(arr)
+
+    def close_bag(self) -> None:
+        """Flush and close the bag (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self._writer.close()
+            text = f"closed {self.output_path}: {self._counts}"
+            if self.context.ok():
+                self.get_logger().info(text)
+            else:  # after shutdown rosout is gone
+                print(f"[recorder] {text}", file=sys.stderr)
+
+    def destroy_node(self) -> None:
+        try:
+            self.close_bag()
+        finally:
+            super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Console entry point: ``recorder --ros-args -p output:=bags/run1 -p storage:=mcap``."""
+    rclpy.init(args=args if args is not None else sys.argv)
+    node = None
+    try:
+        node = Recorder()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
