@@ -1,0 +1,231 @@
+"""Diagnosis (DESIGN.md section 5, steps 4-5): fit every candidate effect not in the model, rank
+them, give a verdict, and the improve loop (add the best effect with its fitted values, repeat).
+
+A candidate is *significant* when it passes both tests:
+
+- information: delta BIC = N_eff ln(RSS_c / RSS_0) + k_c ln(N_eff) < -``bic_threshold``, with N_eff
+  the effective sample size of the base residual (so 60 000 correlated samples count as the few
+  thousand independent ones they are worth);
+- practical: it explains at least ``min_fraction`` of the base residual's sum of squares.
+
+It is *not identifiable* from the recording when the fitted Jacobian is rank-deficient (condition
+number of the column-normalised Jacobian > 1e6) or when it would be significant but one of its
+parameters has a 95 % CI half-width larger than its value; the note then names the excitation that
+would reveal it (``EffectInfo.reveal``). A candidate whose ``requires`` are not in the model is
+skipped with a note. The verdict is "no significant missing effect" when every scored channel's
+residual RMS is within ``floor_factor`` x ``ModelFamily.noise_floor`` or no candidate is significant
+and identifiable; otherwise "missing: <effect>" for the candidate explaining the most.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from shoulder_ros.analysis.compare import compare_mode, default_mode
+from shoulder_ros.analysis.family import ModelFamily, Recording
+from shoulder_ros.analysis.identify import FitResult, ParamEstimate, Scorer, fit_effects, free_parameters
+
+__all__ = ["Candidate", "Diagnosis", "diagnose", "improve", "ImproveResult", "metrics_summary", "NO_MISSING"]
+
+NO_MISSING = "no significant missing effect"
+
+
+@dataclass
+class Candidate:
+    """One candidate effect's fit and scores."""
+
+    effect: str
+    status: str  # "fitted", "skipped", "failed"
+    note: str = ""
+    explained_fraction: float = float("nan")
+    delta_bic: float = float("nan")
+    params: list[ParamEstimate] = field(default_factory=list)
+    identifiable: bool = True
+    significant: bool = False
+    fit: FitResult | None = field(default=None, repr=False)
+
+    def as_dict(self) -> dict:
+        def num(x: float):
+            return float(x) if x is not None and math.isfinite(x) else None
+        return {"effect": self.effect, "status": self.status, "explained_fraction": num(self.explained_fraction),
+                "delta_bic": num(self.delta_bic), "significant": self.significant,
+                "identifiable": self.identifiable, "note": self.note,
+                "params": [p.as_dict() for p in self.params],
+                "evaluations": self.fit.nfev if self.fit else 0,
+                "seconds": self.fit.seconds if self.fit else 0.0}
+
+
+@dataclass
+class Diagnosis:
+    """Outcome of :func:`diagnose`."""
+
+    mode: str
+    base: FitResult
+    candidates: list[Candidate]
+    verdict: str
+    best: Candidate | None
+    at_noise_floor: bool
+    noise: dict[str, dict[str, float]]
+    notes: list[str]
+    seconds: float
+
+    @property
+    def base_family(self) -> ModelFamily:
+        return self.base.family
+
+    @property
+    def improved_family(self) -> ModelFamily:
+        return self.best.fit.family if self.best is not None and self.best.fit is not None else self.base.family
+
+    def as_dict(self, rec: Recording | None = None, horizon_s: float = 0.2) -> dict:
+        out = {"verdict": self.verdict, "mode": self.mode,
+               "ranking": [c.as_dict() for c in self.candidates],
+               "base_params": [p.as_dict() for p in self.base.params],
+               "noise_floor": self.noise, "at_noise_floor": self.at_noise_floor, "notes": self.notes,
+               "n_samples": self.base.n, "n_eff": self.base.n_eff, "seconds": self.seconds}
+        if rec is not None:
+            out["metrics"] = {"before": metrics_summary(self.base_family, rec, self.mode, horizon_s),
+                              "after": metrics_summary(self.improved_family, rec, self.mode, horizon_s)}
+        return out
+
+
+def metrics_summary(family: ModelFamily, rec: Recording, mode: str, horizon_s: float = 0.2) -> dict:
+    """Per-channel and overall NRMSE (plus fit % and relative error) of ``family`` in ``mode``."""
+    cmp = compare_mode(family, rec, mode, horizon_s, tests=False)
+    return {"mode": mode, "channels": cmp.metrics, "nrmse": cmp.overall_nrmse}
+
+
+def _noise_check(family: ModelFamily, scorer: Scorer, base: FitResult, factor: float) -> tuple[bool, dict]:
+    series = scorer.residual_series(base.family)
+    info, ok_all = {}, True
+    for c, e in series.items():
+        rms = float(np.sqrt(np.nanmean(e ** 2)))
+        try:
+            floor = float(family.noise_floor(scorer.rec, c))
+        except Exception:  # a family may not know a floor for some channel
+            floor = float("nan")
+        info[c] = {"residual_rms": rms, "noise_floor": floor}
+        ok_all = ok_all and math.isfinite(floor) and rms <= factor * floor
+    return ok_all, info
+
+
+def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fit_base: bool = False,
+             candidates: Sequence[str] | None = None, horizon_s: float = 0.2, stride: int = 1,
+             max_nfev: int = 12, bic_threshold: float = 10.0, min_fraction: float = 0.05,
+             floor_factor: float = 1.5, progress: Callable[[str], None] | None = None) -> Diagnosis:
+    """Rank the candidate effects (default: every library effect not in the model).
+
+    ``fit_base``: fit the model's own parameters first, and refit them jointly with each candidate's
+    (otherwise only the candidate's parameters are free). ``stride`` scores every stride-th sample.
+    """
+    t0 = time.perf_counter()
+    mode = mode or default_mode(family, rec)
+    scorer = Scorer(family, rec, mode, horizon_s, stride)
+    say = progress or (lambda _m: None)
+    say(f"diagnose: mode {mode}, {scorer.n} scored samples, channels {scorer.channels}")
+    base = fit_effects(family, rec, mode, None if fit_base else [], scorer=scorer, max_nfev=max_nfev,
+                       progress=progress, label="base model")
+    at_floor, noise = _noise_check(family, scorer, base, floor_factor)
+    n_eff = base.n_eff
+    lib = family.library()
+    present = base.family.effects()
+    names = [n for n in (candidates if candidates is not None else lib) if n not in present]
+    out: list[Candidate] = []
+    notes: list[str] = []
+    for name in names:
+        if name not in lib:
+            out.append(Candidate(name, "skipped", note="not in the effect library"))
+            continue
+        info = lib[name]
+        missing = [r for r in info.requires if r not in present]
+        if missing:
+            out.append(Candidate(name, "skipped", note=f"requires {', '.join(missing)}, not in the model: add it first"))
+            continue
+        try:
+            trial = base.family.with_effects({**present, name: info.defaults()})
+        except ValueError as exc:
+            out.append(Candidate(name, "skipped", note=str(exc)))
+            continue
+        eff = trial.effects()
+        free = free_parameters(eff, lib, only=None if fit_base else [name])
+        try:
+            fit = fit_effects(trial, rec, mode, free, scorer=scorer, max_nfev=max_nfev, n_eff=n_eff,
+                              progress=progress, label=name)
+        except Exception as exc:  # a user effect may fail; report it, keep going
+            out.append(Candidate(name, "failed", note=f"fit failed: {exc!r}"))
+            continue
+        frac = 1.0 - fit.rss / base.rss if base.rss > 0 else 0.0
+        k_c = len([1 for e, _ in free if e == name])
+        dbic = n_eff * math.log(max(fit.rss, 1e-300) / max(base.rss, 1e-300)) + k_c * math.log(max(n_eff, 1.0))
+        own = [p for p in fit.params if p.effect == name]
+        passes = dbic < -bic_threshold and frac >= min_fraction
+        cand = Candidate(name, "fitted", explained_fraction=frac, delta_bic=dbic, params=own, fit=fit)
+        if fit.rank_deficient:
+            cand.identifiable = False
+            cand.note = (f"cannot be identified from this recording (rank-deficient Jacobian, condition "
+                         f"{fit.condition:.3g}); excitation that would reveal it: {info.reveal or 'unknown'}")
+        elif any(d.startswith(name + ".") for d in fit.dead) and not passes:
+            cand.note = (f"no detectable contribution at the fitted values ({', '.join(fit.dead)} "
+                         f"without influence)")
+        elif passes and any(p.relative_ci > 1.0 for p in own):
+            cand.identifiable = False
+            cand.note = (f"cannot be identified from this recording (95 % CI wider than the estimate); "
+                         f"excitation that would reveal it: {info.reveal or 'unknown'}")
+        cand.significant = bool(passes and cand.identifiable)
+        out.append(cand)
+    fitted = sorted([c for c in out if c.status == "fitted"], key=lambda c: -c.explained_fraction)
+    ranking = fitted + [c for c in out if c.status != "fitted"]
+    best = next((c for c in fitted if c.significant), None)
+    if at_floor:
+        notes.append("the model explains the data to the noise floor")
+        best_out = None
+    else:
+        best_out = best
+    for c in ranking:
+        if c.note:
+            notes.append(f"{c.effect}: {c.note}")
+    verdict = f"missing: {best_out.effect}" if best_out is not None else NO_MISSING
+    say(f"diagnose: {verdict} ({time.perf_counter() - t0:.2f} s)")
+    return Diagnosis(mode, base, ranking, verdict, best_out, at_floor, noise, notes, time.perf_counter() - t0)
+
+
+@dataclass
+class ImproveResult:
+    """Outcome of :func:`improve`: the steps, the diagnoses and the final model."""
+
+    family: ModelFamily
+    steps: list[dict]
+    diagnoses: list[Diagnosis]
+
+
+def improve(family: ModelFamily, rec: Recording, mode: str | None = None, *, fit_base: bool = False,
+            max_steps: int = 6, horizon_s: float = 0.2, progress: Callable[[str], None] | None = None,
+            **kw) -> ImproveResult:
+    """Diagnose, add the best effect with its fitted values, repeat until the verdict is
+    "no significant missing effect" (or ``max_steps``). ``steps[0]`` is the starting (fitted) model."""
+    mode = mode or default_mode(family, rec)
+    diags: list[Diagnosis] = []
+    steps: list[dict] = []
+    current = family
+    for i in range(max_steps + 1):
+        d = diagnose(current, rec, mode, fit_base=fit_base if i == 0 else fit_base, horizon_s=horizon_s,
+                     progress=progress, **kw)
+        diags.append(d)
+        if i == 0:
+            steps.append({"step": 0, "effect": None, "params": [p.as_dict() for p in d.base.params],
+                          "metrics": metrics_summary(d.base_family, rec, mode, horizon_s)})
+        if d.best is None or i == max_steps:
+            current = d.base_family
+            break
+        current = d.improved_family
+        steps.append({"step": i + 1, "effect": d.best.effect,
+                      "params": [p.as_dict() for p in d.best.fit.params],
+                      "explained_fraction": d.best.explained_fraction, "delta_bic": d.best.delta_bic,
+                      "metrics": metrics_summary(current, rec, mode, horizon_s)})
+        if progress:
+            progress(f"improve: step {i + 1} added {d.best.effect}: nrmse {steps[-1]['metrics']['nrmse']:.4f}")
+    return ImproveResult(current, steps, diags)

@@ -1,0 +1,238 @@
+"""Fitting the parameters of an effect set to a recording: bounded least squares, confidence
+intervals, effective sample size and BIC.
+
+Residual vector: for every scored channel c of the mode, (target_c - predicted_c) / std(target_c)
+on the scored samples (finite target and finite initial prediction, every ``stride``-th sample).
+Each free parameter is mapped to u in [0, 1] (linearly between its bounds, or in log space when
+``ParamSpec.log_scale``) and ``scipy.optimize.least_squares`` (trf, 2-point finite-difference
+Jacobian, small ``max_nfev``) solves the bounded problem, so a fit costs a few dozen predictions.
+
+Confidence intervals: cov = s^2 (J^T J)^-1 (N / N_eff), with J the Jacobian in physical units,
+s^2 = RSS / (N - k) and N_eff the effective sample size of the residual (metrics.effective_sample_size),
+so autocorrelated residuals do not shrink the intervals; 95 % interval = value +- 1.96 sqrt(cov_ii).
+BIC = N_eff ln(RSS / N) + k ln(N_eff) (k = number of free parameters).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from shoulder_ros.analysis.family import EffectValues, ModelFamily, ParamSpec, Recording
+from shoulder_ros.analysis.metrics import effective_sample_size
+
+__all__ = ["Scorer", "ParamEstimate", "FitResult", "fit_effects", "free_parameters", "bic"]
+
+Z95 = 1.959963984540054
+
+
+def targets_of(family: ModelFamily, rec: Recording, mode: str) -> dict[str, np.ndarray]:
+    """The measured signals scored in ``mode``: ``family.targets`` if the family defines it (an
+    optional extension, e.g. parallel-filtered force), else the recorded channels."""
+    chans = family.output_channels(rec, mode)
+    fn = getattr(family, "targets", None)
+    tg = fn(rec, mode) if fn is not None else {}
+    return {c: np.asarray(tg[c] if c in tg else rec.channels[c], dtype=float) for c in chans}
+
+
+class Scorer:
+    """Residual vector of a family on a recording in one mode (fixed scored-sample mask)."""
+
+    def __init__(self, family: ModelFamily, rec: Recording, mode: str, horizon_s: float = 0.2,
+                 stride: int = 1) -> None:
+        self.rec, self.mode, self.horizon_s = rec, mode, horizon_s
+        self.targets = targets_of(family, rec, mode)
+        if not self.targets:
+            raise ValueError(f"no scored channel of mode {mode!r} in {rec.source or 'the recording'}")
+        self.channels = list(self.targets)
+        pred = family.predict(rec, mode, horizon_s)
+        n = len(rec)
+        keep = np.zeros(n, dtype=bool)
+        keep[:: max(1, int(stride))] = True
+        self.masks = {c: keep & np.isfinite(self.targets[c]) & np.isfinite(pred[c]) for c in self.channels}
+        self.scales = {}
+        for c in self.channels:
+            sd = float(np.std(self.targets[c][self.masks[c]]))
+            self.scales[c] = sd if sd > 0 else 1.0
+        self.n = int(sum(m.sum() for m in self.masks.values()))
+        self.evaluations = 0
+
+    def residual(self, family: ModelFamily) -> np.ndarray:
+        """Concatenated normalised residuals (NaN predictions count as zero error)."""
+        self.evaluations += 1
+        pred = family.predict(self.rec, self.mode, self.horizon_s)
+        parts = []
+        for c in self.channels:
+            m = self.masks[c]
+            r = (self.targets[c][m] - pred[c][m]) / self.scales[c]
+            parts.append(np.nan_to_num(r, nan=0.0, posinf=0.0, neginf=0.0))
+        return np.concatenate(parts)
+
+    def residual_series(self, family: ModelFamily) -> dict[str, np.ndarray]:
+        """Full-length residual per channel in channel units (NaN where not scored)."""
+        pred = family.predict(self.rec, self.mode, self.horizon_s)
+        return {c: np.where(self.masks[c], self.targets[c] - pred[c], np.nan) for c in self.channels}
+
+
+def bic(rss: float, n: int, n_eff: float, k: int) -> float:
+    """BIC with an effective sample size: N_eff ln(RSS/N) + k ln(N_eff)."""
+    return float(n_eff * math.log(max(rss, 1e-300) / max(n, 1)) + k * math.log(max(n_eff, 1.0)))
+
+
+@dataclass
+class ParamEstimate:
+    """One fitted parameter with its 95 % confidence interval (physical units)."""
+
+    effect: str
+    name: str
+    value: float
+    ci_low: float
+    ci_high: float
+    unit: str
+    at_bound: bool = False
+
+    @property
+    def half_width(self) -> float:
+        return 0.5 * (self.ci_high - self.ci_low)
+
+    @property
+    def relative_ci(self) -> float:
+        """CI half-width / |value| (inf for a zero estimate)."""
+        return self.half_width / abs(self.value) if self.value != 0 else math.inf
+
+    def as_dict(self) -> dict:
+        return {"effect": self.effect, "name": self.name, "value": self.value, "ci95": [self.ci_low, self.ci_high],
+                "unit": self.unit, "at_bound": self.at_bound,
+                "relative_ci": None if not math.isfinite(self.relative_ci) else self.relative_ci}
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit_effects`."""
+
+    family: ModelFamily
+    params: list[ParamEstimate]
+    rss: float
+    n: int
+    n_eff: float
+    k: int
+    bic: float
+    rank_deficient: bool
+    condition: float
+    nfev: int
+    seconds: float
+    residual: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    dead: list[str] = field(default_factory=list)  # "effect.param" with no influence at the fit
+
+    def values(self) -> EffectValues:
+        return self.family.effects()
+
+
+def free_parameters(effects: EffectValues, library, only: Sequence[str] | None = None) -> list[tuple[str, ParamSpec]]:
+    """(effect, ParamSpec) of every parameter with ``fit=True`` of the effects (or of ``only``)."""
+    out = []
+    for name in effects:
+        if only is not None and name not in only:
+            continue
+        for spec in library[name].fit_params():
+            out.append((name, spec))
+    return out
+
+
+def _to_u(x: float, s: ParamSpec) -> float:
+    if s.log_scale:
+        lo, hi = math.log(s.lower), math.log(s.upper)
+        return (math.log(max(x, s.lower)) - lo) / (hi - lo)
+    return (x - s.lower) / (s.upper - s.lower)
+
+
+def _from_u(u: float, s: ParamSpec) -> float:
+    if s.log_scale:
+        lo, hi = math.log(s.lower), math.log(s.upper)
+        return math.exp(lo + u * (hi - lo))
+    return s.lower + u * (s.upper - s.lower)
+
+
+def _dx_du(x: float, s: ParamSpec) -> float:
+    if s.log_scale:
+        return x * (math.log(s.upper) - math.log(s.lower))
+    return s.upper - s.lower
+
+
+def fit_effects(family: ModelFamily, rec: Recording, mode: str,
+                free: Sequence[tuple[str, ParamSpec]] | None = None, *, horizon_s: float = 0.2,
+                stride: int = 1, max_nfev: int = 12, n_eff: float | None = None,
+                scorer: Scorer | None = None, progress: Callable[[str], None] | None = None,
+                label: str = "") -> FitResult:
+    """Fit the ``free`` parameters (default: every ``fit`` parameter of the family's effects).
+
+    ``n_eff`` fixes the effective sample size used for BIC and CIs (pass the base model's so
+    candidates are compared on one scale); by default it is computed from the fitted residual.
+    """
+    t0 = time.perf_counter()
+    lib = family.library()
+    base = family.effects()
+    if free is None:
+        free = free_parameters(base, lib)
+    free = list(free)
+    scorer = scorer or Scorer(family, rec, mode, horizon_s, stride)
+    ev0 = scorer.evaluations
+
+    def build(u: np.ndarray) -> ModelFamily:
+        eff = {k: dict(v) for k, v in base.items()}
+        for ui, (name, spec) in zip(u, free):
+            eff[name][spec.name] = _from_u(float(np.clip(ui, 0.0, 1.0)), spec)
+        return family.with_effects(eff)
+
+    if free:
+        u0 = np.clip([_to_u(base[name][s.name], s) for name, s in free], 0.0, 1.0)
+        sol = least_squares(lambda u: scorer.residual(build(u)), u0, bounds=(0.0, 1.0), method="trf",
+                            jac="2-point", diff_step=1e-6, x_scale="jac", max_nfev=max_nfev)
+        u_hat, r, ju = sol.x, sol.fun, sol.jac
+        fitted = build(u_hat)
+    else:
+        u_hat, fitted = np.zeros(0), family
+        r = scorer.residual(family)
+        ju = np.zeros((len(r), 0))
+    n, k = len(r), len(free)
+    rss = float(r @ r)
+    ne = float(n_eff) if n_eff is not None else effective_sample_size(r)
+    params: list[ParamEstimate] = []
+    rank_def, cond, dead = False, 1.0, []
+    if k:
+        x = np.array([_from_u(float(u), s) for u, (_, s) in zip(u_hat, free)])
+        jx = ju / np.array([_dx_du(xi, s) for xi, (_, s) in zip(x, free)])
+        norms = np.linalg.norm(ju, axis=0)
+        live = norms > 0
+        dead = [f"{free[i][0]}.{free[i][1].name}" for i in np.nonzero(~live)[0]]
+        if live.any():
+            sv = np.linalg.svd(ju[:, live] / norms[live], compute_uv=False)
+            cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+        rank_def = bool(cond > 1e6)
+        s2 = rss / max(n - k, 1)
+        try:
+            cov = np.linalg.pinv(jx.T @ jx) * s2 * (n / max(ne, 1.0))
+            se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        except np.linalg.LinAlgError:
+            se = np.full(k, math.inf)
+        se = np.where(live, se, math.inf)
+        for xi, sei, ui, (name, spec) in zip(x, se, u_hat, free):
+            half = Z95 * float(sei) if math.isfinite(sei) else math.inf
+            params.append(ParamEstimate(name, spec.name, float(xi), float(xi - half), float(xi + half), spec.unit,
+                                        bool(ui <= 1e-6 or ui >= 1 - 1e-6)))
+    result = FitResult(fitted, params, rss, n, ne, k, bic(rss, n, ne, k), rank_def, cond,
+                       scorer.evaluations - ev0, time.perf_counter() - t0, r, dead)
+    if progress is not None:
+        progress(f"  fit {label or '+'.join(sorted({e for e, _ in free})) or 'model'}: k={k} "
+                 f"evals={result.nfev} rss={rss:.4g} ({result.seconds:.2f} s)")
+    return result
+
+
+def stderr_progress(msg: str) -> None:
+    """Progress printer for long fits (stderr)."""
+    print(msg, file=sys.stderr, flush=True)

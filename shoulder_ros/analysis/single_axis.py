@@ -1,0 +1,474 @@
+"""Single-axis drive model family (``model: single_axis``): one rigid axis driven by a force/torque.
+
+Model (SI; N and m for a prismatic axis, N m and rad for a rotary one)::
+
+    F_applied(t) = M q''(t') + sum_effects f_e(q(t'), q'(t')),      t' = t + d (sensor delay d)
+
+Channels: input ``motor_driver/applied/<axis>/effort`` (the applied force), output
+``joint_states/<axis>/position`` (the measured position).
+
+Effects (the family's library; a user adds more by subclassing :class:`AxisEffect` in a file
+outside the package and listing it under ``user_effects:`` in the YAML or ``--effect`` on the CLI):
+
+- ``inertia``           M q''                          (``mass_or_inertia``, kg or kg m^2; always present)
+- ``viscous_friction``  Fv q'                          (``Fv``, N s/m or N m s/rad)
+- ``coulomb_friction``  Fc sign(q') or Fc tanh(q'/v_s) (``Fc``; ``v_s`` smoothing velocity, 0 = sign)
+- ``stribeck_friction`` Fs exp(-(q'/v_st)^2) sign(q')  (requires ``coulomb_friction``)
+- ``offset``            constant force (amplifier offset, constant load)
+- ``gravity``           ``options.gravity_form: rotary`` (default): mgl sin(q), q measured from the
+                        hanging-down vertical; ``prismatic``: a vertical prismatic axis carries the
+                        constant weight mgl = m g, which is indistinguishable from ``offset`` (the
+                        engine reports the pair as not identifiable)
+- ``sensor_delay``      pure delay d of the position measurement (``delay_s``)
+
+Modes:
+
+- ``inverse_dynamics`` (main; the EMPS published method): q', q'' from a central difference of the
+  measured position after a zero-phase Butterworth low-pass (``options.id_filter_hz``, order 4,
+  ``filtfilt``); the measured force is filtered by the same filter ("parallel filtering") so the
+  scored target and the prediction share one band. Scored channel: the effort channel.
+- ``free_run`` / ``short_horizon``: semi-implicit Euler at the recording's sample period, from the
+  measured initial state (position, filtered-difference velocity), with the recorded force as input
+  (delayed by d); short horizon re-sets the state every ``horizon_s``, all segments integrated in
+  parallel. Discontinuous friction is smoothed below v_eps = 2 Fc dt / M for step stability.
+"""
+from __future__ import annotations
+
+import copy
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from scipy.signal import butter, filtfilt
+
+from shoulder_ros.analysis.family import MODES, EffectInfo, EffectValues, ParamSpec, Recording
+
+__all__ = ["AxisEffect", "SingleAxisFamily", "BUILTIN_EFFECTS", "simulate_closed_loop",
+           "input_channel", "output_channel"]
+
+
+def input_channel(axis: str) -> str:
+    """Name of the applied-force channel of ``axis``."""
+    return f"motor_driver/applied/{axis}/effort"
+
+
+def output_channel(axis: str) -> str:
+    """Name of the measured-position channel of ``axis``."""
+    return f"joint_states/{axis}/position"
+
+
+class AxisEffect:
+    """Base class of a single-axis effect (built-in or user-written, loaded by file path).
+
+    A subclass sets the class attribute ``info`` (an :class:`EffectInfo` naming the effect, its
+    parameters with bounds and units, ``signature``, ``reveal``, ``requires``) and overrides any of:
+
+    - ``mass(p)``: added inertia (kg or kg m^2);
+    - ``force(q, v, p, *, v_eps=0.0, form="rotary")``: force/torque the actuator must supply against
+      the effect at position ``q`` and velocity ``v`` (arrays); ``v_eps`` is the velocity below which
+      a discontinuous effect should be smoothed (simulation step stability; 0 in inverse dynamics);
+    - ``delay(p)``: measurement delay (s);
+    - ``correlate(q, v, a, p)``: the signal its presence correlates with (default: ``force`` at
+      unit-ish parameters).
+
+    ``p`` maps parameter names to values. Example (a user file)::
+
+        import numpy as np
+        from shoulder_ros.analysis.family import EffectInfo, ParamSpec
+        from shoulder_ros.analysis.single_axis import AxisEffect
+
+        class Cogging(AxisEffect):
+            info = EffectInfo("cogging", (ParamSpec("amplitude", 1.0, 0.0, 100.0, "N"),
+                                          ParamSpec("period", 0.01, 1e-4, 1.0, "m", fit=False)),
+                              signature="sin(2 pi q / period)", reveal="slow constant-speed moves",
+                              builtin=False)
+
+            def force(self, q, v, p, **kw):
+                return p["amplitude"] * np.sin(2 * np.pi * q / p["period"])
+    """
+
+    info: EffectInfo
+
+    def mass(self, p: Mapping[str, float]) -> float:
+        return 0.0
+
+    def force(self, q: np.ndarray, v: np.ndarray, p: Mapping[str, float], **kw: Any) -> np.ndarray:
+        return np.zeros_like(np.asarray(q, dtype=float))
+
+    def delay(self, p: Mapping[str, float]) -> float:
+        return 0.0
+
+    def correlate(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, p: Mapping[str, float]) -> np.ndarray:
+        m = self.mass(p)
+        return m * a + self.force(q, v, p)
+
+
+def _smooth_sign(v: np.ndarray, v_s: float) -> np.ndarray:
+    return np.tanh(v / v_s) if v_s > 0 else np.sign(v)
+
+
+class Inertia(AxisEffect):
+    info = EffectInfo("inertia", (ParamSpec("mass_or_inertia", 1.0, 1e-6, 1e5, "kg or kg m^2", log_scale=True),),
+                      signature="acceleration q''", reveal="fast accelerations (chirps, steps)")
+
+    def mass(self, p):
+        return float(p["mass_or_inertia"])
+
+    def correlate(self, q, v, a, p):
+        return a
+
+
+class ViscousFriction(AxisEffect):
+    info = EffectInfo("viscous_friction", (ParamSpec("Fv", 1.0, 0.0, 1e5, "N s/m or N m s/rad"),),
+                      signature="velocity q'", reveal="moves at several constant speeds")
+
+    def force(self, q, v, p, **kw):
+        return p["Fv"] * v
+
+    def correlate(self, q, v, a, p):
+        return v
+
+
+class CoulombFriction(AxisEffect):
+    info = EffectInfo("coulomb_friction", (ParamSpec("Fc", 1.0, 0.0, 1e4, "N or N m"),
+                                           ParamSpec("v_s", 0.0, 0.0, 1.0, "m/s or rad/s", fit=False)),
+                      signature="sign(q') (steps at velocity reversals)",
+                      reveal="slow back-and-forth moves with many velocity reversals")
+
+    def force(self, q, v, p, *, v_eps=0.0, **kw):
+        return p["Fc"] * _smooth_sign(v, max(float(p.get("v_s", 0.0)), v_eps))
+
+    def correlate(self, q, v, a, p):
+        return np.sign(v)
+
+
+class StribeckFriction(AxisEffect):
+    info = EffectInfo("stribeck_friction", (ParamSpec("Fs", 1.0, 0.0, 1e4, "N or N m"),
+                                            ParamSpec("v_st", 0.01, 1e-4, 1.0, "m/s or rad/s", log_scale=True)),
+                      requires=("coulomb_friction",),
+                      signature="sign(q') exp(-(q'/v_st)^2) (extra friction near zero speed)",
+                      reveal="very slow moves and break-away from rest")
+
+    def force(self, q, v, p, *, v_eps=0.0, **kw):
+        return p["Fs"] * np.exp(-(v / p["v_st"]) ** 2) * _smooth_sign(v, v_eps)
+
+    def correlate(self, q, v, a, p):
+        return np.exp(-(v / p["v_st"]) ** 2) * np.sign(v)
+
+
+class Offset(AxisEffect):
+    info = EffectInfo("offset", (ParamSpec("offset", 0.0, -1e4, 1e4, "N or N m"),),
+                      signature="constant", reveal="any recording (always identifiable unless a constant load is also modelled)")
+
+    def force(self, q, v, p, **kw):
+        return np.full_like(np.asarray(q, dtype=float), p["offset"])
+
+    def correlate(self, q, v, a, p):
+        return np.ones_like(np.asarray(q, dtype=float))
+
+
+class Gravity(AxisEffect):
+    info = EffectInfo("gravity", (ParamSpec("mgl", 0.0, -1e4, 1e4, "N m (rotary) or N (prismatic)"),),
+                      signature="sin(q) (rotary) or constant (vertical prismatic)",
+                      reveal="large position excursions of a rotary axis (a vertical prismatic axis "
+                             "needs a known load change: its weight equals an offset)")
+
+    def force(self, q, v, p, *, form="rotary", **kw):
+        q = np.asarray(q, dtype=float)
+        if form == "prismatic":
+            return np.full_like(q, p["mgl"])
+        return p["mgl"] * np.sin(q)
+
+    def correlate(self, q, v, a, p):
+        return np.sin(q)
+
+
+class SensorDelay(AxisEffect):
+    info = EffectInfo("sensor_delay", (ParamSpec("delay_s", 1e-3, 0.0, 0.05, "s"),),
+                      signature="residual proportional to the time derivative of the prediction",
+                      reveal="fast motion (high-frequency content) so a time shift changes the signal")
+
+    def delay(self, p):
+        return float(p["delay_s"])
+
+    def correlate(self, q, v, a, p):
+        return a  # in inverse dynamics a delay shows as a residual ~ d * dF/dt, dominated by q'''
+
+
+BUILTIN_EFFECTS: dict[str, type[AxisEffect]] = {
+    cls.info.name: cls for cls in (Inertia, ViscousFriction, CoulombFriction, StribeckFriction, Offset,
+                                   Gravity, SensorDelay)
+}
+
+_DEFAULT_OPTIONS = {"id_filter_hz": 20.0, "filter_order": 4, "gravity_form": "rotary", "edge_s": 0.05}
+
+
+class _Cache:
+    """Per-recording cache of the filtered kinematics (shared by copies of a family)."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[Recording, tuple, dict[str, np.ndarray]]] = []
+
+    def get(self, rec: Recording, key: tuple) -> dict[str, np.ndarray] | None:
+        for r, k, v in self.items:
+            if r is rec and k == key:
+                return v
+        return None
+
+    def put(self, rec: Recording, key: tuple, value: dict[str, np.ndarray]) -> None:
+        self.items.append((rec, key, value))
+        del self.items[:-4]
+
+
+class SingleAxisFamily:
+    """ModelFamily of a single rigid axis (see the module docstring)."""
+
+    kind = "single_axis"
+
+    def __init__(self, effects: EffectValues | None = None, axis: str = "axis",
+                 options: Mapping[str, Any] | None = None,
+                 user_effects: Sequence[type[AxisEffect]] = (), user_effect_paths: Sequence[str] = (),
+                 noise: Mapping[str, float] | None = None, _cache: _Cache | None = None) -> None:
+        self.axis = axis
+        self.options = {**_DEFAULT_OPTIONS, **dict(options or {})}
+        self.noise = dict(noise or {})
+        self._classes: dict[str, type[AxisEffect]] = dict(BUILTIN_EFFECTS)
+        for cls in user_effects:
+            self._classes[cls.info.name] = cls
+        self.user_effect_paths = list(user_effect_paths)
+        self._instances = {name: cls() for name, cls in self._classes.items()}
+        self._cache = _cache or _Cache()
+        eff = {"inertia": {}} if effects is None else effects
+        self._effects = self._complete(eff)
+
+    # -- construction -------------------------------------------------------------------------
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any], user_effects: Sequence[type[AxisEffect]] = (),
+                    user_effect_paths: Sequence[str] = ()) -> "SingleAxisFamily":
+        """Build from a configuration dict (``model: single_axis``; ``effects:`` a mapping name ->
+        {param: value} or a list of names; ``axis``, ``options``, ``noise``)."""
+        eff = cfg.get("effects") or {"inertia": {}}
+        if isinstance(eff, (list, tuple)):
+            eff = {name: {} for name in eff}
+        eff = {str(k): dict(v or {}) for k, v in eff.items()}
+        return cls(eff, axis=str(cfg.get("axis", "axis")), options=cfg.get("options"),
+                   user_effects=user_effects, user_effect_paths=user_effect_paths, noise=cfg.get("noise"))
+
+    def _complete(self, effects: EffectValues) -> EffectValues:
+        out: EffectValues = {}
+        for name, vals in effects.items():
+            if name not in self._classes:
+                raise ValueError(f"unknown single-axis effect {name!r}; known: {sorted(self._classes)}")
+            info = self._classes[name].info
+            unknown = set(vals) - {p.name for p in info.params}
+            if unknown:
+                raise ValueError(f"effect {name!r} has no parameter(s) {sorted(unknown)}")
+            out[name] = {**info.defaults(), **{k: float(v) for k, v in vals.items()}}
+        if "inertia" not in out:
+            raise ValueError("a single-axis model always has 'inertia'")
+        for name in out:
+            missing = [r for r in self._classes[name].info.requires if r not in out]
+            if missing:
+                raise ValueError(f"effect {name!r} requires {missing}, which the model does not have")
+        return out
+
+    # -- ModelFamily --------------------------------------------------------------------------
+    def effects(self) -> EffectValues:
+        return copy.deepcopy(self._effects)
+
+    def library(self) -> Mapping[str, EffectInfo]:
+        return {name: cls.info for name, cls in self._classes.items()}
+
+    def with_effects(self, effects: EffectValues) -> "SingleAxisFamily":
+        new = copy.copy(self)
+        new._effects = self._complete(effects)
+        return new
+
+    def modes(self) -> tuple[str, ...]:
+        return MODES
+
+    default_mode = "inverse_dynamics"
+
+    def input_channels(self, rec: Recording) -> list[str]:
+        return [input_channel(self.axis)]
+
+    def output_channels(self, rec: Recording, mode: str) -> list[str]:
+        ch = input_channel(self.axis) if mode == "inverse_dynamics" else output_channel(self.axis)
+        return [ch] if ch in rec.channels else []
+
+    def _filter(self, rec: Recording):
+        fs = 1.0 / rec.dt
+        wn = min(float(self.options["id_filter_hz"]) / (0.5 * fs), 0.99)
+        return butter(int(self.options["filter_order"]), wn)
+
+    def kinematics(self, rec: Recording) -> dict[str, np.ndarray]:
+        """Filtered position, velocity, acceleration and the filtered force (cached per recording)."""
+        key = (float(self.options["id_filter_hz"]), int(self.options["filter_order"]), self.axis)
+        hit = self._cache.get(rec, key)
+        if hit is not None:
+            return hit
+        b, a = self._filter(rec)
+        dt = rec.dt
+        q = np.asarray(rec.channels[output_channel(self.axis)], dtype=float)
+        qf = filtfilt(b, a, q)
+        v = np.gradient(qf, dt)
+        acc = np.gradient(v, dt)
+        out = {"q": qf, "v": v, "a": acc, "q_raw": q}
+        fch = input_channel(self.axis)
+        if fch in rec.channels:
+            f = np.asarray(rec.channels[fch], dtype=float)
+            out["F"] = f
+            out["F_filt"] = filtfilt(b, a, f)
+        self._cache.put(rec, key, out)
+        return out
+
+    def targets(self, rec: Recording, mode: str) -> dict[str, np.ndarray]:
+        """The measured signals the prediction is scored against (the filtered force in inverse
+        dynamics: parallel filtering; the raw position otherwise)."""
+        if mode == "inverse_dynamics":
+            return {input_channel(self.axis): self.kinematics(rec)["F_filt"]}
+        return {output_channel(self.axis): np.asarray(rec.channels[output_channel(self.axis)], dtype=float)}
+
+    def _total(self) -> tuple[float, float]:
+        m = sum(self._instances[n].mass(p) for n, p in self._effects.items())
+        d = sum(self._instances[n].delay(p) for n, p in self._effects.items())
+        return float(m), float(d)
+
+    def _forces(self, q: np.ndarray, v: np.ndarray, v_eps: float = 0.0) -> np.ndarray:
+        total = np.zeros_like(q)
+        form = self.options["gravity_form"]
+        for n, p in self._effects.items():
+            total = total + self._instances[n].force(q, v, p, v_eps=v_eps, form=form)
+        return total
+
+    def predict(self, rec: Recording, mode: str, horizon_s: float = 0.2) -> dict[str, np.ndarray]:
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}")
+        kin = self.kinematics(rec)
+        t = rec.t
+        m, d = self._total()
+        edge = int(round(float(self.options["edge_s"]) / rec.dt))
+        if mode == "inverse_dynamics":
+            q, v, a = kin["q"], kin["v"], kin["a"]
+            if d > 0:
+                ts = t + d
+                q, v, a = (np.interp(ts, t, x) for x in (q, v, a))
+            f = m * a + self._forces(q, v)
+            if edge > 0:
+                f[:edge] = np.nan
+                f[-edge:] = np.nan
+            if d > 0:
+                f[t + d > t[-1]] = np.nan
+            return {input_channel(self.axis): f}
+        force = np.asarray(rec.channels[input_channel(self.axis)], dtype=float)
+        if d > 0:
+            force = np.interp(t - d, t, force)
+        n = len(t)
+        step = n if mode == "free_run" else max(1, int(round(horizon_s / rec.dt)))
+        starts = np.arange(0, n, step)
+        qs = kin["q_raw"][starts].astype(float)
+        vs = kin["v"][starts].astype(float)
+        out = np.full(n, np.nan)
+        dt = rec.dt
+        fc = self._effects.get("coulomb_friction", {}).get("Fc", 0.0) + self._effects.get(
+            "stribeck_friction", {}).get("Fs", 0.0)
+        v_eps = 2.0 * fc * dt / m
+        for k in range(step):
+            idx = starts + k
+            ok = idx < n
+            if not ok.any():
+                break
+            idx = idx[ok]
+            out[idx] = qs[ok]
+            acc = (force[idx] - self._forces(qs[ok], vs[ok], v_eps)) / m
+            vs[ok] = vs[ok] + acc * dt
+            qs[ok] = qs[ok] + vs[ok] * dt
+        return {output_channel(self.axis): out}
+
+    def correlate_signal(self, rec: Recording, effect: str) -> np.ndarray:
+        kin = self.kinematics(rec)
+        inst = self._instances[effect]
+        p = self._effects.get(effect, self._classes[effect].info.defaults())
+        return np.asarray(inst.correlate(kin["q"], kin["v"], kin["a"], p), dtype=float)
+
+    def locate_signals(self, rec: Recording) -> dict[str, np.ndarray]:
+        """Signals to bin the residual against: velocity, force, position."""
+        kin = self.kinematics(rec)
+        out = {"velocity": kin["v"], "position": kin["q"]}
+        if "F" in kin:
+            out["force"] = kin["F"]
+        return out
+
+    def noise_floor(self, rec: Recording, channel: str) -> float:
+        """Expected RMS residual of a perfect model: ``noise:`` from the YAML if given (keys
+        ``effort``/``position``), else the in-band share of the channel's content above the
+        filter band, assuming it is white: rms(x - lowpass x) sqrt(fc / (fs/2 - fc))."""
+        field = channel.rsplit("/", 1)[-1]
+        if field in self.noise:
+            return float(self.noise[field])
+        kin = self.kinematics(rec)
+        fs = 1.0 / rec.dt
+        fc = min(float(self.options["id_filter_hz"]), 0.45 * fs)
+        if field == "effort" and "F" in kin:
+            hf = kin["F"] - kin["F_filt"]
+        else:
+            hf = kin["q_raw"] - kin["q"]
+        return float(np.sqrt(np.mean(hf ** 2)) * np.sqrt(fc / (0.5 * fs - fc)))
+
+    def to_config(self) -> dict[str, Any]:
+        cfg: dict[str, Any] = {"model": "single_axis", "axis": self.axis,
+                               "options": dict(self.options),
+                               "effects": {n: {k: float(v) for k, v in p.items()} for n, p in self._effects.items()}}
+        if self.noise:
+            cfg["noise"] = dict(self.noise)
+        if self.user_effect_paths:
+            cfg["user_effects"] = list(self.user_effect_paths)
+        return cfg
+
+
+def simulate_closed_loop(family: SingleAxisFamily, t: np.ndarray, reference: np.ndarray, kp: float,
+                         kv: float, force_noise_std: float = 0.0, position_quantum: float = 0.0,
+                         position_noise_std: float = 0.0, substeps: int = 5,
+                         seed: int = 0) -> Recording:
+    """Synthetic recording of the family's axis under a PD position loop (like EMPS).
+
+    The plant is the family's model (true effects, ``v_eps``-smoothed friction, ``substeps`` Euler
+    sub-steps per sample); the controller sees the delayed, quantised, noisy position and its
+    backward difference; the recorded effort is the applied force plus white noise of
+    ``force_noise_std`` (current-sensor noise). Returns a Recording with the family's channels.
+    """
+    rng = np.random.default_rng(seed)
+    t = np.asarray(t, dtype=float)
+    dt = float(np.median(np.diff(t)))
+    h = dt / substeps
+    m, d = family._total()
+    fc = family._effects.get("coulomb_friction", {}).get("Fc", 0.0) + family._effects.get(
+        "stribeck_friction", {}).get("Fs", 0.0)
+    v_eps = 2.0 * fc * h / m
+    n = len(t)
+    q_true = np.zeros(n)
+    q_meas = np.zeros(n)
+    f_app = np.zeros(n)
+    q = np.array([float(reference[0])])
+    v = np.zeros(1)
+    q_true[0] = q[0]
+    prev = None
+    for k in range(n):
+        q_true[k] = q[0]
+        td = t[k] - d
+        qm = np.interp(td, t[: k + 1], q_true[: k + 1]) if d > 0 else q[0]
+        qm += position_noise_std * rng.standard_normal()
+        if position_quantum > 0:
+            qm = position_quantum * np.round(qm / position_quantum)
+        q_meas[k] = qm
+        vm = 0.0 if prev is None else (qm - prev) / dt
+        prev = qm
+        f = kp * (reference[k] - qm) - kv * vm
+        f_app[k] = f
+        for _ in range(substeps):
+            acc = (f - family._forces(q, v, v_eps)) / m
+            v = v + acc * h
+            q = q + v * h
+    f_rec = f_app + force_noise_std * rng.standard_normal(n)
+    ax = family.axis
+    return Recording(t, {input_channel(ax): f_rec, output_channel(ax): q_meas}, source="simulate_closed_loop",
+                     meta={"true_effects": family.effects()})
