@@ -467,18 +467,20 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
         raise ValueError(f"{path}: cannot determine a grid period")
     n = int(math.floor((end - start) / period_ns + 1e-9)) + 1
     t0 = start
-    grid_s = np.arange(n) * (period_ns * 1e-9)
+    # Work in integer ns relative to t0 so a sample exactly on a grid point is found exactly (ZOH).
+    grid_ns = np.rint(np.arange(n) * period_ns).astype(np.int64)
+    grid_s = grid_ns * 1e-9
     channels: dict[str, np.ndarray] = {}
     zoh = {_norm(z) for z in zoh_topics}
     for topic, tab in tables.items():
         keep = _monotone(tab["time_ns"])
-        ts = (tab["time_ns"][keep] - t0) * 1e-9
+        ts = tab["time_ns"][keep] - t0
         for j, joint in enumerate(tab["names"]):
             for f in FIELDS:
                 y = tab[f][keep, j]
                 if not np.isfinite(y).any():
                     continue
-                channels[f"{topic}/{joint}/{f}"] = (_zoh if topic in zoh else _linear)(ts, y, grid_s)
+                channels[f"{topic}/{joint}/{f}"] = (_zoh if topic in zoh else _linear)(ts, y, grid_ns)
     meta = {
         "bag_path": str(Path(path).resolve()),
         "storage": bag.storage,
