@@ -1,0 +1,142 @@
+"""Recorder node: every published message ends up in the bag, in-process and after SIGINT."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from shoulder_ros.analysis.bag_io import joint_state_table, read_bag, recording_from_bag
+
+pytestmark = pytest.mark.ros
+
+JOINTS = ["shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left"]
+MOTORS = ["motor_right", "motor_left"]
+
+
+def _spin_until(executor, predicate, timeout):
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=0.01)
+    return True
+
+
+def _joint_state(names, i, now_msg):
+    from sensor_msgs.msg import JointState
+
+    m = JointState()
+    m.header.stamp = now_msg
+    m.name = list(names)
+    m.position = [float(i + k) for k in range(len(names))]
+    m.velocity = [0.5 * i] * len(names)
+    m.effort = [-0.25 * i] * len(names)
+    return m
+
+
+def _publish_at_rate(executor, node, pubs, n, rate_hz):
+    """Publish n messages on each (publisher, names) at rate_hz on absolute deadlines."""
+    period = 1.0 / rate_hz
+    start = time.monotonic()
+    for i in range(n):
+        while (wait := start + i * period - time.monotonic()) > 0:
+            executor.spin_once(timeout_sec=min(wait, 0.002))
+        stamp = node.get_clock().now().to_msg()
+        for pub, names in pubs:
+            pub.publish(_joint_state(names, i, stamp))
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_recorder_in_process(ros_context, tmp_path, storage):
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+
+    from shoulder_ros.nodes.recorder import Recorder
+
+    out = tmp_path / f"bag_{storage}"
+    rec = Recorder(context=ros_context, parameter_overrides=[
+        Parameter("output", value=str(out)), Parameter("storage", value=storage),
+        Parameter("topics", value=["joint_states", "motor_driver/applied"])])
+    pub_node = Node("test_publisher", context=ros_context)
+    qos = QoSProfile(depth=1000)
+    js_pub = pub_node.create_publisher(JointState, "joint_states", qos)
+    ap_pub = pub_node.create_publisher(JointState, "motor_driver/applied", qos)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(rec)
+    ex.add_node(pub_node)
+    try:
+        assert _spin_until(ex, lambda: js_pub.get_subscription_count() >= 1 and ap_pub.get_subscription_count() >= 1
+                           and all(s.get_publisher_count() >= 1 for s in rec.subscriptions), 10.0)
+        n, rate = 200, 200.0
+        _publish_at_rate(ex, pub_node, [(js_pub, JOINTS), (ap_pub, MOTORS)], n, rate)
+        assert _spin_until(ex, lambda: rec.counts == {"joint_states": n, "motor_driver/applied": n}, 10.0), rec.counts
+    finally:
+        ex.shutdown()
+        rec.destroy_node()
+        pub_node.destroy_node()
+    bag = read_bag(out)
+    assert bag.storage == storage
+    assert bag.counts() == {"joint_states": n, "motor_driver/applied": n}
+    js = joint_state_table(bag, "joint_states")
+    assert js["names"] == JOINTS
+    np.testing.assert_array_equal(js["position"][:, 0], np.arange(n, dtype=float))
+    np.testing.assert_array_equal(js["effort"][:, 3], -0.25 * np.arange(n))
+    assert bag["joint_states"].rate_hz() == pytest.approx(rate, rel=0.15)
+    recording = recording_from_bag(out)
+    assert recording.meta["rates_hz"]["motor_driver/applied"] == pytest.approx(rate, rel=0.15)
+    assert 1 / recording.dt == pytest.approx(rate, rel=0.15)
+    assert recording.meta["time_base"]["joint_states"]["header_stamp"] == n
+
+
+def test_recorder_sigint_leaves_complete_bag(ros_env, ros_context, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+
+    out = tmp_path / "bag_sigint"
+    cmd = [sys.executable, "-m", "shoulder_ros.nodes.recorder", "--ros-args", "-p", f"output:='{out}'",
+           "-p", "storage:=mcap", "-p", "topics:=[joint_states, diagnostics]"]
+    log = open(tmp_path / "recorder.log", "wb")
+    proc = subprocess.Popen(cmd, env=ros_env, stdout=log, stderr=subprocess.STDOUT)
+    node = Node("test_sigint_publisher", context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    seen: dict[str, int] = {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.endswith("recorder"):
+                seen.update({kv.key: int(kv.value) for kv in st.values if kv.value.isdigit()})
+
+    pub = node.create_publisher(JointState, "joint_states", QoSProfile(depth=1000))
+    node.create_subscription(DiagnosticArray, "diagnostics", on_diag, 10)
+    n = 100
+    try:
+        assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1 or proc.poll() is not None, 20.0)
+        assert proc.poll() is None, (tmp_path / "recorder.log").read_text()
+        _publish_at_rate(ex, node, [(pub, JOINTS)], n, 500.0)
+        _spin_until(ex, lambda: seen.get("joint_states") == n, 5.0)  # diagnostics at 1 Hz
+        assert seen.get("joint_states") == n, seen
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        log.close()
+        ex.shutdown()
+        node.destroy_node()
+    assert rc == 0, (tmp_path / "recorder.log").read_text()
+    bag = read_bag(out)
+    assert bag["joint_states"].count == n
+    assert bag["diagnostics"].count >= 1
+    np.testing.assert_array_equal(joint_state_table(bag, "joint_states")["position"][:, 1], np.arange(n) + 1.0)
