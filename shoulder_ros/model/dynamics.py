@@ -1,0 +1,424 @@
+"""Compiled right-hand sides of the shoulder plant (DESIGN.md section 3; paper Secs. 3.2-3.6).
+
+Two structures share the same building blocks:
+
+- flexible (``cable_compliance`` on): 8 bodies (2 motors, 2 winch#2, 2 pulleys, pitch, yaw) tied by
+  cable stages with stiffness, damping and optional slack, and the differential (linear or Eq. 11-12
+  moment-dependent stiffness);
+- rigid: motor, winch, pulley and link angles tied by the ideal ratios; every inertia reflected into
+  a 2x2 mass matrix in (pitch, yaw).
+
+Both carry the drive (ideal current-mode or the PI current loop with bus saturation, Fig. 5),
+motor friction, bearing friction (Eq. 18), transmission loss (Eq. 17), the compound-joint
+Euler-Lagrange dynamics with gravity, payload and the spring counterbalance, end stops, external
+generalised torques (user effects), and two quadrature states: input work and dissipated energy
+(J), so that energy balances can be checked exactly.
+
+Each effect's switch is a flag in the parameter vector P (see :mod:`layout`). Units SI.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .layout import (
+    BCOEF, BD_L, BD_P, BD_W, BETA_D, BETA_S, BVISC, CSTOP, EA, F_BEAR, F_COMPL, F_ELEC, F_LIMITS,
+    F_MFRIC, F_NONLIN, F_ROTOR, F_SLACK, F_TLOSS, G, IA, IMAX, IND, IXX, IYY, IZZ, JM, JPL, JW, KE,
+    KII, KPI, KSTOP, KT, LC, LIMIT, LS1, LS2, LSD, LTIP, ML, MPAY, NX_FLEX, NX_RIGID, NY, OMS, R1A,
+    R1B, R2A, R2B, RD, RES, SPA, SPB, SPFI, SPK, T0, TAB_DP, TAB_DY, TAUC, TL_SCALE, VBUS,
+    U_CMD_L, U_CMD_R, U_ENABLED, U_EXT_ML, U_EXT_MR, U_EXT_PITCH, U_EXT_YAW,
+    Y_DML, Y_DMR, Y_DPITCH, Y_DYAW, Y_IL, Y_IR, Y_ML, Y_MR, Y_P1, Y_P2, Y_PITCH, Y_S1L, Y_S1R,
+    Y_S2L, Y_S2R, Y_TML, Y_TMR, Y_TPITCH, Y_TYAW, Y_VL, Y_VR, Y_WDISS, Y_WIN, Y_WL, Y_WR, Y_YAW,
+)
+
+__all__ = ["rhs_flexible", "rhs_rigid"]
+
+
+# ------------------------------------------------------------------ building blocks -----------
+@njit(cache=True, fastmath=True)
+def drive(i_a, z_as, cmd_nm, enabled, omega, P):
+    """Motor drive (Fig. 5). Returns (shaft torque N m, voltage V, di/dt A/s, dz/dt A).
+
+    Ideal current mode: torque = clip(cmd, +-K_t I_max). PI current loop: i_ref = clip(cmd/K_t),
+    u = clip(K_pi e + K_ii z, +-V_bus), L di/dt = u - R i - K_e omega, conditional-integration
+    anti-windup. A disabled amplifier passes no current.
+    """
+    if enabled < 0.5:
+        return 0.0, 0.0, 0.0, 0.0
+    tmax = P[KT] * P[IMAX]
+    if P[F_ELEC] < 0.5:
+        return min(max(cmd_nm, -tmax), tmax), 0.0, 0.0, 0.0
+    i_ref = min(max(cmd_nm / P[KT], -P[IMAX]), P[IMAX])
+    e = i_ref - i_a
+    u_free = P[KPI] * e + P[KII] * z_as
+    u = min(max(u_free, -P[VBUS]), P[VBUS])
+    di = (u - P[RES] * i_a - P[KE] * omega) / P[IND]
+    dz = e
+    if (u_free > P[VBUS] and e > 0.0) or (u_free < -P[VBUS] and e < 0.0):
+        dz = 0.0
+    return P[KT] * i_a, u, di, dz
+
+
+@njit(cache=True, fastmath=True)
+def smooth_sign(omega, omega_s):
+    """tanh(omega/omega_s): the smoothed sign of a friction law."""
+    return math.tanh(omega / omega_s)
+
+
+@njit(cache=True, fastmath=True)
+def motor_friction(omega, P):
+    """Motor support friction tau_c tanh(omega/omega_s) + b omega (N m, opposing omega)."""
+    if P[F_MFRIC] < 0.5:
+        return 0.0
+    return -(P[TAUC] * smooth_sign(omega, P[OMS]) + P[BVISC] * omega)
+
+
+@njit(cache=True, fastmath=True)
+def shaft_losses(transmitted_nm, omega, drum_m, shaft_d_m, omega_s, P):
+    """Bearing friction (Eq. 18) plus transmission loss (Eq. 17) on a driven shaft (N m).
+
+    Eq. 18: M_fr = 0.0358125 |tau| d / r. Eq. 17: eta = 1 - M/(2 R EA), a loss torque
+    (1 - eta)|M| = M^2/(2 R EA). Both oppose the shaft rotation (smoothed sign).
+    """
+    mag = 0.0
+    if P[F_BEAR] > 0.5:
+        mag += P[BCOEF] * abs(transmitted_nm) * shaft_d_m / drum_m
+    if P[F_TLOSS] > 0.5:
+        mag += P[TL_SCALE] * transmitted_nm * transmitted_nm / (2.0 * drum_m * P[EA])
+    if mag == 0.0:
+        return 0.0
+    return -mag * smooth_sign(omega, omega_s)
+
+
+@njit(cache=True, fastmath=True)
+def span_pair(stretch_m, rate_m_s, k_n_m, c_n_s_m, P):
+    """A closed cable loop of two spans: (tension difference N, dissipated power W).
+
+    Span tensions T0 +- (k d + c d'); with ``cable_slack`` a span whose tension would fall below
+    zero goes slack (carries nothing). The dissipated power is the non-elastic part of the span
+    forces times their elongation rates, so that stored + dissipated energy is exact.
+    """
+    el = k_n_m * stretch_m
+    dm = c_n_s_m * rate_m_s
+    if P[F_SLACK] < 0.5:
+        return 2.0 * (el + dm), 2.0 * dm * rate_m_s
+    t0 = P[T0]
+    ta = max(0.0, t0 + el + dm)
+    tb = max(0.0, t0 - el - dm)
+    ea = max(0.0, t0 + el)
+    eb = max(0.0, t0 - el)
+    # span a elongates at +rate, span b at -rate
+    diss = (ta - ea) * rate_m_s - (tb - eb) * rate_m_s
+    return ta - tb, diss
+
+
+@njit(cache=True, fastmath=True)
+def table_moment(delta, tab_row, step):
+    """Moment of the Eq. 11-12 secant-stiffness law at deflection ``delta`` (odd, table-based)."""
+    a = abs(delta)
+    x = a / step
+    n = tab_row.shape[0]
+    k = int(x)
+    if k >= n - 1:
+        slope = (tab_row[n - 1] - tab_row[n - 2]) / step
+        m = tab_row[n - 1] + slope * (a - (n - 1) * step)
+    else:
+        f = x - k
+        m = tab_row[k] * (1.0 - f) + tab_row[k + 1] * f
+    return m if delta >= 0.0 else -m
+
+
+@njit(cache=True, fastmath=True)
+def link_dynamics(qp, qy, vp, vy, tau_p, tau_y, P):
+    """Compound joint (Sec. 3.4): returns (pitch accel, yaw accel, stop power dissipated).
+
+    M11 = I_a + I_xx' c_y^2 + I_zz s_y^2, M22 = I_yy' with the tip payload as a point mass
+    (I_xx' = I_xx + m_L l_o^2, I_yy' = I_yy + m_L l_o^2);
+    pitch: M11 p'' + 2(I_zz - I_xx') s_y c_y p' y' + dV/dp = tau_p
+    yaw:   M22 y'' - (I_zz - I_xx') s_y c_y p'^2 + dV/dy = tau_y
+    with V = g (m_l l_c + m_L l_o) s_p c_y + k l^2/2 + F_i l and the end stops.
+    """
+    sp, cp = math.sin(qp), math.cos(qp)
+    sy, cy = math.sin(qy), math.cos(qy)
+    ml2 = P[MPAY] * P[LTIP] * P[LTIP]
+    ixx = P[IXX] + ml2
+    iyy = P[IYY] + ml2
+    izz = P[IZZ]
+    m11 = P[IA] + ixx * cy * cy + P[IZZ] * sy * sy
+    mgl = P[G] * (P[ML] * P[LC] + P[MPAY] * P[LTIP])
+    a, b = P[SPA], P[SPB]
+    ell = math.sqrt(a * a + b * b - 2.0 * a * b * sp)
+    dv_p = mgl * cp * cy - a * b * cp * (P[SPK] + P[SPFI] / ell)
+    dv_y = -mgl * sp * sy
+    tp = tau_p - 2.0 * (izz - ixx) * sy * cy * vp * vy - dv_p
+    ty = tau_y + (izz - ixx) * sy * cy * vp * vp - dv_y
+    diss = 0.0
+    if P[F_LIMITS] > 0.5:
+        s, d = stop_torque(qp, vp, P)
+        tp += s
+        diss += d
+        s, d = stop_torque(qy, vy, P)
+        ty += s
+        diss += d
+    return tp / m11, ty / iyy, diss
+
+
+@njit(cache=True, fastmath=True)
+def stop_torque(q, v, P):
+    """Stiff damped end stop beyond +-limit: (torque N m, dissipated power W). Never pulls."""
+    lim = P[LIMIT]
+    if q > lim:
+        pen = q - lim
+        t = -P[KSTOP] * pen - P[CSTOP] * v
+        if t > 0.0:
+            t = 0.0
+        return t, -(t + P[KSTOP] * pen) * v
+    if q < -lim:
+        pen = q + lim
+        t = -P[KSTOP] * pen - P[CSTOP] * v
+        if t < 0.0:
+            t = 0.0
+        return t, -(t + P[KSTOP] * pen) * v
+    return 0.0, 0.0
+
+
+# ------------------------------------------------------------------ flexible structure ---------
+@njit(cache=True, fastmath=True)
+def rhs_flexible(x, u, P, tab, dx, y):
+    """State derivative of the flexible plant into ``dx``; if ``y`` has NY entries, outputs too.
+
+    x: [theta_mr, theta_ml, theta_wr, theta_wl, theta_1, theta_2, pitch, yaw, (8 rates),
+        i_r, i_l, z_r, z_l, W_in, W_diss]. u: input row (layout.U_*).
+    """
+    en = u[U_ENABLED]
+    wmr, wml, wwr, wwl, w1, w2, vp, vy = x[8], x[9], x[10], x[11], x[12], x[13], x[14], x[15]
+    tmr, volt_r, di_r, dz_r = drive(x[16], x[18], u[U_CMD_R], en, wmr, P)
+    tml, volt_l, di_l, dz_l = drive(x[17], x[19], u[U_CMD_L], en, wml, P)
+    fr_r = motor_friction(wmr, P)
+    fr_l = motor_friction(wml, P)
+    ea = P[EA]
+    # stage 1: winch#1 drum r = R1A on the motor, R1B on winch#2
+    k1 = ea / P[LS1]
+    c1 = P[BETA_S] * k1
+    s1r, d1r = span_pair(P[R1A] * x[0] - P[R1B] * x[2], P[R1A] * wmr - P[R1B] * wwr, k1, c1, P)
+    s1l, d1l = span_pair(P[R1A] * x[1] - P[R1B] * x[3], P[R1A] * wml - P[R1B] * wwl, k1, c1, P)
+    # stage 2: winch#2 small drum R2A, pulley drum R2B
+    k2 = ea / P[LS2]
+    c2 = P[BETA_S] * k2
+    s2r, d2r = span_pair(P[R2A] * x[2] - P[R2B] * x[4], P[R2A] * wwr - P[R2B] * w1, k2, c2, P)
+    s2l, d2l = span_pair(P[R2A] * x[3] - P[R2B] * x[5], P[R2A] * wwl - P[R2B] * w2, k2, c2, P)
+    # differential: delta_1 = theta_1 - (p + y), delta_2 = theta_2 - (p - y)
+    rd = P[RD]
+    dl1 = x[4] - (x[6] + x[7])
+    dl2 = x[5] - (x[6] - x[7])
+    rl1 = w1 - (vp + vy)
+    rl2 = w2 - (vp - vy)
+    kd = ea / P[LSD]
+    cd = P[BETA_D] * kd
+    if P[F_NONLIN] > 0.5:
+        # Eqs. 11-12: moment-dependent secant stiffness, K -> 4 EA R^2 / L as M -> 0 (Eqs. 13-14)
+        dp = 0.5 * (dl1 + dl2)
+        dyw = 0.5 * (dl1 - dl2)
+        rp = 0.5 * (rl1 + rl2)
+        ry = 0.5 * (rl1 - rl2)
+        cdiff = 4.0 * cd * rd * rd
+        tau_p = table_moment(dp, tab[0], P[TAB_DP]) + cdiff * rp
+        tau_y = table_moment(dyw, tab[1], P[TAB_DY]) + cdiff * ry
+        diss_d = cdiff * (rp * rp + ry * ry)
+        t1 = 0.5 * (tau_p + tau_y)
+        t2 = 0.5 * (tau_p - tau_y)
+    else:
+        sd1, dd1 = span_pair(rd * dl1, rd * rl1, kd, cd, P)
+        sd2, dd2 = span_pair(rd * dl2, rd * rl2, kd, cd, P)
+        t1 = rd * sd1
+        t2 = rd * sd2
+        tau_p = t1 + t2
+        tau_y = t1 - t2
+        diss_d = dd1 + dd2
+    m1r = P[R1B] * s1r
+    m1l = P[R1B] * s1l
+    m2r = P[R2B] * s2r
+    m2l = P[R2B] * s2l
+    oms_w = P[OMS] * P[R1A] / P[R1B]
+    oms_p = oms_w * P[R2A] / P[R2B]
+    lw_r = shaft_losses(m1r, wwr, P[R1B], P[BD_W], oms_w, P)
+    lw_l = shaft_losses(m1l, wwl, P[R1B], P[BD_W], oms_w, P)
+    lp_1 = shaft_losses(m2r, w1, P[R2B], P[BD_P], oms_p, P)
+    lp_2 = shaft_losses(m2l, w2, P[R2B], P[BD_P], oms_p, P)
+    ll_p = shaft_losses(tau_p, vp, rd, P[BD_L], oms_p, P)
+    ll_y = shaft_losses(tau_y, vy, rd, P[BD_L], oms_p, P)
+    ext_mr = u[U_EXT_MR]
+    ext_ml = u[U_EXT_ML]
+    for i in range(8):
+        dx[i] = x[8 + i]
+    dx[8] = (tmr + fr_r + ext_mr - P[R1A] * s1r) / P[JM]
+    dx[9] = (tml + fr_l + ext_ml - P[R1A] * s1l) / P[JM]
+    dx[10] = (m1r - P[R2A] * s2r + lw_r) / P[JW]
+    dx[11] = (m1l - P[R2A] * s2l + lw_l) / P[JW]
+    dx[12] = (m2r - t1 + lp_1) / P[JPL]
+    dx[13] = (m2l - t2 + lp_2) / P[JPL]
+    ap, ay, diss_stop = link_dynamics(x[6], x[7], vp, vy, tau_p + ll_p + u[U_EXT_PITCH],
+                                      tau_y + ll_y + u[U_EXT_YAW], P)
+    dx[14] = ap
+    dx[15] = ay
+    dx[16] = di_r
+    dx[17] = di_l
+    dx[18] = dz_r
+    dx[19] = dz_l
+    ext_power = ext_mr * wmr + ext_ml * wml + u[U_EXT_PITCH] * vp + u[U_EXT_YAW] * vy
+    if P[F_ELEC] > 0.5:
+        p_in = volt_r * x[16] + volt_l * x[17]
+        diss_el = P[RES] * (x[16] * x[16] + x[17] * x[17])
+    else:
+        p_in = tmr * wmr + tml * wml
+        diss_el = 0.0
+    dx[20] = p_in + ext_power
+    dx[21] = (diss_el + d1r + d1l + d2r + d2l + diss_d + diss_stop
+              - fr_r * wmr - fr_l * wml
+              - lw_r * wwr - lw_l * wwl - lp_1 * w1 - lp_2 * w2 - ll_p * vp - ll_y * vy)
+    if y.shape[0] == NY:
+        y[Y_PITCH] = x[6]
+        y[Y_DPITCH] = vp
+        y[Y_TPITCH] = tau_p
+        y[Y_YAW] = x[7]
+        y[Y_DYAW] = vy
+        y[Y_TYAW] = tau_y
+        y[Y_MR] = x[0]
+        y[Y_DMR] = wmr
+        y[Y_TMR] = tmr
+        y[Y_ML] = x[1]
+        y[Y_DML] = wml
+        y[Y_TML] = tml
+        y[Y_IR] = x[16] if P[F_ELEC] > 0.5 else tmr / P[KT]
+        y[Y_IL] = x[17] if P[F_ELEC] > 0.5 else tml / P[KT]
+        y[Y_VR] = volt_r
+        y[Y_VL] = volt_l
+        y[Y_WR] = x[2]
+        y[Y_WL] = x[3]
+        y[Y_P1] = x[4]
+        y[Y_P2] = x[5]
+        y[Y_S1R] = s1r
+        y[Y_S1L] = s1l
+        y[Y_S2R] = s2r
+        y[Y_S2L] = s2l
+        y[Y_WIN] = x[20]
+        y[Y_WDISS] = x[21]
+
+
+# ------------------------------------------------------------------ rigid structure ------------
+@njit(cache=True, fastmath=True)
+def rhs_rigid(x, u, P, tab, dx, y):
+    """State derivative of the rigid-transmission plant (2x2 reflected mass matrix).
+
+    x: [pitch, yaw, pitch rate, yaw rate, i_r, i_l, z_r, z_l, W_in, W_diss]. Transmitted torques
+    for the Eq. 17-18 losses come from one pass of the loss-free accelerations through each body
+    (the losses are a few per cent of the transmitted torque, so the second-order error is small).
+    """
+    en = u[U_ENABLED]
+    n1 = P[R1B] / P[R1A]
+    n2 = P[R2B] / P[R2A]
+    nn = n1 * n2
+    qp, qy, vp, vy = x[0], x[1], x[2], x[3]
+    w1 = vp + vy
+    w2 = vp - vy
+    wmr = nn * w1
+    wml = nn * w2
+    tmr, volt_r, di_r, dz_r = drive(x[4], x[6], u[U_CMD_R], en, wmr, P)
+    tml, volt_l, di_l, dz_l = drive(x[5], x[7], u[U_CMD_L], en, wml, P)
+    fr_r = motor_friction(wmr, P)
+    fr_l = motor_friction(wml, P)
+    jm = P[JM] if P[F_ROTOR] > 0.5 else 0.0
+    jd = 2.0 * (nn * nn * jm + n2 * n2 * P[JW] + P[JPL])
+    net_r = tmr + fr_r + u[U_EXT_MR]
+    net_l = tml + fr_l + u[U_EXT_ML]
+    qd_p = nn * (net_r + net_l) + u[U_EXT_PITCH]
+    qd_y = nn * (net_r - net_l) + u[U_EXT_YAW]
+    # loss-free pass: the link sees tau = drive torque minus the reflected drive inertia
+    # (solve the 2x2 diagonal system with the link's own dynamics)
+    sp, cp = math.sin(qp), math.cos(qp)
+    sy, cy = math.sin(qy), math.cos(qy)
+    ml2 = P[MPAY] * P[LTIP] * P[LTIP]
+    m11 = P[IA] + (P[IXX] + ml2) * cy * cy + P[IZZ] * sy * sy
+    m22 = P[IYY] + ml2
+    # link accel with zero drive torque, then superpose (link dynamics are affine in tau)
+    a0p, a0y, _d0 = link_dynamics(qp, qy, vp, vy, 0.0, 0.0, P)
+    ap = (m11 * a0p + qd_p) / (m11 + jd)
+    ay = (m22 * a0y + qd_y) / (m22 + jd)
+    # transmitted torques through each body on each side
+    a1 = ap + ay
+    a2 = ap - ay
+    m1r = n1 * (net_r - jm * nn * a1)
+    m1l = n1 * (net_l - jm * nn * a2)
+    m2r = n2 * (m1r - P[JW] * n2 * a1)
+    m2l = n2 * (m1l - P[JW] * n2 * a2)
+    t1 = m2r - P[JPL] * a1
+    t2 = m2l - P[JPL] * a2
+    tau_p = t1 + t2
+    tau_y = t1 - t2
+    oms_w = P[OMS] / n1
+    oms_p = oms_w / n2
+    lw_r = shaft_losses(m1r, n2 * w1, P[R1B], P[BD_W], oms_w, P)
+    lw_l = shaft_losses(m1l, n2 * w2, P[R1B], P[BD_W], oms_w, P)
+    lp_1 = shaft_losses(m2r, w1, P[R2B], P[BD_P], oms_p, P)
+    lp_2 = shaft_losses(m2l, w2, P[R2B], P[BD_P], oms_p, P)
+    ll_p = shaft_losses(tau_p, vp, P[RD], P[BD_L], oms_p, P)
+    ll_y = shaft_losses(tau_y, vy, P[RD], P[BD_L], oms_p, P)
+    q_loss_p = n2 * (lw_r + lw_l) + (lp_1 + lp_2) + ll_p
+    q_loss_y = n2 * (lw_r - lw_l) + (lp_1 - lp_2) + ll_y
+    # full pass with the losses (the link terms, stops included, are those of the first pass)
+    diss_stop = _d0
+    ap = (m11 * a0p + qd_p + q_loss_p) / (m11 + jd)
+    ay = (m22 * a0y + qd_y + q_loss_y) / (m22 + jd)
+    dx[0] = vp
+    dx[1] = vy
+    dx[2] = ap
+    dx[3] = ay
+    dx[4] = di_r
+    dx[5] = di_l
+    dx[6] = dz_r
+    dx[7] = dz_l
+    ext_power = u[U_EXT_MR] * wmr + u[U_EXT_ML] * wml + u[U_EXT_PITCH] * vp + u[U_EXT_YAW] * vy
+    if P[F_ELEC] > 0.5:
+        p_in = volt_r * x[4] + volt_l * x[5]
+        diss_el = P[RES] * (x[4] * x[4] + x[5] * x[5])
+    else:
+        p_in = tmr * wmr + tml * wml
+        diss_el = 0.0
+    dx[8] = p_in + ext_power
+    dx[9] = (diss_el + diss_stop - fr_r * wmr - fr_l * wml - q_loss_p * vp - q_loss_y * vy)
+    if y.shape[0] == NY:
+        # transmitted link torques of the final pass
+        a1 = ap + ay
+        a2 = ap - ay
+        m1r = n1 * (net_r - jm * nn * a1)
+        m1l = n1 * (net_l - jm * nn * a2)
+        m2r = n2 * (m1r - P[JW] * n2 * a1)
+        m2l = n2 * (m1l - P[JW] * n2 * a2)
+        y[Y_PITCH] = qp
+        y[Y_DPITCH] = vp
+        y[Y_TPITCH] = (m2r - P[JPL] * a1) + (m2l - P[JPL] * a2)
+        y[Y_YAW] = qy
+        y[Y_DYAW] = vy
+        y[Y_TYAW] = (m2r - P[JPL] * a1) - (m2l - P[JPL] * a2)
+        y[Y_MR] = nn * (qp + qy)
+        y[Y_DMR] = wmr
+        y[Y_TMR] = tmr
+        y[Y_ML] = nn * (qp - qy)
+        y[Y_DML] = wml
+        y[Y_TML] = tml
+        y[Y_IR] = x[4] if P[F_ELEC] > 0.5 else tmr / P[KT]
+        y[Y_IL] = x[5] if P[F_ELEC] > 0.5 else tml / P[KT]
+        y[Y_VR] = volt_r
+        y[Y_VL] = volt_l
+        y[Y_WR] = n2 * (qp + qy)
+        y[Y_WL] = n2 * (qp - qy)
+        y[Y_P1] = qp + qy
+        y[Y_P2] = qp - qy
+        y[Y_S1R] = m1r / P[R1B]
+        y[Y_S1L] = m1l / P[R1B]
+        y[Y_S2R] = m2r / P[R2B]
+        y[Y_S2L] = m2l / P[R2B]
+        y[Y_WIN] = x[8]
+        y[Y_WDISS] = x[9]
