@@ -199,7 +199,8 @@ BUILTIN_EFFECTS: dict[str, type[AxisEffect]] = {
                                    Gravity, SensorDelay)
 }
 
-_DEFAULT_OPTIONS = {"id_filter_hz": 20.0, "filter_order": 4, "gravity_form": "rotary", "edge_s": 0.05}
+_DEFAULT_OPTIONS = {"id_filter_hz": 20.0, "filter_order": 4, "gravity_form": "rotary", "edge_s": 0.05,
+                    "input_hold": "zoh"}
 
 
 class _Cache:
@@ -317,6 +318,10 @@ class SingleAxisFamily:
         if fch in rec.channels:
             f = np.asarray(rec.channels[fch], dtype=float)
             out["F"] = f
+            if self.options.get("input_hold", "zoh") == "zoh":
+                # a zero-order-held force F_k acts on [t_k, t_k+1): the centred difference at t_k sees
+                # (F_k-1 + F_k)/2, the held signal's value at t_k - dt/2
+                f = np.concatenate([[f[0]], 0.5 * (f[1:] + f[:-1])])
             out["F_filt"] = filtfilt(b, a, f)
         self._cache.put(rec, key, out)
         return out
