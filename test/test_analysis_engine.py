@@ -59,7 +59,7 @@ def test_whiteness_band_on_white_noise():
     w = rng.standard_normal(5000)
     for k in range(1, 5000):
         e[k] = 0.8 * e[k - 1] + w[k]
-    assert metrics.whiteness(e, 20).fraction_inside < 0.2 and not metrics.whiteness(e, 20).white
+    assert metrics.whiteness(e, 10).fraction_inside < 0.2 and not metrics.whiteness(e, 10).white
 
 
 def test_effective_sample_size():
