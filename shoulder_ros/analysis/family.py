@@ -19,24 +19,13 @@ from typing import Any, Mapping, Protocol
 
 import numpy as np
 
+from ..model.effects.base import ParamSpec  # one definition for model and analysis
+
 __all__ = ["ParamSpec", "EffectInfo", "Recording", "ModelFamily", "MODES", "EffectValues"]
 
 MODES = ("free_run", "short_horizon", "inverse_dynamics")
 
 EffectValues = dict[str, dict[str, float]]  # effect name -> {parameter name: value}
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One effect parameter: default, physical bounds, SI unit; ``fit`` marks it free in a fit."""
-
-    name: str
-    default: float
-    lower: float
-    upper: float
-    unit: str
-    fit: bool = True
-    log_scale: bool = False  # fit in log space (positive parameters spanning decades)
 
 
 @dataclass(frozen=True)

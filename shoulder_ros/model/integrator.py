@@ -20,26 +20,54 @@ import numpy as np
 from numba import njit
 
 from .dynamics import rhs_flexible, rhs_rigid
-from .layout import NY, U_ENABLED, X_I_FLEX, X_I_RIGID, X_Z_FLEX, X_Z_RIGID
+from .layout import (EA, IA, IND, IYY, IZZ, JM, JPL, JW, KPI, LS1, LS2, LSD, NY, R1A, R1B, R2A, R2B, RD, RES,
+                     U_ENABLED, X_I_FLEX, X_I_RIGID, X_Z_FLEX, X_Z_RIGID)
 
 __all__ = ["simulate_kernel", "substep_s"]
 
 
-def substep_s(flexible: bool, electrical: bool) -> float:
-    """Largest RK4 sub-step (s) used for a structure (see module docstring)."""
+def substep_s(flexible: bool, electrical: bool, P: np.ndarray | None = None) -> float:
+    """Largest RK4 sub-step (s) for a structure (see module docstring).
+
+    With the flexible structure the step also honours omega_max h <= 1, omega_max a Gershgorin
+    bound on the cable modes from the parameter vector ``P`` (so stiffer cables get smaller steps);
+    with the current loop, (R + K_pi)/L h <= 1.5 (RK4 is stable to 2.78 on the real axis).
+    """
+    h = 2.0e-4 if flexible else 1.0e-3
+    if P is not None and flexible:
+        h = min(h, 1.0 / _omega_bound(P))
     if electrical:
-        return 1.0e-4
-    return 2.0e-4 if flexible else 1.0e-3
+        lam = 1.0e4 if P is None else (P[RES] + P[KPI]) / P[IND]
+        h = min(h, 1.5 / lam)
+    return h
 
 
-def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout):
-    """Dispatch to the kernel compiled for the structure (see :func:`_simulate`)."""
-    rhs = rhs_flexible if flex else rhs_rigid
-    return _simulate(rhs, x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout)
+def _omega_bound(P: np.ndarray) -> float:
+    """Gershgorin bound (rad/s) on the undamped cable-mode frequencies of the flexible plant."""
+    k1 = P[EA] / P[LS1]
+    k2 = P[EA] / P[LS2]
+    kd = P[EA] / P[LSD]
+    c1 = 2 * k1 * P[R1A] * P[R1B]
+    c2 = 2 * k2 * P[R2A] * P[R2B]
+    motor = (2 * k1 * P[R1A] ** 2 + c1) / P[JM]
+    winch = (2 * k1 * P[R1B] ** 2 + 2 * k2 * P[R2A] ** 2 + c1 + c2) / P[JW]
+    kdiff = 2 * kd * P[RD] ** 2
+    pulley = (2 * k2 * P[R2B] ** 2 + kdiff + c2 + 2 * kdiff) / P[JPL]
+    link = 4 * kdiff / min(P[IA] + P[IZZ], P[IYY])
+    return float(np.sqrt(max(motor, winch, pulley, link)))
 
 
 @njit(cache=True)
-def _simulate(_rhs, x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout):
+def _rhs(flex, x, u, P, tab, dx, y):
+    """The structure's right-hand side (a branch, so that one cached kernel serves both)."""
+    if flex:
+        rhs_flexible(x, u, P, tab, dx, y)
+    else:
+        rhs_rigid(x, u, P, tab, dx, y)
+
+
+@njit(cache=True)
+def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout):
     """Integrate over the samples of ``U`` (N x NU), writing outputs ``Y`` (N x NY) at each sample.
 
     Sample k: Y[k] = outputs at the state x_k under input U[k]; then x advances over dt with U[k]
@@ -79,19 +107,19 @@ def _simulate(_rhs, x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout):
             x[ii + 1] = 0.0
             x[iz] = 0.0
             x[iz + 1] = 0.0
-        _rhs(x, u, P, tab, k1, Y[k])
+        _rhs(flex, x, u, P, tab, k1, Y[k])
         for s in range(nsub):
             if s > 0:
-                _rhs(x, u, P, tab, k1, noy)
+                _rhs(flex, x, u, P, tab, k1, noy)
             for j in range(nx):
                 xt[j] = x[j] + 0.5 * h * k1[j]
-            _rhs(xt, u, P, tab, k2, noy)
+            _rhs(flex, xt, u, P, tab, k2, noy)
             for j in range(nx):
                 xt[j] = x[j] + 0.5 * h * k2[j]
-            _rhs(xt, u, P, tab, k3, noy)
+            _rhs(flex, xt, u, P, tab, k3, noy)
             for j in range(nx):
                 xt[j] = x[j] + h * k3[j]
-            _rhs(xt, u, P, tab, k4, noy)
+            _rhs(flex, xt, u, P, tab, k4, noy)
             for j in range(nx):
                 x[j] += h * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) / 6.0
         if store:
@@ -99,17 +127,13 @@ def _simulate(_rhs, x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout):
     return x
 
 
+@njit(cache=True)
 def outputs_kernel(X, U, P, tab, flex, Y):
     """Outputs Y[k] of states X[k] under inputs U[k] (no integration)."""
-    _outputs(rhs_flexible if flex else rhs_rigid, X, U, P, tab, Y)
-
-
-@njit(cache=True)
-def _outputs(_rhs, X, U, P, tab, Y):
     nx = X.shape[1]
     dx = np.empty(nx)
     for k in range(X.shape[0]):
-        _rhs(X[k], U[k], P, tab, dx, Y[k])
+        _rhs(flex, X[k], U[k], P, tab, dx, Y[k])
 
 
 def derivative_kernel(x, u, P, tab, flex):

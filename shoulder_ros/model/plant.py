@@ -37,12 +37,13 @@ class SimResult:
 class Plant:
     """A compiled shoulder plant for one model configuration."""
 
-    def __init__(self, cfg: ModelConfig | str):
+    def __init__(self, cfg: ModelConfig | str, max_substep_s: float | None = None):
+        """``max_substep_s`` overrides the integrator's sub-step bound (see integrator.substep_s)."""
         self.cfg = load_model(cfg) if isinstance(cfg, str) else cfg
         self.P, self.tab = parameter_vector(self.cfg)
         self.flexible = self.cfg.flexible
         self.nx = L.NX_FLEX if self.flexible else L.NX_RIGID
-        self.max_substep_s = substep_s(self.flexible, self.cfg.electrical)
+        self.max_substep_s = max_substep_s or substep_s(self.flexible, self.cfg.electrical, self.P)
         self._torque_effects = [(self.cfg.library[n], v) for n, v in self.cfg.effects.items()
                                 if self.cfg.library[n].has_torque]
         self._empty_idx = np.zeros(0, dtype=np.int64)
