@@ -88,12 +88,12 @@ class EmulatorBackend(MotorBackend):
         # the command is applied from now on (held over the next interval): step under the old one
         for _ in range(n):
             self.x = self.plant.step(self.x, motor_torque_nm=self.kt * self._current, dt_s=self.dt_s,
-                                     enabled=self._enabled)
+                                     enabled=self._enabled, t_s=self.sim_time_s)
             self.sim_time_s += self.dt_s
             self.steps += 1
         self._current = np.asarray(current_setpoint_a, dtype=float).copy()
         self._enabled = bool(enabled)
-        s = self.plant.signals(self.x)
+        s = self.plant.signals(self.x, self.kt * self._current, self._enabled)
         self.last_signals = s
         m = self.sensors.sample(self.sim_time_s, s)
         link = None

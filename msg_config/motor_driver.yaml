@@ -1,0 +1,18 @@
+# Parameters of motor_driver: hardware access (backend sim | emulator), limits, watchdog.
+# Defaults of shoulder_ros/nodes/motor_driver.py DEFAULTS; `/**` matches any node name.
+/**:
+  ros__parameters:
+    backend: "sim"
+    emulator_model: "full"
+    emulator_seed: 0
+    robot_yaml: ""
+    rate_hz: 1000.0
+    loop_mode: "deadline"
+    torque_limit_nm: 2.0
+    current_limit_a: 20.0
+    watchdog_timeout_s: 0.2
+    start_enabled: true
+    velocity_cutoff_hz: 100.0
+    use_link_encoders: true
+    hardware_timeout_s: 0.1
+    diagnostics_period_s: 1.0

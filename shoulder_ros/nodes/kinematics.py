@@ -1,0 +1,192 @@
+"""kinematics: tip pose, tip twist and Jacobian from ``joint_states``; resolved-rate teleop; queries.
+
+Publishes, for each ``joint_states`` (at most ``max_rate_hz``):
+
+- ``end_effector/pose`` (PoseStamped, frame ``base_frame``): tip position r = R [0, 0, -l_o] and the
+  link orientation R = Rx(pitch) Ry(yaw) of Eq. 8 as a quaternion;
+- ``end_effector/twist`` (TwistStamped): tip linear velocity of Eq. 9; angular velocity
+  R (body rates [c_y dp, dy, s_y dp]) (the same composition as the Euler-Lagrange model);
+- ``kinematics/jacobian`` (Float64MultiArray): the 3x2 motor-rate -> tip-velocity Jacobian of
+  Eq. 10, row-major, layout dims ``rows`` (3, stride 6) and ``cols`` (2, stride 2).
+
+Teleop: ``teleop/twist`` (TwistStamped, linear part, m/s, base frame) is turned into joint targets
+by :class:`shoulder_ros.control.resolved_rate.ResolvedRateController` at ``teleop_rate_hz`` and
+published on ``joint_command`` (position = integrated target, velocity = joint rate). The target
+starts from the measured posture when teleop (re)starts; a twist older than ``twist_timeout_s``
+stops the integration (the controller then holds the last target).
+
+Queries at arbitrary configurations (ament_python cannot generate .srv types, so this uses standard
+messages): publish a JointState on ``kinematics/query`` with names shoulder_pitch, shoulder_yaw and
+their positions, and a header stamp of your choice; the node answers on ``kinematics/query_result``
+with a Float64MultiArray whose single layout dim is labelled with the field list
+(:data:`shoulder_ros.control.pose.QUERY_FIELDS`: request stamp sec/nanosec, pitch, yaw, tip
+position, quaternion, Eq. 10 motor Jacobian, Eq. 9 joint Jacobian); correlate request and reply
+by the echoed stamp. Parse with :func:`shoulder_ros.control.pose.parse_query_record`.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from shoulder_ros.control.pose import QUERY_FIELDS, link_quaternion, query_record
+from shoulder_ros.control.resolved_rate import ResolvedRateController
+from shoulder_ros.model.kinematics import motor_jacobian, rotation_matrix, tip_position, tip_velocity
+from shoulder_ros.model.parameters import load_robot_parameters
+
+from .common import (CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, DiagnosticsPublisher, ThrottledLog,
+                     declare_parameters, make_status, normalize_overrides, run_node, topic)
+
+__all__ = ["Kinematics", "DEFAULTS", "QUERY_TOPIC", "QUERY_RESULT_TOPIC", "main"]
+
+QUERY_TOPIC = "kinematics/query"
+QUERY_RESULT_TOPIC = "kinematics/query_result"
+
+DEFAULTS: dict[str, Any] = {
+    "robot_yaml": "",
+    "base_frame": "base",
+    "max_rate_hz": 200.0,
+    "teleop_rate_hz": 100.0,
+    "twist_timeout_s": 0.3,
+    "max_joint_rate_rad_s": 1.5,
+    "limit_margin_deg": 3.0,
+    "diagnostics_period_s": 1.0,
+}
+
+
+class Kinematics(Node):
+    """See the module docstring."""
+
+    def __init__(self, *, context=None, parameter_overrides=None, node_name: str = "kinematics", **kwargs) -> None:
+        super().__init__(node_name, context=context, parameter_overrides=normalize_overrides(parameter_overrides),
+                         **kwargs)
+        p = self.params = declare_parameters(self, DEFAULTS)
+        self.robot = load_robot_parameters(p["robot_yaml"] or None)
+        self.lo = self.robot.geometry.link_length_m
+        self.rr = ResolvedRateController(self.lo, self.robot.geometry.joint_limit_rad,
+                                         limit_margin_rad=math.radians(p["limit_margin_deg"]),
+                                         max_joint_rate_rad_s=p["max_joint_rate_rad_s"])
+        self._warn = ThrottledLog(self)
+        self.pub_pose = self.create_publisher(PoseStamped, topic("end_effector/pose"), PUB_QOS)
+        self.pub_twist = self.create_publisher(TwistStamped, topic("end_effector/twist"), PUB_QOS)
+        self.pub_jac = self.create_publisher(Float64MultiArray, topic("kinematics/jacobian"), PUB_QOS)
+        self.pub_cmd = self.create_publisher(JointState, topic("joint_command"), PUB_QOS)
+        self.pub_query = self.create_publisher(Float64MultiArray, QUERY_RESULT_TOPIC, PUB_QOS)
+        self.create_subscription(JointState, topic("joint_states"), self._on_states, LOOP_SUB_QOS)
+        self.create_subscription(TwistStamped, topic("teleop/twist"), self._on_twist, CMD_SUB_QOS)
+        self.create_subscription(JointState, QUERY_TOPIC, self._on_query, CMD_SUB_QOS)
+        self.q: np.ndarray | None = None
+        self.qd = np.zeros(2)
+        self._last_pub = -math.inf
+        self._twist = np.zeros(3)
+        self._twist_t = -math.inf
+        self.teleop_target: np.ndarray | None = None
+        self.teleop_limited = 0
+        self.queries = 0
+        self.bad_queries = 0
+        self.create_timer(1.0 / p["teleop_rate_hz"], self._teleop_tick)
+        self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
+
+    # --- state -> pose / twist / Jacobian -------------------------------------------------------
+    def _on_states(self, msg: JointState) -> None:
+        idx = {n: i for i, n in enumerate(msg.name)}
+        try:
+            q = np.array([msg.position[idx[n]] for n in LINK_JOINTS], dtype=float)
+            qd = np.array([msg.velocity[idx[n]] for n in LINK_JOINTS], dtype=float) if len(msg.velocity) else np.zeros(2)
+        except (KeyError, IndexError):
+            self._warn.warn("joint_states without shoulder_pitch/shoulder_yaw")
+            return
+        self.q, self.qd = q, qd
+        now = time.monotonic()
+        if now - self._last_pub < 1.0 / self.params["max_rate_hz"]:
+            return
+        self._last_pub = now
+        p, y = float(q[0]), float(q[1])
+        pos = tip_position(p, y, self.lo)
+        quat = link_quaternion(p, y)
+        pose = PoseStamped()
+        pose.header.stamp = msg.header.stamp
+        pose.header.frame_id = self.params["base_frame"]
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = map(float, pos)
+        o = pose.pose.orientation
+        o.x, o.y, o.z, o.w = map(float, quat)
+        self.pub_pose.publish(pose)
+        v = tip_velocity(p, y, float(qd[0]), float(qd[1]), self.lo)
+        w = rotation_matrix(p, y) @ np.array([math.cos(y) * qd[0], qd[1], math.sin(y) * qd[0]])
+        tw = TwistStamped()
+        tw.header = pose.header
+        tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z = map(float, v)
+        tw.twist.angular.x, tw.twist.angular.y, tw.twist.angular.z = map(float, w)
+        self.pub_twist.publish(tw)
+        jac = motor_jacobian(p, y, self.lo)
+        jm = Float64MultiArray()
+        jm.layout.dim = [MultiArrayDimension(label="rows", size=3, stride=6),
+                         MultiArrayDimension(label="cols", size=2, stride=2)]
+        jm.data = [float(v) for v in jac.ravel()]
+        self.pub_jac.publish(jm)
+
+    # --- teleop ---------------------------------------------------------------------------------
+    def _on_twist(self, msg: TwistStamped) -> None:
+        v = np.array([msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z], dtype=float)
+        if not np.all(np.isfinite(v)):
+            self._warn.warn("refused teleop/twist with NaN/inf")
+            return
+        self._twist, self._twist_t = v, time.monotonic()
+
+    def _teleop_tick(self) -> None:
+        fresh = time.monotonic() - self._twist_t <= self.params["twist_timeout_s"]
+        if not fresh or self.q is None:
+            self.teleop_target = None  # restart from the measured posture next time
+            return
+        if self.teleop_target is None:
+            self.teleop_target = self.q.copy()
+        sol = self.rr.step(self.teleop_target, self._twist, 1.0 / self.params["teleop_rate_hz"])
+        self.teleop_target = sol.target_rad
+        if sol.limited:
+            self.teleop_limited += 1
+        cmd = JointState(name=list(LINK_JOINTS), position=[float(v) for v in sol.target_rad],
+                         velocity=[float(v) for v in sol.rate_rad_s])
+        cmd.header.stamp = self.get_clock().now().to_msg()
+        self.pub_cmd.publish(cmd)
+
+    # --- queries --------------------------------------------------------------------------------
+    def _on_query(self, msg: JointState) -> None:
+        idx = {n: i for i, n in enumerate(msg.name)}
+        try:
+            p, y = (float(msg.position[idx[n]]) for n in LINK_JOINTS)
+        except (KeyError, IndexError):
+            self.bad_queries += 1
+            self._warn.warn("kinematics/query needs positions for shoulder_pitch and shoulder_yaw")
+            return
+        if not (math.isfinite(p) and math.isfinite(y)):
+            self.bad_queries += 1
+            return
+        out = Float64MultiArray()
+        out.layout.dim = [MultiArrayDimension(label=",".join(QUERY_FIELDS), size=len(QUERY_FIELDS),
+                                              stride=len(QUERY_FIELDS))]
+        out.data = query_record(msg.header.stamp.sec, msg.header.stamp.nanosec, p, y, self.lo)
+        self.pub_query.publish(out)
+        self.queries += 1
+
+    def _diagnostics(self) -> list[DiagnosticStatus]:
+        level, msg = (DiagnosticStatus.OK, "ok") if self.q is not None else (DiagnosticStatus.WARN, "no joint_states")
+        values: dict[str, Any] = {"teleop_active": self.teleop_target is not None, "teleop_limited_steps": self.teleop_limited,
+                                  "queries": self.queries, "bad_queries": self.bad_queries}
+        if self.q is not None:
+            values.update(pitch_deg=math.degrees(self.q[0]), yaw_deg=math.degrees(self.q[1]))
+        return [make_status(f"{self.get_name()}: kinematics", level, msg, values)]
+
+
+def main(args=None) -> None:
+    run_node(Kinematics, args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,189 @@
+"""motor_driver: the only node that touches hardware (through a backend).
+
+Each loop tick (``rate_hz``, default 1 kHz, see :class:`~shoulder_ros.nodes.common.RateLoop`):
+
+1. read the newest raw sample from the backend, convert counts -> rad and current -> torque (K_t),
+   publish ``joint_states`` (shoulder_pitch, shoulder_yaw, motor_right, motor_left; link positions
+   from the link encoders when fitted, else from the motor encoders through the ideal kinematics;
+   velocities by filtered differences; link effort NaN; header stamp = sample time);
+2. ask the :class:`~shoulder_ros.control.safety.SafetySupervisor` for the torque to send (zero when
+   disabled or when the command watchdog expired, else the last command clipped to the torque and
+   current limits), write it to the backend as a current set-point tau/K_t, and publish exactly
+   that torque on ``motor_driver/applied`` (effort; position/velocity NaN; stamp = send time).
+
+Commands: ``motor_commands`` (JointState effort, names motor_right, motor_left in any order) and
+``effort_controller/commands`` (Float64MultiArray [motor_right, motor_left]). NaN/inf, unknown or
+missing names and wrong sizes are refused with a throttled warning and counted; they never reach
+the hardware and do not feed the watchdog. Service ``motor_driver/enable`` (std_srvs/SetBool).
+
+Backends (parameter ``backend``): ``sim`` (hardware topics to plant_sim) or ``emulator`` (an
+in-process device running the plant model ``emulator_model``, default ``full``).
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool
+from diagnostic_msgs.msg import DiagnosticStatus
+
+from shoulder_ros.control.safety import (CommandRejected, SafetySupervisor, TorqueLimiter, validate_array_command,
+                                         validate_named_command)
+from shoulder_ros.control.state_estimation import JointStateEstimator
+from shoulder_ros.model.parameters import load_robot_parameters
+
+from .backends import make_backend
+from .common import (CMD_SUB_QOS, JOINT_STATE_NAMES, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, RateLoop,
+                     ThrottledLog, declare_parameters, make_status, normalize_overrides, run_node, s_to_stamp, topic)
+
+__all__ = ["MotorDriver", "DEFAULTS", "main"]
+
+DEFAULTS: dict[str, Any] = {
+    "backend": "sim",  # sim | emulator
+    "emulator_model": "full",  # nominal | full | path to a model YAML
+    "emulator_seed": 0,
+    "robot_yaml": "",  # the driver's own parameters (K_t, counts/rev); "" = shipped robot.yaml
+    "rate_hz": 1000.0,
+    "loop_mode": "deadline",  # deadline | timer
+    "torque_limit_nm": 2.0,  # per motor; the effective limit is min(this, K_t * current_limit_a)
+    "current_limit_a": 20.0,
+    "watchdog_timeout_s": 0.2,
+    "start_enabled": True,
+    "velocity_cutoff_hz": 100.0,
+    "use_link_encoders": True,
+    "hardware_timeout_s": 0.1,  # no sample for this long -> diagnostics ERROR
+    "diagnostics_period_s": 1.0,
+}
+
+
+class MotorDriver(Node):
+    """See the module docstring."""
+
+    def __init__(self, *, context=None, parameter_overrides=None, node_name: str = "motor_driver", **kwargs) -> None:
+        super().__init__(node_name, context=context, parameter_overrides=normalize_overrides(parameter_overrides),
+                         **kwargs)
+        p = self.params = declare_parameters(self, DEFAULTS)
+        self.robot = load_robot_parameters(p["robot_yaml"] or None)
+        self.kt = self.robot.motor.torque_constant_nm_per_a
+        self.supervisor = SafetySupervisor(TorqueLimiter(p["torque_limit_nm"], p["current_limit_a"], self.kt),
+                                           p["watchdog_timeout_s"], enabled=p["start_enabled"])
+        s = self.robot.sensors
+        self.estimator = JointStateEstimator(s.motor_counts_per_rev, s.link_counts_per_rev, self.kt,
+                                             p["velocity_cutoff_hz"], p["use_link_encoders"])
+        self.backend = make_backend(p["backend"], self, emulator_model=p["emulator_model"],
+                                    emulator_seed=p["emulator_seed"], dt_s=1.0 / p["rate_hz"])
+        self._warn = ThrottledLog(self)
+        self.pub_states = self.create_publisher(JointState, topic("joint_states"), PUB_QOS)
+        self.pub_applied = self.create_publisher(JointState, topic("motor_driver/applied"), PUB_QOS)
+        self.create_subscription(JointState, topic("motor_commands"), self._on_motor_commands, CMD_SUB_QOS)
+        self.create_subscription(Float64MultiArray, topic("effort_controller/commands"), self._on_array_commands,
+                                 CMD_SUB_QOS)
+        self.create_service(SetBool, "motor_driver/enable", self._on_enable)
+        self._states_msg = JointState(name=list(JOINT_STATE_NAMES))
+        self._applied_msg = JointState(name=list(MOTOR_JOINTS), position=[math.nan] * 2, velocity=[math.nan] * 2)
+        self.last_reading_t: float | None = None
+        self.last_applied = np.zeros(2)
+        self.states_published = 0
+        self._now = 0.0
+        self.loop = RateLoop(self, p["rate_hz"], self._tick, p["loop_mode"])
+        self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
+
+    # --- commands -------------------------------------------------------------------------------
+    def _loop_time_s(self) -> float:
+        """The loop's time base: monotonic wall time (deadline mode) or the node clock (timer mode)."""
+        if self.loop.mode == "deadline":
+            return time.monotonic()
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _accept(self, make) -> None:
+        try:
+            torque = make()
+        except CommandRejected as exc:
+            self.supervisor.reject(str(exc))
+            self._warn.warn(f"refused motor command: {exc}")
+            return
+        self.supervisor.accept(self._loop_time_s(), torque)
+
+    def _on_motor_commands(self, msg: JointState) -> None:
+        self._accept(lambda: validate_named_command(msg.name, msg.effort, MOTOR_JOINTS))
+
+    def _on_array_commands(self, msg: Float64MultiArray) -> None:
+        self._accept(lambda: validate_array_command(msg.data, 2, "effort_controller/commands"))
+
+    def _on_enable(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        self.supervisor.set_enabled(request.data)
+        response.success = True
+        response.message = "enabled" if request.data else "disabled"
+        self.get_logger().info(f"amplifiers {response.message}")
+        return response
+
+    # --- loop -----------------------------------------------------------------------------------
+    def _tick(self, now_s: float, deadlines: int) -> None:
+        self._now = now_s
+        reading = self.backend.read()
+        if reading is not None:
+            est = self.estimator.update(reading)
+            self.last_reading_t = now_s
+            m = self._states_msg
+            m.header.stamp = (s_to_stamp(reading.stamp_s) if self.params["backend"] == "sim"
+                              else self.get_clock().now().to_msg())
+            lp, lv, mp, mv = est.link_position_rad, est.link_velocity_rad_s, est.motor_position_rad, est.motor_velocity_rad_s
+            m.position = [float(lp[0]), float(lp[1]), float(mp[0]), float(mp[1])]
+            m.velocity = [float(lv[0]), float(lv[1]), float(mv[0]), float(mv[1])]
+            m.effort = [math.nan, math.nan, float(est.motor_effort_nm[0]), float(est.motor_effort_nm[1])]
+            self.pub_states.publish(m)
+            self.states_published += 1
+        status = self.supervisor.output(now_s)
+        applied = status.applied_nm
+        enabled = status.enabled and not status.watchdog_expired
+        self.backend.write(now_s, applied / self.kt, enabled)
+        self.last_applied = applied
+        a = self._applied_msg
+        a.header.stamp = self.get_clock().now().to_msg()
+        a.effort = [float(applied[0]), float(applied[1])]
+        self.pub_applied.publish(a)
+        self.last_status = status
+
+    # --- diagnostics ----------------------------------------------------------------------------
+    def _diagnostics(self) -> list[DiagnosticStatus]:
+        sup = self.supervisor
+        st = getattr(self, "last_status", None)
+        level, msg = DiagnosticStatus.OK, "ok"
+        stale_hw = self.last_reading_t is None or (self._now - self.last_reading_t) > self.params["hardware_timeout_s"]
+        if not sup.enabled:
+            level, msg = DiagnosticStatus.WARN, "disabled"
+        elif st is not None and st.watchdog_expired:
+            level, msg = DiagnosticStatus.WARN, "watchdog: no valid command, zero torque"
+        if stale_hw:
+            level, msg = DiagnosticStatus.ERROR, "no encoder data from the hardware"
+        values = {"backend": self.backend.name, "enabled": sup.enabled,
+                  "watchdog_expired": bool(st.watchdog_expired) if st else True,
+                  "watchdog_trips": sup.watchdog.trips, "commands_accepted": sup.accepted,
+                  "commands_rejected": sup.rejected, "last_reject_reason": sup.last_reject_reason,
+                  "saturated_ticks": sup.saturations, "torque_limit_nm": sup.limiter.limit_nm,
+                  "applied_right_nm": float(self.last_applied[0]), "applied_left_nm": float(self.last_applied[1]),
+                  "joint_states_published": self.states_published, "rate_hz": self.params["rate_hz"],
+                  "watchdog_timeout_s": self.params["watchdog_timeout_s"]}
+        values.update(self.loop.stats())
+        values.update(self.backend.status())
+        return [make_status(f"{self.get_name()}: driver", level, msg, values)]
+
+    def destroy_node(self) -> None:
+        self.loop.stop()
+        try:
+            self.backend.close()
+        finally:
+            super().destroy_node()
+
+
+def main(args=None) -> None:
+    run_node(MotorDriver, args)
+
+
+if __name__ == "__main__":
+    main()

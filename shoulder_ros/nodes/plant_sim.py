@@ -1,0 +1,172 @@
+"""plant_sim: the plant model (``shoulder_ros.model.Plant``) on a fixed-rate loop behind the
+hardware-level topics of ``msg_config/contract.yaml``.
+
+- subscribes ``hw/current_setpoint`` (JointState effort, A, names motor_right, motor_left) and
+  ``hw/enable`` (Bool). The torque command to the plant is K_t (of this model) times the set-point
+  current, held between set-points; a set-point older than ``setpoint_timeout_s`` is dropped to
+  zero (the drive's own watchdog).
+- every tick advances the plant by ``1/rate_hz`` (or by every missed period too, up to
+  ``max_catchup_steps``, so simulated time keeps pace with wall time), samples the sensor model and
+  publishes ``hw/encoders`` (JointState: names motor_right, motor_left [, shoulder_pitch,
+  shoulder_yaw]; position = raw counts; effort = measured current (A) for the motors, NaN for link
+  encoders; velocity NaN; header stamp = sample time) and, every ``true_state_every`` ticks,
+  ``plant_sim/true_state`` (every true signal, names ``<body>/<quantity>`` in ``position``).
+- ``publish_clock``: the simulated time is published on ``/clock`` (rosgraph_msgs/Clock) and used
+  as the stamp; ``realtime_factor`` r scales the loop rate (the loop period is 1/(r rate_hz) of
+  wall time while each tick still advances 1/rate_hz of simulated time). Nodes that should follow
+  it run with ``use_sim_time:=true`` and ``loop_mode:=timer``.
+- Overruns (ticks that served more than one period) and dropped steps are counted in diagnostics.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+
+from shoulder_ros.model import Plant, SensorModel, load_model
+
+from .common import (LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, CMD_SUB_QOS, DiagnosticsPublisher, RateLoop,
+                     declare_parameters, hw_topic, make_status, normalize_overrides, run_node, s_to_stamp)
+
+__all__ = ["PlantSim", "DEFAULTS", "main"]
+
+DEFAULTS: dict[str, Any] = {
+    "model": "nominal",  # nominal | full | path to a model YAML
+    "seed": 0,
+    "rate_hz": 1000.0,
+    "realtime_factor": 1.0,
+    "publish_clock": False,
+    "loop_mode": "deadline",
+    "initial_pitch_deg": 0.0,
+    "initial_yaw_deg": 0.0,
+    "true_state_every": 10,  # publish plant_sim/true_state every N ticks (100 Hz)
+    "setpoint_timeout_s": 0.1,
+    "max_catchup_steps": 20,
+    "diagnostics_period_s": 1.0,
+}
+
+
+class PlantSim(Node):
+    """See the module docstring."""
+
+    def __init__(self, *, context=None, parameter_overrides=None, node_name: str = "plant_sim", **kwargs) -> None:
+        super().__init__(node_name, context=context, parameter_overrides=normalize_overrides(parameter_overrides),
+                         **kwargs)
+        p = self.params = declare_parameters(self, DEFAULTS)
+        if not p["realtime_factor"] > 0:
+            raise ValueError("realtime_factor must be positive")
+        self.cfg = load_model(p["model"])
+        self.plant = Plant(self.cfg)
+        self.sensors = SensorModel(self.cfg, seed=p["seed"])
+        self.kt = self.cfg.robot.motor.torque_constant_nm_per_a
+        self.dt_s = 1.0 / p["rate_hz"]
+        self.x = self.plant.rest_state(pitch_rad=math.radians(p["initial_pitch_deg"]),
+                                       yaw_rad=math.radians(p["initial_yaw_deg"]))
+        self.sim_time_s = 0.0
+        self.steps = 0
+        self.overrun_ticks = 0
+        self.dropped_steps = 0
+        self.setpoint_timeouts = 0
+        self.current_a = np.zeros(2)
+        self.enabled = False
+        self._setpoint_t: float | None = None
+        self.signals = self.plant.signals(self.x, (0.0, 0.0), False)
+        self._link = bool(self.sensors.link_encoders)
+        names = list(MOTOR_JOINTS) + (["shoulder_pitch", "shoulder_yaw"] if self._link else [])
+        n = len(names)
+        self._enc = JointState(name=names, velocity=[math.nan] * n)
+        self._true = JointState(name=list(self.signals))
+        self._true.velocity = [math.nan] * len(self.signals)
+        self._true.effort = [math.nan] * len(self.signals)
+        self.pub_enc = self.create_publisher(JointState, hw_topic("hw/encoders"), PUB_QOS)
+        self.pub_true = self.create_publisher(JointState, hw_topic("plant_sim/true_state"), PUB_QOS)
+        self.pub_clock = self.create_publisher(Clock, "/clock", PUB_QOS) if p["publish_clock"] else None
+        self.create_subscription(JointState, hw_topic("hw/current_setpoint"), self._on_setpoint, LOOP_SUB_QOS)
+        self.create_subscription(Bool, hw_topic("hw/enable"), self._on_enable, CMD_SUB_QOS)
+        self.loop = RateLoop(self, p["rate_hz"] * p["realtime_factor"], self._tick, p["loop_mode"])
+        self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
+
+    def _on_setpoint(self, msg: JointState) -> None:
+        idx = {n: i for i, n in enumerate(msg.name)}
+        try:
+            cur = np.array([msg.effort[idx[n]] for n in MOTOR_JOINTS], dtype=float)
+        except (KeyError, IndexError):
+            return
+        if np.all(np.isfinite(cur)):
+            self.current_a = cur
+            self._setpoint_t = time.monotonic()
+
+    def _on_enable(self, msg: Bool) -> None:
+        self.enabled = bool(msg.data)
+
+    def _tick(self, now_s: float, deadlines: int) -> None:
+        n = deadlines
+        if n > 1:
+            self.overrun_ticks += 1
+        if n > self.params["max_catchup_steps"]:
+            self.dropped_steps += n - self.params["max_catchup_steps"]
+            n = self.params["max_catchup_steps"]
+        if self._setpoint_t is not None and time.monotonic() - self._setpoint_t > self.params["setpoint_timeout_s"]:
+            self.current_a = np.zeros(2)
+            self._setpoint_t = None
+            self.setpoint_timeouts += 1
+        tau = self.kt * self.current_a
+        for _ in range(n):
+            self.x = self.plant.step(self.x, motor_torque_nm=tau, dt_s=self.dt_s, enabled=self.enabled,
+                                     t_s=self.sim_time_s)
+            self.sim_time_s += self.dt_s
+            self.steps += 1
+        s = self.signals = self.plant.signals(self.x, tau, self.enabled)
+        m = self.sensors.sample(self.sim_time_s, s)
+        if self.pub_clock is not None:
+            stamp = s_to_stamp(self.sim_time_s)
+            self.pub_clock.publish(Clock(clock=stamp))
+        else:
+            stamp = self.get_clock().now().to_msg()
+        e = self._enc
+        e.header.stamp = stamp
+        pos = [float(m["motor_right/counts"]), float(m["motor_left/counts"])]
+        eff = [float(m["motor_right/current_a"]), float(m["motor_left/current_a"])]
+        if self._link:
+            pos += [float(m["shoulder_pitch/counts"]), float(m["shoulder_yaw/counts"])]
+            eff += [math.nan, math.nan]
+        e.position, e.effort = pos, eff
+        self.pub_enc.publish(e)
+        if self.steps % max(1, self.params["true_state_every"]) < n:
+            t = self._true
+            t.header.stamp = stamp
+            t.position = [float(v) for v in s.values()]
+            self.pub_true.publish(t)
+
+    def _diagnostics(self) -> list[DiagnosticStatus]:
+        level, msg = DiagnosticStatus.OK, "ok"
+        if self.dropped_steps:
+            level, msg = DiagnosticStatus.WARN, "simulation fell behind real time (steps dropped)"
+        values = {"model": self.cfg.name, "sim_time_s": self.sim_time_s, "steps": self.steps,
+                  "overrun_ticks": self.overrun_ticks, "dropped_steps": self.dropped_steps,
+                  "enabled": self.enabled, "setpoint_timeouts": self.setpoint_timeouts,
+                  "current_right_a": float(self.current_a[0]), "current_left_a": float(self.current_a[1]),
+                  "pitch_deg": math.degrees(self.signals["shoulder_pitch/position"]),
+                  "yaw_deg": math.degrees(self.signals["shoulder_yaw/position"]),
+                  "realtime_factor": self.params["realtime_factor"]}
+        values.update(self.loop.stats())
+        return [make_status(f"{self.get_name()}: plant", level, msg, values)]
+
+    def destroy_node(self) -> None:
+        self.loop.stop()
+        super().destroy_node()
+
+
+def main(args=None) -> None:
+    run_node(PlantSim, args)
+
+
+if __name__ == "__main__":
+    main()
