@@ -4,9 +4,9 @@
   ros__parameters:
     robot_yaml: ""
     rate_hz: 1000.0
-    loop_mode: "deadline"
+    loop_mode: "timer"
     kp_nm_per_rad: [200.0, 160.0]
-    kd_nm_s_per_rad: [8.0, 6.0]
+    kd_nm_s_per_rad: [4.0, 3.0]
     feedback: "motor"
     compensate_gravity: true
     compensate_spring_tension: true

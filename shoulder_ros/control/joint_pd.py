@@ -81,7 +81,7 @@ class JointPDController:
     """PD + gravity/spring compensation for the two link joints, output as motor torques."""
 
     def __init__(self, robot: RobotParameters, *, kp_nm_per_rad: tuple[float, float] = (200.0, 160.0),
-                 kd_nm_s_per_rad: tuple[float, float] = (8.0, 6.0), feedback: Feedback = "motor",
+                 kd_nm_s_per_rad: tuple[float, float] = (4.0, 3.0), feedback: Feedback = "motor",
                  compensate_gravity: bool = True, compensate_spring_tension: bool = True,
                  compensate_payload: bool = True, motor_torque_limit_nm: float | None = None,
                  limit_margin_rad: float = math.radians(3.0), ratio: float = MOTOR_TO_PULLEY) -> None:

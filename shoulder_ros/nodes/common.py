@@ -5,12 +5,18 @@ QoS: every publisher is RELIABLE, KEEP_LAST (depth 10), so reliable subscribers 
 best-effort ones both match. Control-loop subscribers use BEST_EFFORT KEEP_LAST 1: at 1 kHz only the
 newest sample matters and a retransmission would only add latency.
 
-Loop (:class:`RateLoop`): ``loop_mode`` ``deadline`` (default) runs a small thread that sleeps to
-absolute wall-clock deadlines t0 + k T and triggers a guard condition; the tick runs in the executor
-thread, so node state needs no locks, and it is told how many deadlines passed since the last
-tick (overruns are counted, never hidden). ``timer`` uses ``create_timer`` on the node's clock (ROS
-time, so it follows ``/clock`` under ``use_sim_time``); on this VM a 1 kHz timer gives about 910
-ticks/s because rcl skips late periods (ROS_WHEELS.md).
+Loop (:class:`RateLoop`), parameter ``loop_mode``:
+
+- ``timer`` (default): ``create_timer`` on the node's clock (ROS time, so it follows ``/clock`` under
+  ``use_sim_time``). Measured here with plant_sim + motor_driver + joint_controller in one process:
+  about 995 ticks/s each at 80 % of a core under rclpy's ``EventsExecutor`` (what the node
+  processes use, :func:`make_executor`), about 970-990 ticks/s at a full core under
+  ``SingleThreadedExecutor``.
+- ``deadline``: one small thread per (context, rate) sleeps to absolute wall-clock deadlines
+  t0 + k T and triggers a guard condition per loop, so the tick runs in the executor thread (no
+  locks) and is told how many deadlines passed (overruns are counted, never hidden). Lighter for a
+  single node, but guard conditions are not supported by ``EventsExecutor`` and an rclpy wait-set
+  rebuild per wake-up made it slower (about 630-780 ticks/s) with three nodes in one executor.
 """
 from __future__ import annotations
 
@@ -33,6 +39,7 @@ __all__ = [
     "PUB_QOS", "LOOP_SUB_QOS", "CMD_SUB_QOS", "contract", "topic", "hw_topic", "JOINT_STATE_NAMES",
     "LINK_JOINTS", "MOTOR_JOINTS", "normalize_overrides", "declare_parameters", "params_file",
     "make_status", "DiagnosticsPublisher", "RateLoop", "ThrottledLog", "stamp_to_s", "s_to_stamp", "run_node",
+    "make_executor", "spin_executor",
 ]
 
 PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -307,21 +314,50 @@ def s_to_stamp(t_s: float):
     return Time(sec=int(sec), nanosec=int(round((t_s - sec) * 1e9)) % 1_000_000_000)
 
 
+def make_executor(nodes: Sequence[Node], context=None):
+    """The executor a node process uses: rclpy's C++ ``EventsExecutor`` (about 1 kHz timers at a
+    fraction of the CPU of ``SingleThreadedExecutor`` on this VM) unless a node needs guard conditions
+    (``loop_mode: deadline``), which it does not support; then ``SingleThreadedExecutor``."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    needs_guards = any(getattr(getattr(n, "loop", None), "mode", "timer") == "deadline" for n in nodes)
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:  # pragma: no cover - older rclpy
+        EventsExecutor = None
+    cls = SingleThreadedExecutor if needs_guards or EventsExecutor is None else EventsExecutor
+    ex = cls(context=context)
+    for n in nodes:
+        ex.add_node(n)
+    return ex
+
+
+def spin_executor(executor, context=None) -> None:
+    """Spin until shutdown with a ``spin_once`` loop (``EventsExecutor.spin()`` ignores signals here)."""
+    import rclpy
+
+    ctx = context if context is not None else rclpy.get_default_context()
+    while ctx.ok():
+        executor.spin_once(timeout_sec=0.1)
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> None:
     """Standard ``main``: init with args (so --ros-args -p / --params-file work), spin, clean shutdown."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=args)
     node = None
+    executor = None
     try:
         node = factory()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
+        executor = make_executor([node])
+        spin_executor(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

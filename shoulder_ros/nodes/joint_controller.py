@@ -39,9 +39,9 @@ __all__ = ["JointController", "DEFAULTS", "parse_joint_command", "main"]
 DEFAULTS: dict[str, Any] = {
     "robot_yaml": "",
     "rate_hz": 1000.0,
-    "loop_mode": "deadline",
+    "loop_mode": "timer",  # timer (node clock; fast under EventsExecutor) | deadline (wall-clock thread)
     "kp_nm_per_rad": [200.0, 160.0],
-    "kd_nm_s_per_rad": [8.0, 6.0],
+    "kd_nm_s_per_rad": [4.0, 3.0],  # higher kd excites the cable modes of the full model (measured: 8.0 limit-cycles)
     "feedback": "motor",  # motor | link
     "compensate_gravity": True,
     "compensate_spring_tension": True,

@@ -49,7 +49,7 @@ DEFAULTS: dict[str, Any] = {
     "emulator_seed": 0,
     "robot_yaml": "",  # the driver's own parameters (K_t, counts/rev); "" = shipped robot.yaml
     "rate_hz": 1000.0,
-    "loop_mode": "deadline",  # deadline | timer
+    "loop_mode": "timer",  # timer (node clock; fast under EventsExecutor) | deadline (wall-clock thread)
     "torque_limit_nm": 2.0,  # per motor; the effective limit is min(this, K_t * current_limit_a)
     "current_limit_a": 20.0,
     "watchdog_timeout_s": 0.2,

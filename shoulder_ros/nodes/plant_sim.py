@@ -43,7 +43,7 @@ DEFAULTS: dict[str, Any] = {
     "rate_hz": 1000.0,
     "realtime_factor": 1.0,
     "publish_clock": False,
-    "loop_mode": "deadline",
+    "loop_mode": "timer",  # timer (node clock; fast under EventsExecutor) | deadline (wall-clock thread)
     "initial_pitch_deg": 0.0,
     "initial_yaw_deg": 0.0,
     "true_state_every": 10,  # publish plant_sim/true_state every N ticks (100 Hz)
