@@ -42,7 +42,7 @@ setup(
             "teleop_keyboard = shoulder_ros.nodes.teleop_keyboard:main",
             "recorder = shoulder_ros.nodes.recorder:main",
             "shoulder-stack = shoulder_ros.nodes.stack:main",
-            "shoulder-sim = shoulder_ros.model.cli:main",
+            "shoulder-sim = shoulder_ros.sim_cli:main",
             "shoulder-analyze = shoulder_ros.analysis.cli:main",
             "shoulder-demo = shoulder_ros.demo:main",
         ],

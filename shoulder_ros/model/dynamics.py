@@ -37,7 +37,7 @@ __all__ = ["rhs_flexible", "rhs_rigid"]
 
 
 # ------------------------------------------------------------------ building blocks -----------
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def drive(i_a, z_as, cmd_nm, enabled, omega, P):
     """Motor drive (Fig. 5). Returns (shaft torque N m, voltage V, di/dt A/s, dz/dt A).
 
@@ -61,13 +61,13 @@ def drive(i_a, z_as, cmd_nm, enabled, omega, P):
     return P[KT] * i_a, u, di, dz
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def smooth_sign(omega, omega_s):
     """tanh(omega/omega_s): the smoothed sign of a friction law."""
     return math.tanh(omega / omega_s)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def motor_friction(omega, P):
     """Motor support friction tau_c tanh(omega/omega_s) + b omega (N m, opposing omega)."""
     if P[F_MFRIC] < 0.5:
@@ -75,7 +75,7 @@ def motor_friction(omega, P):
     return -(P[TAUC] * smooth_sign(omega, P[OMS]) + P[BVISC] * omega)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def shaft_losses(transmitted_nm, omega, drum_m, shaft_d_m, omega_s, P):
     """Bearing friction (Eq. 18) plus transmission loss (Eq. 17) on a driven shaft (N m).
 
@@ -92,7 +92,7 @@ def shaft_losses(transmitted_nm, omega, drum_m, shaft_d_m, omega_s, P):
     return -mag * smooth_sign(omega, omega_s)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def span_pair(stretch_m, rate_m_s, k_n_m, c_n_s_m, P):
     """A closed cable loop of two spans: (tension difference N, dissipated power W).
 
@@ -114,7 +114,7 @@ def span_pair(stretch_m, rate_m_s, k_n_m, c_n_s_m, P):
     return ta - tb, diss
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def table_moment(delta, tab_row, step):
     """Moment of the Eq. 11-12 secant-stiffness law at deflection ``delta`` (odd, table-based)."""
     a = abs(delta)
@@ -130,7 +130,7 @@ def table_moment(delta, tab_row, step):
     return m if delta >= 0.0 else -m
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def link_dynamics(qp, qy, vp, vy, tau_p, tau_y, P):
     """Compound joint (Sec. 3.4): returns (pitch accel, yaw accel, stop power dissipated).
 
@@ -165,7 +165,7 @@ def link_dynamics(qp, qy, vp, vy, tau_p, tau_y, P):
     return tp / m11, ty / iyy, diss
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def stop_torque(q, v, P):
     """Stiff damped end stop beyond +-limit: (torque N m, dissipated power W). Never pulls."""
     lim = P[LIMIT]
@@ -185,7 +185,7 @@ def stop_torque(q, v, P):
 
 
 # ------------------------------------------------------------------ flexible structure ---------
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def rhs_flexible(x, u, P, tab, dx, y):
     """State derivative of the flexible plant into ``dx``; if ``y`` has NY entries, outputs too.
 
@@ -308,7 +308,7 @@ def rhs_flexible(x, u, P, tab, dx, y):
 
 
 # ------------------------------------------------------------------ rigid structure ------------
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def rhs_rigid(x, u, P, tab, dx, y):
     """State derivative of the rigid-transmission plant (2x2 reflected mass matrix).
 

@@ -57,7 +57,7 @@ def _omega_bound(P: np.ndarray) -> float:
     return float(np.sqrt(max(motor, winch, pulley, link)))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rhs(flex, x, u, P, tab, dx, y):
     """The structure's right-hand side (a branch, so that one cached kernel serves both)."""
     if flex:
@@ -66,7 +66,7 @@ def _rhs(flex, x, u, P, tab, dx, y):
         rhs_rigid(x, u, P, tab, dx, y)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout):
     """Integrate over the samples of ``U`` (N x NU), writing outputs ``Y`` (N x NY) at each sample.
 
@@ -127,7 +127,7 @@ def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout):
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def outputs_kernel(X, U, P, tab, flex, Y):
     """Outputs Y[k] of states X[k] under inputs U[k] (no integration)."""
     nx = X.shape[1]
