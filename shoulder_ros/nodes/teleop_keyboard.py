@@ -22,7 +22,7 @@ from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from shoulder_ros.control.teleop_keys import HELP, TeleopState
+from shoulder_ros.control.teleop_keys import HELP, TeleopState, map_key
 
 from .common import LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, declare_parameters, normalize_overrides, topic
 
@@ -120,7 +120,7 @@ class TeleopKeyboard(Node):
                 cmd = JointState(name=list(LINK_JOINTS), position=[float(v) for v in self.jog_target])
                 cmd.header.stamp = self.get_clock().now().to_msg()
                 self.pub_cmd.publish(cmd)
-            if key and self.state.twist(now).any():
+            elif map_key(key).kind == "twist":
                 self.jog_target = None  # a Cartesian move invalidates the jog reference
         self.publish_twist(self.state.twist(now))
         if self.state.quit:

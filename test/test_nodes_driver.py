@@ -1,0 +1,155 @@
+"""motor_driver: watchdog, enable/disable, refused commands on both command topics, and
+``motor_driver/applied`` equal to what the hardware got (emulator and sim backends)."""
+import math
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool
+
+from node_helpers import Probe, make_executor, shutdown, spin_for, spin_until
+
+pytestmark = pytest.mark.ros
+ROS_DOMAIN_ID = 142
+MOTORS = ["motor_right", "motor_left"]
+
+
+@pytest.fixture
+def rig(ros_context):
+    from shoulder_ros.nodes.motor_driver import MotorDriver
+
+    drv = MotorDriver(context=ros_context, parameter_overrides={
+        "backend": "emulator", "emulator_model": "nominal", "watchdog_timeout_s": 0.2, "torque_limit_nm": 1.0,
+        "diagnostics_period_s": 0.2})
+    probe = Probe(ros_context)
+    probe.listen("motor_driver/applied", JointState)
+    probe.listen("joint_states", JointState)
+    probe.listen("diagnostics", DiagnosticArray)
+    pub_js = probe.create_publisher(JointState, "motor_commands", 10)
+    pub_arr = probe.create_publisher(Float64MultiArray, "effort_controller/commands", 10)
+    ex = make_executor(ros_context, drv, probe)
+    assert spin_until(ex, lambda: pub_js.get_subscription_count() and pub_arr.get_subscription_count()
+                      and probe.msgs["motor_driver/applied"], 10.0)
+    yield drv, probe, pub_js, pub_arr, ex
+    shutdown(ex, drv, probe)
+
+
+def applied(probe):
+    return list(probe.last("motor_driver/applied").effort)
+
+
+def send_until(ex, probe, publish, expect, timeout=2.0):
+    """Keep commanding (like a controller) until the applied torque equals ``expect``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        publish()
+        spin_for(ex, 0.01)
+        if applied(probe) == pytest.approx(expect, abs=1e-12):
+            return True
+    return False
+
+
+def test_commands_limits_and_watchdog(rig):
+    drv, probe, pub_js, pub_arr, ex = rig
+    assert applied(probe) == [0.0, 0.0]  # no command yet: watchdog holds zero
+    # names in any order; the limit (1 N m) clips
+    assert send_until(ex, probe, lambda: pub_js.publish(JointState(name=["motor_left", "motor_right"],
+                                                                    effort=[0.3, 2.5])), [1.0, 0.3])
+    assert send_until(ex, probe, lambda: pub_arr.publish(Float64MultiArray(data=[-0.2, 0.1])), [-0.2, 0.1])
+    # the emulated device got exactly the applied torque (its held current times K_t)
+    spin_for(ex, 0.02)
+    assert drv.backend._current * drv.kt == pytest.approx(applied(probe), abs=1e-12)
+    # stop commanding: zero torque within the timeout (+ loop slack), reported
+    t0 = time.monotonic()
+    assert spin_until(ex, lambda: applied(probe) == [0.0, 0.0], 2.0)
+    assert 0.15 < time.monotonic() - t0 < 0.6
+    assert drv.supervisor.watchdog.trips >= 1
+    spin_for(ex, 0.4)
+    st = probe.last("diagnostics").status[0]
+    kv = {v.key: v.value for v in st.values}
+    assert kv["watchdog_expired"] == "True" and "watchdog" in st.message
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf", "unknown", "size_names", "size_array_short", "size_array_long",
+                                 "nan_array", "inf_array"])
+def test_bad_commands_are_refused(rig, bad):
+    drv, probe, pub_js, pub_arr, ex = rig
+    good = [0.25, -0.15]
+    msgs = {
+        "nan": (pub_js, JointState(name=MOTORS, effort=[math.nan, 0.1])),
+        "inf": (pub_js, JointState(name=MOTORS, effort=[0.1, math.inf])),
+        "unknown": (pub_js, JointState(name=["motor_right", "elbow"], effort=[0.1, 0.1])),
+        "size_names": (pub_js, JointState(name=MOTORS, effort=[0.1])),
+        "size_array_short": (pub_arr, Float64MultiArray(data=[0.1])),
+        "size_array_long": (pub_arr, Float64MultiArray(data=[0.1, 0.1, 0.1])),
+        "nan_array": (pub_arr, Float64MultiArray(data=[math.nan, 0.1])),
+        "inf_array": (pub_arr, Float64MultiArray(data=[0.1, -math.inf])),
+    }
+    pub, msg = msgs[bad]
+    assert send_until(ex, probe, lambda: pub_arr.publish(Float64MultiArray(data=good)), good)
+    rejected0 = drv.supervisor.rejected
+    # a stream of bad commands: never applied, and they do not feed the watchdog
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.6:
+        pub.publish(msg)
+        spin_for(ex, 0.01)
+        eff = applied(probe)
+        assert all(math.isfinite(v) for v in eff)
+        assert eff in (good, [0.0, 0.0])
+    assert drv.supervisor.rejected > rejected0
+    assert applied(probe) == [0.0, 0.0]  # watchdog expired: bad commands are not "valid commands"
+    assert drv.supervisor.last_reject_reason
+
+
+def test_enable_disable_service(rig, ros_context):
+    drv, probe, pub_js, pub_arr, ex = rig
+    cli = probe.create_client(SetBool, "motor_driver/enable")
+    assert spin_until(ex, cli.service_is_ready, 5.0)
+
+    def call(flag):
+        fut = cli.call_async(SetBool.Request(data=flag))
+        assert spin_until(ex, fut.done, 5.0)
+        return fut.result()
+
+    cmd = lambda: pub_arr.publish(Float64MultiArray(data=[0.4, 0.2]))  # noqa: E731
+    assert send_until(ex, probe, cmd, [0.4, 0.2])
+    assert call(False).success and not drv.supervisor.enabled
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.3:  # commands keep coming, output stays zero
+        cmd()
+        spin_for(ex, 0.01)
+    assert applied(probe) == [0.0, 0.0] and drv.backend._enabled is False
+    assert call(True).success
+    assert send_until(ex, probe, cmd, [0.4, 0.2])
+
+
+def test_sim_backend_applied_equals_setpoint_times_kt(ros_context):
+    from shoulder_ros.nodes.motor_driver import MotorDriver
+    from shoulder_ros.nodes.plant_sim import PlantSim
+
+    plant = PlantSim(context=ros_context, parameter_overrides={"model": "nominal"})
+    drv = MotorDriver(context=ros_context, parameter_overrides={"backend": "sim", "torque_limit_nm": 0.5})
+    probe = Probe(ros_context)
+    probe.listen("motor_driver/applied", JointState)
+    probe.listen("hw/current_setpoint", JointState)
+    probe.listen("joint_states", JointState)
+    pub = probe.create_publisher(Float64MultiArray, "effort_controller/commands", 10)
+    ex = make_executor(ros_context, plant, drv, probe)
+    try:
+        assert spin_until(ex, lambda: pub.get_subscription_count() and probe.msgs["joint_states"], 10.0)
+        for k in range(100):
+            pub.publish(Float64MultiArray(data=[0.8 * math.sin(0.1 * k), 0.01 * k]))
+            spin_for(ex, 0.005)
+        spin_for(ex, 0.05)
+        app = {tuple(m.effort) for _, m in probe.msgs["motor_driver/applied"]}
+        sp = [tuple(drv.kt * np.array(m.effort)) for _, m in probe.msgs["hw/current_setpoint"]]
+        assert len(sp) > 100
+        assert max(max(abs(a) for a in s) for s in sp) == pytest.approx(0.5)  # the limit acted
+        # every set-point sent to the plant is exactly an applied torque / K_t
+        assert all(any(np.allclose(s, a, rtol=0, atol=1e-12) for a in app) for s in sp[-50:])
+        assert plant.current_a * plant.kt == pytest.approx(drv.last_applied, abs=1e-12)
+    finally:
+        shutdown(ex, plant, drv, probe)

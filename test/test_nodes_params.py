@@ -1,0 +1,61 @@
+"""A node as a process: ``python -m shoulder_ros.nodes.motor_driver --ros-args --params-file ... -p ...``;
+its parameters (file values and -p overrides) read back through the rclpy parameter service client,
+and its diagnostics; a clean exit on SIGINT."""
+import signal
+import subprocess
+import sys
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter_client import AsyncParameterClient
+
+from node_helpers import Probe, make_executor, shutdown, spin_until
+from shoulder_ros.model.parameters import config_dir
+from shoulder_ros.model.yamlio import safe_load_file
+
+pytestmark = pytest.mark.ros
+ROS_DOMAIN_ID = 143
+
+
+def test_params_file_and_overrides_in_a_process(ros_env, ros_context, tmp_path):
+    shipped = f"{config_dir()}/motor_driver.yaml"
+    assert "/**" in safe_load_file(shipped)
+    extra = tmp_path / "driver.yaml"
+    extra.write_text("/**:\n  ros__parameters:\n    watchdog_timeout_s: 0.35\n    torque_limit_nm: 1.5\n")
+    cmd = [sys.executable, "-m", "shoulder_ros.nodes.motor_driver", "--ros-args", "--params-file", shipped,
+           "--params-file", str(extra), "-p", "backend:=emulator", "-p", "emulator_model:=nominal",
+           "-p", "torque_limit_nm:=1.25", "-p", "rate_hz:=500", "-p", "diagnostics_period_s:=0.2"]
+    proc = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    probe = Probe(ros_context)
+    probe.listen("diagnostics", DiagnosticArray)
+    ex = make_executor(ros_context, probe)
+    try:
+        client = AsyncParameterClient(probe, "motor_driver")
+        assert spin_until(ex, client.services_are_ready, 30.0), "parameter services did not appear"
+        fut = client.get_parameters(["backend", "emulator_model", "watchdog_timeout_s", "torque_limit_nm", "rate_hz",
+                                     "start_enabled"])
+        assert spin_until(ex, fut.done, 10.0)
+        vals = [v for v in fut.result().values]
+        assert vals[0].string_value == "emulator" and vals[1].string_value == "nominal"
+        assert vals[2].double_value == pytest.approx(0.35)  # second params file
+        assert vals[3].double_value == pytest.approx(1.25)  # -p wins over both files
+        assert vals[4].integer_value == 500  # -p rate_hz:=500 (int) accepted for a float parameter
+        assert vals[5].bool_value is True  # shipped file
+        # the running node uses them: its diagnostics report the effective values
+        def diag():
+            m = probe.last("diagnostics")
+            return m is not None and any("driver" in s.name for s in m.status)
+        assert spin_until(ex, diag, 10.0)
+        kv = {v.key: v.value for v in probe.last("diagnostics").status[0].values}
+        assert kv["backend"] == "emulator" and float(kv["torque_limit_nm"]) == pytest.approx(1.25)
+        assert float(kv["rate_hz"]) == 500.0 and float(kv["watchdog_timeout_s"]) == pytest.approx(0.35)
+    finally:
+        shutdown(ex, probe)
+        proc.send_signal(signal.SIGINT)
+        try:
+            out, _ = proc.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+            pytest.fail("motor_driver did not exit on SIGINT")
+    assert proc.returncode == 0, out.decode()[-2000:]
