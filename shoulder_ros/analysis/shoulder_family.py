@@ -1,0 +1,468 @@
+"""The shoulder model family (``model: shoulder``): the 2-DOF cable-driven plant of
+:mod:`shoulder_ros.model` as a :class:`shoulder_ros.analysis.family.ModelFamily`.
+
+Channels (rosbag2 contract, DESIGN.md section 2):
+
+- input ``motor_driver/applied/motor_{right,left}/effort`` (N m, zero-order held);
+- outputs ``joint_states/{shoulder_pitch,shoulder_yaw,motor_right,motor_left}/position`` (rad) and
+  ``joint_states/motor_{right,left}/effort`` (K_t x measured current, N m).
+
+Modes:
+
+- ``short_horizon`` (default): the state is re-set from the measurements every ``horizon_s``
+  (link angles and rates; rates from a Savitzky-Golay first derivative of the measured positions,
+  ``SG_WINDOW`` samples, polynomial order 3; a flexible model gets
+  :meth:`Plant.state_from_bodies` with the measured motor angles; a drive model gets the measured,
+  smoothed current and the PI integrator that holds it). All windows run in ONE
+  ``Plant.simulate`` call with ``reset_index``/``reset_states``. For speed at most
+  ``max_scored_s`` seconds of windows (evenly spread over the record) are simulated and scored;
+  the others are NaN (the engine does not score them).
+- ``free_run``: one simulation from the measured initial state.
+- ``inverse_dynamics``: rigid models only. The motor torques the rigid model needs for the measured
+  link motion (positions low-passed, zero-phase Butterworth ``id_filter_hz``, order 4; rates and
+  accelerations by central differences), solved per sample from the plant's derivative
+  (qdd = a(x) + B(x) tau), compared with the equally filtered applied torque. A flexible or
+  drive-model candidate raises ValueError in this mode (the motor angle is not a function of the
+  link angle there), which the diagnosis reports as a failed candidate.
+
+Motor effort channels are compared after the same zero-phase low-pass (``effort_filter_hz``) on
+target and prediction (parallel filtering): the current-sensor noise would otherwise dominate the
+residual and hide effects that show in the positions.
+
+``sensor_delay`` (and the robot's ``sensors.latency_s``): a measurement delay d is applied as an
+input delay (the plant is driven by u(t - d) from the re-set state measured at t_k, which is the
+true state at t_k - d), equivalent to delaying every output and exact across the re-sets. Other
+output-side user effects transform the predicted true signals (``Effect.transform_outputs``).
+
+Candidate starting values (``library()``) override the model defaults where those are degenerate or
+equal to the DESIGN value (see ``CANDIDATE_DEFAULTS``); secondary parameters the test excitation
+cannot separate are held fixed (``CANDIDATE_FIXED``).
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import replace
+from typing import Any, Mapping
+
+import numpy as np
+from scipy.signal import butter, filtfilt, savgol_coeffs, savgol_filter
+
+from shoulder_ros.analysis.family import MODES, EffectInfo, EffectValues, Recording
+from shoulder_ros.model import ModelConfig, Plant, load_model, model_from_dict
+from shoulder_ros.model import layout as L
+
+__all__ = ["ShoulderFamily", "CANDIDATE_DEFAULTS", "CANDIDATE_FIXED", "benchmark_model", "benchmark_recording",
+           "JOINTS", "position_channel", "effort_channel", "input_channel"]
+
+JOINTS = ("shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left")
+MOTORS = ("motor_right", "motor_left")
+SG_WINDOW = 41
+
+# starting values of candidates (inside the bounds, non-degenerate, not the DESIGN "truth")
+CANDIDATE_DEFAULTS: dict[str, dict[str, float]] = {
+    "payload": {"payload_kg": 0.5},
+    "cable_compliance": {"axial_stiffness_n": 1.0e5},
+    "spring_initial_tension": {"initial_tension_n": 5.0},
+    "motor_friction": {"coulomb_friction_nm": 0.005},
+    "bearing_friction": {"coefficient": 0.01},
+    "sensor_delay": {"delay_s": 1.0e-3},
+    "transmission_loss": {"loss_scale": 10.0},
+    "motor_electrical": {"bus_voltage_v": 6.0},
+    "cable_stiffness_nonlinear": {"friction_coefficient": 0.1},
+    "cable_slack": {"pretension_n": 100.0},
+}
+# parameters held at their value in a fit (not separable by the shipped experiments, or known)
+CANDIDATE_FIXED: dict[str, tuple[str, ...]] = {
+    "motor_friction": ("viscous_friction_nm_s_per_rad",),
+    "motor_electrical": ("current_kp_v_per_a",),
+}
+
+_DEFAULT_OPTIONS = {"max_scored_s": 15.0, "effort_filter_hz": 20.0, "id_filter_hz": 20.0, "edge_s": 0.05}
+
+
+def position_channel(joint: str) -> str:
+    return f"joint_states/{joint}/position"
+
+
+def effort_channel(motor: str) -> str:
+    return f"joint_states/{motor}/effort"
+
+
+def input_channel(motor: str) -> str:
+    return f"motor_driver/applied/{motor}/effort"
+
+
+class _Cache:
+    """Per-recording derived signals shared by copies of a family (keyed by recording identity)."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[Recording, tuple, Any]] = []
+
+    def get(self, rec: Recording, key: tuple) -> Any:
+        for r, k, v in self.items:
+            if r is rec and k == key:
+                return v
+        return None
+
+    def put(self, rec: Recording, key: tuple, value: Any) -> Any:
+        self.items.append((rec, key, value))
+        del self.items[:-16]
+        return value
+
+
+class ShoulderFamily:
+    """ModelFamily of the shoulder plant (see the module docstring)."""
+
+    kind = "shoulder"
+    default_mode = "short_horizon"
+
+    def __init__(self, cfg: ModelConfig | str, options: Mapping[str, Any] | None = None,
+                 _cache: _Cache | None = None) -> None:
+        self.cfg = load_model(cfg) if isinstance(cfg, str) else cfg
+        self.options = {**_DEFAULT_OPTIONS, **dict(options or {})}
+        self._cache = _cache or _Cache()
+        self._plant: Plant | None = None
+
+    # -- construction ---------------------------------------------------------------------------
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any]) -> "ShoulderFamily":
+        """From a model YAML mapping (``options:`` optional, the rest as in ``model_from_dict``)."""
+        d = dict(cfg)
+        options = d.pop("options", None)
+        eff = d.get("effects")
+        if isinstance(eff, (list, tuple)):
+            d["effects"] = {n: {} for n in eff}
+        return cls(model_from_dict(d, str(d.get("name", "<config>"))), options)
+
+    @property
+    def plant(self) -> Plant:
+        if self._plant is None:
+            self._plant = Plant(self.cfg)
+        return self._plant
+
+    # -- ModelFamily ----------------------------------------------------------------------------
+    def effects(self) -> EffectValues:
+        return copy.deepcopy(self.cfg.effects)
+
+    def library(self) -> Mapping[str, EffectInfo]:
+        out = {}
+        robot = self.cfg.robot
+        for name, eff in self.cfg.library.items():
+            specs = []
+            over = CANDIDATE_DEFAULTS.get(name, {})
+            fixed = CANDIDATE_FIXED.get(name, ())
+            for s in eff.param_specs(robot):
+                if s.name in over:
+                    s = replace(s, default=float(np.clip(over[s.name], s.lower, s.upper)))
+                if s.name in fixed:
+                    s = replace(s, fit=False)
+                specs.append(s)
+            out[name] = EffectInfo(name, tuple(specs), tuple(eff.requires), eff.signature, eff.reveal,
+                                   bool(getattr(eff, "builtin", False)))
+        return out
+
+    def with_effects(self, effects: EffectValues) -> "ShoulderFamily":
+        try:
+            cfg = self.cfg.with_effects(effects)
+        except ValueError as exc:
+            raise ValueError(str(exc)) from exc
+        return ShoulderFamily(cfg, self.options, self._cache)
+
+    def modes(self) -> tuple[str, ...]:
+        return MODES
+
+    def input_channels(self, rec: Recording) -> list[str]:
+        return [input_channel(m) for m in MOTORS]
+
+    def output_channels(self, rec: Recording, mode: str) -> list[str]:
+        if mode == "inverse_dynamics":
+            ch = [input_channel(m) for m in MOTORS]
+        else:
+            ch = [position_channel(j) for j in JOINTS] + [effort_channel(m) for m in MOTORS]
+        return [c for c in ch if c in rec.channels and np.isfinite(rec.channels[c]).any()]
+
+    # -- measured quantities (cached) -------------------------------------------------------------
+    def _meas(self, rec: Recording) -> dict[str, np.ndarray]:
+        hit = self._cache.get(rec, ("meas",))
+        if hit is not None:
+            return hit
+        dt = rec.dt
+        ch = rec.channels
+        u = np.column_stack([np.asarray(ch[input_channel(m)], float) for m in MOTORS])
+        have_link = all(position_channel(j) in ch and np.isfinite(ch[position_channel(j)]).all()
+                        for j in JOINTS[:2])
+        mr = np.asarray(ch[position_channel("motor_right")], float)
+        ml = np.asarray(ch[position_channel("motor_left")], float)
+        if have_link:
+            p = np.asarray(ch[position_channel("shoulder_pitch")], float)
+            y = np.asarray(ch[position_channel("shoulder_yaw")], float)
+        else:
+            p, y = (mr + ml) / 18.0, (mr - ml) / 18.0
+        w = min(SG_WINDOW, len(p) - (1 - len(p) % 2))
+        w = w if w % 2 else w - 1
+        dp = savgol_filter(p, w, 3, deriv=1, delta=dt)
+        dy = savgol_filter(y, w, 3, deriv=1, delta=dt)
+        kt = self.cfg.robot.motor.torque_constant_nm_per_a
+        cur = None
+        if all(effort_channel(m) in ch for m in MOTORS):
+            e = np.column_stack([np.asarray(ch[effort_channel(m)], float) for m in MOTORS])
+            cur = savgol_filter(e / kt, min(11, w), 2, axis=0)
+        out = {"u": u, "p": p, "y": y, "dp": dp, "dy": dy, "mr": mr, "ml": ml, "cur": cur,
+               "have_link": np.array(have_link)}
+        return self._cache.put(rec, ("meas",), out)
+
+    def _windows(self, rec: Recording, mode: str, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(sample indices simulated, positions of the window starts in that index array)."""
+        key = ("win", mode, round(horizon_s, 9), float(self.options["max_scored_s"]))
+        hit = self._cache.get(rec, key)
+        if hit is not None:
+            return hit
+        n = len(rec)
+        if mode == "free_run":
+            res = (np.arange(n), np.array([0]))
+        else:
+            h = max(2, int(round(horizon_s / rec.dt)))
+            starts = np.arange(0, n, h)
+            cap = max(1, int(float(self.options["max_scored_s"]) / (h * rec.dt)))
+            if len(starts) > cap:
+                starts = starts[np.unique(np.round(np.linspace(0, len(starts) - 1, cap)).astype(int))]
+            idx = [np.arange(s, min(s + h, n)) for s in starts]
+            pos = np.cumsum([0] + [len(i) for i in idx[:-1]])
+            res = (np.concatenate(idx), np.asarray(pos, dtype=np.int64))
+        return self._cache.put(rec, key, res)
+
+    def _delay_s(self) -> float:
+        d = float(self.cfg.robot.sensors.latency_s)
+        if "sensor_delay" in self.cfg.effects:
+            d += float(self.cfg.effects["sensor_delay"]["delay_s"])
+        return d
+
+    def _state_at(self, m: dict, k: int) -> np.ndarray:
+        plant = self.plant
+        p, y, dp, dy = float(m["p"][k]), float(m["y"][k]), float(m["dp"][k]), float(m["dy"][k])
+        if plant.flexible:
+            x = plant.state_from_bodies(p, y, dp, dy, motor_rad=[float(m["mr"][k]), float(m["ml"][k])])
+        else:
+            x = plant.rest_state(p, y, dp, dy)
+        if self.cfg.electrical and m["cur"] is not None:
+            P = plant.P
+            ii = L.X_I_FLEX if plant.flexible else L.X_I_RIGID
+            iz = L.X_Z_FLEX if plant.flexible else L.X_Z_RIGID
+            i = m["cur"][k]
+            i_ref = np.clip(m["u"][k] / P[L.KT], -P[L.IMAX], P[L.IMAX])
+            omega = np.array([9.0 * (dp + dy), 9.0 * (dp - dy)])
+            x[ii:ii + 2] = i
+            if P[L.KII] > 0:
+                v = np.clip(P[L.RES] * i + P[L.KE] * omega, -P[L.VBUS], P[L.VBUS])
+                x[iz:iz + 2] = (v - P[L.KPI] * (i_ref - i)) / P[L.KII]
+        return x
+
+    def _lowpass(self, rec: Recording, x: np.ndarray, fc: float) -> np.ndarray:
+        fs = 1.0 / rec.dt
+        b, a = butter(4, min(fc / (0.5 * fs), 0.99))
+        return filtfilt(b, a, x, axis=0)
+
+    def targets(self, rec: Recording, mode: str) -> dict[str, np.ndarray]:
+        """Scored measurements: positions raw, motor efforts and (inverse dynamics) applied torques
+        low-passed like the prediction (parallel filtering)."""
+        key = ("targets", mode, float(self.options["effort_filter_hz"]), float(self.options["id_filter_hz"]))
+        hit = self._cache.get(rec, key)
+        if hit is not None:
+            return hit
+        out = {}
+        for c in self.output_channels(rec, mode):
+            v = np.asarray(rec.channels[c], float)
+            if c.endswith("/effort") and mode == "inverse_dynamics":
+                v = self._lowpass(rec, v, float(self.options["id_filter_hz"]))
+            elif c.endswith("/effort"):  # applied + low-passed (measured - applied)
+                ua = np.asarray(rec.channels[input_channel(c.split("/")[1])], float)
+                v = ua + self._lowpass(rec, v - ua, float(self.options["effort_filter_hz"]))
+            out[c] = v
+        return self._cache.put(rec, key, out)
+
+    # -- prediction -------------------------------------------------------------------------------
+    def predict(self, rec: Recording, mode: str, horizon_s: float = 0.2) -> dict[str, np.ndarray]:
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}; known: {MODES}")
+        if mode == "inverse_dynamics":
+            return self._inverse_dynamics(rec)
+        m = self._meas(rec)
+        n = len(rec)
+        dt = rec.dt
+        idx, starts = self._windows(rec, mode, horizon_s)
+        u = m["u"]
+        d = self._delay_s()
+        if d > 0:
+            tt = rec.t
+            u = np.column_stack([np.interp(tt - d, tt, u[:, j], left=u[0, j]) for j in range(2)])
+        X = np.array([self._state_at(m, int(idx[s])) for s in starts])
+        tsim = np.arange(len(idx)) * dt
+        res = self.plant.simulate(tsim, u[idx], X[0], reset_index=starts[1:], reset_states=X[1:])
+        sig = res.signals
+        for name, eff in self.cfg.library.items():
+            if name in self.cfg.effects and name != "sensor_delay" and not eff.builtin:
+                sig = eff.transform_outputs(rec.t[idx], sig, self.cfg.effects[name])
+        kt = self.cfg.robot.motor.torque_constant_nm_per_a
+        out = {}
+        for c in self.output_channels(rec, mode):
+            full = np.full(n, np.nan)
+            joint = c.split("/")[1]
+            if c.endswith("/position"):
+                full[idx] = sig[f"{joint}/position"]
+            else:
+                full[idx] = kt * sig[f"{joint}/current"]
+            out[c] = full
+        # parallel filtering of the effort prediction's departure from the applied torque, window
+        # by window (zero-phase, like the target)
+        fc = float(self.options["effort_filter_hz"])
+        bounds = list(starts) + [len(idx)]
+        for j, mo in enumerate(MOTORS):
+            c = effort_channel(mo)
+            if c not in out:
+                continue
+            ua = m["u"][idx, j]
+            dev = out[c][idx] - ua
+            filt = np.empty_like(dev)
+            for a, b in zip(bounds[:-1], bounds[1:]):
+                filt[a:b] = self._lowpass(rec, dev[a:b], fc) if b - a > 30 else dev[a:b]
+            out[c][idx] = ua + filt
+        return out
+
+    def _inverse_dynamics(self, rec: Recording) -> dict[str, np.ndarray]:
+        plant = self.plant
+        if plant.flexible or self.cfg.electrical or any(self.cfg.library[e].has_torque for e in self.cfg.effects):
+            raise ValueError("inverse_dynamics applies to rigid models with an ideal drive and no user torque "
+                             "effects only (use short_horizon for this candidate)")
+        key = ("id_kin", float(self.options["id_filter_hz"]), self._delay_s())
+        kin = self._cache.get(rec, key)
+        m = self._meas(rec)
+        dt = rec.dt
+        if kin is None:
+            q = np.column_stack([m["p"], m["y"]])
+            qf = self._lowpass(rec, q, float(self.options["id_filter_hz"]))
+            d = self._delay_s()
+            if d > 0:
+                qf = np.column_stack([np.interp(rec.t + d, rec.t, qf[:, j]) for j in range(2)])
+            v = np.gradient(qf, dt, axis=0)
+            a = np.gradient(v, dt, axis=0)
+            kin = self._cache.put(rec, key, (qf, v, a))
+        qf, v, a = kin
+        n = len(rec)
+        tau = np.full((n, 2), np.nan)
+        edge = int(round(float(self.options["edge_s"]) / dt))
+        u = m["u"]
+        for k in range(edge, n - edge):
+            x = plant.rest_state(qf[k, 0], qf[k, 1], v[k, 0], v[k, 1])
+            guess = u[k]
+            f0 = plant.derivative(x, guess)[2:4]
+            f1 = plant.derivative(x, guess + np.array([1e-3, 0.0]))[2:4]
+            f2 = plant.derivative(x, guess + np.array([0.0, 1e-3]))[2:4]
+            B = np.column_stack([f1 - f0, f2 - f0]) / 1e-3
+            try:
+                tau[k] = guess + np.linalg.solve(B, a[k] - f0)
+            except np.linalg.LinAlgError:
+                pass
+        out = {}
+        for j, mo in enumerate(MOTORS):
+            c = input_channel(mo)
+            col = tau[:, j]
+            ok = np.isfinite(col)
+            f = np.full(n, np.nan)
+            if ok.sum() > 30:
+                f[ok] = self._lowpass(rec, col[ok], float(self.options["id_filter_hz"]))
+            out[c] = f
+        return out
+
+    # -- analysis helpers -------------------------------------------------------------------------
+    def _signals(self, rec: Recording) -> dict[str, np.ndarray]:
+        """Measured signals under the plant's true-signal names (for Effect.correlate)."""
+        m = self._meas(rec)
+        u = m["u"]
+        dmr = 9.0 * (m["dp"] + m["dy"])
+        dml = 9.0 * (m["dp"] - m["dy"])
+        return {"shoulder_pitch/position": m["p"], "shoulder_yaw/position": m["y"],
+                "shoulder_pitch/velocity": m["dp"], "shoulder_yaw/velocity": m["dy"],
+                "motor_right/position": m["mr"], "motor_left/position": m["ml"],
+                "motor_right/velocity": dmr, "motor_left/velocity": dml,
+                "motor_right/effort": u[:, 0], "motor_left/effort": u[:, 1],
+                "shoulder_pitch/effort": 9.0 * (u[:, 0] + u[:, 1]),
+                "shoulder_yaw/effort": 9.0 * (u[:, 0] - u[:, 1])}
+
+    def correlate_signal(self, rec: Recording, effect: str) -> np.ndarray:
+        return np.asarray(self.cfg.library[effect].correlate(self._signals(rec)), dtype=float)
+
+    def locate_signals(self, rec: Recording) -> dict[str, np.ndarray]:
+        s = self._signals(rec)
+        return {"pitch": s["shoulder_pitch/position"], "yaw": s["shoulder_yaw/position"],
+                "pitch_velocity": s["shoulder_pitch/velocity"], "yaw_velocity": s["shoulder_yaw/velocity"],
+                "motor_right_velocity": s["motor_right/velocity"], "motor_left_velocity": s["motor_left/velocity"],
+                "pitch_transmitted_torque": s["shoulder_pitch/effort"],
+                "yaw_transmitted_torque": s["shoulder_yaw/effort"]}
+
+    def current_noise_nm(self, rec: Recording) -> float:
+        """Current-sensor noise (1 sigma) in N m, from the data: robust second difference of the
+        measured effort minus the applied torque (white noise: var(diff2) = 6 sigma^2)."""
+        vals = []
+        for mo in MOTORS:
+            c = effort_channel(mo)
+            if c not in rec.channels:
+                continue
+            e = np.asarray(rec.channels[c], float) - np.asarray(rec.channels[input_channel(mo)], float)
+            d2 = np.diff(e[np.isfinite(e)], 2)
+            if len(d2):
+                vals.append(1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0))
+        return float(np.mean(vals)) if vals else 0.0
+
+    def _filter_gain(self, rec: Recording, fc: float) -> float:
+        w = np.random.default_rng(0).standard_normal(8192)
+        return float(np.std(self._lowpass(rec, w, fc)[200:-200]))
+
+    def noise_floor(self, rec: Recording, channel: str, horizon_s: float = 0.2) -> float:
+        """Expected residual RMS of a perfect model on ``channel``.
+
+        Positions: encoder quantisation (resolution/sqrt(12)) of the target, plus the re-set error
+        propagated over a window: position error sigma_r and rate error sigma_r ||c_SG|| (the
+        Savitzky-Golay derivative's noise gain) give RMS sqrt(sigma_r^2 + (sigma_r ||c|| h)^2 / 3)
+        over [0, h]; motor channels see the link error times 9 sqrt(2) (Eqs. 1-6). Efforts: the
+        current noise estimated from the data times the parallel filter's noise gain.
+        """
+        s = self.cfg.robot.sensors
+        dt = rec.dt
+        res_m = 2 * math.pi / s.motor_counts_per_rev
+        res_l = 2 * math.pi / s.link_counts_per_rev
+        m = self._meas(rec)
+        sig_l = res_l / math.sqrt(12) if bool(m["have_link"]) else res_m / math.sqrt(12) / 9.0
+        w = SG_WINDOW if len(rec) > SG_WINDOW else max(5, (len(rec) // 2) * 2 - 1)
+        cnorm = float(np.linalg.norm(savgol_coeffs(w, 3, deriv=1, delta=dt)))
+        h = horizon_s
+        reset = math.sqrt(sig_l**2 + (sig_l * cnorm * h) ** 2 / 3.0)
+        joint = channel.split("/")[-2]
+        field = channel.rsplit("/", 1)[-1]
+        if channel.startswith("motor_driver/applied"):
+            return self.current_noise_nm(rec) * self._filter_gain(rec, float(self.options["id_filter_hz"]))
+        if field == "effort":
+            return self.current_noise_nm(rec) * self._filter_gain(rec, float(self.options["effort_filter_hz"]))
+        if joint.startswith("motor"):
+            return math.sqrt((res_m / math.sqrt(12)) ** 2 + 162.0 * reset**2)
+        return math.sqrt(sig_l**2 + reset**2)
+
+    def to_config(self) -> dict[str, Any]:
+        d = self.cfg.to_dict()
+        if self.options != _DEFAULT_OPTIONS:
+            d["options"] = dict(self.options)
+        return d
+
+
+# -- benchmark hooks (benchmarks/analysis_speed.py) --------------------------------------------------
+def benchmark_model() -> ShoulderFamily:
+    """The analyst's model of the speed benchmark: the shipped nominal model."""
+    return ShoulderFamily(load_model("nominal"))
+
+
+def benchmark_recording(duration_s: float, rate_hz: float = 1000.0) -> Recording:
+    """A virtual identification experiment on nominal + hidden motor friction (0.02 N m)."""
+    from shoulder_ros.analysis.virtual_experiment import run_experiment, to_recording
+
+    truth = load_model("nominal").added("motor_friction", {"coulomb_friction_nm": 0.02})
+    return to_recording(run_experiment(truth, "identification", duration_s, seed=0, rate_hz=rate_hz))
