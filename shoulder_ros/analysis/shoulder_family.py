@@ -11,7 +11,7 @@ Modes:
 
 - ``short_horizon`` (default): the state is re-set from the measurements every ``horizon_s``
   (link angles and rates; rates from a Savitzky-Golay first derivative of the measured positions,
-  ``SG_WINDOW`` samples, polynomial order 3; a flexible model gets
+  ``SG_WINDOW`` samples, polynomial order 5; a flexible model gets
   :meth:`Plant.state_from_bodies` with the measured motor angles; a drive model gets the measured,
   smoothed current and the PI integrator that holds it). All windows run in ONE
   ``Plant.simulate`` call with ``reset_index``/``reset_states``. For speed at most
@@ -201,8 +201,8 @@ class ShoulderFamily:
             p, y = (mr + ml) / 18.0, (mr - ml) / 18.0
         w = min(SG_WINDOW, len(p) - (1 - len(p) % 2))
         w = w if w % 2 else w - 1
-        dp = savgol_filter(p, w, 3, deriv=1, delta=dt)
-        dy = savgol_filter(y, w, 3, deriv=1, delta=dt)
+        dp = savgol_filter(p, w, 5, deriv=1, delta=dt)
+        dy = savgol_filter(y, w, 5, deriv=1, delta=dt)
         kt = self.cfg.robot.motor.torque_constant_nm_per_a
         cur = None
         if all(effort_channel(m) in ch for m in MOTORS):
@@ -434,7 +434,7 @@ class ShoulderFamily:
         m = self._meas(rec)
         sig_l = res_l / math.sqrt(12) if bool(m["have_link"]) else res_m / math.sqrt(12) / 9.0
         w = SG_WINDOW if len(rec) > SG_WINDOW else max(5, (len(rec) // 2) * 2 - 1)
-        cnorm = float(np.linalg.norm(savgol_coeffs(w, 3, deriv=1, delta=dt)))
+        cnorm = float(np.linalg.norm(savgol_coeffs(w, 5, deriv=1, delta=dt)))
         h = horizon_s
         reset = math.sqrt(sig_l**2 + (sig_l * cnorm * h) ** 2 / 3.0)
         joint = channel.split("/")[-2]

@@ -1,0 +1,110 @@
+"""Hidden-effect tests: data from nominal + one effect (virtual identification experiment through
+the sensor model), analyst model = nominal (+ cable_compliance where the effect requires it).
+
+Each case asserts: the hidden effect ranks first and is significant, its principal fitted parameter
+is within 25 % of the truth, and the short-horizon error falls by at least half (or to within 1.5x
+of the noise floor). Magnitudes (realistic, stated):
+
+- motor_friction: Coulomb 0.02 N m at each motor (2x the DESIGN assumption);
+- bearing_friction: Eq. 18 coefficient 0.0358125 (the paper's formula);
+- cable_compliance: EA = 1e5 N (7x19 rope), link encoders fitted;
+- cable_stiffness_nonlinear: mu = 0.15 (Eqs. 11-12), analyst model has cable_compliance;
+- spring_initial_tension: F_i = 20 N; payload: 1 kg at the tip; sensor_delay: 3 ms;
+- motor_electrical: a 12 V bench supply instead of 48 V, so the PI loop's voltage saturates once
+  back-EMF K_e omega + R i exceeds 12 V (motor speeds beyond about 60 rad/s in the chirps and fast
+  moves); at 48 V the 2 kHz current loop is indistinguishable from an ideal drive at 1 kHz sampling.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shoulder_ros.analysis.diagnose import NO_MISSING, diagnose, improve
+from shoulder_ros.analysis.shoulder_family import ShoulderFamily
+from shoulder_ros.analysis.virtual_experiment import run_experiment, to_recording
+from shoulder_ros.model import load_model
+
+CASES = {
+    # effect: (truth values, principal parameter, analyst base effects added to nominal)
+    "motor_friction": ({"coulomb_friction_nm": 0.02}, "coulomb_friction_nm", {}),
+    "bearing_friction": ({"coefficient": 0.0358125}, "coefficient", {}),
+    "cable_compliance": ({"axial_stiffness_n": 1.0e5}, "axial_stiffness_n", {}),
+    "cable_stiffness_nonlinear": ({"friction_coefficient": 0.15}, "friction_coefficient",
+                                  {"cable_compliance": {"axial_stiffness_n": 1.0e5}}),
+    "spring_initial_tension": ({"initial_tension_n": 20.0}, "initial_tension_n", {}),
+    "payload": ({"payload_kg": 1.0}, "payload_kg", {}),
+    "motor_electrical": ({"bus_voltage_v": 12.0}, "bus_voltage_v", {}),
+    "sensor_delay": ({"delay_s": 0.003}, "delay_s", {}),
+}
+FAST = ("motor_friction", "sensor_delay")
+
+
+def _models(effect: str, values: dict, base_extra: dict):
+    nominal = load_model("nominal")
+    base_eff = {**nominal.effects, **base_extra}
+    analyst = nominal.with_effects(base_eff)
+    truth = analyst.added(effect, values) if effect else analyst
+    return analyst, truth
+
+
+def _check_case(effect: str, duration_s: float, seed: int = 1):
+    values, principal, extra = CASES[effect]
+    analyst, truth = _models(effect, values, extra)
+    rec = to_recording(run_experiment(truth, "identification", duration_s, seed))
+    fam = ShoulderFamily(analyst)
+    d = diagnose(fam, rec)
+    top = d.candidates[0]
+    assert top.effect == effect, [(c.effect, c.explained_fraction) for c in d.candidates]
+    assert d.verdict == f"missing: {effect}", d.notes
+    est = {p.name: p.value for p in top.params}[principal]
+    assert abs(est - values[principal]) <= 0.25 * abs(values[principal]), (est, values[principal])
+    before = d.base.rss
+    after = top.fit.rss
+    resid = top.fit.family.predict(rec, d.mode)
+    floor_ok = all(float(np.sqrt(np.nanmean((rec.channels[c] - resid[c]) ** 2))) <= 1.5 * fam.noise_floor(rec, c)
+                   for c in resid if c.endswith("/position"))
+    assert after <= 0.5 * before or floor_ok, (before, after)
+    return d
+
+
+@pytest.mark.parametrize("effect", FAST)
+def test_hidden_effect_fast(effect):
+    _check_case(effect, 8.0)
+
+
+def test_nominal_data_no_missing_effect():
+    analyst, truth = _models("", {}, {})
+    rec = to_recording(run_experiment(truth, "identification", 20.0, 2))
+    d = diagnose(ShoulderFamily(analyst), rec)
+    assert d.verdict == NO_MISSING, [(c.effect, c.explained_fraction, c.note) for c in d.candidates[:3]]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("effect", [e for e in CASES if e not in FAST])
+def test_hidden_effect_full_matrix(effect):
+    _check_case(effect, 20.0)
+
+
+@pytest.mark.slow
+def test_two_hidden_effects_found_in_two_steps():
+    nominal = load_model("nominal")
+    truth = nominal.added("motor_friction", {"coulomb_friction_nm": 0.02}).added("payload", {"payload_kg": 1.0})
+    rec = to_recording(run_experiment(truth, "identification", 20.0, 3))
+    res = improve(ShoulderFamily(nominal), rec, max_steps=3)
+    added = [s["effect"] for s in res.steps[1:]]
+    assert set(added[:2]) == {"motor_friction", "payload"}, added
+
+
+@pytest.mark.slow
+def test_transmission_loss_identifiability_at_default_magnitude():
+    """Eq. 17 at loss_scale 1 (about 0.09 % of the torque): reported, not asserted found. The
+    diagnosis must not claim it with a confident estimate of the wrong size."""
+    nominal = load_model("nominal")
+    truth = nominal.added("transmission_loss", {"loss_scale": 1.0})
+    rec = to_recording(run_experiment(truth, "identification", 20.0, 4))
+    d = diagnose(ShoulderFamily(nominal), rec)
+    if d.verdict == "missing: transmission_loss":
+        est = d.best.params[0].value
+        assert 0.5 <= est <= 2.0, est
+    else:
+        assert d.verdict == NO_MISSING or "transmission_loss" not in d.verdict
