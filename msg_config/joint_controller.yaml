@@ -23,3 +23,4 @@
     excitation_seed: 0
     excitation_delay_s: 1.0
     diagnostics_period_s: 1.0
+    loop_stats_window_s: 10.0

@@ -14,5 +14,7 @@
     start_enabled: true
     velocity_cutoff_hz: 100.0
     use_link_encoders: true
+    write_on_command: true
     hardware_timeout_s: 0.1
     diagnostics_period_s: 1.0
+    loop_stats_window_s: 10.0

@@ -12,5 +12,6 @@
     initial_yaw_deg: 0.0
     true_state_every: 10
     setpoint_timeout_s: 0.1
-    max_catchup_steps: 20
+    max_catchup_steps: 3
     diagnostics_period_s: 1.0
+    loop_stats_window_s: 10.0

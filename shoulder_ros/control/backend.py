@@ -41,6 +41,15 @@ class MotorBackend(abc.ABC):
     def read(self) -> EncoderReading | None:
         """Newest raw sample since the last call, or None."""
 
+    def set_reading_callback(self, callback) -> bool:
+        """Ask to be called with each new sample as soon as it arrives (``callback(reading)``).
+
+        Returns True when the backend supports it (asynchronous sources such as a topic or a drive's
+        receive thread running in the executor); otherwise the driver polls :meth:`read` after each
+        ``write``.
+        """
+        return False
+
     def status(self) -> dict[str, str]:
         """Backend-specific diagnostics key/values."""
         return {}
@@ -54,7 +63,7 @@ class EmulatorBackend(MotorBackend):
 
     name = "emulator"
 
-    def __init__(self, model: str = "full", *, dt_s: float = 1e-3, seed: int = 0, max_steps: int = 50,
+    def __init__(self, model: str = "full", *, dt_s: float = 1e-3, seed: int = 0, max_steps: int = 3,
                  initial_pitch_rad: float = 0.0, initial_yaw_rad: float = 0.0) -> None:
         from shoulder_ros.model import Plant, SensorModel, load_model  # the plant is optional at import
 
@@ -76,23 +85,25 @@ class EmulatorBackend(MotorBackend):
         self.last_signals: dict[str, float] = {}
 
     def write(self, t_s: float, current_setpoint_a: np.ndarray, enabled: bool) -> None:
-        if self.t_s is None:
-            n = 1
-        else:
-            n = int(math.floor((t_s - self.t_s) / self.dt_s + 0.5))
-            n = max(1, n)
-            if n > self.max_steps:
-                self.dropped_steps += n - self.max_steps
-                n = self.max_steps
-        self.t_s = t_s if self.t_s is None else max(t_s, self.t_s + self.dt_s)
-        # the command is applied from now on (held over the next interval): step under the old one
+        first = self.t_s is None
+        if first:
+            self.t_s = t_s
+        n = int(math.floor((t_s - self.t_s) / self.dt_s + 1e-9))  # whole device periods elapsed
+        if n > self.max_steps:  # the driver stalled: drop the excess instead of integrating it open-loop
+            self.dropped_steps += n - self.max_steps
+            self.t_s = t_s - self.max_steps * self.dt_s
+            n = self.max_steps
+        # the old command was held over the elapsed periods; the new one applies from now on
         for _ in range(n):
             self.x = self.plant.step(self.x, motor_torque_nm=self.kt * self._current, dt_s=self.dt_s,
                                      enabled=self._enabled, t_s=self.sim_time_s)
             self.sim_time_s += self.dt_s
             self.steps += 1
+        self.t_s += n * self.dt_s
         self._current = np.asarray(current_setpoint_a, dtype=float).copy()
         self._enabled = bool(enabled)
+        if n == 0 and not first:
+            return  # no new sample within the same device period
         s = self.plant.signals(self.x, self.kt * self._current, self._enabled)
         self.last_signals = s
         m = self.sensors.sample(self.sim_time_s, s)

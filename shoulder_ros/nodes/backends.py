@@ -63,14 +63,24 @@ class SimTopicBackend(MotorBackend):
         self._enable_period_s = enable_period_s
         self.received = 0
         self.malformed = 0
+        self._callback = None
         self._msg = JointState(name=list(MOTOR_JOINTS), position=list(_NAN2), velocity=list(_NAN2), effort=[0.0, 0.0])
 
     def _on_encoders(self, msg: JointState) -> None:
         try:
-            self._latest = encoders_to_reading(msg)
-            self.received += 1
+            reading = encoders_to_reading(msg)
         except (ValueError, IndexError):
             self.malformed += 1
+            return
+        self.received += 1
+        if self._callback is not None:
+            self._callback(reading)
+        else:
+            self._latest = reading
+
+    def set_reading_callback(self, callback) -> bool:
+        self._callback = callback
+        return True
 
     def write(self, t_s: float, current_setpoint_a: np.ndarray, enabled: bool) -> None:
         m = self._msg

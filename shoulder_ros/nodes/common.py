@@ -26,6 +26,7 @@ import threading
 import time
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -232,8 +233,11 @@ class RateLoop:
     ``now_s`` is the wall-clock (monotonic) time of the tick for ``deadline`` mode, the node clock for
     ``timer`` mode. ``deadlines_passed`` > 1 means the executor was late (the extra deadlines are
     counted in ``missed``, never hidden). Loops of the same rate in the same context share one
-    deadline thread (:class:`_Ticker`), so they tick together.
+    deadline thread (:class:`_Ticker`), so they tick together. The last :attr:`RING` tick times and
+    tick CPU times are kept for :meth:`window_stats`.
     """
+
+    RING = 1 << 17  # 131 s of history at 1 kHz
 
     def __init__(self, node: Node, rate_hz: float, tick: Callable[[float, int], None], mode: str = "deadline") -> None:
         if not rate_hz > 0:
@@ -252,6 +256,9 @@ class RateLoop:
         self._served_count = 0
         self._ticker: _Ticker | None = None
         self._key = (id(node.context), round(self.period_s, 12))
+        self._ring_t = np.zeros(self.RING)  # monotonic tick times (s)
+        self._ring_cpu = np.zeros(self.RING)  # thread CPU time spent in each tick (s)
+        self._n = 0
         if mode == "timer":
             self._timer = node.create_timer(self.period_s, self._on_timer)
         else:
@@ -269,6 +276,36 @@ class RateLoop:
         self._last_tick = now
         self.ticks += 1
 
+    def _run_tick(self, now: float, n: int) -> None:
+        i = self._n % self.RING
+        self._ring_t[i] = time.monotonic()
+        c0 = time.thread_time()
+        try:
+            self._tick(now, n)
+        finally:
+            self._ring_cpu[i] = time.thread_time() - c0
+            self._n += 1
+
+    def window_stats(self, window_s: float, stall_s: float = 0.010) -> dict[str, float]:
+        """Achieved rate, period p50/p99/max (ms), stalls (periods > stall_s) and tick CPU % over
+        the last ``window_s`` seconds of wall time."""
+        n = min(self._n, self.RING, int(1.5 * window_s / self.period_s) + 10)
+        if n < 3:
+            return {"window_ticks": n}
+        order = np.arange(self._n - n, self._n) % self.RING
+        t = self._ring_t[order]
+        cpu = self._ring_cpu[order]
+        keep = t >= time.monotonic() - window_s
+        t, cpu = t[keep], cpu[keep]
+        if t.size < 3:
+            return {"window_ticks": int(t.size)}
+        per = np.diff(t)
+        span = float(t[-1] - t[0])
+        return {"window_s": span, "window_ticks": int(t.size), "rate_hz": (t.size - 1) / span,
+                "period_p50_ms": 1e3 * float(np.percentile(per, 50)), "period_p99_ms": 1e3 * float(np.percentile(per, 99)),
+                "period_max_ms": 1e3 * float(per.max()), "stalls_over_10ms": int(np.sum(per > stall_s)),
+                "tick_cpu_percent": 100.0 * float(cpu.sum()) / span}
+
     def _on_guard(self) -> None:
         pending = self._deadline_count - self._served_count
         if pending <= 0:
@@ -277,7 +314,7 @@ class RateLoop:
         self.missed += pending - 1
         now = time.monotonic()
         self._record(now)
-        self._tick(now, pending)
+        self._run_tick(now, pending)
 
     def _on_timer(self) -> None:
         now = self.node.get_clock().now().nanoseconds * 1e-9
@@ -286,7 +323,7 @@ class RateLoop:
             n = max(1, int(round((now - self._last_tick) / self.period_s)))
             self.missed += n - 1
         self._record(now)
-        self._tick(now, n)
+        self._run_tick(now, n)
 
     def stats(self) -> dict[str, Any]:
         return {"loop_mode": self.mode, "loop_ticks": self.ticks, "loop_missed_deadlines": self.missed,

@@ -58,6 +58,7 @@ DEFAULTS: dict[str, Any] = {
     "excitation_seed": 0,
     "excitation_delay_s": 1.0,
     "diagnostics_period_s": 1.0,
+    "loop_stats_window_s": 10.0,  # loop rate/period/CPU statistics in diagnostics over this window
 }
 
 
@@ -221,6 +222,7 @@ class JointController(Node):
                            "pitch_deg": math.degrees(out.position_rad[0]), "yaw_deg": math.degrees(out.position_rad[1]),
                            "target_clamped": out.target_clamped, "end_stop_guard": out.stop_guard})
         values.update(self.loop.stats())
+        values.update({f"window_{k}": v for k, v in self.loop.window_stats(self.params["loop_stats_window_s"]).items()})
         return [make_status(f"{self.get_name()}: controller", level, msg, values)]
 
     def destroy_node(self) -> None:

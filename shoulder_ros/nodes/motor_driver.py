@@ -2,14 +2,18 @@
 
 Each loop tick (``rate_hz``, default 1 kHz, see :class:`~shoulder_ros.nodes.common.RateLoop`):
 
-1. read the newest raw sample from the backend, convert counts -> rad and current -> torque (K_t),
-   publish ``joint_states`` (shoulder_pitch, shoulder_yaw, motor_right, motor_left; link positions
-   from the link encoders when fitted, else from the motor encoders through the ideal kinematics;
-   velocities by filtered differences; link effort NaN; header stamp = sample time);
-2. ask the :class:`~shoulder_ros.control.safety.SafetySupervisor` for the torque to send (zero when
+1. ask the :class:`~shoulder_ros.control.safety.SafetySupervisor` for the torque to send (zero when
    disabled or when the command watchdog expired, else the last command clipped to the torque and
    current limits), write it to the backend as a current set-point tau/K_t, and publish exactly
-   that torque on ``motor_driver/applied`` (effort; position/velocity NaN; stamp = send time).
+   that torque on ``motor_driver/applied`` (effort; position/velocity NaN; stamp = send time);
+   With ``write_on_command`` (default) a valid command is applied the moment it arrives (the
+   tick of that period then does not write again), which removes up to one period of latency;
+   ``motor_driver/applied`` is published for every write.
+2. a raw sample (counts, currents) is turned into ``joint_states`` as soon as it is available:
+   on arrival for the ``sim`` backend, right after the write for the emulator (counts -> rad,
+   current -> torque with K_t; shoulder_pitch, shoulder_yaw, motor_right, motor_left; link
+   positions from the link encoders when fitted, else from the motor encoders through the ideal
+   kinematics; velocities by filtered differences; link effort NaN; header stamp = sample time).
 
 Commands: ``motor_commands`` (JointState effort, names motor_right, motor_left in any order) and
 ``effort_controller/commands`` (Float64MultiArray [motor_right, motor_left]). NaN/inf, unknown or
@@ -56,8 +60,10 @@ DEFAULTS: dict[str, Any] = {
     "start_enabled": True,
     "velocity_cutoff_hz": 100.0,
     "use_link_encoders": True,
+    "write_on_command": True,  # apply a valid command at once (the next tick then skips its write)
     "hardware_timeout_s": 0.1,  # no sample for this long -> diagnostics ERROR
     "diagnostics_period_s": 1.0,
+    "loop_stats_window_s": 10.0,  # loop rate/period/CPU statistics in diagnostics over this window
 }
 
 
@@ -78,6 +84,7 @@ class MotorDriver(Node):
         self.backend = make_backend(p["backend"], self, emulator_model=p["emulator_model"],
                                     emulator_seed=p["emulator_seed"], dt_s=1.0 / p["rate_hz"])
         self._warn = ThrottledLog(self)
+        self._push = self.backend.set_reading_callback(self._publish_reading)
         self.pub_states = self.create_publisher(JointState, topic("joint_states"), PUB_QOS)
         self.pub_applied = self.create_publisher(JointState, topic("motor_driver/applied"), PUB_QOS)
         self.create_subscription(JointState, topic("motor_commands"), self._on_motor_commands, CMD_SUB_QOS)
@@ -89,6 +96,8 @@ class MotorDriver(Node):
         self.last_reading_t: float | None = None
         self.last_applied = np.zeros(2)
         self.states_published = 0
+        self.writes = 0
+        self._written_since_tick = False
         self._now = 0.0
         self.loop = RateLoop(self, p["rate_hz"], self._tick, p["loop_mode"])
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
@@ -107,7 +116,11 @@ class MotorDriver(Node):
             self.supervisor.reject(str(exc))
             self._warn.warn(f"refused motor command: {exc}")
             return
-        self.supervisor.accept(self._loop_time_s(), torque)
+        now = self._loop_time_s()
+        self.supervisor.accept(now, torque)
+        if self.params["write_on_command"]:
+            self._write(now)
+            self._written_since_tick = True
 
     def _on_motor_commands(self, msg: JointState) -> None:
         self._accept(lambda: validate_named_command(msg.name, msg.effort, MOTOR_JOINTS))
@@ -123,21 +136,22 @@ class MotorDriver(Node):
         return response
 
     # --- loop -----------------------------------------------------------------------------------
-    def _tick(self, now_s: float, deadlines: int) -> None:
-        self._now = now_s
-        reading = self.backend.read()
-        if reading is not None:
-            est = self.estimator.update(reading)
-            self.last_reading_t = now_s
-            m = self._states_msg
-            m.header.stamp = (s_to_stamp(reading.stamp_s) if self.params["backend"] == "sim"
-                              else self.get_clock().now().to_msg())
-            lp, lv, mp, mv = est.link_position_rad, est.link_velocity_rad_s, est.motor_position_rad, est.motor_velocity_rad_s
-            m.position = [float(lp[0]), float(lp[1]), float(mp[0]), float(mp[1])]
-            m.velocity = [float(lv[0]), float(lv[1]), float(mv[0]), float(mv[1])]
-            m.effort = [math.nan, math.nan, float(est.motor_effort_nm[0]), float(est.motor_effort_nm[1])]
-            self.pub_states.publish(m)
-            self.states_published += 1
+    def _publish_reading(self, reading) -> None:
+        """Counts/currents -> joint_states, published as soon as the sample is available."""
+        est = self.estimator.update(reading)
+        self.last_reading_t = self._loop_time_s()
+        m = self._states_msg
+        m.header.stamp = (s_to_stamp(reading.stamp_s) if self.params["backend"] == "sim"
+                          else self.get_clock().now().to_msg())
+        lp, lv, mp, mv = est.link_position_rad, est.link_velocity_rad_s, est.motor_position_rad, est.motor_velocity_rad_s
+        m.position = [float(lp[0]), float(lp[1]), float(mp[0]), float(mp[1])]
+        m.velocity = [float(lv[0]), float(lv[1]), float(mv[0]), float(mv[1])]
+        m.effort = [math.nan, math.nan, float(est.motor_effort_nm[0]), float(est.motor_effort_nm[1])]
+        self.pub_states.publish(m)
+        self.states_published += 1
+
+    def _write(self, now_s: float) -> None:
+        """Send the supervisor's output to the backend and publish exactly that on motor_driver/applied."""
         status = self.supervisor.output(now_s)
         applied = status.applied_nm
         enabled = status.enabled and not status.watchdog_expired
@@ -148,6 +162,18 @@ class MotorDriver(Node):
         a.effort = [float(applied[0]), float(applied[1])]
         self.pub_applied.publish(a)
         self.last_status = status
+        self.writes += 1
+
+    def _tick(self, now_s: float, deadlines: int) -> None:
+        self._now = now_s
+        if self._written_since_tick:
+            self._written_since_tick = False  # a command was applied on arrival during this period
+        else:
+            self._write(now_s)
+        if not self._push:
+            reading = self.backend.read()
+            if reading is not None:
+                self._publish_reading(reading)
 
     # --- diagnostics ----------------------------------------------------------------------------
     def _diagnostics(self) -> list[DiagnosticStatus]:
@@ -167,9 +193,10 @@ class MotorDriver(Node):
                   "commands_rejected": sup.rejected, "last_reject_reason": sup.last_reject_reason,
                   "saturated_ticks": sup.saturations, "torque_limit_nm": sup.limiter.limit_nm,
                   "applied_right_nm": float(self.last_applied[0]), "applied_left_nm": float(self.last_applied[1]),
-                  "joint_states_published": self.states_published, "rate_hz": self.params["rate_hz"],
+                  "joint_states_published": self.states_published, "hardware_writes": self.writes, "rate_hz": self.params["rate_hz"],
                   "watchdog_timeout_s": self.params["watchdog_timeout_s"]}
         values.update(self.loop.stats())
+        values.update({f"window_{k}": v for k, v in self.loop.window_stats(self.params["loop_stats_window_s"]).items()})
         values.update(self.backend.status())
         return [make_status(f"{self.get_name()}: driver", level, msg, values)]
 

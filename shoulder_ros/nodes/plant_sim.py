@@ -6,7 +6,9 @@ hardware-level topics of ``msg_config/contract.yaml``.
   current, held between set-points; a set-point older than ``setpoint_timeout_s`` is dropped to
   zero (the drive's own watchdog).
 - every tick advances the plant by ``1/rate_hz`` (or by every missed period too, up to
-  ``max_catchup_steps``, so simulated time keeps pace with wall time), samples the sensor model and
+  ``max_catchup_steps``, so simulated time keeps pace with wall time; beyond that the periods are
+  dropped and counted, so under overload simulated time slows down instead of integrating long
+  stretches under a stale command, which destabilised the loop), samples the sensor model and
   publishes ``hw/encoders`` (JointState: names motor_right, motor_left [, shoulder_pitch,
   shoulder_yaw]; position = raw counts; effort = measured current (A) for the motors, NaN for link
   encoders; velocity NaN; header stamp = sample time) and, every ``true_state_every`` ticks,
@@ -48,8 +50,9 @@ DEFAULTS: dict[str, Any] = {
     "initial_yaw_deg": 0.0,
     "true_state_every": 10,  # publish plant_sim/true_state every N ticks (100 Hz)
     "setpoint_timeout_s": 0.1,
-    "max_catchup_steps": 20,
+    "max_catchup_steps": 3,  # more missed periods are dropped (sim time slows) rather than integrated open-loop
     "diagnostics_period_s": 1.0,
+    "loop_stats_window_s": 10.0,  # loop rate/period/CPU statistics in diagnostics over this window
 }
 
 
@@ -157,6 +160,7 @@ class PlantSim(Node):
                   "yaw_deg": math.degrees(self.signals["shoulder_yaw/position"]),
                   "realtime_factor": self.params["realtime_factor"]}
         values.update(self.loop.stats())
+        values.update({f"window_{k}": v for k, v in self.loop.window_stats(self.params["loop_stats_window_s"]).items()})
         return [make_status(f"{self.get_name()}: plant", level, msg, values)]
 
     def destroy_node(self) -> None:

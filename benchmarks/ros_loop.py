@@ -1,0 +1,290 @@
+"""ROS loop benchmark: plant_sim (nominal) + motor_driver (sim backend) + joint_controller at 1 kHz.
+
+Two layouts on an isolated domain (localhost discovery):
+
+- ``one_process``: the three nodes in one child process, one executor (the nodes' own
+  :func:`shoulder_ros.nodes.common.make_executor`, i.e. rclpy's EventsExecutor);
+- ``multi_process``: each node its own process (``python -m shoulder_ros.nodes.<name>``).
+
+The benchmark process itself is the probe (a separate process in both layouts, so it does not load
+the stack's executor). The controller runs a small multisine excitation so commands change every
+tick. Measured over ``--seconds`` (default 60) after a warm-up:
+
+- loop rate, period p50/p99/max and stalls (periods > 10 ms) of each node, from the nodes' own
+  tick histories (:meth:`RateLoop.window_stats`, reported on ``diagnostics``);
+- latency command -> applied: ``motor_commands`` header stamp (controller publish time) to the
+  header stamp of the ``motor_driver/applied`` message carrying the identical torques (driver send
+  time); both stamped by the nodes with the same system clock;
+- latency applied -> joint_states: from that applied stamp to the arrival at the probe of the first
+  ``joint_states`` whose sample time (header stamp) is not earlier than it, i.e. the first
+  measurement that can reflect the command; ``latency_*`` = command -> joint_states (the sum path);
+- CPU per node: ``/proc/<pid>/stat`` time over the window for processes; in one process the
+  thread CPU spent in each node's ticks (subscription callbacks not included) plus the process total.
+
+Writes ``benchmarks/results/ros_loop.json`` and prints it. Runs with no arguments in about 3 minutes.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+NODES = ["plant_sim", "motor_driver", "joint_controller"]
+CLASSES = {"plant_sim": "PlantSim", "motor_driver": "MotorDriver", "joint_controller": "JointController"}
+TARGETS = {"rate_hz_min": 990.0, "period_p99_ms_max": 2.5, "latency_p50_ms_max": 1.0}
+
+
+def node_params(seconds: float, loop_mode: str = "timer") -> dict[str, dict]:
+    window = seconds
+    return {
+        "plant_sim": {"model": "nominal", "loop_stats_window_s": window, "loop_mode": loop_mode},
+        "motor_driver": {"backend": "sim", "loop_stats_window_s": window, "loop_mode": loop_mode},
+        "joint_controller": {"loop_stats_window_s": window, "loop_mode": loop_mode, "excitation": "multisine",
+                             "excitation_amplitude_deg": 5.0, "excitation_duration_s": seconds + 60.0,
+                             "excitation_f_min_hz": 0.2, "excitation_f_max_hz": 2.0, "excitation_delay_s": 0.5},
+    }
+
+
+def fmt(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return str(v)
+
+
+# ---------------------------------------------------------------- child: all nodes in one process --
+def child_one_process(seconds: float, loop_mode: str) -> None:
+    import importlib
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from shoulder_ros.nodes.common import make_executor, spin_executor
+
+    rclpy.init()
+    params = node_params(seconds, loop_mode)
+    nodes = []
+    try:
+        for name in NODES:
+            cls = getattr(importlib.import_module(f"shoulder_ros.nodes.{name}"), CLASSES[name])
+            nodes.append(cls(parameter_overrides=params[name]))
+        ex = make_executor(nodes)
+        spin_executor(ex)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+
+
+# ---------------------------------------------------------------- probe ----------------------------
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as fh:
+        parts = fh.read().rsplit(")", 1)[1].split()
+    return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str = "timer") -> dict:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.context import Context
+    from rclpy.experimental import EventsExecutor
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p))
+    env.setdefault("ROS_LOG_DIR", str(ROOT / "out" / "ros_log"))
+    params = node_params(seconds, loop_mode)
+    procs: dict[str, subprocess.Popen] = {}
+    logs = {}
+    if layout == "one_process":
+        logs["stack"] = open(ROOT / "out" / f"bench_{layout}.log", "w")
+        procs["stack"] = subprocess.Popen([sys.executable, __file__, "--child", "--seconds", str(seconds),
+                                           "--loop-mode", loop_mode], env=env,
+                                          stdout=logs["stack"], stderr=subprocess.STDOUT)
+    else:
+        for name in NODES:
+            cmd = [sys.executable, "-m", f"shoulder_ros.nodes.{name}", "--ros-args"]
+            for k, v in params[name].items():
+                cmd += ["-p", f"{k}:={fmt(v)}"]
+            logs[name] = open(ROOT / "out" / f"bench_{layout}_{name}.log", "w")
+            procs[name] = subprocess.Popen(cmd, env=env, stdout=logs[name], stderr=subprocess.STDOUT)
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    probe = Node("bench_probe", context=ctx, start_parameter_services=False)
+    qos = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+    rec = {"cmd": [], "applied": [], "states": []}
+    diags: dict[str, tuple[float, dict]] = {}
+    recording = {"on": False}
+
+    def on_cmd(m):
+        if recording["on"]:
+            rec["cmd"].append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, tuple(m.effort)))
+
+    def on_applied(m):
+        if recording["on"]:
+            rec["applied"].append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, tuple(m.effort)))
+
+    def on_states(m):
+        if recording["on"]:
+            rec["states"].append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, time.time()))
+
+    def on_diag(m):
+        for s in m.status:
+            diags[s.name.split(":")[0]] = (time.monotonic(), {v.key: v.value for v in s.values})
+
+    probe.create_subscription(JointState, "motor_commands", on_cmd, qos)
+    probe.create_subscription(JointState, "motor_driver/applied", on_applied, qos)
+    probe.create_subscription(JointState, "joint_states", on_states, qos)
+    probe.create_subscription(DiagnosticArray, "diagnostics", on_diag, qos)
+    ex = EventsExecutor(context=ctx)
+    ex.add_node(probe)
+
+    def spin(sec):
+        end = time.monotonic() + sec
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+            for name, p in procs.items():
+                if p.poll() is not None:
+                    raise RuntimeError(f"{name} exited with {p.returncode}; see out/bench_{layout}*.log")
+
+    t_start = time.monotonic()
+    while len(diags) < 3 and time.monotonic() - t_start < 90:
+        spin(0.2)
+    if len(diags) < 3:
+        raise RuntimeError(f"only {sorted(diags)} reported diagnostics")
+    spin(warmup)
+    cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+    t0 = time.monotonic()
+    recording["on"] = True
+    spin(seconds)
+    recording["on"] = False
+    span = time.monotonic() - t0
+    cpu = {n: 100.0 * (cpu_seconds(p.pid) - cpu0[n]) / span for n, p in procs.items()}
+    spin(1.2)  # one more diagnostics round: window statistics that end now
+    final = {k: v[1] for k, v in diags.items()}
+    ex.shutdown()
+    probe.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+    for p in procs.values():
+        p.send_signal(signal.SIGINT)
+    for name, p in procs.items():
+        try:
+            p.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+    for fh in logs.values():
+        fh.close()
+
+    # latencies
+    cmd_t: dict[tuple, float] = {}
+    for t, eff in rec["cmd"]:
+        cmd_t.setdefault(eff, t)
+    states = np.array(rec["states"]) if rec["states"] else np.zeros((0, 2))
+    order = np.argsort(states[:, 0]) if len(states) else np.zeros(0, int)
+    st_stamp, st_arrival = states[order, 0], states[order, 1]
+    # arrival of the first state at or after each stamp: a running minimum of arrivals from the end
+    first_arrival = np.minimum.accumulate(st_arrival[::-1])[::-1] if len(states) else st_arrival
+    c2a, a2s, c2s = [], [], []
+    seen = set()
+    for t_app, eff in rec["applied"]:
+        if eff in seen or eff not in cmd_t or eff == (0.0, 0.0):
+            continue
+        seen.add(eff)
+        i = np.searchsorted(st_stamp, t_app)
+        if i >= len(st_stamp):
+            continue
+        c2a.append(t_app - cmd_t[eff])
+        a2s.append(first_arrival[i] - t_app)
+        c2s.append(first_arrival[i] - cmd_t[eff])
+
+    def pct(a, q):
+        return float(1e3 * np.percentile(a, q)) if len(a) else float("nan")
+
+    out: dict = {"window_s": span, "matched_commands": len(c2s), "commands": len(rec["cmd"]),
+                 "latency_p50_ms": pct(c2s, 50), "latency_p99_ms": pct(c2s, 99),
+                 "latency_command_to_applied_p50_ms": pct(c2a, 50), "latency_command_to_applied_p99_ms": pct(c2a, 99),
+                 "latency_applied_to_joint_states_p50_ms": pct(a2s, 50),
+                 "latency_applied_to_joint_states_p99_ms": pct(a2s, 99), "nodes": {}}
+    if layout == "one_process":
+        out["process_cpu_percent"] = cpu["stack"]
+    for name in NODES:
+        d = final.get(name, {})
+        f = lambda k: float(d.get(k, "nan"))  # noqa: E731
+        nd = {"rate_hz": f("window_rate_hz"), "period_p50_ms": f("window_period_p50_ms"),
+              "period_p99_ms": f("window_period_p99_ms"), "period_max_ms": f("window_period_max_ms"),
+              "stalls_over_10ms": int(f("window_stalls_over_10ms")) if d else -1,
+              "tick_cpu_percent": f("window_tick_cpu_percent")}
+        nd["cpu_percent"] = cpu[name] if layout == "multi_process" else nd["tick_cpu_percent"]
+        if name == "plant_sim":
+            nd["dropped_steps_total"] = int(f("dropped_steps")) if d else -1
+        out["nodes"][name] = nd
+    rates = [n["rate_hz"] for n in out["nodes"].values()]
+    p99 = [n["period_p99_ms"] for n in out["nodes"].values()]
+    out["rate_hz"] = min(rates)
+    out["period_p50_ms"] = max(n["period_p50_ms"] for n in out["nodes"].values())
+    out["period_p99_ms"] = max(p99)
+    out["cpu_percent"] = {n: v["cpu_percent"] for n, v in out["nodes"].items()}
+    out["stalls_over_10ms"] = sum(n["stalls_over_10ms"] for n in out["nodes"].values())
+    out["meets_targets"] = {"rate": out["rate_hz"] >= TARGETS["rate_hz_min"],
+                            "period_p99": out["period_p99_ms"] <= TARGETS["period_p99_ms_max"],
+                            "latency_p50": out["latency_p50_ms"] < TARGETS["latency_p50_ms_max"]}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="measurement window per layout (s)")
+    ap.add_argument("--warmup", type=float, default=5.0)
+    ap.add_argument("--domain", type=int, default=165)
+    ap.add_argument("--layouts", default="one_process,multi_process")
+    ap.add_argument("--output", default=str(ROOT / "benchmarks" / "results" / "ros_loop.json"))
+    ap.add_argument("--loop-mode", default="timer", choices=["timer", "deadline"],
+                    help="RateLoop mode of the three nodes (see shoulder_ros/nodes/common.py)")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child:
+        child_one_process(a.seconds, a.loop_mode)
+        return 0
+    (ROOT / "out").mkdir(exist_ok=True)
+    result = {"description": "plant_sim(nominal) + motor_driver(sim) + joint_controller at 1 kHz; see "
+                             "benchmarks/ros_loop.py docstring for the definitions",
+              "targets": TARGETS, "machine": {"cpus": os.cpu_count(), "loadavg_start": os.getloadavg()}}
+    for i, layout in enumerate(a.layouts.split(",")):
+        print(f"[ros_loop] {layout}: {a.seconds:.0f} s ...", flush=True)
+        result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode)
+        result[layout]["loop_mode"] = a.loop_mode
+        r = result[layout]
+        print(f"  rate {r['rate_hz']:.1f} Hz (min over nodes), period p50 {r['period_p50_ms']:.3f} ms, "
+              f"p99 {r['period_p99_ms']:.3f} ms, stalls>10ms {r['stalls_over_10ms']}")
+        print(f"  latency command->joint_states p50 {r['latency_p50_ms']:.3f} ms, p99 {r['latency_p99_ms']:.3f} ms "
+              f"(command->applied p50 {r['latency_command_to_applied_p50_ms']:.3f} ms; "
+              f"applied->joint_states p50 {r['latency_applied_to_joint_states_p50_ms']:.3f} ms; "
+              f"{r['matched_commands']} matched)")
+        for n, v in r["nodes"].items():
+            print(f"  {n:17s} rate {v['rate_hz']:7.1f} Hz  p50 {v['period_p50_ms']:.3f} ms  p99 {v['period_p99_ms']:.3f} ms"
+                  f"  max {v['period_max_ms']:.1f} ms  stalls {v['stalls_over_10ms']}  cpu {v['cpu_percent']:.1f} %")
+        print(f"  targets met: {r['meets_targets']}", flush=True)
+    result["machine"]["loadavg_end"] = os.getloadavg()
+    Path(a.output).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.output).write_text(json.dumps(result, indent=2) + "\n")
+    print(f"[ros_loop] wrote {a.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
