@@ -20,9 +20,7 @@ SETTLE_S = 2.0
 CONTROLLER = {"kp_nm_per_rad": [200.0, 160.0], "kd_nm_s_per_rad": [4.0, 3.0], "feedback": "motor"}
 
 
-def _run(ctx, backend_nodes, probe_true_state: bool, sim_time):
-    """Step the target; settle and observe windows in *simulated* time (``sim_time()``), so a loaded
-    machine (the simulator drops steps rather than run open-loop) slows the test, not the physics."""
+def _run(ctx, backend_nodes, probe_true_state: bool):
     from shoulder_ros.nodes.joint_controller import JointController
     from shoulder_ros.nodes.kinematics import Kinematics
 
@@ -39,13 +37,11 @@ def _run(ctx, backend_nodes, probe_true_state: bool, sim_time):
     try:
         assert spin_until(ex, lambda: pub.get_subscription_count() > 0 and len(probe.msgs["joint_states"]) > 50, 20.0)
         pub.publish(JointState(name=["shoulder_pitch", "shoulder_yaw"], position=list(TARGET)))
-        t_cmd = sim_time()
-        assert spin_until(ex, lambda: sim_time() >= t_cmd + SETTLE_S, 30.0)
+        spin_for(ex, SETTLE_S)
         n0 = len(probe.msgs["joint_states"])
-        t_win = sim_time()
-        assert spin_until(ex, lambda: sim_time() >= t_win + 0.5, 30.0)  # the settled window
+        spin_for(ex, 0.5)  # the settled window
         win = np.array([m.position[:2] for _, m in probe.msgs["joint_states"][n0:]])
-        assert len(win) > 50
+        assert len(win) > 100
         true = None
         if probe_true_state:
             ts = probe.last("plant_sim/true_state")
@@ -63,7 +59,7 @@ def test_step_tracking_sim_backend_nominal_plant(ros_context):
 
     plant = PlantSim(context=ros_context, parameter_overrides={"model": "nominal", "true_state_every": 1})
     drv = MotorDriver(context=ros_context, parameter_overrides={"backend": "sim"})
-    win, true, tip, ctl = _run(ros_context, [plant, drv], True, lambda: plant.sim_time_s)
+    win, true, tip, ctl = _run(ros_context, [plant, drv], True)
     assert np.abs(win - TARGET).max() < TOL_RAD, win[-1]
     assert np.abs(true - TARGET).max() < TOL_RAD, true
     assert np.ptp(win, axis=0).max() < 0.003  # settled: no oscillation in the last 0.5 s
@@ -76,7 +72,7 @@ def test_swap_emulator_backend_full_model(ros_context):
 
     drv = MotorDriver(context=ros_context, parameter_overrides={"backend": "emulator", "emulator_model": "full"})
     assert drv.backend.cfg.name == "full" and drv.backend.plant.flexible
-    win, _, tip, ctl = _run(ros_context, [drv], False, lambda: drv.backend.sim_time_s)
+    win, _, tip, ctl = _run(ros_context, [drv], False)
     assert np.abs(win - TARGET).max() < TOL_RAD, win[-1]
     assert np.ptp(win, axis=0).max() < 0.003
     assert tip == pytest.approx(tip_position(*win[-1], 0.315), abs=2e-3)
