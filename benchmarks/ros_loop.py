@@ -44,11 +44,12 @@ CLASSES = {"plant_sim": "PlantSim", "motor_driver": "MotorDriver", "joint_contro
 TARGETS = {"rate_hz_min": 990.0, "period_p99_ms_max": 2.5, "latency_p50_ms_max": 1.0}
 
 
-def node_params(seconds: float, loop_mode: str = "timer") -> dict[str, dict]:
+def node_params(seconds: float, loop_mode: str = "timer", write_on_command: bool = True) -> dict[str, dict]:
     window = seconds
     return {
         "plant_sim": {"model": "nominal", "loop_stats_window_s": window, "loop_mode": loop_mode},
-        "motor_driver": {"backend": "sim", "loop_stats_window_s": window, "loop_mode": loop_mode},
+        "motor_driver": {"backend": "sim", "loop_stats_window_s": window, "loop_mode": loop_mode,
+                         "write_on_command": write_on_command},
         "joint_controller": {"loop_stats_window_s": window, "loop_mode": loop_mode, "excitation": "multisine",
                              "excitation_amplitude_deg": 5.0, "excitation_duration_s": seconds + 60.0,
                              "excitation_f_min_hz": 0.2, "excitation_f_max_hz": 2.0, "excitation_delay_s": 0.5},
@@ -62,7 +63,7 @@ def fmt(v) -> str:
 
 
 # ---------------------------------------------------------------- child: all nodes in one process --
-def child_one_process(seconds: float, loop_mode: str) -> None:
+def child_one_process(seconds: float, loop_mode: str, write_on_command: bool) -> None:
     import importlib
 
     import rclpy
@@ -71,7 +72,7 @@ def child_one_process(seconds: float, loop_mode: str) -> None:
     from shoulder_ros.nodes.common import make_executor, spin_executor
 
     rclpy.init()
-    params = node_params(seconds, loop_mode)
+    params = node_params(seconds, loop_mode, write_on_command)
     nodes = []
     try:
         for name in NODES:
@@ -94,7 +95,8 @@ def cpu_seconds(pid: int) -> float:
     return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str = "timer") -> dict:
+def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str = "timer",
+               write_on_command: bool = True) -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
@@ -106,13 +108,14 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p))
     env.setdefault("ROS_LOG_DIR", str(ROOT / "out" / "ros_log"))
-    params = node_params(seconds, loop_mode)
+    params = node_params(seconds, loop_mode, write_on_command)
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
     if layout == "one_process":
         logs["stack"] = open(ROOT / "out" / f"bench_{layout}.log", "w")
         procs["stack"] = subprocess.Popen([sys.executable, __file__, "--child", "--seconds", str(seconds),
-                                           "--loop-mode", loop_mode], env=env,
+                                           "--loop-mode", loop_mode]
+                                          + ([] if write_on_command else ["--no-write-on-command"]), env=env,
                                           stdout=logs["stack"], stderr=subprocess.STDOUT)
     else:
         for name in NODES:
@@ -255,10 +258,12 @@ def main(argv=None) -> int:
     ap.add_argument("--output", default=str(ROOT / "benchmarks" / "results" / "ros_loop.json"))
     ap.add_argument("--loop-mode", default="timer", choices=["timer", "deadline"],
                     help="RateLoop mode of the three nodes (see shoulder_ros/nodes/common.py)")
+    ap.add_argument("--no-write-on-command", action="store_true",
+                    help="motor_driver writes only on its tick (write_on_command:=false)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
-        child_one_process(a.seconds, a.loop_mode)
+        child_one_process(a.seconds, a.loop_mode, not a.no_write_on_command)
         return 0
     (ROOT / "out").mkdir(exist_ok=True)
     result = {"description": "plant_sim(nominal) + motor_driver(sim) + joint_controller at 1 kHz; see "
@@ -266,7 +271,8 @@ def main(argv=None) -> int:
               "targets": TARGETS, "machine": {"cpus": os.cpu_count(), "loadavg_start": os.getloadavg()}}
     for i, layout in enumerate(a.layouts.split(",")):
         print(f"[ros_loop] {layout}: {a.seconds:.0f} s ...", flush=True)
-        result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode)
+        result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode, not a.no_write_on_command)
+        result[layout]["write_on_command"] = not a.no_write_on_command
         result[layout]["loop_mode"] = a.loop_mode
         r = result[layout]
         print(f"  rate {r['rate_hz']:.1f} Hz (min over nodes), period p50 {r['period_p50_ms']:.3f} ms, "

@@ -87,7 +87,7 @@ class EmulatorBackend(MotorBackend):
     def write(self, t_s: float, current_setpoint_a: np.ndarray, enabled: bool) -> None:
         first = self.t_s is None
         if first:
-            self.t_s = t_s
+            self.t_s = self._t0_s = t_s
         n = int(math.floor((t_s - self.t_s) / self.dt_s + 1e-9))  # whole device periods elapsed
         if n > self.max_steps:  # the driver stalled: drop the excess instead of integrating it open-loop
             self.dropped_steps += n - self.max_steps
@@ -110,7 +110,9 @@ class EmulatorBackend(MotorBackend):
         link = None
         if self._link and "shoulder_pitch/counts" in m:
             link = np.array([m["shoulder_pitch/counts"], m["shoulder_yaw/counts"]], dtype=float)
-        self._pending = EncoderReading(t_s, np.array([m["motor_right/counts"], m["motor_left/counts"]], dtype=float),
+        # stamp on the device clock (start + simulated time): lags the driver's clock when steps are
+        # dropped, so velocities from differences stay right
+        self._pending = EncoderReading(self._t0_s + self.sim_time_s, np.array([m["motor_right/counts"], m["motor_left/counts"]], dtype=float),
                                        np.array([m["motor_right/current_a"], m["motor_left/current_a"]]), link)
 
     def read(self) -> EncoderReading | None:

@@ -2,8 +2,10 @@
 the fixed-rate loop and the ``main`` wrapper. No physics here.
 
 QoS: every publisher is RELIABLE, KEEP_LAST (depth 10), so reliable subscribers (the recorder) and
-best-effort ones both match. Control-loop subscribers use BEST_EFFORT KEEP_LAST 1: at 1 kHz only the
-newest sample matters and a retransmission would only add latency.
+best-effort ones both match. Control-loop subscribers of measurements use BEST_EFFORT KEEP_LAST 1:
+at 1 kHz only the newest sample matters and a retransmission would only add latency; streamed
+torque commands use RELIABLE KEEP_LAST 1 (newest only, not lost); sporadic commands (targets,
+enable) RELIABLE KEEP_LAST 10.
 
 Loop (:class:`RateLoop`), parameter ``loop_mode``:
 
@@ -37,7 +39,7 @@ from shoulder_ros.model.parameters import config_dir
 from shoulder_ros.model.yamlio import safe_load_file
 
 __all__ = [
-    "PUB_QOS", "LOOP_SUB_QOS", "CMD_SUB_QOS", "contract", "topic", "hw_topic", "JOINT_STATE_NAMES",
+    "PUB_QOS", "LOOP_SUB_QOS", "CMD_SUB_QOS", "LATEST_SUB_QOS", "contract", "topic", "hw_topic", "JOINT_STATE_NAMES",
     "LINK_JOINTS", "MOTOR_JOINTS", "normalize_overrides", "declare_parameters", "params_file",
     "make_status", "DiagnosticsPublisher", "RateLoop", "ThrottledLog", "stamp_to_s", "s_to_stamp", "run_node",
     "make_executor", "spin_executor",
@@ -46,6 +48,9 @@ __all__ = [
 PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LOOP_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 CMD_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+#: Streamed set-points (motor torques): reliable but only the newest kept, so a late subscriber
+#: never works through a backlog of stale commands (which added 10+ ms of delay under load).
+LATEST_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 _CONTRACT: dict[str, Any] | None = None
 
@@ -354,10 +359,13 @@ def s_to_stamp(t_s: float):
 def make_executor(nodes: Sequence[Node], context=None):
     """The executor a node process uses: rclpy's C++ ``EventsExecutor`` (about 1 kHz timers at a
     fraction of the CPU of ``SingleThreadedExecutor`` on this VM) unless a node needs guard conditions
-    (``loop_mode: deadline``), which it does not support; then ``SingleThreadedExecutor``."""
+    (``loop_mode: deadline``), which it does not support, or ``SHOULDER_ROS_EXECUTOR=single`` is set;
+    then ``SingleThreadedExecutor``."""
     from rclpy.executors import SingleThreadedExecutor
 
     needs_guards = any(getattr(getattr(n, "loop", None), "mode", "timer") == "deadline" for n in nodes)
+    if os.environ.get("SHOULDER_ROS_EXECUTOR", "events") == "single":  # diagnosis / comparison switch
+        needs_guards = True
     try:
         from rclpy.experimental import EventsExecutor
     except ImportError:  # pragma: no cover - older rclpy

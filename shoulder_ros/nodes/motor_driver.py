@@ -42,7 +42,7 @@ from shoulder_ros.control.state_estimation import JointStateEstimator
 from shoulder_ros.model.parameters import load_robot_parameters
 
 from .backends import make_backend
-from .common import (CMD_SUB_QOS, JOINT_STATE_NAMES, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, RateLoop,
+from .common import (LATEST_SUB_QOS, JOINT_STATE_NAMES, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, RateLoop,
                      ThrottledLog, declare_parameters, make_status, normalize_overrides, run_node, s_to_stamp, topic)
 
 __all__ = ["MotorDriver", "DEFAULTS", "main"]
@@ -87,9 +87,9 @@ class MotorDriver(Node):
         self._push = self.backend.set_reading_callback(self._publish_reading)
         self.pub_states = self.create_publisher(JointState, topic("joint_states"), PUB_QOS)
         self.pub_applied = self.create_publisher(JointState, topic("motor_driver/applied"), PUB_QOS)
-        self.create_subscription(JointState, topic("motor_commands"), self._on_motor_commands, CMD_SUB_QOS)
+        self.create_subscription(JointState, topic("motor_commands"), self._on_motor_commands, LATEST_SUB_QOS)
         self.create_subscription(Float64MultiArray, topic("effort_controller/commands"), self._on_array_commands,
-                                 CMD_SUB_QOS)
+                                 LATEST_SUB_QOS)
         self.create_service(SetBool, "motor_driver/enable", self._on_enable)
         self._states_msg = JointState(name=list(JOINT_STATE_NAMES))
         self._applied_msg = JointState(name=list(MOTOR_JOINTS), position=[math.nan] * 2, velocity=[math.nan] * 2)
@@ -141,8 +141,7 @@ class MotorDriver(Node):
         est = self.estimator.update(reading)
         self.last_reading_t = self._loop_time_s()
         m = self._states_msg
-        m.header.stamp = (s_to_stamp(reading.stamp_s) if self.params["backend"] == "sim"
-                          else self.get_clock().now().to_msg())
+        m.header.stamp = s_to_stamp(reading.stamp_s)  # sample time on the device clock
         lp, lv, mp, mv = est.link_position_rad, est.link_velocity_rad_s, est.motor_position_rad, est.motor_velocity_rad_s
         m.position = [float(lp[0]), float(lp[1]), float(mp[0]), float(mp[1])]
         m.velocity = [float(lv[0]), float(lv[1]), float(mv[0]), float(mv[1])]

@@ -11,7 +11,8 @@ hardware-level topics of ``msg_config/contract.yaml``.
   stretches under a stale command, which destabilised the loop), samples the sensor model and
   publishes ``hw/encoders`` (JointState: names motor_right, motor_left [, shoulder_pitch,
   shoulder_yaw]; position = raw counts; effort = measured current (A) for the motors, NaN for link
-  encoders; velocity NaN; header stamp = sample time) and, every ``true_state_every`` ticks,
+  encoders; velocity NaN; header stamp = sample time on the simulated device's clock: start time +
+  simulated time, which equals wall time while the loop keeps up) and, every ``true_state_every`` ticks,
   ``plant_sim/true_state`` (every true signal, names ``<body>/<quantity>`` in ``position``).
 - ``publish_clock``: the simulated time is published on ``/clock`` (rosgraph_msgs/Clock) and used
   as the stamp; ``realtime_factor`` r scales the loop rate (the loop period is 1/(r rate_hz) of
@@ -73,6 +74,7 @@ class PlantSim(Node):
         self.x = self.plant.rest_state(pitch_rad=math.radians(p["initial_pitch_deg"]),
                                        yaw_rad=math.radians(p["initial_yaw_deg"]))
         self.sim_time_s = 0.0
+        self._t0_s = self.get_clock().now().nanoseconds * 1e-9  # device clock origin (system time)
         self.steps = 0
         self.overrun_ticks = 0
         self.dropped_steps = 0
@@ -131,8 +133,8 @@ class PlantSim(Node):
         if self.pub_clock is not None:
             stamp = s_to_stamp(self.sim_time_s)
             self.pub_clock.publish(Clock(clock=stamp))
-        else:
-            stamp = self.get_clock().now().to_msg()
+        else:  # the simulated device's clock: wall time at start + simulated time (lags wall time
+            stamp = s_to_stamp(self._t0_s + self.sim_time_s)  # when steps are dropped; velocities stay right)
         e = self._enc
         e.header.stamp = stamp
         pos = [float(m["motor_right/counts"]), float(m["motor_left/counts"])]
