@@ -11,13 +11,16 @@ the stack's executor). The controller runs a small multisine excitation so comma
 tick. Measured over ``--seconds`` (default 60) after a warm-up:
 
 - loop rate, period p50/p99/max and stalls (periods > 10 ms) of each node, from the nodes' own
-  tick histories (:meth:`RateLoop.window_stats`, reported on ``diagnostics``);
+  tick histories (:meth:`RateLoop.window_stats`, reported on ``diagnostics``). The driver applies
+  commands on arrival (``write_on_command``), so its tick mostly only checks the watchdog; its real
+  output rate is reported as ``hardware_write_*`` (from the stamps of ``motor_driver/applied``);
 - latency command -> applied: ``motor_commands`` header stamp (controller publish time) to the
   header stamp of the ``motor_driver/applied`` message carrying the identical torques (driver send
   time); both stamped by the nodes with the same system clock;
 - latency applied -> joint_states: from that applied stamp to the arrival at the probe of the first
   ``joint_states`` whose sample time (header stamp) is not earlier than it, i.e. the first
-  measurement that can reflect the command; ``latency_*`` = command -> joint_states (the sum path);
+  measurement that can reflect the command (plant_sim runs with ``stamp_clock: wall`` here so sample
+  stamps are wall-clock); ``latency_*`` = command -> joint_states (the sum path);
 - CPU per node: ``/proc/<pid>/stat`` time over the window for processes; in one process the
   thread CPU spent in each node's ticks (subscription callbacks not included) plus the process total.
 
@@ -47,7 +50,8 @@ TARGETS = {"rate_hz_min": 990.0, "period_p99_ms_max": 2.5, "latency_p50_ms_max":
 def node_params(seconds: float, loop_mode: str = "timer", write_on_command: bool = True) -> dict[str, dict]:
     window = seconds
     return {
-        "plant_sim": {"model": "nominal", "loop_stats_window_s": window, "loop_mode": loop_mode},
+        "plant_sim": {"model": "nominal", "loop_stats_window_s": window, "loop_mode": loop_mode,
+                      "stamp_clock": "wall"},  # wall-clock sample stamps: latencies need one clock
         "motor_driver": {"backend": "sim", "loop_stats_window_s": window, "loop_mode": loop_mode,
                          "write_on_command": write_on_command},
         "joint_controller": {"loop_stats_window_s": window, "loop_mode": loop_mode, "excitation": "multisine",
@@ -235,6 +239,14 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
         nd["cpu_percent"] = cpu[name] if layout == "multi_process" else nd["tick_cpu_percent"]
         if name == "plant_sim":
             nd["dropped_steps_total"] = int(f("dropped_steps")) if d else -1
+        if name == "motor_driver":  # hardware writes (one per applied message): the driver's real output rate
+            ta = np.array(sorted(t for t, _ in rec["applied"]))
+            if ta.size > 2:
+                da = np.diff(ta)
+                nd["hardware_write_rate_hz"] = (ta.size - 1) / float(ta[-1] - ta[0])
+                nd["hardware_write_period_p50_ms"] = 1e3 * float(np.percentile(da, 50))
+                nd["hardware_write_period_p99_ms"] = 1e3 * float(np.percentile(da, 99))
+                nd["hardware_write_stalls_over_10ms"] = int(np.sum(da > 0.010))
         out["nodes"][name] = nd
     rates = [n["rate_hz"] for n in out["nodes"].values()]
     p99 = [n["period_p99_ms"] for n in out["nodes"].values()]
@@ -284,6 +296,10 @@ def main(argv=None) -> int:
         for n, v in r["nodes"].items():
             print(f"  {n:17s} rate {v['rate_hz']:7.1f} Hz  p50 {v['period_p50_ms']:.3f} ms  p99 {v['period_p99_ms']:.3f} ms"
                   f"  max {v['period_max_ms']:.1f} ms  stalls {v['stalls_over_10ms']}  cpu {v['cpu_percent']:.1f} %")
+            if "hardware_write_rate_hz" in v:
+                print(f"  {'':17s} hardware writes {v['hardware_write_rate_hz']:7.1f} Hz  p50 "
+                      f"{v['hardware_write_period_p50_ms']:.3f} ms  p99 {v['hardware_write_period_p99_ms']:.3f} ms  "
+                      f"stalls {v['hardware_write_stalls_over_10ms']}")
         print(f"  targets met: {r['meets_targets']}", flush=True)
     result["machine"]["loadavg_end"] = os.getloadavg()
     Path(a.output).parent.mkdir(parents=True, exist_ok=True)

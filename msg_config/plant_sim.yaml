@@ -10,6 +10,7 @@
     loop_mode: "timer"
     initial_pitch_deg: 0.0
     initial_yaw_deg: 0.0
+    stamp_clock: "device"
     true_state_every: 10
     setpoint_timeout_s: 0.1
     max_catchup_steps: 3

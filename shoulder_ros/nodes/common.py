@@ -10,21 +10,20 @@ enable) RELIABLE KEEP_LAST 10.
 Loop (:class:`RateLoop`), parameter ``loop_mode``:
 
 - ``timer`` (default): ``create_timer`` on the node's clock (ROS time, so it follows ``/clock`` under
-  ``use_sim_time``). Measured here with plant_sim + motor_driver + joint_controller in one process:
-  about 995 ticks/s each at 80 % of a core under rclpy's ``EventsExecutor`` (what the node
-  processes use, :func:`make_executor`), about 970-990 ticks/s at a full core under
-  ``SingleThreadedExecutor``.
-- ``deadline``: one small thread per (context, rate) sleeps to absolute wall-clock deadlines
-  t0 + k T and triggers a guard condition per loop, so the tick runs in the executor thread (no
-  locks) and is told how many deadlines passed (overruns are counted, never hidden). Lighter for a
-  single node, but guard conditions are not supported by ``EventsExecutor`` and an rclpy wait-set
-  rebuild per wake-up made it slower (about 630-780 ticks/s) with three nodes in one executor.
+  ``use_sim_time``). rcl skips a period when a callback is late. Measured with plant_sim +
+  motor_driver + joint_controller in one process on a quiet machine: about 995 ticks/s each at
+  80 % of a core under rclpy's ``EventsExecutor`` (what node processes use, :func:`make_executor`),
+  970-990 ticks/s at a full core under ``SingleThreadedExecutor``; with a probe process and other
+  work on the two cores, 850-940 ticks/s (``benchmarks/results/ros_loop.json``).
+- ``deadline``: a timer polls at 4x the rate and the tick runs at the first poll after each absolute
+  deadline t0 + k T, told how many deadlines passed (overruns counted, never hidden). Measured in
+  the same setting it was not better (about 870 ticks/s, period p50 1.12 ms from the poll
+  quantisation) because the limit is the executor's throughput, so ``timer`` is the default.
 """
 from __future__ import annotations
 
 import math
 import os
-import threading
 import time
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -173,76 +172,22 @@ class ThrottledLog:
             self.suppressed += 1
 
 
-class _Ticker:
-    """One wall-clock deadline thread per (context, period), shared by the RateLoops of that context.
-
-    Triggering every loop's guard condition at the same instant lets one executor wait serve all of
-    them (an rclpy wait rebuilds its wait set, costing hundreds of microseconds with a few nodes, so
-    unsynchronised 1 kHz loops in one executor would saturate it).
-    """
-
-    def __init__(self, period_s: float) -> None:
-        self.period_s = period_s
-        self.loops: list["RateLoop"] = []
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, name=f"rate_loop_{1.0 / period_s:.0f}hz", daemon=True)
-        self.thread.start()
-
-    def add(self, loop: "RateLoop") -> None:
-        with self._lock:
-            self.loops.append(loop)
-
-    def remove(self, loop: "RateLoop") -> bool:
-        """Remove a loop; True when none is left (the thread then stops)."""
-        with self._lock:
-            if loop in self.loops:
-                self.loops.remove(loop)
-            empty = not self.loops
-        if empty:
-            self._stop.set()
-            if threading.current_thread() is not self.thread:
-                self.thread.join(timeout=1.0)
-        return empty
-
-    def _run(self) -> None:
-        t0 = time.monotonic()
-        k = 0
-        while not self._stop.is_set():
-            k += 1
-            delay = t0 + k * self.period_s - time.monotonic()
-            n = 1
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -50 * self.period_s:  # a long stall: resynchronise rather than burst
-                skip = int(-delay / self.period_s)
-                k += skip
-                n += skip
-            with self._lock:
-                loops = list(self.loops)
-            for loop in loops:
-                loop._deadline_count += n
-                try:
-                    loop._guard.trigger()
-                except Exception:  # guard destroyed during shutdown
-                    pass
-
-
-_TICKERS: dict[tuple[int, float], _Ticker] = {}
-_TICKERS_LOCK = threading.Lock()
-
-
 class RateLoop:
     """Fixed-rate loop calling ``tick(now_s, deadlines_passed)`` in the executor thread.
 
-    ``now_s`` is the wall-clock (monotonic) time of the tick for ``deadline`` mode, the node clock for
-    ``timer`` mode. ``deadlines_passed`` > 1 means the executor was late (the extra deadlines are
-    counted in ``missed``, never hidden). Loops of the same rate in the same context share one
-    deadline thread (:class:`_Ticker`), so they tick together. The last :attr:`RING` tick times and
-    tick CPU times are kept for :meth:`window_stats`.
+    ``now_s`` is the node clock (s). ``deadlines_passed`` > 1 means the executor was late (the extra
+    periods are counted in ``missed``, never hidden). Modes:
+
+    - ``timer``: one rcl timer at the rate; rcl skips periods when a callback is late.
+    - ``deadline``: a timer polls at ``POLL_FACTOR`` times the rate and the tick runs at the first poll
+      after each absolute wall-clock deadline t0 + k T (monotonic clock), so lateness does not
+      accumulate into a lower rate; costs more executor wake-ups.
+
+    The last :attr:`RING` tick times and tick CPU times are kept for :meth:`window_stats`.
     """
 
     RING = 1 << 17  # 131 s of history at 1 kHz
+    POLL_FACTOR = 4
 
     def __init__(self, node: Node, rate_hz: float, tick: Callable[[float, int], None], mode: str = "deadline") -> None:
         if not rate_hz > 0:
@@ -257,23 +202,14 @@ class RateLoop:
         self.missed = 0
         self.max_period_s = 0.0
         self._last_tick: float | None = None
-        self._deadline_count = 0
-        self._served_count = 0
-        self._ticker: _Ticker | None = None
-        self._key = (id(node.context), round(self.period_s, 12))
         self._ring_t = np.zeros(self.RING)  # monotonic tick times (s)
         self._ring_cpu = np.zeros(self.RING)  # thread CPU time spent in each tick (s)
         self._n = 0
+        self._next: float | None = None  # next absolute deadline (deadline mode, monotonic s)
         if mode == "timer":
             self._timer = node.create_timer(self.period_s, self._on_timer)
-        else:
-            self._guard = node.create_guard_condition(self._on_guard)
-            with _TICKERS_LOCK:
-                ticker = _TICKERS.get(self._key)
-                if ticker is None or ticker._stop.is_set():
-                    ticker = _TICKERS[self._key] = _Ticker(self.period_s)
-                ticker.add(self)
-            self._ticker = ticker
+        else:  # poll at POLL_FACTOR x the rate; tick at absolute deadlines t0 + k T
+            self._timer = node.create_timer(self.period_s / self.POLL_FACTOR, self._on_poll)
 
     def _record(self, now: float) -> None:
         if self._last_tick is not None:
@@ -311,15 +247,19 @@ class RateLoop:
                 "period_max_ms": 1e3 * float(per.max()), "stalls_over_10ms": int(np.sum(per > stall_s)),
                 "tick_cpu_percent": 100.0 * float(cpu.sum()) / span}
 
-    def _on_guard(self) -> None:
-        pending = self._deadline_count - self._served_count
-        if pending <= 0:
-            return
-        self._served_count += pending
-        self.missed += pending - 1
+    def _on_poll(self) -> None:
         now = time.monotonic()
+        if self._next is None:
+            self._next = now
+        if now < self._next:
+            return
+        n = 1 + int((now - self._next) / self.period_s)  # deadlines passed since the last tick
+        self._next += n * self.period_s
+        if n > 50:  # a long stall: resynchronise rather than keep a backlog of deadlines
+            self._next = now + self.period_s
+        self.missed += n - 1
         self._record(now)
-        self._run_tick(now, pending)
+        self._run_tick(self.node.get_clock().now().nanoseconds * 1e-9, n)
 
     def _on_timer(self) -> None:
         now = self.node.get_clock().now().nanoseconds * 1e-9
@@ -335,13 +275,9 @@ class RateLoop:
                 "loop_max_period_ms": 1e3 * self.max_period_s}
 
     def stop(self) -> None:
-        """Detach from the deadline thread (stopping it when this was its last loop)."""
-        if self._ticker is not None:
-            with _TICKERS_LOCK:
-                if self._ticker.remove(self) and _TICKERS.get(self._key) is self._ticker:
-                    del _TICKERS[self._key]
-            self._ticker = None
-
+        """Stop ticking (idempotent)."""
+        if self._timer is not None:
+            self._timer.cancel()
 
 def stamp_to_s(stamp) -> float:
     """builtin_interfaces/Time -> seconds."""
@@ -357,15 +293,12 @@ def s_to_stamp(t_s: float):
 
 
 def make_executor(nodes: Sequence[Node], context=None):
-    """The executor a node process uses: rclpy's C++ ``EventsExecutor`` (about 1 kHz timers at a
-    fraction of the CPU of ``SingleThreadedExecutor`` on this VM) unless a node needs guard conditions
-    (``loop_mode: deadline``), which it does not support, or ``SHOULDER_ROS_EXECUTOR=single`` is set;
-    then ``SingleThreadedExecutor``."""
+    """The executor a node process uses: rclpy's C++ ``EventsExecutor`` (1 kHz timers at a fraction
+    of the CPU of ``SingleThreadedExecutor`` on this VM), or ``SingleThreadedExecutor`` when
+    ``SHOULDER_ROS_EXECUTOR=single`` is set (comparison / diagnosis)."""
     from rclpy.executors import SingleThreadedExecutor
 
-    needs_guards = any(getattr(getattr(n, "loop", None), "mode", "timer") == "deadline" for n in nodes)
-    if os.environ.get("SHOULDER_ROS_EXECUTOR", "events") == "single":  # diagnosis / comparison switch
-        needs_guards = True
+    needs_guards = os.environ.get("SHOULDER_ROS_EXECUTOR", "events") == "single"
     try:
         from rclpy.experimental import EventsExecutor
     except ImportError:  # pragma: no cover - older rclpy

@@ -39,7 +39,7 @@ __all__ = ["JointController", "DEFAULTS", "parse_joint_command", "main"]
 DEFAULTS: dict[str, Any] = {
     "robot_yaml": "",
     "rate_hz": 1000.0,
-    "loop_mode": "timer",  # timer (node clock; fast under EventsExecutor) | deadline (wall-clock thread)
+    "loop_mode": "timer",  # timer | deadline (absolute wall-clock deadlines), see nodes/common.py
     "kp_nm_per_rad": [200.0, 160.0],
     "kd_nm_s_per_rad": [4.0, 3.0],  # higher kd excites the cable modes of the full model (measured: 8.0 limit-cycles)
     "feedback": "motor",  # motor | link
@@ -169,8 +169,8 @@ class JointController(Node):
                 self.feedforward[j] = 0.0 if eff is None else eff
 
     def loop_time(self) -> float:
-        """The loop's time base (monotonic in deadline mode, node clock in timer mode)."""
-        return time.monotonic() if self.loop.mode == "deadline" else self.get_clock().now().nanoseconds * 1e-9
+        """The loop's time base: the node clock (s)."""
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def _tick(self, now_s: float, deadlines: int) -> None:
         if self.feedback is None:

@@ -53,7 +53,7 @@ DEFAULTS: dict[str, Any] = {
     "emulator_seed": 0,
     "robot_yaml": "",  # the driver's own parameters (K_t, counts/rev); "" = shipped robot.yaml
     "rate_hz": 1000.0,
-    "loop_mode": "timer",  # timer (node clock; fast under EventsExecutor) | deadline (wall-clock thread)
+    "loop_mode": "timer",  # timer | deadline (absolute wall-clock deadlines), see nodes/common.py
     "torque_limit_nm": 2.0,  # per motor; the effective limit is min(this, K_t * current_limit_a)
     "current_limit_a": 20.0,
     "watchdog_timeout_s": 0.2,
@@ -104,9 +104,7 @@ class MotorDriver(Node):
 
     # --- commands -------------------------------------------------------------------------------
     def _loop_time_s(self) -> float:
-        """The loop's time base: monotonic wall time (deadline mode) or the node clock (timer mode)."""
-        if self.loop.mode == "deadline":
-            return time.monotonic()
+        """The loop's time base: the node clock (s)."""
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _accept(self, make) -> None:

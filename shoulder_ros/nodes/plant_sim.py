@@ -11,8 +11,9 @@ hardware-level topics of ``msg_config/contract.yaml``.
   stretches under a stale command, which destabilised the loop), samples the sensor model and
   publishes ``hw/encoders`` (JointState: names motor_right, motor_left [, shoulder_pitch,
   shoulder_yaw]; position = raw counts; effort = measured current (A) for the motors, NaN for link
-  encoders; velocity NaN; header stamp = sample time on the simulated device's clock: start time +
-  simulated time, which equals wall time while the loop keeps up) and, every ``true_state_every`` ticks,
+  encoders; velocity NaN; header stamp = sample time on the simulated device's clock, start time +
+  simulated time, which equals wall time while the loop keeps up; ``stamp_clock: wall`` stamps with
+  the node clock instead, for wall-clock latency measurements) and, every ``true_state_every`` ticks,
   ``plant_sim/true_state`` (every true signal, names ``<body>/<quantity>`` in ``position``).
 - ``publish_clock``: the simulated time is published on ``/clock`` (rosgraph_msgs/Clock) and used
   as the stamp; ``realtime_factor`` r scales the loop rate (the loop period is 1/(r rate_hz) of
@@ -46,9 +47,10 @@ DEFAULTS: dict[str, Any] = {
     "rate_hz": 1000.0,
     "realtime_factor": 1.0,
     "publish_clock": False,
-    "loop_mode": "timer",  # timer (node clock; fast under EventsExecutor) | deadline (wall-clock thread)
+    "loop_mode": "timer",  # timer | deadline (absolute wall-clock deadlines), see nodes/common.py
     "initial_pitch_deg": 0.0,
     "initial_yaw_deg": 0.0,
+    "stamp_clock": "device",  # device: start + simulated time | wall: node clock at sampling
     "true_state_every": 10,  # publish plant_sim/true_state every N ticks (100 Hz)
     "setpoint_timeout_s": 0.1,
     "max_catchup_steps": 3,  # more missed periods are dropped (sim time slows) rather than integrated open-loop
@@ -74,7 +76,9 @@ class PlantSim(Node):
         self.x = self.plant.rest_state(pitch_rad=math.radians(p["initial_pitch_deg"]),
                                        yaw_rad=math.radians(p["initial_yaw_deg"]))
         self.sim_time_s = 0.0
-        self._t0_s = self.get_clock().now().nanoseconds * 1e-9  # device clock origin (system time)
+        self._t0_s: float | None = None  # device clock origin (system time at the first tick)
+        if p["stamp_clock"] not in ("device", "wall"):
+            raise ValueError(f"stamp_clock must be 'device' or 'wall', got {p['stamp_clock']!r}")
         self.steps = 0
         self.overrun_ticks = 0
         self.dropped_steps = 0
@@ -133,8 +137,12 @@ class PlantSim(Node):
         if self.pub_clock is not None:
             stamp = s_to_stamp(self.sim_time_s)
             self.pub_clock.publish(Clock(clock=stamp))
-        else:  # the simulated device's clock: wall time at start + simulated time (lags wall time
-            stamp = s_to_stamp(self._t0_s + self.sim_time_s)  # when steps are dropped; velocities stay right)
+        elif self.params["stamp_clock"] == "wall":
+            stamp = self.get_clock().now().to_msg()
+        else:  # the simulated device's clock: wall time at the first tick + simulated time (lags wall
+            if self._t0_s is None:  # time when steps are dropped, so velocities from differences stay right)
+                self._t0_s = self.get_clock().now().nanoseconds * 1e-9 - self.sim_time_s
+            stamp = s_to_stamp(self._t0_s + self.sim_time_s)
         e = self._enc
         e.header.stamp = stamp
         pos = [float(m["motor_right/counts"]), float(m["motor_left/counts"])]
