@@ -1,5 +1,4 @@
 """Key mapping and held-key state of the keyboard teleop (no terminal, no ROS)."""
-import numpy as np
 import pytest
 
 from shoulder_ros.control.teleop_keys import TeleopState, map_key

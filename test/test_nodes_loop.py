@@ -7,14 +7,13 @@ simulated time later and stays there (peak-to-peak < 0.005 rad over the next 0.5
 simulated time: the simulator drops steps rather than integrate open-loop when the machine is
 loaded, so a loaded run is slower in wall time but the same physics.
 """
-import math
 
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 
-from node_helpers import Probe, make_executor, shutdown, spin_for, spin_until
+from node_helpers import Probe, make_executor, shutdown, spin_until
 from shoulder_ros.model.kinematics import tip_position
 
 pytestmark = pytest.mark.ros

@@ -1,12 +1,11 @@
 """teleop_keyboard with an injected key source: keys -> teleop/twist and joint jogs; zero on exit."""
 import math
 
-import numpy as np
 import pytest
 from geometry_msgs.msg import TwistStamped
 from sensor_msgs.msg import JointState
 
-from node_helpers import Probe, make_executor, shutdown, spin_until
+from node_helpers import Probe, make_executor, spin_until
 
 pytestmark = pytest.mark.ros
 ROS_DOMAIN_ID = 145

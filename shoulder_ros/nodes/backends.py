@@ -25,7 +25,7 @@ from std_msgs.msg import Bool
 from shoulder_ros.control.backend import EmulatorBackend, MotorBackend
 from shoulder_ros.control.state_estimation import EncoderReading
 
-from .common import LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, hw_topic, stamp_to_s
+from .common import LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, hw_topic, named, stamp_to_s
 
 __all__ = ["SimTopicBackend", "make_backend", "encoders_to_reading"]
 
@@ -34,16 +34,14 @@ _NAN2 = [math.nan, math.nan]
 
 def encoders_to_reading(msg: JointState) -> EncoderReading:
     """Parse an ``hw/encoders`` message (raises ValueError on a malformed one)."""
-    idx = {n: i for i, n in enumerate(msg.name)}
-    if any(n not in idx for n in MOTOR_JOINTS) or len(msg.position) != len(msg.name):
-        raise ValueError(f"hw/encoders without motor counts: names {list(msg.name)}")
-    pos = msg.position
-    motor = np.array([pos[idx[n]] for n in MOTOR_JOINTS], dtype=float)
-    cur = np.array([msg.effort[idx[n]] for n in MOTOR_JOINTS], dtype=float) if len(msg.effort) == len(msg.name) \
-        else np.zeros(2)
-    link = None
-    if "shoulder_pitch" in idx and "shoulder_yaw" in idx:
-        link = np.array([pos[idx["shoulder_pitch"]], pos[idx["shoulder_yaw"]]], dtype=float)
+    if len(msg.position) != len(msg.name):
+        raise ValueError(f"hw/encoders with {len(msg.name)} names but {len(msg.position)} positions")
+    try:
+        motor = named(msg, "position", MOTOR_JOINTS)
+    except KeyError as exc:
+        raise ValueError(f"hw/encoders without motor counts: names {list(msg.name)}") from exc
+    cur = named(msg, "effort", MOTOR_JOINTS) if len(msg.effort) == len(msg.name) else np.zeros(2)
+    link = named(msg, "position", LINK_JOINTS) if all(n in msg.name for n in LINK_JOINTS) else None
     return EncoderReading(stamp_to_s(msg.header.stamp), motor, cur, link)
 
 

@@ -41,7 +41,7 @@ __all__ = [
     "PUB_QOS", "LOOP_SUB_QOS", "CMD_SUB_QOS", "LATEST_SUB_QOS", "contract", "topic", "hw_topic", "JOINT_STATE_NAMES",
     "LINK_JOINTS", "MOTOR_JOINTS", "normalize_overrides", "declare_parameters", "params_file",
     "make_status", "DiagnosticsPublisher", "RateLoop", "ThrottledLog", "stamp_to_s", "s_to_stamp", "run_node",
-    "make_executor", "spin_executor",
+    "make_executor", "spin_executor", "named", "clock_s",
 ]
 
 PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -278,6 +278,19 @@ class RateLoop:
         """Stop ticking (idempotent)."""
         if self._timer is not None:
             self._timer.cancel()
+
+def named(msg, field: str, names: Sequence[str]) -> np.ndarray:
+    """Values of the JointState array ``field`` for ``names`` in that order (the message's own order
+    is free); raises KeyError for a missing name, IndexError for a short array."""
+    idx = {n: i for i, n in enumerate(msg.name)}
+    values = getattr(msg, field)
+    return np.array([values[idx[n]] for n in names], dtype=float)
+
+
+def clock_s(node: Node) -> float:
+    """The node clock in seconds."""
+    return node.get_clock().now().nanoseconds * 1e-9
+
 
 def stamp_to_s(stamp) -> float:
     """builtin_interfaces/Time -> seconds."""

@@ -18,7 +18,6 @@ Identification: ``excitation`` = none | multisine | chirp | sweep | pitch_excurs
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import numpy as np
@@ -32,7 +31,8 @@ from shoulder_ros.control.safety import CommandRejected
 from shoulder_ros.model.parameters import load_robot_parameters
 
 from .common import (CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, RateLoop,
-                     ThrottledLog, declare_parameters, make_status, normalize_overrides, run_node, topic)
+                     ThrottledLog, clock_s, declare_parameters, make_status, named, normalize_overrides, run_node,
+                     topic)
 
 __all__ = ["JointController", "DEFAULTS", "parse_joint_command", "main"]
 
@@ -135,17 +135,14 @@ class JointController(Node):
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
 
     def _on_states(self, msg: JointState) -> None:
-        idx = {n: i for i, n in enumerate(msg.name)}
         try:
-            mp = np.array([msg.position[idx[n]] for n in MOTOR_JOINTS])
-            mv = np.array([msg.velocity[idx[n]] for n in MOTOR_JOINTS])
-            lp = np.array([msg.position[idx[n]] for n in LINK_JOINTS])
-            lv = np.array([msg.velocity[idx[n]] for n in LINK_JOINTS])
+            mp, mv = named(msg, "position", MOTOR_JOINTS), named(msg, "velocity", MOTOR_JOINTS)
+            lp, lv = named(msg, "position", LINK_JOINTS), named(msg, "velocity", LINK_JOINTS)
         except (KeyError, IndexError):
             self._warn.warn("joint_states without the contract joints")
             return
         self.feedback = JointFeedback(mp, mv, lp, lv)
-        self._state_t = self.loop_time()
+        self._state_t = clock_s(self)
         if self._first_state_t is None:
             self._first_state_t = self._state_t
 
@@ -167,10 +164,6 @@ class JointController(Node):
                 self.target[j] = pos
                 self.target_velocity[j] = 0.0 if vel is None else vel
                 self.feedforward[j] = 0.0 if eff is None else eff
-
-    def loop_time(self) -> float:
-        """The loop's time base: the node clock (s)."""
-        return self.get_clock().now().nanoseconds * 1e-9
 
     def _tick(self, now_s: float, deadlines: int) -> None:
         if self.feedback is None:
@@ -207,7 +200,7 @@ class JointController(Node):
 
     def _diagnostics(self) -> list[DiagnosticStatus]:
         level, msg = DiagnosticStatus.OK, "ok"
-        stale = self._state_t is None or (self.loop_time() - self._state_t) > self.params["state_timeout_s"]
+        stale = self._state_t is None or (clock_s(self) - self._state_t) > self.params["state_timeout_s"]
         if stale:
             level, msg = DiagnosticStatus.WARN, "no fresh joint_states: not commanding"
         out = self.last_output

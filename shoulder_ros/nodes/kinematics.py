@@ -42,7 +42,7 @@ from shoulder_ros.model.kinematics import motor_jacobian, rotation_matrix, tip_p
 from shoulder_ros.model.parameters import load_robot_parameters
 
 from .common import (CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, DiagnosticsPublisher, ThrottledLog,
-                     declare_parameters, make_status, normalize_overrides, run_node, topic)
+                     declare_parameters, make_status, named, normalize_overrides, run_node, topic)
 
 __all__ = ["Kinematics", "DEFAULTS", "QUERY_TOPIC", "QUERY_RESULT_TOPIC", "main"]
 
@@ -96,10 +96,9 @@ class Kinematics(Node):
 
     # --- state -> pose / twist / Jacobian -------------------------------------------------------
     def _on_states(self, msg: JointState) -> None:
-        idx = {n: i for i, n in enumerate(msg.name)}
         try:
-            q = np.array([msg.position[idx[n]] for n in LINK_JOINTS], dtype=float)
-            qd = np.array([msg.velocity[idx[n]] for n in LINK_JOINTS], dtype=float) if len(msg.velocity) else np.zeros(2)
+            q = named(msg, "position", LINK_JOINTS)
+            qd = named(msg, "velocity", LINK_JOINTS) if len(msg.velocity) else np.zeros(2)
         except (KeyError, IndexError):
             self._warn.warn("joint_states without shoulder_pitch/shoulder_yaw")
             return
@@ -158,9 +157,8 @@ class Kinematics(Node):
 
     # --- queries --------------------------------------------------------------------------------
     def _on_query(self, msg: JointState) -> None:
-        idx = {n: i for i, n in enumerate(msg.name)}
         try:
-            p, y = (float(msg.position[idx[n]]) for n in LINK_JOINTS)
+            p, y = (float(v) for v in named(msg, "position", LINK_JOINTS))
         except (KeyError, IndexError):
             self.bad_queries += 1
             self._warn.warn("kinematics/query needs positions for shoulder_pitch and shoulder_yaw")

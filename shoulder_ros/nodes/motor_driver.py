@@ -26,7 +26,6 @@ in-process device running the plant model ``emulator_model``, default ``full``).
 from __future__ import annotations
 
 import math
-import time
 from typing import Any
 
 import numpy as np
@@ -43,7 +42,7 @@ from shoulder_ros.model.parameters import load_robot_parameters
 
 from .backends import make_backend
 from .common import (LATEST_SUB_QOS, JOINT_STATE_NAMES, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, RateLoop,
-                     ThrottledLog, declare_parameters, make_status, normalize_overrides, run_node, s_to_stamp, topic)
+                     ThrottledLog, clock_s, declare_parameters, make_status, normalize_overrides, run_node, s_to_stamp, topic)
 
 __all__ = ["MotorDriver", "DEFAULTS", "main"]
 
@@ -103,10 +102,6 @@ class MotorDriver(Node):
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
 
     # --- commands -------------------------------------------------------------------------------
-    def _loop_time_s(self) -> float:
-        """The loop's time base: the node clock (s)."""
-        return self.get_clock().now().nanoseconds * 1e-9
-
     def _accept(self, make) -> None:
         try:
             torque = make()
@@ -114,7 +109,7 @@ class MotorDriver(Node):
             self.supervisor.reject(str(exc))
             self._warn.warn(f"refused motor command: {exc}")
             return
-        now = self._loop_time_s()
+        now = clock_s(self)
         self.supervisor.accept(now, torque)
         if self.params["write_on_command"]:
             self._write(now)
@@ -137,7 +132,7 @@ class MotorDriver(Node):
     def _publish_reading(self, reading) -> None:
         """Counts/currents -> joint_states, published as soon as the sample is available."""
         est = self.estimator.update(reading)
-        self.last_reading_t = self._loop_time_s()
+        self.last_reading_t = clock_s(self)
         m = self._states_msg
         m.header.stamp = s_to_stamp(reading.stamp_s)  # sample time on the device clock
         lp, lv, mp, mv = est.link_position_rad, est.link_velocity_rad_s, est.motor_position_rad, est.motor_velocity_rad_s

@@ -37,7 +37,7 @@ from std_msgs.msg import Bool
 from shoulder_ros.model import Plant, SensorModel, load_model
 
 from .common import (LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, CMD_SUB_QOS, DiagnosticsPublisher, RateLoop,
-                     declare_parameters, hw_topic, make_status, normalize_overrides, run_node, s_to_stamp)
+                     declare_parameters, hw_topic, make_status, named, normalize_overrides, run_node, s_to_stamp)
 
 __all__ = ["PlantSim", "DEFAULTS", "main"]
 
@@ -103,9 +103,8 @@ class PlantSim(Node):
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
 
     def _on_setpoint(self, msg: JointState) -> None:
-        idx = {n: i for i, n in enumerate(msg.name)}
         try:
-            cur = np.array([msg.effort[idx[n]] for n in MOTOR_JOINTS], dtype=float)
+            cur = named(msg, "effort", MOTOR_JOINTS)
         except (KeyError, IndexError):
             return
         if np.all(np.isfinite(cur)):

@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 
 from shoulder_ros.control.teleop_keys import HELP, TeleopState, map_key
 
-from .common import LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, declare_parameters, normalize_overrides, topic
+from .common import LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, declare_parameters, named, normalize_overrides, topic
 
 __all__ = ["TeleopKeyboard", "TerminalKeys", "DEFAULTS", "main"]
 
@@ -94,9 +94,8 @@ class TeleopKeyboard(Node):
         self.get_logger().info(HELP)
 
     def _on_states(self, msg: JointState) -> None:
-        idx = {n: i for i, n in enumerate(msg.name)}
         try:
-            self.q = np.array([msg.position[idx[n]] for n in LINK_JOINTS], dtype=float)
+            self.q = named(msg, "position", LINK_JOINTS)
         except (KeyError, IndexError):
             pass
 
