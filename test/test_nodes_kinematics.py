@@ -112,9 +112,17 @@ def test_teleop_twist_to_joint_targets(rig):
     assert list(first.name) == ["shoulder_pitch", "shoulder_yaw"]
     assert first.velocity == pytest.approx([0.2, -0.1], abs=1e-3)
     assert first.position == pytest.approx([q0[0] + 0.2 / 100, q0[1] - 0.1 / 100], abs=1e-4)
-    # stop: the twist goes stale and the node stops commanding
+    # stop: the twist goes stale; one hold command (zero rate) and then silence
     n = len(probe.msgs["joint_command"])
     spin_for(ex, 0.6)
     k = len(probe.msgs["joint_command"])
     spin_for(ex, 0.3)
     assert len(probe.msgs["joint_command"]) == k and k - n < 40
+    hold, prev = probe.msgs["joint_command"][-1][1], probe.msgs["joint_command"][-2][1]
+    assert list(hold.velocity) == [0.0, 0.0] and list(hold.position) == list(prev.position)
+    # a zero twist commands nothing
+    tw0 = TwistStamped()
+    for _ in range(20):
+        pubs["teleop/twist"].publish(tw0)
+        spin_for(ex, 0.01)
+    assert len(probe.msgs["joint_command"]) == k

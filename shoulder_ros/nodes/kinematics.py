@@ -12,8 +12,9 @@ Publishes, for each ``joint_states`` (at most ``max_rate_hz``):
 Teleop: ``teleop/twist`` (TwistStamped, linear part, m/s, base frame) is turned into joint targets
 by :class:`shoulder_ros.control.resolved_rate.ResolvedRateController` at ``teleop_rate_hz`` and
 published on ``joint_command`` (position = integrated target, velocity = joint rate). The target
-starts from the measured posture when teleop (re)starts; a twist older than ``twist_timeout_s``
-stops the integration (the controller then holds the last target).
+starts from the measured posture when teleop (re)starts; when the twist becomes zero or older
+than ``twist_timeout_s`` one hold command (last target, zero rate) is sent and then nothing, so an
+idle teleop does not override other ``joint_command`` sources.
 
 Queries at arbitrary configurations (ament_python cannot generate .srv types, so this uses standard
 messages): publish a JointState on ``kinematics/query`` with names shoulder_pitch, shoulder_yaw and
@@ -141,7 +142,9 @@ class Kinematics(Node):
 
     def _teleop_tick(self) -> None:
         fresh = time.monotonic() - self._twist_t <= self.params["twist_timeout_s"]
-        if not fresh or self.q is None:
+        if not fresh or self.q is None or not np.any(self._twist):  # a zero twist commands nothing
+            if self.teleop_target is not None:  # teleop just stopped: hold there, no rate feed-forward
+                self._publish_target(self.teleop_target, np.zeros(2))
             self.teleop_target = None  # restart from the measured posture next time
             return
         if self.teleop_target is None:
@@ -150,8 +153,11 @@ class Kinematics(Node):
         self.teleop_target = sol.target_rad
         if sol.limited:
             self.teleop_limited += 1
-        cmd = JointState(name=list(LINK_JOINTS), position=[float(v) for v in sol.target_rad],
-                         velocity=[float(v) for v in sol.rate_rad_s])
+        self._publish_target(sol.target_rad, sol.rate_rad_s)
+
+    def _publish_target(self, position: np.ndarray, velocity: np.ndarray) -> None:
+        cmd = JointState(name=list(LINK_JOINTS), position=[float(v) for v in position],
+                         velocity=[float(v) for v in velocity])
         cmd.header.stamp = self.get_clock().now().to_msg()
         self.pub_cmd.publish(cmd)
 
