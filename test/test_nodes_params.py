@@ -59,3 +59,38 @@ def test_params_file_and_overrides_in_a_process(ros_env, ros_context, tmp_path):
             out, _ = proc.communicate()
             pytest.fail("motor_driver did not exit on SIGINT")
     assert proc.returncode == 0, out.decode()[-2000:]
+
+
+def test_three_node_processes_close_the_loop_and_exit_cleanly(ros_env, ros_context):
+    """plant_sim, motor_driver (sim) and joint_controller as processes (their ``main``): the loop runs
+    (joint_states flow, the driver applies non-zero torque) and SIGINT ends each with status 0."""
+    from sensor_msgs.msg import JointState
+
+    procs = {n: subprocess.Popen([sys.executable, "-m", f"shoulder_ros.nodes.{n}"], env=ros_env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+             for n in ("plant_sim", "motor_driver", "joint_controller")}
+    probe = Probe(ros_context)
+    probe.listen("joint_states", JointState)
+    probe.listen("motor_driver/applied", JointState)
+    ex = make_executor(ros_context, probe)
+    try:
+        ok = spin_until(ex, lambda: len(probe.msgs["joint_states"]) > 200
+                        and any(any(e != 0.0 for e in m.effort) for _, m in probe.msgs["motor_driver/applied"][-50:]),
+                        40.0)
+        assert ok, {n: p.poll() for n, p in procs.items()}
+        js = probe.last("joint_states")
+        assert list(js.name) == ["shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left"]
+        assert abs(js.position[0]) < 0.05 and abs(js.position[1]) < 0.05  # holding the start posture
+    finally:
+        shutdown(ex, probe)
+        for p in procs.values():
+            p.send_signal(signal.SIGINT)
+        outs = {}
+        for n, p in procs.items():
+            try:
+                outs[n] = p.communicate(timeout=15)[0]
+            except subprocess.TimeoutExpired:
+                p.kill()
+                outs[n] = p.communicate()[0]
+    for n, p in procs.items():
+        assert p.returncode == 0, (n, outs[n].decode()[-1500:])

@@ -99,6 +99,10 @@ class SimTopicBackend(MotorBackend):
                 "plant_sim_subscribers": str(self._pub_set.get_subscription_count())}
 
     def close(self) -> None:
+        """Zero current and disable, if the context still allows publishing (after SIGINT it does
+        not; plant_sim's set-point timeout then zeroes the current)."""
+        if not self._node.context.ok():
+            return
         self._msg.effort = [0.0, 0.0]
         self._pub_set.publish(self._msg)
         self._pub_en.publish(Bool(data=False))

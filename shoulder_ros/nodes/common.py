@@ -218,6 +218,8 @@ class RateLoop:
         self.ticks += 1
 
     def _run_tick(self, now: float, n: int) -> None:
+        if not self.node.context.ok():  # shutting down (SIGINT/SIGTERM): publishing would fail
+            return
         i = self._n % self.RING
         self._ring_t[i] = time.monotonic()
         c0 = time.thread_time()
@@ -329,7 +331,14 @@ def spin_executor(executor, context=None) -> None:
 
     ctx = context if context is not None else rclpy.get_default_context()
     while ctx.ok():
-        executor.spin_once(timeout_sec=0.1)
+        try:
+            executor.spin_once(timeout_sec=0.1)
+        except Exception:
+            # SIGINT shuts the context down first; a callback already dispatched by the
+            # EventsExecutor then fails to publish. That is the shutdown, not an error.
+            if ctx.ok():
+                raise
+            break
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> None:
