@@ -27,7 +27,8 @@ import numpy as np
 
 from shoulder_ros.analysis.compare import compare_mode, default_mode
 from shoulder_ros.analysis.family import ModelFamily, Recording
-from shoulder_ros.analysis.identify import FitResult, ParamEstimate, Scorer, fit_effects, free_parameters
+from shoulder_ros.analysis.identify import (FitResult, ParamEstimate, Scorer, fit_effects, free_parameters,
+                                            screen_parameter)
 
 __all__ = ["Candidate", "Diagnosis", "diagnose", "improve", "ImproveResult", "metrics_summary", "NO_MISSING"]
 
@@ -116,7 +117,8 @@ def _noise_check(family: ModelFamily, scorer: Scorer, base: FitResult, factor: f
 def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fit_base: bool = False,
              candidates: Sequence[str] | None = None, horizon_s: float = 0.2, stride: int = 1,
              max_nfev: int = 12, bic_threshold: float = 10.0, min_fraction: float = 0.05,
-             floor_factor: float = 1.5, progress: Callable[[str], None] | None = None) -> Diagnosis:
+             floor_factor: float = 1.5, screen: bool = True, refine_top: int = 3,
+             progress: Callable[[str], None] | None = None) -> Diagnosis:
     """Rank the candidate effects (default: every library effect not in the model).
 
     ``fit_base``: fit the model's own parameters first, and refit them jointly with each candidate's
@@ -136,6 +138,8 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
     names = [n for n in (candidates if candidates is not None else lib) if n not in present]
     out: list[Candidate] = []
     notes: list[str] = []
+    # 1. screen: each candidate's principal parameter on a grid over its bounds (cheap, global)
+    screened: list[tuple[str, ModelFamily, list, float]] = []
     for name in names:
         if name not in lib:
             out.append(Candidate(name, "skipped", note="not in the effect library"))
@@ -152,9 +156,28 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
             continue
         eff = trial.effects()
         free = free_parameters(eff, lib, only=None if fit_base else [name])
+        own_specs = [s for e, s in free if e == name]
+        rss_s = math.inf
+        if own_specs and screen:
+            try:
+                trial, rss_s, _table = screen_parameter(trial, name, own_specs[0], scorer)
+            except Exception as exc:  # a user effect may fail; report it, keep going
+                out.append(Candidate(name, "failed", note=f"evaluation failed: {exc!r}"))
+                continue
+        screened.append((name, trial, free, rss_s))
+    # 2. refine: a local fit of the most promising candidates; the others get a Jacobian at their
+    # screened value (confidence intervals) only
+    order = sorted(range(len(screened)), key=lambda i: screened[i][3])
+    refine_set = set(order[:max(0, int(refine_top))]) if screen else set(order)
+    for i in order:
+        frac_s = 1.0 - screened[i][3] / base.rss if base.rss > 0 and math.isfinite(screened[i][3]) else 1.0
+        if frac_s >= 0.5 * min_fraction:
+            refine_set.add(i)
+    for i, (name, trial, free, rss_s) in enumerate(screened):
+        info = lib[name]
         try:
-            fit = fit_effects(trial, rec, mode, free, scorer=scorer, max_nfev=max_nfev, n_eff=n_eff,
-                              progress=progress, label=name)
+            fit = fit_effects(trial, rec, mode, free, scorer=scorer, n_eff=n_eff, progress=progress, label=name,
+                              max_nfev=max_nfev if i in refine_set else 1)
         except Exception as exc:  # a user effect may fail; report it, keep going
             out.append(Candidate(name, "failed", note=f"fit failed: {exc!r}"))
             continue
@@ -164,20 +187,30 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         own = [p for p in fit.params if p.effect == name]
         passes = dbic < -bic_threshold and frac >= min_fraction
         cand = Candidate(name, "fitted", explained_fraction=frac, delta_bic=dbic, params=own, fit=fit)
-        if fit.rank_deficient:
-            cand.identifiable = False
-            cand.note = (f"cannot be identified from this recording (rank-deficient Jacobian, condition "
-                         f"{fit.condition:.3g}); excitation that would reveal it: {info.reveal or 'unknown'}")
-        elif any(d.startswith(name + ".") for d in fit.dead) and not passes:
+        cond_own = fit.condition_of(name)
+        principal = own[0] if own else None
+        if i not in refine_set:
+            cand.note = "screened only (explains little on the parameter grid); not refined"
+        if not passes and any(d.startswith(name + ".") for d in fit.dead):
             cand.note = (f"no detectable contribution at the fitted values ({', '.join(fit.dead)} "
                          f"without influence)")
-        elif passes and any(p.relative_ci > 1.0 for p in own):
+        elif cond_own > 1e6 or principal is None:
             cand.identifiable = False
-            cand.note = (f"cannot be identified from this recording (95 % CI wider than the estimate); "
-                         f"excitation that would reveal it: {info.reveal or 'unknown'}")
+            cand.note = (f"cannot be identified from this recording (its parameters' Jacobian is rank-deficient "
+                         f"or collinear with the model's, condition {cond_own:.3g}); excitation that would "
+                         f"reveal it: {info.reveal or 'unknown'}")
+        elif passes and not principal.relative_ci <= 1.0:
+            cand.identifiable = False
+            cand.note = (f"cannot be identified from this recording (95 % CI of {principal.name} wider than "
+                         f"the estimate); excitation that would reveal it: {info.reveal or 'unknown'}")
+        elif passes:
+            wide = [p.name for p in own[1:] if p.relative_ci > 1.0]
+            if wide:
+                cand.note = f"secondary parameter(s) {', '.join(wide)} poorly determined (95 % CI wider than the value)"
         cand.significant = bool(passes and cand.identifiable)
         out.append(cand)
-    fitted = sorted([c for c in out if c.status == "fitted"], key=lambda c: -c.explained_fraction)
+    # identifiable candidates first (an unidentifiable fit's explained fraction is not evidence)
+    fitted = sorted([c for c in out if c.status == "fitted"], key=lambda c: (not c.identifiable, -c.explained_fraction))
     ranking = fitted + [c for c in out if c.status != "fitted"]
     best = next((c for c in fitted if c.significant), None)
     if at_floor:

@@ -61,7 +61,14 @@ class Recording:
 
     @property
     def dt(self) -> float:
-        return float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
+        """Median sample period (s), cached per time array (it is asked for on every prediction)."""
+        key = (id(self.t), len(self.t))
+        hit = self.__dict__.get("_dt_cache")
+        if hit is not None and hit[0] == key:
+            return hit[1]
+        dt = float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
+        self.__dict__["_dt_cache"] = (key, dt)
+        return dt
 
     def __len__(self) -> int:
         return len(self.t)

@@ -26,7 +26,8 @@ from scipy.optimize import least_squares
 from shoulder_ros.analysis.family import EffectValues, ModelFamily, ParamSpec, Recording
 from shoulder_ros.analysis.metrics import effective_sample_size
 
-__all__ = ["Scorer", "ParamEstimate", "FitResult", "fit_effects", "free_parameters", "bic"]
+__all__ = ["Scorer", "ParamEstimate", "FitResult", "fit_effects", "free_parameters", "bic", "screen_parameter",
+           "SCREEN_GRID_U"]
 
 Z95 = 1.959963984540054
 
@@ -128,9 +129,60 @@ class FitResult:
     seconds: float
     residual: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
     dead: list[str] = field(default_factory=list)  # "effect.param" with no influence at the fit
+    jacobian_u: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))  # d r / d u at the fit
+    free: list[tuple[str, ParamSpec]] = field(default_factory=list)
 
     def values(self) -> EffectValues:
         return self.family.effects()
+
+    def condition_of(self, effect: str) -> float:
+        """Identifiability of ``effect``'s parameters: 1 / (smallest singular value of their
+        column-normalised Jacobian block after projecting out every other free parameter's
+        columns). Large when the effect's parameters are collinear with each other or with the
+        other free parameters; a poorly determined *other* parameter does not count against it.
+        inf when one of its parameters has no influence."""
+        cols = [i for i, (e, _) in enumerate(self.free) if e == effect]
+        if not cols or self.jacobian_u.size == 0:
+            return math.inf
+        j = self.jacobian_u
+        norms = np.linalg.norm(j, axis=0)
+        if np.any(norms[cols] <= 0):
+            return math.inf
+        own = j[:, cols] / norms[cols]
+        others = [i for i in range(j.shape[1]) if i not in cols and norms[i] > 0]
+        if others:
+            q, _ = np.linalg.qr(j[:, others] / norms[others])
+            own = own - q @ (q.T @ own)
+        sv = np.linalg.svd(own, compute_uv=False)
+        return float(1.0 / sv[-1]) if sv[-1] > 0 else math.inf
+
+
+# points in the unit (bound-mapped) coordinate where a parameter is screened before the local fit:
+# dense near the lower bound (realistic magnitudes are usually small against physical bounds)
+SCREEN_GRID_U = (0.0, 0.01, 0.03, 0.07, 0.15, 0.3, 0.5, 0.75, 1.0)
+
+
+def screen_parameter(family: ModelFamily, effect: str, spec: ParamSpec, scorer: "Scorer",
+                     grid_u: Sequence[float] = SCREEN_GRID_U) -> tuple[ModelFamily, float, list[tuple[float, float]]]:
+    """Evaluate the residual with ``effect.spec`` at the grid points (other values as in
+    ``family``) and return (the family at the best point, its RSS, [(value, rss)]).
+
+    A global look at one parameter costs len(grid) predictions and keeps the local fit out of
+    local minima and saturated regions (a start far from the optimum, a flat residual).
+    """
+    base = family.effects()
+    pts = sorted({*(float(u) for u in grid_u), float(np.clip(_to_u(base[effect][spec.name], spec), 0.0, 1.0))})
+    best, best_rss, table = family, math.inf, []
+    for u in pts:
+        eff = {k: dict(v) for k, v in base.items()}
+        eff[effect][spec.name] = _from_u(u, spec)
+        fam = family.with_effects(eff)
+        r = scorer.residual(fam)
+        rss = float(r @ r)
+        table.append((eff[effect][spec.name], rss))
+        if rss < best_rss:
+            best, best_rss = fam, rss
+    return best, best_rss, table
 
 
 def free_parameters(effects: EffectValues, library, only: Sequence[str] | None = None) -> list[tuple[str, ParamSpec]]:
@@ -154,8 +206,10 @@ def _to_u(x: float, s: ParamSpec) -> float:
 def _from_u(u: float, s: ParamSpec) -> float:
     if s.log_scale:
         lo, hi = math.log(s.lower), math.log(s.upper)
-        return math.exp(lo + u * (hi - lo))
-    return s.lower + u * (s.upper - s.lower)
+        x = math.exp(lo + u * (hi - lo))
+    else:
+        x = s.lower + u * (s.upper - s.lower)
+    return min(max(x, s.lower), s.upper)  # no round-off outside the bounds
 
 
 def _dx_du(x: float, s: ParamSpec) -> float:
@@ -226,7 +280,7 @@ def fit_effects(family: ModelFamily, rec: Recording, mode: str,
             params.append(ParamEstimate(name, spec.name, float(xi), float(xi - half), float(xi + half), spec.unit,
                                         bool(ui <= 1e-6 or ui >= 1 - 1e-6)))
     result = FitResult(fitted, params, rss, n, ne, k, bic(rss, n, ne, k), rank_def, cond,
-                       scorer.evaluations - ev0, time.perf_counter() - t0, r, dead)
+                       scorer.evaluations - ev0, time.perf_counter() - t0, r, dead, ju, free)
     if progress is not None:
         progress(f"  fit {label or '+'.join(sorted({e for e, _ in free})) or 'model'}: k={k} "
                  f"evals={result.nfev} rss={rss:.4g} ({result.seconds:.2f} s)")

@@ -41,6 +41,7 @@ cannot separate are held fixed (``CANDIDATE_FIXED``).
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from dataclasses import replace
 from typing import Any, Mapping
@@ -78,7 +79,14 @@ CANDIDATE_FIXED: dict[str, tuple[str, ...]] = {
     "motor_electrical": ("current_kp_v_per_a",),
 }
 
-_DEFAULT_OPTIONS = {"max_scored_s": 15.0, "effort_filter_hz": 20.0, "id_filter_hz": 20.0, "edge_s": 0.05}
+_DEFAULT_OPTIONS = {"max_scored_s": 15.0, "effort_filter_hz": 20.0, "id_filter_hz": 20.0, "edge_s": 0.05,
+                    "rate_fit_s": 0.05}
+
+
+@functools.lru_cache(maxsize=32)
+def _butter4(wn: float) -> tuple[np.ndarray, np.ndarray]:
+    """Order-4 Butterworth low-pass coefficients (normalised cut-off ``wn``), designed once."""
+    return butter(4, wn)
 
 
 def position_channel(joint: str) -> str:
@@ -258,10 +266,9 @@ class ShoulderFamily:
                 x[iz:iz + 2] = (v - P[L.KPI] * (i_ref - i)) / P[L.KII]
         return x
 
-    def _lowpass(self, rec: Recording, x: np.ndarray, fc: float) -> np.ndarray:
-        fs = 1.0 / rec.dt
-        b, a = butter(4, min(fc / (0.5 * fs), 0.99))
-        return filtfilt(b, a, x, axis=0)
+    def _lowpass(self, rec: Recording, x: np.ndarray, fc: float, axis: int = 0) -> np.ndarray:
+        b, a = _butter4(min(fc / (0.5 / rec.dt), 0.99))
+        return filtfilt(b, a, x, axis=axis)
 
     def targets(self, rec: Recording, mode: str) -> dict[str, np.ndarray]:
         """Scored measurements: positions raw, motor efforts and (inverse dynamics) applied torques
@@ -313,21 +320,74 @@ class ShoulderFamily:
             else:
                 full[idx] = kt * sig[f"{joint}/current"]
             out[c] = full
+        if mode == "short_horizon":
+            self._correct_initial_rates(rec, m, out, idx, starts)
         # parallel filtering of the effort prediction's departure from the applied torque, window
         # by window (zero-phase, like the target)
         fc = float(self.options["effort_filter_hz"])
-        bounds = list(starts) + [len(idx)]
+        bounds = np.append(starts, len(idx))
+        lens = np.diff(bounds)
         for j, mo in enumerate(MOTORS):
             c = effort_channel(mo)
             if c not in out:
                 continue
             ua = m["u"][idx, j]
             dev = out[c][idx] - ua
-            filt = np.empty_like(dev)
-            for a, b in zip(bounds[:-1], bounds[1:]):
-                filt[a:b] = self._lowpass(rec, dev[a:b], fc) if b - a > 30 else dev[a:b]
+            filt = dev.copy()
+            for ln in np.unique(lens[lens > 30]):  # windows of one length filtered in one call
+                sel = np.nonzero(lens == ln)[0]
+                rows = bounds[sel][:, None] + np.arange(ln)[None, :]
+                filt[rows] = self._lowpass(rec, dev[rows], fc, axis=1)
             out[c][idx] = ua + filt
         return out
+
+    def _correct_initial_rates(self, rec: Recording, m: dict, out: dict[str, np.ndarray], idx: np.ndarray,
+                               starts: np.ndarray) -> None:
+        """Model-based re-estimate of each window's initial link rates (in place on ``out``).
+
+        The Savitzky-Golay rate at a re-set sample is biased where the motion is not polynomial over
+        its 41 ms (torque steps, fast moves); a rate error dv makes the prediction drift as dv t.
+        Per window and link coordinate (pitch, yaw), dv is the least-squares slope through the
+        origin of (measured - predicted) position over the window's first ``rate_fit_s`` seconds,
+        and dv t is added to the prediction over the whole window; motors get 9 (dv_p +- dv_y) t
+        (Eqs. 1-6). Every missing effect acts through a force, so its position error starts as
+        t^2 and only a small part of it over the short fit span is absorbed. Without link encoders
+        the slopes come from the motor channels ((mr +- ml) / 18).
+        """
+        fit_s = float(self.options.get("rate_fit_s", 0.0) or 0.0)
+        n_fit = int(round(fit_s / rec.dt))
+        if n_fit < 3:
+            return
+        ch = rec.channels
+        nw = len(idx)
+        bounds = np.append(starts, nw)
+        win = np.repeat(np.arange(len(starts)), np.diff(bounds))
+        tau = (np.arange(nw) - starts[win]) * rec.dt  # time since the window's re-set (s)
+        early = (np.arange(nw) - starts[win]) < n_fit
+        pc, yc = position_channel("shoulder_pitch"), position_channel("shoulder_yaw")
+        mrc, mlc = position_channel("motor_right"), position_channel("motor_left")
+        have_link = bool(m["have_link"]) and pc in out and yc in out
+
+        def slopes(meas: np.ndarray, pred: np.ndarray) -> np.ndarray:
+            e = meas[idx] - pred[idx]
+            w = early & np.isfinite(e)
+            num = np.bincount(win, weights=np.where(w, e * tau, 0.0), minlength=len(starts))
+            den = np.bincount(win, weights=np.where(w, tau * tau, 0.0), minlength=len(starts))
+            return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+
+        if have_link:
+            dvp = slopes(np.asarray(ch[pc], float), out[pc])
+            dvy = slopes(np.asarray(ch[yc], float), out[yc])
+        elif mrc in out and mlc in out:
+            dr = slopes(np.asarray(ch[mrc], float), out[mrc])
+            dl = slopes(np.asarray(ch[mlc], float), out[mlc])
+            dvp, dvy = (dr + dl) / 18.0, (dr - dl) / 18.0
+        else:
+            return
+        add = {pc: dvp, yc: dvy, mrc: 9.0 * (dvp + dvy), mlc: 9.0 * (dvp - dvy)}
+        for c, dv in add.items():
+            if c in out:
+                out[c][idx] += dv[win] * tau
 
     def _inverse_dynamics(self, rec: Recording) -> dict[str, np.ndarray]:
         plant = self.plant
