@@ -47,17 +47,21 @@ CLASSES = {"plant_sim": "PlantSim", "motor_driver": "MotorDriver", "joint_contro
 TARGETS = {"rate_hz_min": 990.0, "period_p99_ms_max": 2.5, "latency_p50_ms_max": 1.0}
 
 
-def node_params(seconds: float, loop_mode: str = "timer", write_on_command: bool = True) -> dict[str, dict]:
+def node_params(seconds: float, loop_mode: str | None = None, write_on_command: bool = True) -> dict[str, dict]:
+    """Parameter overrides of the three nodes (``loop_mode`` None: the nodes' default)."""
     window = seconds
-    return {
-        "plant_sim": {"model": "nominal", "loop_stats_window_s": window, "loop_mode": loop_mode,
+    params = {
+        "plant_sim": {"model": "nominal", "loop_stats_window_s": window,
                       "stamp_clock": "wall"},  # wall-clock sample stamps: latencies need one clock
-        "motor_driver": {"backend": "sim", "loop_stats_window_s": window, "loop_mode": loop_mode,
-                         "write_on_command": write_on_command},
-        "joint_controller": {"loop_stats_window_s": window, "loop_mode": loop_mode, "excitation": "multisine",
+        "motor_driver": {"backend": "sim", "loop_stats_window_s": window, "write_on_command": write_on_command},
+        "joint_controller": {"loop_stats_window_s": window, "excitation": "multisine",
                              "excitation_amplitude_deg": 5.0, "excitation_duration_s": seconds + 60.0,
                              "excitation_f_min_hz": 0.2, "excitation_f_max_hz": 2.0, "excitation_delay_s": 0.5},
     }
+    if loop_mode is not None:
+        for p in params.values():
+            p["loop_mode"] = loop_mode
+    return params
 
 
 def fmt(v) -> str:
@@ -67,7 +71,7 @@ def fmt(v) -> str:
 
 
 # ---------------------------------------------------------------- child: all nodes in one process --
-def child_one_process(seconds: float, loop_mode: str, write_on_command: bool) -> None:
+def child_one_process(seconds: float, loop_mode: str | None, write_on_command: bool) -> None:
     import importlib
 
     import rclpy
@@ -83,7 +87,7 @@ def child_one_process(seconds: float, loop_mode: str, write_on_command: bool) ->
             cls = getattr(importlib.import_module(f"shoulder_ros.nodes.{name}"), CLASSES[name])
             nodes.append(cls(parameter_overrides=params[name]))
         ex = make_executor(nodes)
-        spin_executor(ex)
+        spin_executor(ex, nodes=nodes)  # as run_node does: drives deadline-mode loops
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -99,7 +103,7 @@ def cpu_seconds(pid: int) -> float:
     return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str = "timer",
+def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str | None = None,
                write_on_command: bool = True) -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -117,8 +121,8 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     logs = {}
     if layout == "one_process":
         logs["stack"] = open(ROOT / "out" / f"bench_{layout}.log", "w")
-        procs["stack"] = subprocess.Popen([sys.executable, __file__, "--child", "--seconds", str(seconds),
-                                           "--loop-mode", loop_mode]
+        procs["stack"] = subprocess.Popen([sys.executable, __file__, "--child", "--seconds", str(seconds)]
+                                          + ([] if loop_mode is None else ["--loop-mode", loop_mode])
                                           + ([] if write_on_command else ["--no-write-on-command"]), env=env,
                                           stdout=logs["stack"], stderr=subprocess.STDOUT)
     else:
@@ -235,7 +239,9 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
         nd = {"rate_hz": f("window_rate_hz"), "period_p50_ms": f("window_period_p50_ms"),
               "period_p99_ms": f("window_period_p99_ms"), "period_max_ms": f("window_period_max_ms"),
               "stalls_over_10ms": int(f("window_stalls_over_10ms")) if d else -1,
-              "tick_cpu_percent": f("window_tick_cpu_percent")}
+              "tick_cpu_percent": f("window_tick_cpu_percent"),
+              "tick_lateness_p50_ms": f("window_lateness_p50_ms"), "tick_lateness_p99_ms": f("window_lateness_p99_ms"),
+              "missed_deadlines_total": int(f("loop_missed_deadlines")) if d else -1, "loop_mode": d.get("loop_mode", "")}
         nd["cpu_percent"] = cpu[name] if layout == "multi_process" else nd["tick_cpu_percent"]
         if name == "plant_sim":
             nd["dropped_steps_total"] = int(f("dropped_steps")) if d else -1
@@ -268,8 +274,8 @@ def main(argv=None) -> int:
     ap.add_argument("--domain", type=int, default=165)
     ap.add_argument("--layouts", default="one_process,multi_process")
     ap.add_argument("--output", default=str(ROOT / "benchmarks" / "results" / "ros_loop.json"))
-    ap.add_argument("--loop-mode", default="timer", choices=["timer", "deadline"],
-                    help="RateLoop mode of the three nodes (see shoulder_ros/nodes/common.py)")
+    ap.add_argument("--loop-mode", default=None, choices=["timer", "deadline"],
+                    help="RateLoop mode of the three nodes (default: the nodes' default; see shoulder_ros/nodes/common.py)")
     ap.add_argument("--no-write-on-command", action="store_true",
                     help="motor_driver writes only on its tick (write_on_command:=false)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -285,7 +291,7 @@ def main(argv=None) -> int:
         print(f"[ros_loop] {layout}: {a.seconds:.0f} s ...", flush=True)
         result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode, not a.no_write_on_command)
         result[layout]["write_on_command"] = not a.no_write_on_command
-        result[layout]["loop_mode"] = a.loop_mode
+        result[layout]["loop_mode"] = a.loop_mode or "node default"
         r = result[layout]
         print(f"  rate {r['rate_hz']:.1f} Hz (min over nodes), period p50 {r['period_p50_ms']:.3f} ms, "
               f"p99 {r['period_p99_ms']:.3f} ms, stalls>10ms {r['stalls_over_10ms']}")

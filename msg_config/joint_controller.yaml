@@ -4,7 +4,7 @@
   ros__parameters:
     robot_yaml: ""
     rate_hz: 1000.0
-    loop_mode: "timer"
+    loop_mode: "deadline"
     kp_nm_per_rad: [200.0, 160.0]
     kd_nm_s_per_rad: [4.0, 3.0]
     feedback: "motor"

@@ -7,7 +7,7 @@
     emulator_seed: 0
     robot_yaml: ""
     rate_hz: 1000.0
-    loop_mode: "timer"
+    loop_mode: "deadline"
     torque_limit_nm: 2.0
     current_limit_a: 20.0
     watchdog_timeout_s: 0.2

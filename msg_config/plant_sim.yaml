@@ -7,7 +7,7 @@
     rate_hz: 1000.0
     realtime_factor: 1.0
     publish_clock: false
-    loop_mode: "timer"
+    loop_mode: "deadline"
     initial_pitch_deg: 0.0
     initial_yaw_deg: 0.0
     stamp_clock: "device"

@@ -14,6 +14,7 @@ A real drive protocol is another subclass of ``MotorBackend`` registered in :fun
 """
 from __future__ import annotations
 
+import array
 import math
 import time
 
@@ -25,23 +26,30 @@ from std_msgs.msg import Bool
 from shoulder_ros.control.backend import EmulatorBackend, MotorBackend
 from shoulder_ros.control.state_estimation import EncoderReading
 
-from .common import LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, hw_topic, named, stamp_to_s
+from .common import LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, NameIndex, hw_topic, now_ns, set_stamp_ns, stamp_to_s
 
 __all__ = ["SimTopicBackend", "make_backend", "encoders_to_reading"]
 
 _NAN2 = [math.nan, math.nan]
 
 
-def encoders_to_reading(msg: JointState) -> EncoderReading:
-    """Parse an ``hw/encoders`` message (raises ValueError on a malformed one)."""
+def encoders_to_reading(msg: JointState, motor_index: NameIndex | None = None,
+                        link_index: NameIndex | None = None) -> EncoderReading:
+    """Parse an ``hw/encoders`` message (raises ValueError on a malformed one). The optional
+    :class:`NameIndex` es (motor, link joints) cache the name lookups of a stream."""
     if len(msg.position) != len(msg.name):
         raise ValueError(f"hw/encoders with {len(msg.name)} names but {len(msg.position)} positions")
+    motor_index = motor_index or NameIndex(MOTOR_JOINTS)
+    link_index = link_index or NameIndex(LINK_JOINTS)
     try:
-        motor = named(msg, "position", MOTOR_JOINTS)
+        motor = motor_index(msg, "position")
     except KeyError as exc:
         raise ValueError(f"hw/encoders without motor counts: names {list(msg.name)}") from exc
-    cur = named(msg, "effort", MOTOR_JOINTS) if len(msg.effort) == len(msg.name) else np.zeros(2)
-    link = named(msg, "position", LINK_JOINTS) if all(n in msg.name for n in LINK_JOINTS) else None
+    cur = motor_index(msg, "effort") if len(msg.effort) == len(msg.name) else np.zeros(2)
+    try:
+        link = link_index(msg, "position")
+    except KeyError:
+        link = None
     return EncoderReading(stamp_to_s(msg.header.stamp), motor, cur, link)
 
 
@@ -63,10 +71,12 @@ class SimTopicBackend(MotorBackend):
         self.malformed = 0
         self._callback = None
         self._msg = JointState(name=list(MOTOR_JOINTS), position=list(_NAN2), velocity=list(_NAN2), effort=[0.0, 0.0])
+        self._motor_index = NameIndex(MOTOR_JOINTS)
+        self._link_index = NameIndex(LINK_JOINTS)
 
     def _on_encoders(self, msg: JointState) -> None:
         try:
-            reading = encoders_to_reading(msg)
+            reading = encoders_to_reading(msg, self._motor_index, self._link_index)
         except (ValueError, IndexError):
             self.malformed += 1
             return
@@ -82,8 +92,8 @@ class SimTopicBackend(MotorBackend):
 
     def write(self, t_s: float, current_setpoint_a: np.ndarray, enabled: bool) -> None:
         m = self._msg
-        m.header.stamp = self._node.get_clock().now().to_msg()
-        m.effort = [float(current_setpoint_a[0]), float(current_setpoint_a[1])]
+        set_stamp_ns(m.header.stamp, now_ns(self._node))
+        m.effort = array.array("d", (current_setpoint_a[0], current_setpoint_a[1]))
         self._pub_set.publish(m)
         now = time.monotonic()
         if enabled != self._enabled or now - self._last_en_pub >= self._enable_period_s:
@@ -103,7 +113,7 @@ class SimTopicBackend(MotorBackend):
         not; plant_sim's set-point timeout then zeroes the current)."""
         if not self._node.context.ok():
             return
-        self._msg.effort = [0.0, 0.0]
+        self._msg.effort = array.array("d", (0.0, 0.0))
         self._pub_set.publish(self._msg)
         self._pub_en.publish(Bool(data=False))
 

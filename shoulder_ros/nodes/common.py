@@ -9,16 +9,28 @@ enable) RELIABLE KEEP_LAST 10.
 
 Loop (:class:`RateLoop`), parameter ``loop_mode``:
 
-- ``timer`` (default): ``create_timer`` on the node's clock (ROS time, so it follows ``/clock`` under
-  ``use_sim_time``). rcl skips a period when a callback is late. Measured with plant_sim +
-  motor_driver + joint_controller in one process on a quiet machine: about 995 ticks/s each at
-  80 % of a core under rclpy's ``EventsExecutor`` (what node processes use, :func:`make_executor`),
-  970-990 ticks/s at a full core under ``SingleThreadedExecutor``; with a probe process and other
-  work on the two cores, 850-940 ticks/s (``benchmarks/results/ros_loop.json``).
-- ``deadline``: a timer polls at 4x the rate and the tick runs at the first poll after each absolute
-  deadline t0 + k T, told how many deadlines passed (overruns counted, never hidden). Measured in
-  the same setting it was not better (about 870 ticks/s, period p50 1.12 ms from the poll
-  quantisation) because the limit is the executor's throughput, so ``timer`` is the default.
+- ``deadline`` (default): absolute deadlines t0 + k T on the monotonic clock, run by a
+  :class:`LoopDriver` from the spinning thread (what :func:`run_node` and :func:`spin_executor` with
+  ``nodes`` do): ``spin_once`` waits for events with a timeout up to the next deadline, then the
+  due ticks run. No rcl timer in the loop, so no timer dispatch per tick and no period silently
+  skipped when a callback delays the executor (late ticks are counted as missed deadlines). The
+  loops of one process are staggered over the period. Under any other spinning (a test's own
+  ``spin_once`` loop) a fallback rcl timer ticks the loop as in ``timer`` mode.
+- ``timer``: ``create_timer`` on the node's clock (ROS time, so it follows ``/clock`` under
+  ``use_sim_time``; use it for nodes that should follow simulated time). rcl skips a period when a
+  callback is late.
+
+Measured with plant_sim + motor_driver + joint_controller in one process (EventsExecutor) while
+two CPU-bound processes of other work shared the two cores, 8 s runs: ``timer`` 750-980 ticks/s,
+period p99 1.4-6 ms; ``deadline`` (driven, staggered) 994-996 ticks/s, period p99 1.1-1.2 ms, tick
+lateness p99 0.2-0.3 ms in most runs, but some runs 660-780 ticks/s with lateness p99 about 5 ms
+(the process then got about half a core: the scheduler, not the loop). ``benchmarks/ros_loop.py``
+has the full numbers.
+
+Per-message costs measured on this VM (CPU time): ``Clock.now().to_msg()`` 7 us (so stamps use
+:func:`now_ns`, ``time.time_ns()`` when the node does not follow ``/clock``, 0.1 us), publish of a
+4-joint JointState 7-9 us, take + dispatch of one subscription in EventsExecutor about 17 us, in
+SingleThreadedExecutor 120-140 us per ``spin_once``.
 """
 from __future__ import annotations
 
@@ -29,6 +41,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -41,7 +54,8 @@ __all__ = [
     "PUB_QOS", "LOOP_SUB_QOS", "CMD_SUB_QOS", "LATEST_SUB_QOS", "contract", "topic", "hw_topic", "JOINT_STATE_NAMES",
     "LINK_JOINTS", "MOTOR_JOINTS", "normalize_overrides", "declare_parameters", "params_file",
     "make_status", "DiagnosticsPublisher", "RateLoop", "ThrottledLog", "stamp_to_s", "s_to_stamp", "run_node",
-    "make_executor", "spin_executor", "named", "clock_s",
+    "make_executor", "spin_executor", "named", "clock_s", "now_s", "now_ns", "set_stamp_ns", "NameIndex",
+    "LoopDriver", "rate_loops",
 ]
 
 PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -173,21 +187,26 @@ class ThrottledLog:
 
 
 class RateLoop:
-    """Fixed-rate loop calling ``tick(now_s, deadlines_passed)`` in the executor thread.
+    """Fixed-rate loop calling ``tick(now_s, deadlines_passed)`` in the spinning thread.
 
-    ``now_s`` is the node clock (s). ``deadlines_passed`` > 1 means the executor was late (the extra
-    periods are counted in ``missed``, never hidden). Modes:
+    ``now_s`` is the node clock (s). ``deadlines_passed`` > 1 means the tick came late by whole
+    periods (the extra periods are counted in ``missed`` and skipped, never run in a burst). Modes:
 
-    - ``timer``: one rcl timer at the rate; rcl skips periods when a callback is late.
-    - ``deadline``: a timer polls at ``POLL_FACTOR`` times the rate and the tick runs at the first poll
-      after each absolute wall-clock deadline t0 + k T (monotonic clock), so lateness does not
-      accumulate into a lower rate; costs more executor wake-ups.
+    - ``deadline`` (default): absolute deadlines t0 + k T on the monotonic clock. A
+      :class:`LoopDriver` (what :func:`spin_executor` and :func:`run_node` use) runs the tick from the
+      spinning thread at each deadline, waiting for executor events with ``spin_once`` and a timeout
+      up to the next deadline: no rcl timer, so no timer dispatch and no period lost when a
+      callback makes the executor late. Under any other spinning (a test's own ``spin_once`` loop)
+      a fallback rcl timer at the rate ticks it, as in ``timer`` mode.
+    - ``timer``: one rcl timer at the rate on the node clock (follows ``/clock`` under
+      ``use_sim_time``); rcl skips periods when a callback is late.
 
-    The last :attr:`RING` tick times and tick CPU times are kept for :meth:`window_stats`.
+    The last :attr:`RING` tick times, tick CPU times and (driven) lateness are kept for
+    :meth:`window_stats`.
     """
 
     RING = 1 << 17  # 131 s of history at 1 kHz
-    POLL_FACTOR = 4
+    RESYNC_PERIODS = 50  # a stall longer than this many periods restarts the deadline grid
 
     def __init__(self, node: Node, rate_hz: float, tick: Callable[[float, int], None], mode: str = "deadline") -> None:
         if not rate_hz > 0:
@@ -204,12 +223,57 @@ class RateLoop:
         self._last_tick: float | None = None
         self._ring_t = np.zeros(self.RING)  # monotonic tick times (s)
         self._ring_cpu = np.zeros(self.RING)  # thread CPU time spent in each tick (s)
+        self._ring_late = np.zeros(self.RING)  # driven ticks: start time minus the deadline (s)
         self._n = 0
-        self._next: float | None = None  # next absolute deadline (deadline mode, monotonic s)
-        if mode == "timer":
-            self._timer = node.create_timer(self.period_s, self._on_timer)
-        else:  # poll at POLL_FACTOR x the rate; tick at absolute deadlines t0 + k T
-            self._timer = node.create_timer(self.period_s / self.POLL_FACTOR, self._on_poll)
+        self._next: float | None = None  # next absolute deadline (driven deadline mode, monotonic s)
+        self.driven = False
+        self._timer = node.create_timer(self.period_s, self._on_timer)
+
+    # --- driven deadline mode (LoopDriver) -------------------------------------------------------
+    def attach(self, phase_s: float = 0.0) -> None:
+        """Hand the loop to a :class:`LoopDriver`: the fallback timer stops, deadlines start
+        ``phase_s`` from now."""
+        if self.mode != "deadline":
+            raise ValueError("only a deadline-mode RateLoop can be driven")
+        if self._timer is not None:
+            self._timer.cancel()
+        self.driven = True
+        self._next = time.monotonic() + phase_s
+
+    def detach(self) -> None:
+        """Back to the fallback timer (the driver stopped)."""
+        if self.driven and self._timer is not None:
+            self._timer.reset()
+        self.driven = False
+
+    @property
+    def next_deadline(self) -> float:
+        """Next absolute deadline (monotonic s); +inf when not driven."""
+        return self._next if self.driven and self._next is not None else math.inf
+
+    def run_if_due(self, now: float) -> bool:
+        """Run the tick if a deadline has passed at monotonic time ``now``; True if it ran."""
+        nxt = self._next
+        if nxt is None or now < nxt:
+            return False
+        n = 1 + int((now - nxt) / self.period_s)  # deadlines passed since the last tick
+        self._next = nxt + n * self.period_s
+        if n > self.RESYNC_PERIODS:  # a long stall: restart the grid rather than keep a backlog
+            self._next = now + self.period_s
+        self.missed += n - 1
+        self._record(now)
+        self._run_tick(now_s(self.node), n, now - nxt)
+        return True
+
+    # --- fallback / timer mode ---------------------------------------------------------------
+    def _on_timer(self) -> None:
+        now = now_s(self.node)
+        n = 1
+        if self._last_tick is not None:
+            n = max(1, int(round((now - self._last_tick) / self.period_s)))
+            self.missed += n - 1
+        self._record(now)
+        self._run_tick(now, n, math.nan)
 
     def _record(self, now: float) -> None:
         if self._last_tick is not None:
@@ -217,11 +281,12 @@ class RateLoop:
         self._last_tick = now
         self.ticks += 1
 
-    def _run_tick(self, now: float, n: int) -> None:
+    def _run_tick(self, now: float, n: int, lateness_s: float) -> None:
         if not self.node.context.ok():  # shutting down (SIGINT/SIGTERM): publishing would fail
             return
         i = self._n % self.RING
         self._ring_t[i] = time.monotonic()
+        self._ring_late[i] = lateness_s
         c0 = time.thread_time()
         try:
             self._tick(now, n)
@@ -230,56 +295,80 @@ class RateLoop:
             self._n += 1
 
     def window_stats(self, window_s: float, stall_s: float = 0.010) -> dict[str, float]:
-        """Achieved rate, period p50/p99/max (ms), stalls (periods > stall_s) and tick CPU % over
-        the last ``window_s`` seconds of wall time."""
+        """Achieved rate, period p50/p99/max (ms), stalls (periods > stall_s), tick CPU % and (when
+        driven) tick lateness p50/p99 (ms) over the last ``window_s`` seconds of wall time."""
         n = min(self._n, self.RING, int(1.5 * window_s / self.period_s) + 10)
         if n < 3:
             return {"window_ticks": n}
         order = np.arange(self._n - n, self._n) % self.RING
         t = self._ring_t[order]
         cpu = self._ring_cpu[order]
+        late = self._ring_late[order]
         keep = t >= time.monotonic() - window_s
-        t, cpu = t[keep], cpu[keep]
+        t, cpu, late = t[keep], cpu[keep], late[keep]
         if t.size < 3:
             return {"window_ticks": int(t.size)}
         per = np.diff(t)
         span = float(t[-1] - t[0])
-        return {"window_s": span, "window_ticks": int(t.size), "rate_hz": (t.size - 1) / span,
-                "period_p50_ms": 1e3 * float(np.percentile(per, 50)), "period_p99_ms": 1e3 * float(np.percentile(per, 99)),
-                "period_max_ms": 1e3 * float(per.max()), "stalls_over_10ms": int(np.sum(per > stall_s)),
-                "tick_cpu_percent": 100.0 * float(cpu.sum()) / span}
-
-    def _on_poll(self) -> None:
-        now = time.monotonic()
-        if self._next is None:
-            self._next = now
-        if now < self._next:
-            return
-        n = 1 + int((now - self._next) / self.period_s)  # deadlines passed since the last tick
-        self._next += n * self.period_s
-        if n > 50:  # a long stall: resynchronise rather than keep a backlog of deadlines
-            self._next = now + self.period_s
-        self.missed += n - 1
-        self._record(now)
-        self._run_tick(self.node.get_clock().now().nanoseconds * 1e-9, n)
-
-    def _on_timer(self) -> None:
-        now = self.node.get_clock().now().nanoseconds * 1e-9
-        n = 1
-        if self._last_tick is not None:
-            n = max(1, int(round((now - self._last_tick) / self.period_s)))
-            self.missed += n - 1
-        self._record(now)
-        self._run_tick(now, n)
+        out = {"window_s": span, "window_ticks": int(t.size), "rate_hz": (t.size - 1) / span,
+               "period_p50_ms": 1e3 * float(np.percentile(per, 50)), "period_p99_ms": 1e3 * float(np.percentile(per, 99)),
+               "period_max_ms": 1e3 * float(per.max()), "stalls_over_10ms": int(np.sum(per > stall_s)),
+               "tick_cpu_percent": 100.0 * float(cpu.sum()) / span}
+        late = late[np.isfinite(late)]
+        if late.size:
+            out["lateness_p50_ms"] = 1e3 * float(np.percentile(late, 50))
+            out["lateness_p99_ms"] = 1e3 * float(np.percentile(late, 99))
+        return out
 
     def stats(self) -> dict[str, Any]:
-        return {"loop_mode": self.mode, "loop_ticks": self.ticks, "loop_missed_deadlines": self.missed,
-                "loop_max_period_ms": 1e3 * self.max_period_s}
+        return {"loop_mode": self.mode + (" (driven)" if self.driven else ""), "loop_ticks": self.ticks,
+                "loop_missed_deadlines": self.missed, "loop_max_period_ms": 1e3 * self.max_period_s}
 
     def stop(self) -> None:
         """Stop ticking (idempotent)."""
+        self.driven = False
+        self._next = None
         if self._timer is not None:
             self._timer.cancel()
+
+
+def rate_loops(nodes: Iterable[Node]) -> list[RateLoop]:
+    """The :class:`RateLoop` attributes of ``nodes`` (in node order)."""
+    return [v for n in nodes for v in vars(n).values() if isinstance(v, RateLoop)]
+
+
+class LoopDriver:
+    """Runs deadline-mode :class:`RateLoop` ticks from the thread that spins ``executor``.
+
+    :meth:`spin_once` runs every tick whose deadline has passed, then waits for one executor event
+    at most until the next deadline. One thread, so ticks and callbacks never overlap.
+
+    With ``stagger`` (default) loop i of n starts i/n of its period later, so the loops of one
+    process tick in turn instead of in one burst. Measured with plant_sim, motor_driver and
+    joint_controller in one process while two CPU-bound processes shared the two cores: in one
+    burst 690-780 ticks/s with tick lateness p99 4.6-5.1 ms (the process ran at about 50 % of a
+    core); staggered 990 ticks/s, lateness p99 0.36 ms, period p99 1.2 ms (82 % of a core).
+    """
+
+    def __init__(self, executor, loops: Iterable[RateLoop], stagger: bool = True) -> None:
+        self.executor = executor
+        self.loops = [lp for lp in loops if lp.mode == "deadline"]
+        for i, lp in enumerate(self.loops):
+            lp.attach(lp.period_s * i / len(self.loops) if stagger else 0.0)
+
+    def spin_once(self, timeout_sec: float = 0.1) -> None:
+        now = time.monotonic()
+        end = now + timeout_sec
+        for lp in self.loops:
+            if lp.run_if_due(now):
+                now = time.monotonic()
+        nxt = min([end] + [lp.next_deadline for lp in self.loops])
+        self.executor.spin_once(timeout_sec=max(0.0, nxt - time.monotonic()))
+
+    def close(self) -> None:
+        for lp in self.loops:
+            lp.detach()
+
 
 def named(msg, field: str, names: Sequence[str]) -> np.ndarray:
     """Values of the JointState array ``field`` for ``names`` in that order (the message's own order
@@ -289,9 +378,45 @@ def named(msg, field: str, names: Sequence[str]) -> np.ndarray:
     return np.array([values[idx[n]] for n in names], dtype=float)
 
 
-def clock_s(node: Node) -> float:
-    """The node clock in seconds."""
-    return node.get_clock().now().nanoseconds * 1e-9
+class NameIndex:
+    """:func:`named` for a stream of JointStates: the name -> index lookup is rebuilt only when the
+    message's name list changes (at 1 kHz the names are the same every time)."""
+
+    def __init__(self, names: Sequence[str]) -> None:
+        self.names = tuple(names)
+        self._key: list[str] | None = None
+        self._idx: list[int] = []
+
+    def __call__(self, msg, field: str) -> np.ndarray:
+        """Like ``named(msg, field, self.names)``; same errors."""
+        if msg.name != self._key:
+            where = {n: i for i, n in enumerate(msg.name)}
+            self._idx = [where[n] for n in self.names]  # KeyError for a missing name
+            self._key = list(msg.name)
+        values = getattr(msg, field)
+        return np.array([values[i] for i in self._idx], dtype=float)
+
+
+def now_ns(node: Node) -> int:
+    """The node clock in ns: ``time.time_ns()`` (the same system clock rcl reads, at a fraction of
+    the cost of ``Clock.now()``) unless the node follows ``/clock`` (``use_sim_time``)."""
+    clock = node.get_clock()
+    if getattr(clock, "ros_time_is_active", True) or clock.clock_type != ClockType.ROS_TIME:
+        return clock.now().nanoseconds
+    return time.time_ns()
+
+
+def now_s(node: Node) -> float:
+    """The node clock in seconds (see :func:`now_ns`)."""
+    return now_ns(node) * 1e-9
+
+
+clock_s = now_s
+
+
+def set_stamp_ns(stamp, t_ns: int) -> None:
+    """Write ``t_ns`` (ns) into an existing builtin_interfaces/Time in place."""
+    stamp.sec, stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
 
 
 def stamp_to_s(stamp) -> float:
@@ -325,24 +450,30 @@ def make_executor(nodes: Sequence[Node], context=None):
     return ex
 
 
-def spin_executor(executor, context=None) -> None:
-    """Spin until shutdown with a ``spin_once`` loop (``EventsExecutor.spin()`` ignores signals here)."""
+def spin_executor(executor, context=None, nodes: Sequence[Node] = ()) -> None:
+    """Spin until shutdown with a ``spin_once`` loop (``EventsExecutor.spin()`` ignores signals here).
+    The deadline-mode :class:`RateLoop` s of ``nodes`` are driven by a :class:`LoopDriver`."""
     import rclpy
 
     ctx = context if context is not None else rclpy.get_default_context()
-    while ctx.ok():
-        try:
-            executor.spin_once(timeout_sec=0.1)
-        except Exception:
-            # SIGINT shuts the context down first; a callback already dispatched by the
-            # EventsExecutor then fails to publish. That is the shutdown, not an error.
-            if ctx.ok():
-                raise
-            break
+    driver = LoopDriver(executor, rate_loops(nodes))
+    try:
+        while ctx.ok():
+            try:
+                driver.spin_once(timeout_sec=0.1)
+            except Exception:
+                # SIGINT shuts the context down first; a callback already dispatched by the
+                # EventsExecutor then fails to publish. That is the shutdown, not an error.
+                if ctx.ok():
+                    raise
+                break
+    finally:
+        driver.close()
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> None:
-    """Standard ``main``: init with args (so --ros-args -p / --params-file work), spin, clean shutdown."""
+    """Standard ``main``: init with args (so --ros-args -p / --params-file work), spin (driving the
+    node's deadline loops), clean shutdown."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
@@ -352,7 +483,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     try:
         node = factory()
         executor = make_executor([node])
-        spin_executor(executor)
+        spin_executor(executor, nodes=[node])
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

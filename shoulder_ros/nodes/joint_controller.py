@@ -17,6 +17,7 @@ Identification: ``excitation`` = none | multisine | chirp | sweep | pitch_excurs
 """
 from __future__ import annotations
 
+import array
 import math
 from typing import Any
 
@@ -30,16 +31,16 @@ from shoulder_ros.control.joint_pd import JointFeedback, JointPDController
 from shoulder_ros.control.safety import CommandRejected
 from shoulder_ros.model.parameters import load_robot_parameters
 
-from .common import (CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, RateLoop,
-                     ThrottledLog, clock_s, declare_parameters, make_status, named, normalize_overrides, run_node,
-                     topic)
+from .common import (CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, NameIndex,
+                     RateLoop, ThrottledLog, clock_s, declare_parameters, make_status, normalize_overrides, now_ns,
+                     run_node, set_stamp_ns, topic)
 
 __all__ = ["JointController", "DEFAULTS", "parse_joint_command", "main"]
 
 DEFAULTS: dict[str, Any] = {
     "robot_yaml": "",
     "rate_hz": 1000.0,
-    "loop_mode": "timer",  # timer | deadline (absolute wall-clock deadlines), see nodes/common.py
+    "loop_mode": "deadline",  # deadline (absolute monotonic deadlines) | timer (rcl timer, follows /clock), see nodes/common.py
     "kp_nm_per_rad": [200.0, 160.0],
     "kd_nm_s_per_rad": [4.0, 3.0],  # higher kd excites the cable modes of the full model (measured: 8.0 limit-cycles)
     "feedback": "motor",  # motor | link
@@ -117,6 +118,8 @@ class JointController(Node):
         self.create_subscription(JointState, topic("joint_states"), self._on_states, LOOP_SUB_QOS)
         self.create_subscription(JointState, topic("joint_command"), self._on_command, CMD_SUB_QOS)
         self._cmd = JointState(name=list(MOTOR_JOINTS), position=[math.nan] * 2, velocity=[math.nan] * 2)
+        self._motor_index = NameIndex(MOTOR_JOINTS)
+        self._link_index = NameIndex(LINK_JOINTS)
         self.feedback: JointFeedback | None = None
         self._state_t: float | None = None
         self._first_state_t: float | None = None
@@ -136,8 +139,8 @@ class JointController(Node):
 
     def _on_states(self, msg: JointState) -> None:
         try:
-            mp, mv = named(msg, "position", MOTOR_JOINTS), named(msg, "velocity", MOTOR_JOINTS)
-            lp, lv = named(msg, "position", LINK_JOINTS), named(msg, "velocity", LINK_JOINTS)
+            mi, li = self._motor_index, self._link_index
+            mp, mv, lp, lv = mi(msg, "position"), mi(msg, "velocity"), li(msg, "position"), li(msg, "velocity")
         except (KeyError, IndexError):
             self._warn.warn("joint_states without the contract joints")
             return
@@ -193,8 +196,8 @@ class JointController(Node):
         if out.saturated:
             self.saturated_ticks += 1
         c = self._cmd
-        c.header.stamp = self.get_clock().now().to_msg()
-        c.effort = [float(out.motor_torque_nm[0]), float(out.motor_torque_nm[1])]
+        set_stamp_ns(c.header.stamp, now_ns(self))
+        c.effort = array.array("d", (out.motor_torque_nm[0], out.motor_torque_nm[1]))
         self.pub.publish(c)
         self.published += 1
 

@@ -25,6 +25,7 @@ in-process device running the plant model ``emulator_model``, default ``full``).
 """
 from __future__ import annotations
 
+import array
 import math
 from typing import Any
 
@@ -42,7 +43,8 @@ from shoulder_ros.model.parameters import load_robot_parameters
 
 from .backends import make_backend
 from .common import (LATEST_SUB_QOS, JOINT_STATE_NAMES, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, RateLoop,
-                     ThrottledLog, clock_s, declare_parameters, make_status, normalize_overrides, run_node, s_to_stamp, topic)
+                     ThrottledLog, declare_parameters, make_status, normalize_overrides, now_ns, run_node,
+                     set_stamp_ns, topic)
 
 __all__ = ["MotorDriver", "DEFAULTS", "main"]
 
@@ -52,7 +54,7 @@ DEFAULTS: dict[str, Any] = {
     "emulator_seed": 0,
     "robot_yaml": "",  # the driver's own parameters (K_t, counts/rev); "" = shipped robot.yaml
     "rate_hz": 1000.0,
-    "loop_mode": "timer",  # timer | deadline (absolute wall-clock deadlines), see nodes/common.py
+    "loop_mode": "deadline",  # deadline (absolute monotonic deadlines) | timer (rcl timer, follows /clock), see nodes/common.py
     "torque_limit_nm": 2.0,  # per motor; the effective limit is min(this, K_t * current_limit_a)
     "current_limit_a": 20.0,
     "watchdog_timeout_s": 0.2,
@@ -109,7 +111,7 @@ class MotorDriver(Node):
             self.supervisor.reject(str(exc))
             self._warn.warn(f"refused motor command: {exc}")
             return
-        now = clock_s(self)
+        now = now_ns(self) * 1e-9
         self.supervisor.accept(now, torque)
         if self.params["write_on_command"]:
             self._write(now)
@@ -132,13 +134,13 @@ class MotorDriver(Node):
     def _publish_reading(self, reading) -> None:
         """Counts/currents -> joint_states, published as soon as the sample is available."""
         est = self.estimator.update(reading)
-        self.last_reading_t = clock_s(self)
+        self.last_reading_t = now_ns(self) * 1e-9
         m = self._states_msg
-        m.header.stamp = s_to_stamp(reading.stamp_s)  # sample time on the device clock
+        set_stamp_ns(m.header.stamp, round(reading.stamp_s * 1e9))  # sample time on the device clock
         lp, lv, mp, mv = est.link_position_rad, est.link_velocity_rad_s, est.motor_position_rad, est.motor_velocity_rad_s
-        m.position = [float(lp[0]), float(lp[1]), float(mp[0]), float(mp[1])]
-        m.velocity = [float(lv[0]), float(lv[1]), float(mv[0]), float(mv[1])]
-        m.effort = [math.nan, math.nan, float(est.motor_effort_nm[0]), float(est.motor_effort_nm[1])]
+        m.position = array.array("d", (lp[0], lp[1], mp[0], mp[1]))
+        m.velocity = array.array("d", (lv[0], lv[1], mv[0], mv[1]))
+        m.effort = array.array("d", (math.nan, math.nan, est.motor_effort_nm[0], est.motor_effort_nm[1]))
         self.pub_states.publish(m)
         self.states_published += 1
 
@@ -150,8 +152,8 @@ class MotorDriver(Node):
         self.backend.write(now_s, applied / self.kt, enabled)
         self.last_applied = applied
         a = self._applied_msg
-        a.header.stamp = self.get_clock().now().to_msg()
-        a.effort = [float(applied[0]), float(applied[1])]
+        set_stamp_ns(a.header.stamp, now_ns(self))
+        a.effort = array.array("d", (applied[0], applied[1]))
         self.pub_applied.publish(a)
         self.last_status = status
         self.writes += 1

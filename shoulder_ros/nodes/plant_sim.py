@@ -23,6 +23,7 @@ hardware-level topics of ``msg_config/contract.yaml``.
 """
 from __future__ import annotations
 
+import array
 import math
 import time
 from typing import Any
@@ -36,8 +37,9 @@ from std_msgs.msg import Bool
 
 from shoulder_ros.model import Plant, SensorModel, load_model
 
-from .common import (LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, CMD_SUB_QOS, DiagnosticsPublisher, RateLoop,
-                     declare_parameters, hw_topic, make_status, named, normalize_overrides, run_node, s_to_stamp)
+from .common import (LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, CMD_SUB_QOS, DiagnosticsPublisher, NameIndex, RateLoop,
+                     declare_parameters, hw_topic, make_status, normalize_overrides, now_ns, run_node, s_to_stamp,
+                     set_stamp_ns)
 
 __all__ = ["PlantSim", "DEFAULTS", "main"]
 
@@ -47,7 +49,7 @@ DEFAULTS: dict[str, Any] = {
     "rate_hz": 1000.0,
     "realtime_factor": 1.0,
     "publish_clock": False,
-    "loop_mode": "timer",  # timer | deadline (absolute wall-clock deadlines), see nodes/common.py
+    "loop_mode": "deadline",  # deadline (absolute monotonic deadlines) | timer (rcl timer, follows /clock), see nodes/common.py
     "initial_pitch_deg": 0.0,
     "initial_yaw_deg": 0.0,
     "stamp_clock": "device",  # device: start + simulated time | wall: node clock at sampling
@@ -76,7 +78,7 @@ class PlantSim(Node):
         self.x = self.plant.rest_state(pitch_rad=math.radians(p["initial_pitch_deg"]),
                                        yaw_rad=math.radians(p["initial_yaw_deg"]))
         self.sim_time_s = 0.0
-        self._t0_s: float | None = None  # device clock origin (system time at the first tick)
+        self._t0_ns: int | None = None  # device clock origin (system time at the first tick, ns)
         if p["stamp_clock"] not in ("device", "wall"):
             raise ValueError(f"stamp_clock must be 'device' or 'wall', got {p['stamp_clock']!r}")
         self.steps = 0
@@ -91,6 +93,7 @@ class PlantSim(Node):
         names = list(MOTOR_JOINTS) + (["shoulder_pitch", "shoulder_yaw"] if self._link else [])
         n = len(names)
         self._enc = JointState(name=names, velocity=[math.nan] * n)
+        self._setpoint_index = NameIndex(MOTOR_JOINTS)
         self._true = JointState(name=list(self.signals))
         self._true.velocity = [math.nan] * len(self.signals)
         self._true.effort = [math.nan] * len(self.signals)
@@ -104,7 +107,7 @@ class PlantSim(Node):
 
     def _on_setpoint(self, msg: JointState) -> None:
         try:
-            cur = named(msg, "effort", MOTOR_JOINTS)
+            cur = self._setpoint_index(msg, "effort")
         except (KeyError, IndexError):
             return
         if np.all(np.isfinite(cur)):
@@ -133,28 +136,29 @@ class PlantSim(Node):
             self.steps += 1
         s = self.signals = self.plant.signals(self.x, tau, self.enabled)
         m = self.sensors.sample(self.sim_time_s, s)
+        e = self._enc
         if self.pub_clock is not None:
             stamp = s_to_stamp(self.sim_time_s)
             self.pub_clock.publish(Clock(clock=stamp))
+            e.header.stamp = stamp
         elif self.params["stamp_clock"] == "wall":
-            stamp = self.get_clock().now().to_msg()
+            set_stamp_ns(e.header.stamp, now_ns(self))
         else:  # the simulated device's clock: wall time at the first tick + simulated time (lags wall
-            if self._t0_s is None:  # time when steps are dropped, so velocities from differences stay right)
-                self._t0_s = self.get_clock().now().nanoseconds * 1e-9 - self.sim_time_s
-            stamp = s_to_stamp(self._t0_s + self.sim_time_s)
-        e = self._enc
-        e.header.stamp = stamp
-        pos = [float(m["motor_right/counts"]), float(m["motor_left/counts"])]
-        eff = [float(m["motor_right/current_a"]), float(m["motor_left/current_a"])]
+            if self._t0_ns is None:  # time when steps are dropped, so velocities from differences stay right)
+                self._t0_ns = now_ns(self) - round(self.sim_time_s * 1e9)
+            set_stamp_ns(e.header.stamp, self._t0_ns + round(self.sim_time_s * 1e9))
         if self._link:
-            pos += [float(m["shoulder_pitch/counts"]), float(m["shoulder_yaw/counts"])]
-            eff += [math.nan, math.nan]
-        e.position, e.effort = pos, eff
+            e.position = array.array("d", (m["motor_right/counts"], m["motor_left/counts"],
+                                           m["shoulder_pitch/counts"], m["shoulder_yaw/counts"]))
+            e.effort = array.array("d", (m["motor_right/current_a"], m["motor_left/current_a"], math.nan, math.nan))
+        else:
+            e.position = array.array("d", (m["motor_right/counts"], m["motor_left/counts"]))
+            e.effort = array.array("d", (m["motor_right/current_a"], m["motor_left/current_a"]))
         self.pub_enc.publish(e)
         if self.steps % max(1, self.params["true_state_every"]) < n:
             t = self._true
-            t.header.stamp = stamp
-            t.position = [float(v) for v in s.values()]
+            t.header.stamp = e.header.stamp
+            t.position = array.array("d", s.values())
             self.pub_true.publish(t)
 
     def _diagnostics(self) -> list[DiagnosticStatus]:
