@@ -63,15 +63,23 @@ class Scorer:
         self.n = int(sum(m.sum() for m in self.masks.values()))
         self.evaluations = 0
 
+    # a scored sample whose prediction is not finite (the model diverged) or is further than this
+    # many target standard deviations away counts as this error: a diverging candidate must
+    # never look like one that explains the data, and the optimiser needs bounded values
+    DIVERGED = 10.0
+
     def residual(self, family: ModelFamily) -> np.ndarray:
-        """Concatenated normalised residuals (NaN predictions count as zero error)."""
+        """Concatenated normalised residuals (non-finite or huge predictions count as
+        ``DIVERGED`` standard deviations of error)."""
         self.evaluations += 1
         pred = family.predict(self.rec, self.mode, self.horizon_s)
         parts = []
+        big = self.DIVERGED
         for c in self.channels:
             m = self.masks[c]
-            r = (self.targets[c][m] - pred[c][m]) / self.scales[c]
-            parts.append(np.nan_to_num(r, nan=0.0, posinf=0.0, neginf=0.0))
+            with np.errstate(over="ignore", invalid="ignore"):
+                r = (self.targets[c][m] - pred[c][m]) / self.scales[c]
+            parts.append(np.clip(np.nan_to_num(r, nan=big, posinf=big, neginf=-big), -big, big))
         return np.concatenate(parts)
 
     def residual_series(self, family: ModelFamily) -> dict[str, np.ndarray]:

@@ -482,10 +482,12 @@ class ShoulderFamily:
         """Expected residual RMS of a perfect model on ``channel``.
 
         Positions: encoder quantisation (resolution/sqrt(12)) of the target, plus the re-set error
-        propagated over a window: position error sigma_r and rate error sigma_r ||c_SG|| (the
-        Savitzky-Golay derivative's noise gain) give RMS sqrt(sigma_r^2 + (sigma_r ||c|| h)^2 / 3)
-        over [0, h]; motor channels see the link error times 9 sqrt(2) (Eqs. 1-6). Efforts: the
-        current noise estimated from the data times the parallel filter's noise gain.
+        propagated over a window: position error sigma_r and rate error sigma_v give RMS
+        sqrt(sigma_r^2 + (sigma_v h)^2 / 3) over [0, h]. sigma_v is the noise of the rate estimate:
+        the least-squares slope over the first ``rate_fit_s`` (sigma_r / sqrt(sum t_i^2)) when the
+        windows' rates are re-estimated, else the Savitzky-Golay derivative's noise gain
+        sigma_r ||c_SG||; motor channels see the link error times 9 sqrt(2) (Eqs. 1-6). Efforts:
+        the current noise estimated from the data times the parallel filter's noise gain.
         """
         s = self.cfg.robot.sensors
         dt = rec.dt
@@ -493,10 +495,15 @@ class ShoulderFamily:
         res_l = 2 * math.pi / s.link_counts_per_rev
         m = self._meas(rec)
         sig_l = res_l / math.sqrt(12) if bool(m["have_link"]) else res_m / math.sqrt(12) / 9.0
-        w = SG_WINDOW if len(rec) > SG_WINDOW else max(5, (len(rec) // 2) * 2 - 1)
-        cnorm = float(np.linalg.norm(savgol_coeffs(w, 5, deriv=1, delta=dt)))
+        n_fit = int(round(float(self.options.get("rate_fit_s", 0.0) or 0.0) / dt))
+        if n_fit >= 3:
+            tt = np.arange(n_fit) * dt
+            sig_v = sig_l / math.sqrt(float(tt @ tt))
+        else:
+            w = SG_WINDOW if len(rec) > SG_WINDOW else max(5, (len(rec) // 2) * 2 - 1)
+            sig_v = sig_l * float(np.linalg.norm(savgol_coeffs(w, 5, deriv=1, delta=dt)))
         h = horizon_s
-        reset = math.sqrt(sig_l**2 + (sig_l * cnorm * h) ** 2 / 3.0)
+        reset = math.sqrt(sig_l**2 + (sig_v * h) ** 2 / 3.0)
         joint = channel.split("/")[-2]
         field = channel.rsplit("/", 1)[-1]
         if channel.startswith("motor_driver/applied"):
