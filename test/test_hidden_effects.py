@@ -72,11 +72,24 @@ def test_hidden_effect_fast(effect):
     _check_case(effect, 8.0)
 
 
-def test_nominal_data_no_missing_effect():
+def _check_nominal(duration_s: float, seed: int):
     analyst, truth = _models("", {}, {})
-    rec = to_recording(run_experiment(truth, "identification", 20.0, 2))
+    rec = to_recording(run_experiment(truth, "identification", duration_s, seed))
     d = diagnose(ShoulderFamily(analyst), rec)
     assert d.verdict == NO_MISSING, [(c.effect, c.explained_fraction, c.note) for c in d.candidates[:3]]
+    assert not any(c.significant for c in d.candidates)
+
+
+def test_nominal_short_recording_no_missing_effect():
+    """8 s: few windows, so the re-set error is a large share of the residual (the Savitzky-Golay
+    rates alone made bearing friction look significant here)."""
+    _check_nominal(8.0, 2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("duration_s,seed", [(20.0, 2), (8.0, 7)])
+def test_nominal_data_no_missing_effect(duration_s, seed):
+    _check_nominal(duration_s, seed)
 
 
 @pytest.mark.slow
