@@ -52,3 +52,20 @@ def test_limits_and_bad_parameters_raise():
         make_excitation("chirp", bogus=1)
     with pytest.raises(ValueError):
         make_excitation("multisine", axis="roll")
+
+
+@pytest.mark.parametrize("name", ["multisine", "chirp", "sweep"])
+@pytest.mark.parametrize("axis", ["pitch", "both"])
+def test_one_sample_path_equals_the_array_path(name, axis):
+    # the per-tick (scalar) evaluation has its own fast path; it must give the array values,
+    # including inside both fades and outside [0, duration]
+    kw = {"multisine": {"f_min_hz": 0.2, "f_max_hz": 3.0, "seed": 3}, "chirp": {"f_min_hz": 0.2, "f_max_hz": 3.0},
+          "sweep": {}}[name]
+    e = make_excitation(name, amplitude_rad=math.radians(7.0), duration_s=12.0, axis=axis, **kw)
+    ts = np.concatenate([np.linspace(-0.5, 12.5, 1301), [0.0, 0.5, 1.0, 11.0, 11.5, 12.0]])
+    pos, vel = e(ts)
+    for i, t in enumerate(ts):
+        p1, v1 = e(float(t))
+        assert p1.shape == (2,) and v1.shape == (2,)
+        np.testing.assert_allclose(p1, pos[i], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(v1, vel[i], rtol=0, atol=1e-11)

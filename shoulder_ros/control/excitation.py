@@ -35,8 +35,28 @@ __all__ = ["Excitation", "Multisine", "Chirp", "Sweep", "PitchExcursion", "HighT
 Axis = Literal["pitch", "yaw", "both"]
 
 
+def _fade_scalar(t: float, duration_s: float, fade_s: float) -> tuple[float, float]:
+    """:func:`_fade` at one time (the per-tick case: no array masks)."""
+    if t < 0.0 or t > duration_s:
+        return 0.0, 0.0
+    if fade_s <= 0.0:
+        return 1.0, 0.0
+    w, dw = 1.0, 0.0
+    if t > duration_s - fade_s:
+        tb = duration_s - t
+        w = 0.5 * (1 - math.cos(math.pi * tb / fade_s))
+        dw = -0.5 * math.pi / fade_s * math.sin(math.pi * tb / fade_s)
+    if t < fade_s:  # assigned last, as in the array version
+        w = 0.5 * (1 - math.cos(math.pi * t / fade_s))
+        dw = 0.5 * math.pi / fade_s * math.sin(math.pi * t / fade_s)
+    return w, dw
+
+
 def _fade(t: np.ndarray, duration_s: float, fade_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Raised-cosine envelope w(t) in [0, 1] and dw/dt over [0, duration]."""
+    if t.size == 1:
+        w1, dw1 = _fade_scalar(float(t.reshape(-1)[0]), duration_s, fade_s)
+        return np.full_like(t, w1), np.full_like(t, dw1)
     w = np.ones_like(t)
     dw = np.zeros_like(t)
     if fade_s <= 0.0:
@@ -149,6 +169,13 @@ class Multisine(Excitation):
 
     def profile(self, t, channel):
         f, ph, scale = self._lines[channel]
+        if t.size == 1:  # one sample per control tick: dot products instead of (1, lines) matrices
+            t0 = float(t.reshape(-1)[0])
+            arg = (2 * math.pi * t0) * f + ph
+            s0 = scale * float(np.sin(arg).sum())
+            ds0 = scale * 2 * math.pi * float(np.dot(f, np.cos(arg)))
+            w0, dw0 = _fade_scalar(t0, self.duration_s, self.fade_s)
+            return np.full_like(t, w0 * s0), np.full_like(t, dw0 * s0 + w0 * ds0)
         arg = 2 * math.pi * np.outer(t, f) + ph
         s = scale * np.sin(arg).sum(axis=1)
         ds = scale * (2 * math.pi * f * np.cos(arg)).sum(axis=1)
