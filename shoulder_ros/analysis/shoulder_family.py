@@ -80,7 +80,7 @@ CANDIDATE_FIXED: dict[str, tuple[str, ...]] = {
 }
 
 _DEFAULT_OPTIONS = {"max_scored_s": 15.0, "effort_filter_hz": 20.0, "id_filter_hz": 20.0, "edge_s": 0.05,
-                    "rate_fit_s": 0.05}
+                    "rate_fit_s": 1.0, "rate_fit_quadratic": True}
 
 
 @functools.lru_cache(maxsize=32)
@@ -347,12 +347,16 @@ class ShoulderFamily:
 
         The Savitzky-Golay rate at a re-set sample is biased where the motion is not polynomial over
         its 41 ms (torque steps, fast moves); a rate error dv makes the prediction drift as dv t.
-        Per window and link coordinate (pitch, yaw), dv is the least-squares slope through the
-        origin of (measured - predicted) position over the window's first ``rate_fit_s`` seconds,
-        and dv t is added to the prediction over the whole window; motors get 9 (dv_p +- dv_y) t
-        (Eqs. 1-6). Every missing effect acts through a force, so its position error starts as
-        t^2 and only a small part of it over the short fit span is absorbed. Without link encoders
-        the slopes come from the motor channels ((mr +- ml) / 18).
+        Per window and link coordinate (pitch, yaw), (measured - predicted) position over the
+        window's first ``rate_fit_s`` seconds (default: the whole window) is fitted by least
+        squares as dv t + c t^2 (``rate_fit_quadratic``; else dv t), and only dv t is added to the
+        prediction over the whole window; motors get 9 (dv_p +- dv_y) t (Eqs. 1-6), a rigid-body
+        shift that leaves the cable stretch alone. A missing effect acts through a force, so its
+        position error starts as t^2: the curvature term keeps it out of dv (and it stays in
+        the residual). Fitting over the whole window also averages out the cable-mode ringing
+        of a flexible model's quasi-static re-set (a 50 ms slope-only fit biased mu of
+        cable_stiffness_nonlinear by +55 %). Without link encoders the slopes come from the motor
+        channels ((mr +- ml) / 18).
         """
         fit_s = float(self.options.get("rate_fit_s", 0.0) or 0.0)
         n_fit = int(round(fit_s / rec.dt))
@@ -368,12 +372,24 @@ class ShoulderFamily:
         mrc, mlc = position_channel("motor_right"), position_channel("motor_left")
         have_link = bool(m["have_link"]) and pc in out and yc in out
 
+        quad = bool(self.options.get("rate_fit_quadratic", True))
+        nwin = len(starts)
+
+        def wsum(x: np.ndarray, w: np.ndarray) -> np.ndarray:
+            return np.bincount(win, weights=np.where(w, x, 0.0), minlength=nwin)
+
         def slopes(meas: np.ndarray, pred: np.ndarray) -> np.ndarray:
             e = meas[idx] - pred[idx]
             w = early & np.isfinite(e)
-            num = np.bincount(win, weights=np.where(w, e * tau, 0.0), minlength=len(starts))
-            den = np.bincount(win, weights=np.where(w, tau * tau, 0.0), minlength=len(starts))
-            return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+            s2, et = wsum(tau * tau, w), wsum(e * tau, w)
+            if not quad:
+                return np.where(s2 > 0, et / np.where(s2 > 0, s2, 1.0), 0.0)
+            # e ~ dv t + c t^2: the slope is estimated jointly with a curvature term, so the
+            # t^2 start of a missing effect's error does not leak into the rate
+            s3, s4, et2 = wsum(tau**3, w), wsum(tau**4, w), wsum(e * tau * tau, w)
+            det = s2 * s4 - s3 * s3
+            ok = det > 0
+            return np.where(ok, (et * s4 - et2 * s3) / np.where(ok, det, 1.0), 0.0)
 
         if have_link:
             dvp = slopes(np.asarray(ch[pc], float), out[pc])
@@ -495,10 +511,13 @@ class ShoulderFamily:
         res_l = 2 * math.pi / s.link_counts_per_rev
         m = self._meas(rec)
         sig_l = res_l / math.sqrt(12) if bool(m["have_link"]) else res_m / math.sqrt(12) / 9.0
-        n_fit = int(round(float(self.options.get("rate_fit_s", 0.0) or 0.0) / dt))
+        n_fit = min(int(round(float(self.options.get("rate_fit_s", 0.0) or 0.0) / dt)),
+                    max(2, int(round(horizon_s / dt))))
         if n_fit >= 3:
             tt = np.arange(n_fit) * dt
-            sig_v = sig_l / math.sqrt(float(tt @ tt))
+            s2, s3, s4 = float(tt @ tt), float(tt**2 @ tt), float(tt**2 @ tt**2)
+            quad = bool(self.options.get("rate_fit_quadratic", True))
+            sig_v = sig_l * math.sqrt(s4 / (s2 * s4 - s3 * s3) if quad else 1.0 / s2)
         else:
             w = SG_WINDOW if len(rec) > SG_WINDOW else max(5, (len(rec) // 2) * 2 - 1)
             sig_v = sig_l * float(np.linalg.norm(savgol_coeffs(w, 5, deriv=1, delta=dt)))
