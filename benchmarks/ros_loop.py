@@ -22,7 +22,11 @@ tick. Measured over ``--seconds`` (default 60) after a warm-up:
   measurement that can reflect the command (plant_sim runs with ``stamp_clock: wall`` here so sample
   stamps are wall-clock); ``latency_*`` = command -> joint_states (the sum path);
 - CPU per node: ``/proc/<pid>/stat`` time over the window for processes; in one process the
-  thread CPU spent in each node's ticks (subscription callbacks not included) plus the process total.
+  thread CPU spent in each node's ticks (subscription callbacks not included) plus the process total;
+- contention: the time each stack process's main thread spent runnable but waiting for a CPU
+  (``/proc/<pid>/task/<pid>/schedstat``, percent of the window) and the CPU used meanwhile by every
+  other process on the machine (``/proc/stat`` minus the stack and the probe). The VM has two cores
+  shared with other work; a loop whose thread waits for a CPU misses deadlines whatever it does.
 
 Writes ``benchmarks/results/ros_loop.json`` and prints it. Runs with no arguments in about 3 minutes.
 """
@@ -103,6 +107,23 @@ def cpu_seconds(pid: int) -> float:
     return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def run_queue_wait_s(pid: int) -> float:
+    """Time the process's main thread spent runnable but waiting for a CPU (s, /proc schedstat)."""
+    try:
+        with open(f"/proc/{pid}/task/{pid}/schedstat") as fh:
+            return int(fh.read().split()[1]) * 1e-9
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+def machine_busy_s() -> float:
+    """CPU time used by everything on the machine (s, all cores, /proc/stat)."""
+    with open("/proc/stat") as fh:
+        v = [int(x) for x in fh.readline().split()[1:]]
+    idle = v[3] + v[4]  # idle + iowait
+    return (sum(v[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
 def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str | None = None,
                write_on_command: bool = True) -> dict:
     import rclpy
@@ -179,12 +200,17 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
         raise RuntimeError(f"only {sorted(diags)} reported diagnostics")
     spin(warmup)
     cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+    wait0 = {n: run_queue_wait_s(p.pid) for n, p in procs.items()}
+    me0, busy0 = cpu_seconds(os.getpid()), machine_busy_s()
     t0 = time.monotonic()
     recording["on"] = True
     spin(seconds)
     recording["on"] = False
     span = time.monotonic() - t0
     cpu = {n: 100.0 * (cpu_seconds(p.pid) - cpu0[n]) / span for n, p in procs.items()}
+    wait = {n: 100.0 * (run_queue_wait_s(p.pid) - wait0[n]) / span for n, p in procs.items()}
+    probe_cpu = 100.0 * (cpu_seconds(os.getpid()) - me0) / span
+    other_cpu = 100.0 * (machine_busy_s() - busy0) / span - sum(cpu.values()) - probe_cpu
     spin(1.2)  # one more diagnostics round: window statistics that end now
     final = {k: v[1] for k, v in diags.items()}
     ex.shutdown()
@@ -231,6 +257,11 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
                  "latency_command_to_applied_p50_ms": pct(c2a, 50), "latency_command_to_applied_p99_ms": pct(c2a, 99),
                  "latency_applied_to_joint_states_p50_ms": pct(a2s, 50),
                  "latency_applied_to_joint_states_p99_ms": pct(a2s, 99), "nodes": {}}
+    # contention: how long the stack's main threads waited for a CPU, and what the rest of the
+    # machine (not the stack, not this probe) used meanwhile (percent of one core; 2 cores = 200)
+    out["run_queue_wait_percent"] = wait
+    out["probe_cpu_percent"] = probe_cpu
+    out["other_processes_cpu_percent"] = other_cpu
     if layout == "one_process":
         out["process_cpu_percent"] = cpu["stack"]
     for name in NODES:
@@ -306,6 +337,10 @@ def main(argv=None) -> int:
                 print(f"  {'':17s} hardware writes {v['hardware_write_rate_hz']:7.1f} Hz  p50 "
                       f"{v['hardware_write_period_p50_ms']:.3f} ms  p99 {v['hardware_write_period_p99_ms']:.3f} ms  "
                       f"stalls {v['hardware_write_stalls_over_10ms']}")
+        print(f"  main threads waiting for a CPU (% of wall): "
+              + ", ".join(f"{k} {v:.1f}" for k, v in r["run_queue_wait_percent"].items())
+              + f"; other processes used {r['other_processes_cpu_percent']:.0f} % of a core, probe "
+              f"{r['probe_cpu_percent']:.0f} %")
         print(f"  targets met: {r['meets_targets']}", flush=True)
     result["machine"]["loadavg_end"] = os.getloadavg()
     Path(a.output).parent.mkdir(parents=True, exist_ok=True)
