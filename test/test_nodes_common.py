@@ -54,3 +54,46 @@ def test_rate_loop_ticks_and_window_stats(ros_context, mode):
     assert st["period_p99_ms"] >= st["period_p50_ms"] and st["stalls_over_10ms"] >= 0
     with pytest.raises(ValueError):
         RateLoop(node, 100.0, lambda now, n: None, "bogus")
+
+
+def test_loop_driver_ticks_on_absolute_deadlines_and_counts_late_ones(ros_context):
+    import time
+
+    from rclpy.parameter import Parameter
+
+    from shoulder_ros.nodes.common import LoopDriver, RateLoop, rate_loops
+
+    a = Node("driven_a", context=ros_context)
+    b = Node("driven_b", context=ros_context)
+    sim = Node("driven_sim", context=ros_context, parameter_overrides=[Parameter("use_sim_time", value=True)])
+    seen = {"a": [], "b": []}
+    a.loop = RateLoop(a, 200.0, lambda now, n: seen["a"].append((time.monotonic(), n)))
+    b.loop = RateLoop(b, 200.0, lambda now, n: seen["b"].append((time.monotonic(), n)))
+    sim.loop = RateLoop(sim, 200.0, lambda now, n: None)
+    ex = make_executor(ros_context, a, b, sim)
+    driver = LoopDriver(ex, rate_loops([a, b, sim]))
+    try:
+        assert [lp.driven for lp in (a.loop, b.loop, sim.loop)] == [True, True, False]  # sim time: its timer
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            driver.spin_once(0.05)
+        time.sleep(0.03)  # an overrun of 6 periods: counted as missed, not run in a burst
+        k = len(seen["a"])
+        end = time.monotonic() + 0.2
+        while time.monotonic() < end:
+            driver.spin_once(0.05)
+    finally:
+        driver.close()
+        for n in (a, b, sim):
+            n.loop.stop()
+        ex.shutdown()
+        for n in (a, b, sim):
+            n.destroy_node()
+    assert 185 <= k <= 202  # 1 s at 200 Hz on absolute deadlines
+    assert seen["a"][k][1] >= 5 and a.loop.missed >= 5  # the late tick reports the passed deadlines
+    assert len(seen["a"]) - k <= 42  # 0.2 s at 200 Hz after the overrun: no catch-up burst of the 5 missed
+    st = a.loop.window_stats(10.0)
+    assert 4.5 <= st["period_p50_ms"] <= 5.5 and st["lateness_p50_ms"] >= 0.0
+    # staggered: b ticks half a period after a (2 loops driven)
+    ta, tb = seen["a"][5][0], seen["b"][5][0]
+    assert 0.0015 <= tb - ta <= 0.0035

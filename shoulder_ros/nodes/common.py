@@ -24,8 +24,9 @@ Measured with plant_sim + motor_driver + joint_controller in one process (Events
 two CPU-bound processes of other work shared the two cores, 8 s runs: ``timer`` 750-980 ticks/s,
 period p99 1.4-6 ms; ``deadline`` (driven, staggered) 994-996 ticks/s, period p99 1.1-1.2 ms, tick
 lateness p99 0.2-0.3 ms in most runs, but some runs 660-780 ticks/s with lateness p99 about 5 ms
-(the process then got about half a core: the scheduler, not the loop). ``benchmarks/ros_loop.py``
-has the full numbers.
+(the process then got about half a core: its main thread waited runnable for a CPU 21-28 % of the
+time, against 1 % in the good runs, from ``/proc/<pid>/schedstat``: the scheduler, not the loop).
+``benchmarks/ros_loop.py`` has the full numbers and reports that wait.
 
 Per-message costs measured on this VM (CPU time): ``Clock.now().to_msg()`` 7 us (so stamps use
 :func:`now_ns`, ``time.time_ns()`` when the node does not follow ``/clock``, 0.1 us), publish of a
@@ -343,7 +344,8 @@ class LoopDriver:
     :meth:`spin_once` runs every tick whose deadline has passed, then waits for one executor event
     at most until the next deadline. One thread, so ticks and callbacks never overlap.
 
-    With ``stagger`` (default) loop i of n starts i/n of its period later, so the loops of one
+    Loops of nodes that follow ``/clock`` (``use_sim_time``) are left to their fallback timer, which
+    runs on ROS time. With ``stagger`` (default) loop i of n starts i/n of its period later, so the loops of one
     process tick in turn instead of in one burst. Measured with plant_sim, motor_driver and
     joint_controller in one process while two CPU-bound processes shared the two cores: in one
     burst 690-780 ticks/s with tick lateness p99 4.6-5.1 ms (the process ran at about 50 % of a
@@ -352,7 +354,9 @@ class LoopDriver:
 
     def __init__(self, executor, loops: Iterable[RateLoop], stagger: bool = True) -> None:
         self.executor = executor
-        self.loops = [lp for lp in loops if lp.mode == "deadline"]
+        # a node following /clock (use_sim_time) keeps its fallback timer on ROS time
+        self.loops = [lp for lp in loops if lp.mode == "deadline"
+                      and not getattr(lp.node.get_clock(), "ros_time_is_active", False)]
         for i, lp in enumerate(self.loops):
             lp.attach(lp.period_s * i / len(self.loops) if stagger else 0.0)
 
