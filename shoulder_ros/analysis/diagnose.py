@@ -8,13 +8,24 @@ A candidate is *significant* when it passes both tests:
   thousand independent ones they are worth);
 - practical: it explains at least ``min_fraction`` of the base residual's sum of squares.
 
-It is *not identifiable* from the recording when the fitted Jacobian is rank-deficient (condition
-number of the column-normalised Jacobian > 1e6) or when it would be significant but one of its
-parameters has a 95 % CI half-width larger than its value; the note then names the excitation that
-would reveal it (``EffectInfo.reveal``). A candidate whose ``requires`` are not in the model is
-skipped with a note. The verdict is "no significant missing effect" when every scored channel's
-residual RMS is within ``floor_factor`` x ``ModelFamily.noise_floor`` or no candidate is significant
-and identifiable; otherwise "missing: <effect>" for the candidate explaining the most.
+Search: every candidate's principal (first free) parameter is first *screened* on a grid over its
+bounds (``identify.SCREEN_GRID_U``, dense near the lower bound), a global look that keeps the local
+fit out of local minima and saturated regions; the ``refine_top`` best-screened candidates, and any
+whose screened value already explains ``min_fraction / 2``, are refined by the bounded local fit
+(``max_nfev``); the others only get the Jacobian at their screened value (confidence intervals) and
+the note "screened only". Cost: about (grid + 2) predictions per candidate plus a few local fits,
+independent of the recording length beyond the family's scored-window cap.
+
+It is *not identifiable* from the recording when its own parameters' Jacobian block, after
+projecting out every other free parameter's columns, is rank-deficient (condition > 1e6;
+``FitResult.condition_of``), or when it would be significant but its principal parameter's 95 %
+CI half-width exceeds the value; the note then names the excitation that would reveal it
+(``EffectInfo.reveal``). A poorly determined *secondary* parameter only adds a note. Identifiable
+candidates rank before unidentifiable ones (by explained fraction within each group). A candidate
+whose ``requires`` are not in the model is skipped with a note. The verdict is "no significant
+missing effect" when every scored channel's residual RMS is within ``floor_factor`` x
+``ModelFamily.noise_floor`` or no candidate is significant and identifiable; otherwise
+"missing: <effect>" for the candidate explaining the most.
 """
 from __future__ import annotations
 

@@ -171,26 +171,51 @@ SCREEN_GRID_U = (0.0, 0.01, 0.03, 0.07, 0.15, 0.3, 0.5, 0.75, 1.0)
 
 
 def screen_parameter(family: ModelFamily, effect: str, spec: ParamSpec, scorer: "Scorer",
-                     grid_u: Sequence[float] = SCREEN_GRID_U) -> tuple[ModelFamily, float, list[tuple[float, float]]]:
+                     grid_u: Sequence[float] = SCREEN_GRID_U,
+                     refine_steps: int = 4) -> tuple[ModelFamily, float, list[tuple[float, float]]]:
     """Evaluate the residual with ``effect.spec`` at the grid points (other values as in
     ``family``) and return (the family at the best point, its RSS, [(value, rss)]).
 
     A global look at one parameter costs len(grid) predictions and keeps the local fit out of
-    local minima and saturated regions (a start far from the optimum, a flat residual).
+    local minima and saturated regions (a start far from the optimum, a flat residual); then up
+    to ``refine_steps`` parabolic steps in the bracket around the best point.
     """
     base = family.effects()
     pts = sorted({*(float(u) for u in grid_u), float(np.clip(_to_u(base[effect][spec.name], spec), 0.0, 1.0))})
-    best, best_rss, table = family, math.inf, []
-    for u in pts:
+    table: list[tuple[float, float]] = []
+    fams: dict[float, ModelFamily] = {}
+    scores: dict[float, float] = {}
+
+    def evaluate(u: float) -> None:
         eff = {k: dict(v) for k, v in base.items()}
         eff[effect][spec.name] = _from_u(u, spec)
         fam = family.with_effects(eff)
         r = scorer.residual(fam)
-        rss = float(r @ r)
-        table.append((eff[effect][spec.name], rss))
-        if rss < best_rss:
-            best, best_rss = fam, rss
-    return best, best_rss, table
+        fams[u], scores[u] = fam, float(r @ r)
+        table.append((eff[effect][spec.name], scores[u]))
+
+    for u in pts:
+        evaluate(u)
+    # successive parabolic refinement inside the bracket around the best grid point (the local
+    # fit's finite-difference Jacobian cannot see past a saturation kink or a flat stretch)
+    for _ in range(refine_steps):
+        us = sorted(scores)
+        i = min(range(len(us)), key=lambda j: scores[us[j]])
+        if i == 0 or i == len(us) - 1:
+            break
+        a, b, c = us[i - 1], us[i], us[i + 1]
+        fa, fb, fc = scores[a], scores[b], scores[c]
+        den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
+        if den == 0 or not all(map(math.isfinite, (fa, fb, fc))):
+            break
+        v = b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den
+        if not (a < v < c) or min(abs(v - b), abs(v - a), abs(v - c)) < 1e-9:
+            v = 0.5 * (b + (a if fa < fc else c))  # bisect towards the lower neighbour
+        if v in scores:
+            break
+        evaluate(v)
+    u_best = min(scores, key=scores.get)
+    return fams[u_best], scores[u_best], table
 
 
 def free_parameters(effects: EffectValues, library, only: Sequence[str] | None = None) -> list[tuple[str, ParamSpec]]:

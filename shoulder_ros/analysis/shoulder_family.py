@@ -14,7 +14,11 @@ Modes:
   ``SG_WINDOW`` samples, polynomial order 5; a flexible model gets
   :meth:`Plant.state_from_bodies` with the measured motor angles; a drive model gets the measured,
   smoothed current and the PI integrator that holds it). All windows run in ONE
-  ``Plant.simulate`` call with ``reset_index``/``reset_states``. For speed at most
+  ``Plant.simulate`` call with ``reset_index``/``reset_states``. The rates are then re-estimated
+  per window from the window's own measurements (:meth:`ShoulderFamily._correct_initial_rates`:
+  dv t + c t^2 fitted to the link-position error, dv t applied as a rigid-body shift): the
+  Savitzky-Golay rate is biased in fast moves and its drift dv t dominated the residual of short
+  recordings (8 s of nominal data read as "missing: bearing_friction"). For speed at most
   ``max_scored_s`` seconds of windows (evenly spread over the record) are simulated and scored;
   the others are NaN (the engine does not score them).
 - ``free_run``: one simulation from the measured initial state.
