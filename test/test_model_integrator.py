@@ -56,3 +56,34 @@ def test_fixed_step_matches_tight_reference(model):
     iy = L.X_YAW if plant.flexible else L.R_YAW
     err = max(np.max(np.abs(ref[:, ip] - pitch)), np.max(np.abs(ref[:, iy] - yaw)))
     assert err < 1e-5, err
+
+
+def test_lawson_step_in_voltage_saturation_matches_fine_classical_rk4():
+    """A 4 V bus keeps the PI loops saturated most of the time: the Lawson step (exact current
+    loop per regime, classical RK4 fallback on a regime change) at the default 200 us sub-step
+    against classical RK4 at 2 us on the same right-hand side (DOP853 crawls through the kinks).
+
+    The conditional-integration anti-windup makes the right-hand side discontinuous, so every
+    fixed-step method converges at first order here (classical RK4 at 25 us is 1.6e-5 rad off
+    after 0.3 s): the bound is 2e-4 rad, not the 1e-5 rad of smooth operation.
+    """
+    full = load_model("full")
+    eff = {k: v for k, v in full.effects.items() if k != "sensor_delay"}
+    eff["motor_electrical"] = dict(eff["motor_electrical"], bus_voltage_v=4.0)
+    cfg = full.with_effects(eff)
+    t = np.arange(0.0, 0.3, 1e-3)
+    tau = rich_input(t) * 4.0
+    fast = Plant(cfg)
+    assert fast.max_substep_s >= 1.5e-4  # the current loop no longer limits the step
+    x0 = fast.rest_state(0.0, 0.0, 3.0, 2.0)
+    res = fast.simulate(t, tau, x0)
+    sat = np.mean(np.abs(res.signals["motor_right/voltage"]) >= 4.0 - 1e-9)
+    assert 0.3 < sat < 0.95  # both regimes visited
+    # classical RK4 (no Lawson: the current loop is stable for RK4 at this tiny step)
+    fine = Plant(cfg, max_substep_s=2e-6)
+    fine._lawson = lambda h: fine._no_el  # noqa: SLF001 - force the plain RK4 branch
+    ref = fine.simulate(t, tau, x0)
+    for ch in ("shoulder_pitch/position", "shoulder_yaw/position"):
+        assert np.max(np.abs(ref.signals[ch] - res.signals[ch])) < 2e-4
+    i_ref = ref.signals["motor_right/current"]
+    assert np.max(np.abs(i_ref - res.signals["motor_right/current"])) < 0.02 * np.max(np.abs(i_ref))

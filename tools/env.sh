@@ -6,4 +6,7 @@ export AMENT_PREFIX_PATH="$VIRTUAL_ENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 export ROS_LOG_DIR="${ROS_LOG_DIR:-$here/out/ros_log}"
 export MPLBACKEND=Agg
-export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$here/out/numba_cache}"
+# numba's cache does not notice edits in other modules a cached kernel inlines: key it on the
+# model sources so that an edited dynamics.py never runs stale compiled code.
+_model_hash="$(cat "$here"/shoulder_ros/model/*.py 2>/dev/null | sha1sum | cut -c1-12)"
+export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$here/out/numba_cache/$_model_hash}"

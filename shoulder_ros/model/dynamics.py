@@ -37,7 +37,7 @@ __all__ = ["rhs_flexible", "rhs_rigid"]
 
 
 # ------------------------------------------------------------------ building blocks -----------
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
 def drive(i_a, z_as, cmd_nm, enabled, omega, P):
     """Motor drive (Fig. 5). Returns (shaft torque N m, voltage V, di/dt A/s, dz/dt A).
 
@@ -61,13 +61,22 @@ def drive(i_a, z_as, cmd_nm, enabled, omega, P):
     return P[KT] * i_a, u, di, dz
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
 def smooth_sign(omega, omega_s):
-    """tanh(omega/omega_s): the smoothed sign of a friction law."""
-    return math.tanh(omega / omega_s)
+    """tanh(omega/omega_s): the smoothed sign of a friction law.
+
+    For |x| > 20, tanh(x) rounds to +-1 in double precision (1 - tanh(20) = 8.5e-18), so the
+    libm call is skipped there: exact, and most of the time in motion.
+    """
+    x = omega / omega_s
+    if x > 20.0:
+        return 1.0
+    if x < -20.0:
+        return -1.0
+    return math.tanh(x)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
 def motor_friction(omega, P):
     """Motor support friction tau_c tanh(omega/omega_s) + b omega (N m, opposing omega)."""
     if P[F_MFRIC] < 0.5:
@@ -75,7 +84,7 @@ def motor_friction(omega, P):
     return -(P[TAUC] * smooth_sign(omega, P[OMS]) + P[BVISC] * omega)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
 def shaft_losses(transmitted_nm, omega, drum_m, shaft_d_m, omega_s, P):
     """Bearing friction (Eq. 18) plus transmission loss (Eq. 17) on a driven shaft (N m).
 
@@ -92,7 +101,7 @@ def shaft_losses(transmitted_nm, omega, drum_m, shaft_d_m, omega_s, P):
     return -mag * smooth_sign(omega, omega_s)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
 def span_pair(stretch_m, rate_m_s, k_n_m, c_n_s_m, P):
     """A closed cable loop of two spans: (tension difference N, dissipated power W).
 
@@ -114,7 +123,7 @@ def span_pair(stretch_m, rate_m_s, k_n_m, c_n_s_m, P):
     return ta - tb, diss
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
 def table_moment(delta, tab_row, step):
     """Moment of the Eq. 11-12 secant-stiffness law at deflection ``delta`` (odd, table-based)."""
     a = abs(delta)
@@ -130,9 +139,9 @@ def table_moment(delta, tab_row, step):
     return m if delta >= 0.0 else -m
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
 def link_dynamics(qp, qy, vp, vy, tau_p, tau_y, P):
-    """Compound joint (Sec. 3.4): returns (pitch accel, yaw accel, stop power dissipated).
+    """Compound joint (Sec. 3.4): (pitch accel, yaw accel, stop power dissipated, M11, M22).
 
     M11 = I_a + I_xx' c_y^2 + I_zz s_y^2, M22 = I_yy' with the tip payload as a point mass
     (I_xx' = I_xx + m_L l_o^2, I_yy' = I_yy + m_L l_o^2);
@@ -162,10 +171,10 @@ def link_dynamics(qp, qy, vp, vy, tau_p, tau_y, P):
         s, d = stop_torque(qy, vy, P)
         ty += s
         diss += d
-    return tp / m11, ty / iyy, diss
+    return tp / m11, ty / iyy, diss, m11, iyy
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
 def stop_torque(q, v, P):
     """Stiff damped end stop beyond +-limit: (torque N m, dissipated power W). Never pulls."""
     lim = P[LIMIT]
@@ -259,8 +268,8 @@ def rhs_flexible(x, u, P, tab, dx, y):
     dx[11] = (m1l - P[R2A] * s2l + lw_l) / P[JW]
     dx[12] = (m2r - t1 + lp_1) / P[JPL]
     dx[13] = (m2l - t2 + lp_2) / P[JPL]
-    ap, ay, diss_stop = link_dynamics(x[6], x[7], vp, vy, tau_p + ll_p + u[U_EXT_PITCH],
-                                      tau_y + ll_y + u[U_EXT_YAW], P)
+    ap, ay, diss_stop, _m11, _m22 = link_dynamics(x[6], x[7], vp, vy, tau_p + ll_p + u[U_EXT_PITCH],
+                                                  tau_y + ll_y + u[U_EXT_YAW], P)
     dx[14] = ap
     dx[15] = ay
     dx[16] = di_r
@@ -337,40 +346,39 @@ def rhs_rigid(x, u, P, tab, dx, y):
     qd_y = nn * (net_r - net_l) + u[U_EXT_YAW]
     # loss-free pass: the link sees tau = drive torque minus the reflected drive inertia
     # (solve the 2x2 diagonal system with the link's own dynamics)
-    sp, cp = math.sin(qp), math.cos(qp)
-    sy, cy = math.sin(qy), math.cos(qy)
-    ml2 = P[MPAY] * P[LTIP] * P[LTIP]
-    m11 = P[IA] + (P[IXX] + ml2) * cy * cy + P[IZZ] * sy * sy
-    m22 = P[IYY] + ml2
     # link accel with zero drive torque, then superpose (link dynamics are affine in tau)
-    a0p, a0y, _d0 = link_dynamics(qp, qy, vp, vy, 0.0, 0.0, P)
+    a0p, a0y, _d0, m11, m22 = link_dynamics(qp, qy, vp, vy, 0.0, 0.0, P)
     ap = (m11 * a0p + qd_p) / (m11 + jd)
     ay = (m22 * a0y + qd_y) / (m22 + jd)
-    # transmitted torques through each body on each side
-    a1 = ap + ay
-    a2 = ap - ay
-    m1r = n1 * (net_r - jm * nn * a1)
-    m1l = n1 * (net_l - jm * nn * a2)
-    m2r = n2 * (m1r - P[JW] * n2 * a1)
-    m2l = n2 * (m1l - P[JW] * n2 * a2)
-    t1 = m2r - P[JPL] * a1
-    t2 = m2l - P[JPL] * a2
-    tau_p = t1 + t2
-    tau_y = t1 - t2
-    oms_w = P[OMS] / n1
-    oms_p = oms_w / n2
-    lw_r = shaft_losses(m1r, n2 * w1, P[R1B], P[BD_W], oms_w, P)
-    lw_l = shaft_losses(m1l, n2 * w2, P[R1B], P[BD_W], oms_w, P)
-    lp_1 = shaft_losses(m2r, w1, P[R2B], P[BD_P], oms_p, P)
-    lp_2 = shaft_losses(m2l, w2, P[R2B], P[BD_P], oms_p, P)
-    ll_p = shaft_losses(tau_p, vp, P[RD], P[BD_L], oms_p, P)
-    ll_y = shaft_losses(tau_y, vy, P[RD], P[BD_L], oms_p, P)
-    q_loss_p = n2 * (lw_r + lw_l) + (lp_1 + lp_2) + ll_p
-    q_loss_y = n2 * (lw_r - lw_l) + (lp_1 - lp_2) + ll_y
-    # full pass with the losses (the link terms, stops included, are those of the first pass)
+    q_loss_p = 0.0
+    q_loss_y = 0.0
+    lw_r = lw_l = lp_1 = lp_2 = ll_p = ll_y = 0.0
+    if P[F_BEAR] > 0.5 or P[F_TLOSS] > 0.5:
+        # transmitted torques through each body on each side
+        a1 = ap + ay
+        a2 = ap - ay
+        m1r = n1 * (net_r - jm * nn * a1)
+        m1l = n1 * (net_l - jm * nn * a2)
+        m2r = n2 * (m1r - P[JW] * n2 * a1)
+        m2l = n2 * (m1l - P[JW] * n2 * a2)
+        t1 = m2r - P[JPL] * a1
+        t2 = m2l - P[JPL] * a2
+        tau_p = t1 + t2
+        tau_y = t1 - t2
+        oms_w = P[OMS] / n1
+        oms_p = oms_w / n2
+        lw_r = shaft_losses(m1r, n2 * w1, P[R1B], P[BD_W], oms_w, P)
+        lw_l = shaft_losses(m1l, n2 * w2, P[R1B], P[BD_W], oms_w, P)
+        lp_1 = shaft_losses(m2r, w1, P[R2B], P[BD_P], oms_p, P)
+        lp_2 = shaft_losses(m2l, w2, P[R2B], P[BD_P], oms_p, P)
+        ll_p = shaft_losses(tau_p, vp, P[RD], P[BD_L], oms_p, P)
+        ll_y = shaft_losses(tau_y, vy, P[RD], P[BD_L], oms_p, P)
+        q_loss_p = n2 * (lw_r + lw_l) + (lp_1 + lp_2) + ll_p
+        q_loss_y = n2 * (lw_r - lw_l) + (lp_1 - lp_2) + ll_y
+        # full pass with the losses (the link terms, stops included, are those of the first pass)
+        ap = (m11 * a0p + qd_p + q_loss_p) / (m11 + jd)
+        ay = (m22 * a0y + qd_y + q_loss_y) / (m22 + jd)
     diss_stop = _d0
-    ap = (m11 * a0p + qd_p + q_loss_p) / (m11 + jd)
-    ay = (m22 * a0y + qd_y + q_loss_y) / (m22 + jd)
     dx[0] = vp
     dx[1] = vy
     dx[2] = ap

@@ -1,18 +1,21 @@
-"""Compiled fixed-step integrator for the plant: classical RK4 with sub-steps per input sample.
+"""Compiled fixed-step integrator for the plant: RK4 sub-steps per input sample, with the
+current loop integrated exactly (Lawson / integrating-factor RK4).
 
-Why RK4 with a fixed sub-step, not an implicit solver: the stiffest parts of this system are the
-current loop (real poles near -12,500 1/s and -2,300 1/s) and the drive-side cable modes (360-530 Hz,
-|lambda| up to about 3,400 1/s). RK4's stability region reaches -2.78 on the real axis and +-2.83 on
-the imaginary axis, so a 100 us sub-step (lambda h = -1.25 for the current loop, 0.34 for the
-cable modes) is stable and, the modes being lightly excited, accurate far below the 1e-5 rad target
-(see test_integrator_accuracy). The input is held over each sample (zero-order hold, as a digital
-drive applies it) so every sample interval is smooth and a one-step method loses no order at the
-sample boundaries. An implicit method would need a Jacobian factorisation per step and buys nothing
-at these step sizes.
+The stiffest parts of this system are the current loop (real poles near -12,500 1/s and
+-2,300 1/s) and the drive-side cable modes (360-530 Hz, |lambda| up to about 3,400 1/s). Classical
+RK4 would need about 100 us sub-steps for the current loop. Instead, each motor's (current,
+integrator) pair is linear between voltage-saturation events, so the step integrates it exactly:
+Lawson RK4 on x' = A (x - x*) + N(x), with A the loop's 2x2 matrix in the current regime (linear or
+saturated), x* its fixed point for the held set-point and back-EMF, and N the non-stiff remainder
+(mechanics, back-EMF changes). A step in which a loop enters or leaves saturation is redone with
+classical RK4 at sub-steps short enough for the loop. The mechanics then set the step:
+omega_max h <= 1 with a Gershgorin bound on the cable modes (200 us at the defaults), 1 ms for the
+rigid model. Inputs are held per sample (a digital drive's zero-order hold), so every sample
+interval is smooth and a one-step method loses no order at sample boundaries. An implicit method
+would need a Jacobian factorisation per step and buys nothing at these step sizes.
 
-Default sub-steps (see :func:`substep_s`): 1 ms (one step per 1 kHz sample) for the rigid model
-with an ideal drive; 200 us for the flexible model with an ideal drive; 100 us whenever the PI
-current loop is simulated.
+Accuracy: within 1e-5 rad of DOP853 (rtol 1e-10) over 1 s of a 2-40 Hz multisine for the full and
+nominal models (test_model_integrator).
 """
 from __future__ import annotations
 
@@ -20,25 +23,27 @@ import numpy as np
 from numba import njit
 
 from .dynamics import rhs_flexible, rhs_rigid
-from .layout import (EA, IA, IND, IYY, IZZ, JM, JPL, JW, KPI, LS1, LS2, LSD, NY, R1A, R1B, R2A, R2B, RD, RES,
+from .layout import (EA, IA, IMAX, IND, IYY, IZZ, JM, JPL, JW, KII, KPI, KT, LS1, LS2, LSD, NY, R1A, R1B, R2A, R2B,
+                     RD, RES, KE, VBUS,
                      U_ENABLED, X_I_FLEX, X_I_RIGID, X_Z_FLEX, X_Z_RIGID)
 
 __all__ = ["simulate_kernel", "substep_s"]
 
 
 def substep_s(flexible: bool, electrical: bool, P: np.ndarray | None = None) -> float:
-    """Largest RK4 sub-step (s) for a structure (see module docstring).
+    """Largest sub-step (s) for a structure (see module docstring).
 
-    With the flexible structure the step also honours omega_max h <= 1, omega_max a Gershgorin
-    bound on the cable modes from the parameter vector ``P`` (so stiffer cables get smaller steps);
-    with the current loop, (R + K_pi)/L h <= 1.5 (RK4 is stable to 2.78 on the real axis).
+    Flexible structure: omega_max h <= 1, omega_max a Gershgorin bound on the cable modes from the
+    parameter vector ``P`` (stiffer cables get smaller steps), at most 200 us. Rigid: 1 ms. The
+    current loop no longer limits the step: it is integrated exactly by the Lawson scheme, and its
+    back-EMF coupling (sqrt(K_t K_e / (L J_m)), about 800 rad/s) is slower than the cable modes.
+    ``electrical`` is kept for the rigid structure, where 500 us resolves that coupling.
     """
     h = 2.0e-4 if flexible else 1.0e-3
     if P is not None and flexible:
         h = min(h, 1.0 / _omega_bound(P))
-    if electrical:
-        lam = 1.0e4 if P is None else (P[RES] + P[KPI]) / P[IND]
-        h = min(h, 1.5 / lam)
+    if electrical and not flexible:
+        h = min(h, 5.0e-4)
     return h
 
 
@@ -57,7 +62,7 @@ def _omega_bound(P: np.ndarray) -> float:
     return float(np.sqrt(max(motor, winch, pulley, link)))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _rhs(flex, x, u, P, tab, dx, y):
     """The structure's right-hand side (a branch, so that one cached kernel serves both)."""
     if flex:
@@ -67,13 +72,73 @@ def _rhs(flex, x, u, P, tab, dx, y):
 
 
 @njit(cache=True, error_model="numpy")
-def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout):
+def _elec_mode(x, u, P, ii, iz, m, omega, xs):
+    """Regime of motor m's PI loop (0 linear, 1 voltage-saturated) and its fixed point into ``xs``.
+
+    The Lawson step integrates y = x - x* exactly, x* the fixed point of the current loop for the
+    held set-point and the back-EMF at the sub-step's start: linear: i* = i_ref,
+    z* = (R i_ref + K_e omega)/K_ii; saturated: i* = (+-V_bus - K_e omega)/R (z held). Shifting by
+    x* keeps the large constant forcing out of the explicit remainder.
+    """
+    i_ref = min(max(u[m] / P[KT], -P[IMAX]), P[IMAX])
+    u_free = P[KPI] * (i_ref - x[ii + m]) + P[KII] * x[iz + m]
+    if abs(u_free) > P[VBUS]:
+        v = P[VBUS] if u_free > 0 else -P[VBUS]
+        xs[ii + m] = (v - P[KE] * omega) / P[RES]
+        xs[iz + m] = x[iz + m]
+        return 1
+    xs[ii + m] = i_ref
+    xs[iz + m] = (P[RES] * i_ref + P[KE] * omega) / P[KII] if P[KII] > 0 else x[iz + m]
+    return 0
+
+
+@njit(cache=True, error_model="numpy")
+def _elec_mul(M, x, out, ii, iz, modes):
+    """out[elec] = M[mode] @ x[elec] for both motors' (current, integrator) pairs; others copied."""
+    for m in range(2):
+        a = x[ii + m]
+        b = x[iz + m]
+        Mm = M[modes[m]]
+        out[ii + m] = Mm[0, 0] * a + Mm[0, 1] * b
+        out[iz + m] = Mm[1, 0] * a + Mm[1, 1] * b
+
+
+@njit(cache=True, error_model="numpy")
+def _elec_mul_state(M, x, out, xs, ii, iz, modes):
+    """out[elec] = x*[elec] + M[mode] @ (x - x*)[elec] (propagate a state); others copied before."""
+    for m in range(2):
+        a = x[ii + m] - xs[ii + m]
+        b = x[iz + m] - xs[iz + m]
+        Mm = M[modes[m]]
+        out[ii + m] = xs[ii + m] + Mm[0, 0] * a + Mm[0, 1] * b
+        out[iz + m] = xs[iz + m] + Mm[1, 0] * a + Mm[1, 1] * b
+
+
+@njit(cache=True, error_model="numpy")
+def _remainder(k, x, xs, A, ii, iz, modes):
+    """k[elec] -= A[mode] @ (x - x*)[elec]: the non-stiff remainder N = f(x) - A (x - x*)."""
+    for m in range(2):
+        a = x[ii + m] - xs[ii + m]
+        b = x[iz + m] - xs[iz + m]
+        Am = A[modes[m]]
+        k[ii + m] -= Am[0, 0] * a + Am[0, 1] * b
+        k[iz + m] -= Am[1, 0] * a + Am[1, 1] * b
+
+
+@njit(cache=True, error_model="numpy")
+def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout, EL):
     """Integrate over the samples of ``U`` (N x NU), writing outputs ``Y`` (N x NY) at each sample.
 
     Sample k: Y[k] = outputs at the state x_k under input U[k]; then x advances over dt with U[k]
-    held, in ``nsub`` RK4 steps. ``reset_idx`` (sorted sample indices) and ``reset_x`` re-set the
+    held, in ``nsub`` steps. ``reset_idx`` (sorted sample indices) and ``reset_x`` re-set the
     state at those samples (short-horizon prediction). If ``Xout`` has N+1 rows the state after
     each sample is stored there (row 0 = initial state). Returns the final state.
+
+    With ``EL`` empty every step is classical RK4. With the current loop simulated, ``EL`` holds,
+    for the linear and the voltage-saturated regime of the PI loop, the 2x2 matrix A of each
+    motor's (current, integrator) dynamics and exp(A h/2), exp(A h): the step is then the Lawson
+    (integrating-factor) RK4 on x' = A x + N(x), exact for the stiff linear current loop and RK4
+    for the rest (for states outside the current loop the formulas are those of RK4).
     """
     n = U.shape[0]
     nx = x0.shape[0]
@@ -83,10 +148,23 @@ def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout):
     k3 = np.empty(nx)
     k4 = np.empty(nx)
     xt = np.empty(nx)
+    ex = np.empty(nx)
+    e2x = np.empty(nx)
+    tmp = np.empty(nx)
     noy = np.empty(0)
     h = dt / nsub
     ii = X_I_FLEX if flex else X_I_RIGID
     iz = X_Z_FLEX if flex else X_Z_RIGID
+    lawson = EL.shape[0] > 0
+    modes = np.zeros(2, dtype=np.int64)
+    xs = np.zeros(nx)
+    xs_end = np.zeros(nx)
+    x_start = np.empty(nx)
+    nfine = 1
+    if lawson:
+        lam = (P[RES] + P[KPI]) / P[IND]
+        nfine = max(1, int(np.ceil(h * lam / 0.5)))
+    nn = (P[R1B] / P[R1A]) * (P[R2B] / P[R2A])
     store = Xout.shape[0] == n + 1
     if store:
         Xout[0, :] = x
@@ -101,7 +179,8 @@ def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout):
             x[nx - 1] = wdiss
             r += 1
         u = U[k]
-        if u[U_ENABLED] < 0.5:
+        enabled = u[U_ENABLED] >= 0.5
+        if not enabled:
             # a disabled amplifier carries no current and its integrators are cleared
             x[ii] = 0.0
             x[ii + 1] = 0.0
@@ -111,20 +190,107 @@ def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout):
         for s in range(nsub):
             if s > 0:
                 _rhs(flex, x, u, P, tab, k1, noy)
+            if not (lawson and enabled):
+                for j in range(nx):
+                    xt[j] = x[j] + 0.5 * h * k1[j]
+                _rhs(flex, xt, u, P, tab, k2, noy)
+                for j in range(nx):
+                    xt[j] = x[j] + 0.5 * h * k2[j]
+                _rhs(flex, xt, u, P, tab, k3, noy)
+                for j in range(nx):
+                    xt[j] = x[j] + h * k3[j]
+                _rhs(flex, xt, u, P, tab, k4, noy)
+                for j in range(nx):
+                    x[j] += h * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) / 6.0
+                continue
+            A, E, E2 = EL[0], EL[1], EL[2]
+            x_start[:] = x
+            for m in range(2):
+                if flex:
+                    om = x[8 + m]
+                else:
+                    om = nn * (x[2] + x[3]) if m == 0 else nn * (x[2] - x[3])
+                modes[m] = _elec_mode(x, u, P, ii, iz, m, om, xs)
+            _remainder(k1, x, xs, A, ii, iz, modes)
+            # stage 2 at E (x + h/2 k1)
             for j in range(nx):
-                xt[j] = x[j] + 0.5 * h * k1[j]
+                tmp[j] = x[j] + 0.5 * h * k1[j]
+            xt[:] = tmp
+            _elec_mul_state(E, tmp, xt, xs, ii, iz, modes)
             _rhs(flex, xt, u, P, tab, k2, noy)
+            _remainder(k2, xt, xs, A, ii, iz, modes)
+            # stage 3 at E x + h/2 k2
+            ex[:] = x
+            _elec_mul_state(E, x, ex, xs, ii, iz, modes)
             for j in range(nx):
-                xt[j] = x[j] + 0.5 * h * k2[j]
+                xt[j] = ex[j] + 0.5 * h * k2[j]
             _rhs(flex, xt, u, P, tab, k3, noy)
+            _remainder(k3, xt, xs, A, ii, iz, modes)
+            # stage 4 at E^2 x + h E k3
+            e2x[:] = x
+            _elec_mul_state(E2, x, e2x, xs, ii, iz, modes)
+            tmp[:] = k3
+            _elec_mul(E, k3, tmp, ii, iz, modes)
             for j in range(nx):
-                xt[j] = x[j] + h * k3[j]
+                xt[j] = e2x[j] + h * tmp[j]
             _rhs(flex, xt, u, P, tab, k4, noy)
+            _remainder(k4, xt, xs, A, ii, iz, modes)
+            # x+ = E^2 x + h/6 (E^2 k1 + 2 E (k2 + k3) + k4)
             for j in range(nx):
-                x[j] += h * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) / 6.0
+                k2[j] += k3[j]
+            tmp[:] = k2
+            _elec_mul(E, k2, tmp, ii, iz, modes)
+            k3[:] = k1
+            _elec_mul(E2, k1, k3, ii, iz, modes)
+            for j in range(nx):
+                x[j] = e2x[j] + h * (k3[j] + 2.0 * tmp[j] + k4[j]) / 6.0
+            # a PI loop that entered or left voltage saturation within the step: redo the step with
+            # classical RK4 at sub-steps short enough for the stiff loop (|lambda| h_f <= 0.5)
+            switched = False
+            for m in range(2):
+                if flex:
+                    om = x[8 + m]
+                else:
+                    om = nn * (x[2] + x[3]) if m == 0 else nn * (x[2] - x[3])
+                if _elec_mode(x, u, P, ii, iz, m, om, xs_end) != modes[m]:
+                    switched = True
+            if switched:
+                x[:] = x_start
+                hf = h / nfine
+                for _f in range(nfine):
+                    _rhs(flex, x, u, P, tab, k1, noy)
+                    for j in range(nx):
+                        xt[j] = x[j] + 0.5 * hf * k1[j]
+                    _rhs(flex, xt, u, P, tab, k2, noy)
+                    for j in range(nx):
+                        xt[j] = x[j] + 0.5 * hf * k2[j]
+                    _rhs(flex, xt, u, P, tab, k3, noy)
+                    for j in range(nx):
+                        xt[j] = x[j] + hf * k3[j]
+                    _rhs(flex, xt, u, P, tab, k4, noy)
+                    for j in range(nx):
+                        x[j] += hf * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) / 6.0
         if store:
             Xout[k + 1, :] = x
     return x
+
+
+def lawson_matrices(P: np.ndarray, h: float) -> np.ndarray:
+    """EL[0] = A, EL[1] = exp(A h/2), EL[2] = exp(A h) for the linear (0) and saturated (1) loop.
+
+    Linear: i' = (-(R + K_pi) i + K_ii z)/L + ..., z' = -i + ...; saturated (u = +-V_bus,
+    integration held): i' = -R i / L + ....
+    """
+    from scipy.linalg import expm
+
+    lin = np.array([[-(P[RES] + P[KPI]) / P[IND], P[KII] / P[IND]], [-1.0, 0.0]])
+    sat = np.array([[-P[RES] / P[IND], 0.0], [0.0, 0.0]])
+    EL = np.empty((3, 2, 2, 2))
+    for m, A in enumerate((lin, sat)):
+        EL[0, m] = A
+        EL[1, m] = expm(A * h / 2.0)
+        EL[2, m] = expm(A * h)
+    return EL
 
 
 @njit(cache=True, error_model="numpy")

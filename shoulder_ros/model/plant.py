@@ -14,7 +14,7 @@ import numpy as np
 
 from . import layout as L
 from .config import ModelConfig, load_model, parameter_vector
-from .integrator import derivative_kernel, outputs_kernel, simulate_kernel, substep_s
+from .integrator import derivative_kernel, lawson_matrices, outputs_kernel, simulate_kernel, substep_s
 from .kinematics import joint_to_pulley
 
 __all__ = ["Plant", "SimResult"]
@@ -49,6 +49,17 @@ class Plant:
         self._empty_idx = np.zeros(0, dtype=np.int64)
         self._empty_x = np.zeros((0, self.nx))
         self._noX = np.zeros((0, self.nx))
+        self._no_el = np.zeros((0, 2, 2, 2))
+        self._el_cache: dict[float, np.ndarray] = {}
+
+    def _lawson(self, h_s: float) -> np.ndarray:
+        """Current-loop propagators for sub-step ``h_s`` (empty when the drive is ideal)."""
+        if not self.cfg.electrical:
+            return self._no_el
+        el = self._el_cache.get(h_s)
+        if el is None:
+            el = self._el_cache[h_s] = lawson_matrices(self.P, h_s)
+        return el
 
     # ---------------------------------------------------------------- states ---------------------
     def rest_state(self, pitch_rad: float = 0.0, yaw_rad: float = 0.0, pitch_rate: float = 0.0,
@@ -129,8 +140,10 @@ class Plant:
         if self._torque_effects:
             U[0, L.U_EXT_PITCH:] = self._user_torque(t_s, x, U[0])
         Y = np.empty((1, L.NY))
-        return simulate_kernel(np.asarray(x, dtype=float), U, float(dt_s), self._nsub(dt_s), self.P, self.tab,
-                               self.flexible, self._empty_idx, self._empty_x, Y, self._noX)
+        nsub = self._nsub(dt_s)
+        return simulate_kernel(np.asarray(x, dtype=float), U, float(dt_s), nsub, self.P, self.tab,
+                               self.flexible, self._empty_idx, self._empty_x, Y, self._noX,
+                               self._lawson(float(dt_s) / nsub))
 
     def signals(self, x: np.ndarray, motor_torque_nm: Sequence[float] = (0.0, 0.0), enabled: bool = True) -> dict[str, float]:
         """True signals at one state (the drive's torque depends on the command when ideal)."""
@@ -194,13 +207,13 @@ class Plant:
                     ri += 1
                 U[k, L.U_EXT_PITCH:] = self._user_torque(t[k], x, U[k])
                 x = simulate_kernel(x, U[k:k + 1], dt, nsub, self.P, self.tab, self.flexible, self._empty_idx,
-                                    self._empty_x, Y[k:k + 1], self._noX)
+                                    self._empty_x, Y[k:k + 1], self._noX, self._lawson(dt / nsub))
                 X[k + 1] = x
             xf = x
             states = X if store_states else None
         else:
             X = np.empty((n + 1, self.nx)) if store_states else self._noX
-            xf = simulate_kernel(x0, U, dt, nsub, self.P, self.tab, self.flexible, ridx, rx, Y, X)
+            xf = simulate_kernel(x0, U, dt, nsub, self.P, self.tab, self.flexible, ridx, rx, Y, X, self._lawson(dt / nsub))
             states = X if store_states else None
         sig = {name: Y[:, i].copy() for i, name in enumerate(L.OUTPUT_NAMES)}
         return SimResult(t, sig, xf, states, {"dt_s": dt, "substeps": nsub, "flexible": self.flexible})
