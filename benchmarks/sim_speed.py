@@ -34,20 +34,29 @@ def multisine(t: np.ndarray, seed: int = 1) -> np.ndarray:
     return tau
 
 
-def realtime_factor(model: str, t: np.ndarray, tau: np.ndarray, repeats: int = 3) -> tuple[float, Plant]:
+def realtime_factor(model: str, t: np.ndarray, tau: np.ndarray, repeats: int = 5) -> tuple[float, float, Plant]:
+    """(wall-clock, CPU-time) real-time factors, best of ``repeats`` runs.
+
+    This VM is shared: the CPU-time figure is what the simulation costs when it has a core to
+    itself, the wall-clock one what it got.
+    """
     cfg = load_model(model)
     plant = Plant(cfg)
     x0 = plant.rest_state(0.0, 0.0)
-    plant.simulate(t[:100], tau[:100], x0)  # compile / load the cache
-    best = np.inf
+    t0 = time.perf_counter()
+    plant.simulate(t[:100], tau[:100], x0)  # compile or load the cache
+    first = time.perf_counter() - t0
+    wall = cpu = np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         plant.simulate(t, tau, x0)
-        best = min(best, time.perf_counter() - t0)
+        wall = min(wall, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
     dur = len(t) / RATE_HZ
-    print(f"{model:8s}: {dur:.0f} s simulated in {best:.3f} s -> {dur / best:8.1f}x real time "
-          f"(sub-step {plant.max_substep_s * 1e6:.0f} us)", flush=True)
-    return dur / best, plant
+    print(f"{model:8s}: {dur:.0f} s simulated in {wall:.3f} s wall ({cpu:.3f} s CPU) -> {dur / wall:8.1f}x real "
+          f"time ({dur / cpu:.1f}x by CPU time); sub-step {plant.max_substep_s * 1e6:.0f} us; first call "
+          f"(compile/cache load) {first:.1f} s", flush=True)
+    return dur / wall, dur / cpu, plant
 
 
 def baseline_factor(plant: Plant, t: np.ndarray, tau: np.ndarray) -> float:
@@ -71,14 +80,18 @@ def baseline_factor(plant: Plant, t: np.ndarray, tau: np.ndarray) -> float:
 def main() -> int:
     t = np.arange(0.0, DURATION_S, 1.0 / RATE_HZ)
     tau = multisine(t)
-    nominal, _ = realtime_factor("nominal", t, tau)
-    full, plant_full = realtime_factor("full", t, tau)
+    load_before = os.getloadavg()[0]
+    nominal, nominal_cpu, _ = realtime_factor("nominal", t, tau)
+    full, full_cpu, plant_full = realtime_factor("full", t, tau)
     base = baseline_factor(plant_full, t, tau)
     out = {
         "full_realtime_factor": full,
         "nominal_realtime_factor": nominal,
         "baseline_realtime_factor": base,
         "speedup_vs_baseline": full / base,
+        "full_realtime_factor_cpu": full_cpu,
+        "nominal_realtime_factor_cpu": nominal_cpu,
+        "load_average_1min": load_before,
         "input": f"{DURATION_S:.0f} s random-phase multisine at {RATE_HZ:.0f} Hz",
         "baseline_window_s": BASELINE_S,
         "machine": f"{platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}",
