@@ -8,7 +8,7 @@ import pytest
 
 from shoulder_ros.model import Plant, load_model
 from shoulder_ros.model import layout as L
-from shoulder_ros.model.dynamics import shaft_losses
+from shoulder_ros.model.dynamics import loss_coefficients, shaft_losses
 from shoulder_ros.model.effects.cable_stiffness_nonlinear import eq11_stiffness
 from shoulder_ros.model.equilibrium import find_equilibria
 from shoulder_ros.model.kinematics import (joint_jacobian, motor_jacobian, motor_to_joint, joint_to_motor,
@@ -86,14 +86,14 @@ def test_eq17_eq18_loss_torques_at_hand_computed_points():
     n = 2.0
     m_fr_nmm = 35812.5 * (tau * n / 1000.0) * (d * 1e3) / (n * r * 1e3)
     P[L.F_BEAR] = 1.0
-    got = shaft_losses(tau, 50.0, r, d, 1e-3, P)  # fast rotation: tanh = 1
+    got = shaft_losses(tau, 50.0, r, d, 1e-3, *loss_coefficients(P))  # fast rotation: tanh = 1
     assert -got == pytest.approx(m_fr_nmm / 1000.0, rel=1e-9)
     assert -got == pytest.approx(0.12566, rel=1e-4)
     # Eq. 17: eta = 1 - M/(2 R EA) -> loss (1 - eta) M
     P[L.F_BEAR] = 0.0
     P[L.F_TLOSS] = 1.0
     eta = 1.0 - tau / (2 * r * 1e5)
-    got = shaft_losses(tau, -50.0, r, d, 1e-3, P)  # opposes a negative rotation: positive torque
+    got = shaft_losses(tau, -50.0, r, d, 1e-3, *loss_coefficients(P))  # opposes a negative rotation: positive torque
     assert got == pytest.approx((1 - eta) * tau, rel=1e-9)
 
 

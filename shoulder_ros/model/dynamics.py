@@ -33,32 +33,35 @@ from .layout import (
     Y_S2L, Y_S2R, Y_TML, Y_TMR, Y_TPITCH, Y_TYAW, Y_VL, Y_VR, Y_WDISS, Y_WIN, Y_WL, Y_WR, Y_YAW,
 )
 
-__all__ = ["rhs_flexible", "rhs_rigid"]
+__all__ = ["rhs_flexible", "rhs_rigid", "shaft_losses", "loss_coefficients"]
 
 
 # ------------------------------------------------------------------ building blocks -----------
+# The building blocks take scalars, never the parameter array: they are inlined (numba IR) into
+# the right-hand sides, and an array argument of an inlined function costs a reference-count
+# increment and decrement (atomic operations) per call, which was a third of an evaluation.
 @njit(cache=True, fastmath=True, error_model="numpy", inline="always")
-def drive(i_a, z_as, cmd_nm, enabled, omega, P):
+def drive(i_a, z_as, cmd_nm, enabled, omega, elec_on, kt, imax, kpi, kii, vbus, res, ke, ind):
     """Motor drive (Fig. 5). Returns (shaft torque N m, voltage V, di/dt A/s, dz/dt A).
 
-    Ideal current mode: torque = clip(cmd, +-K_t I_max). PI current loop: i_ref = clip(cmd/K_t),
-    u = clip(K_pi e + K_ii z, +-V_bus), L di/dt = u - R i - K_e omega, conditional-integration
-    anti-windup. A disabled amplifier passes no current.
+    Ideal current mode (``elec_on`` < 0.5): torque = clip(cmd, +-K_t I_max). PI current loop:
+    i_ref = clip(cmd/K_t), u = clip(K_pi e + K_ii z, +-V_bus), L di/dt = u - R i - K_e omega,
+    conditional-integration anti-windup. A disabled amplifier passes no current.
     """
     if enabled < 0.5:
         return 0.0, 0.0, 0.0, 0.0
-    tmax = P[KT] * P[IMAX]
-    if P[F_ELEC] < 0.5:
+    if elec_on < 0.5:
+        tmax = kt * imax
         return min(max(cmd_nm, -tmax), tmax), 0.0, 0.0, 0.0
-    i_ref = min(max(cmd_nm / P[KT], -P[IMAX]), P[IMAX])
+    i_ref = min(max(cmd_nm / kt, -imax), imax)
     e = i_ref - i_a
-    u_free = P[KPI] * e + P[KII] * z_as
-    u = min(max(u_free, -P[VBUS]), P[VBUS])
-    di = (u - P[RES] * i_a - P[KE] * omega) / P[IND]
+    u_free = kpi * e + kii * z_as
+    u = min(max(u_free, -vbus), vbus)
+    di = (u - res * i_a - ke * omega) / ind
     dz = e
-    if (u_free > P[VBUS] and e > 0.0) or (u_free < -P[VBUS] and e < 0.0):
+    if (u_free > vbus and e > 0.0) or (u_free < -vbus and e < 0.0):
         dz = 0.0
-    return P[KT] * i_a, u, di, dz
+    return kt * i_a, u, di, dz
 
 
 @njit(cache=True, fastmath=True, error_model="numpy", inline="always")
@@ -77,43 +80,53 @@ def smooth_sign(omega, omega_s):
 
 
 @njit(cache=True, fastmath=True, error_model="numpy", inline="always")
-def motor_friction(omega, P):
-    """Motor support friction tau_c tanh(omega/omega_s) + b omega (N m, opposing omega)."""
-    if P[F_MFRIC] < 0.5:
+def motor_friction(omega, on, tau_c, b_visc, omega_s):
+    """Motor support friction tau_c tanh(omega/omega_s) + b omega (N m, opposing omega); 0 when off."""
+    if on < 0.5:
         return 0.0
-    return -(P[TAUC] * smooth_sign(omega, P[OMS]) + P[BVISC] * omega)
+    return -(tau_c * smooth_sign(omega, omega_s) + b_visc * omega)
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def loss_coefficients(P):
+    """(bearing coefficient, transmission-loss coefficient 1/N) of :func:`shaft_losses` from P:
+    Eq. 18's 0.0358125 (0 when ``bearing_friction`` is off) and TL_SCALE / (2 EA) (0 when
+    ``transmission_loss`` is off)."""
+    return _loss_coefs(P[F_BEAR], P[BCOEF], P[F_TLOSS], P[TL_SCALE], P[EA])
 
 
 @njit(cache=True, fastmath=True, error_model="numpy", inline="always")
-def shaft_losses(transmitted_nm, omega, drum_m, shaft_d_m, omega_s, P):
+def _loss_coefs(bear_on, bcoef, tloss_on, tl_scale, ea):
+    return (bcoef if bear_on > 0.5 else 0.0), (tl_scale / (2.0 * ea) if tloss_on > 0.5 else 0.0)
+
+
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
+def shaft_losses(transmitted_nm, omega, drum_m, shaft_d_m, omega_s, bear_coef, tloss_coef):
     """Bearing friction (Eq. 18) plus transmission loss (Eq. 17) on a driven shaft (N m).
 
     Eq. 18: M_fr = 0.0358125 |tau| d / r. Eq. 17: eta = 1 - M/(2 R EA), a loss torque
-    (1 - eta)|M| = M^2/(2 R EA). Both oppose the shaft rotation (smoothed sign).
+    (1 - eta)|M| = M^2/(2 R EA). Both oppose the shaft rotation (smoothed sign). Coefficients
+    from :func:`loss_coefficients`.
     """
-    mag = 0.0
-    if P[F_BEAR] > 0.5:
-        mag += P[BCOEF] * abs(transmitted_nm) * shaft_d_m / drum_m
-    if P[F_TLOSS] > 0.5:
-        mag += P[TL_SCALE] * transmitted_nm * transmitted_nm / (2.0 * drum_m * P[EA])
+    mag = (bear_coef * abs(transmitted_nm) * shaft_d_m + tloss_coef * transmitted_nm * transmitted_nm) / drum_m
     if mag == 0.0:
         return 0.0
     return -mag * smooth_sign(omega, omega_s)
 
 
 @njit(cache=True, fastmath=True, error_model="numpy", inline="always")
-def span_pair(stretch_m, rate_m_s, k_n_m, c_n_s_m, P):
+def span_pair(stretch_m, rate_m_s, k_n_m, c_n_s_m, slack_on, t0):
     """A closed cable loop of two spans: (tension difference N, dissipated power W).
 
-    Span tensions T0 +- (k d + c d'); with ``cable_slack`` a span whose tension would fall below
-    zero goes slack (carries nothing). The dissipated power is the non-elastic part of the span
-    forces times their elongation rates, so that stored + dissipated energy is exact.
+    Span tensions T0 +- (k d + c d'); with ``cable_slack`` (``slack_on``) a span whose tension
+    would fall below zero goes slack (carries nothing). The dissipated power is the non-elastic
+    part of the span forces times their elongation rates, so that stored + dissipated energy is
+    exact.
     """
     el = k_n_m * stretch_m
     dm = c_n_s_m * rate_m_s
-    if P[F_SLACK] < 0.5:
+    if slack_on < 0.5:
         return 2.0 * (el + dm), 2.0 * dm * rate_m_s
-    t0 = P[T0]
     ta = max(0.0, t0 + el + dm)
     tb = max(0.0, t0 - el - dm)
     ea = max(0.0, t0 + el)
@@ -123,25 +136,28 @@ def span_pair(stretch_m, rate_m_s, k_n_m, c_n_s_m, P):
     return ta - tb, diss
 
 
-@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
-def table_moment(delta, tab_row, step):
-    """Moment of the Eq. 11-12 secant-stiffness law at deflection ``delta`` (odd, table-based)."""
+@njit(cache=True, fastmath=True, error_model="numpy")
+def table_moment(delta, tab, row, step):
+    """Moment of the Eq. 11-12 secant-stiffness law at deflection ``delta`` (odd, from row ``row``
+    of the table ``tab``; a plain call, used only with ``cable_stiffness_nonlinear``)."""
     a = abs(delta)
     x = a / step
-    n = tab_row.shape[0]
+    n = tab.shape[1]
     k = int(x)
     if k >= n - 1:
-        slope = (tab_row[n - 1] - tab_row[n - 2]) / step
-        m = tab_row[n - 1] + slope * (a - (n - 1) * step)
+        slope = (tab[row, n - 1] - tab[row, n - 2]) / step
+        m = tab[row, n - 1] + slope * (a - (n - 1) * step)
     else:
         f = x - k
-        m = tab_row[k] * (1.0 - f) + tab_row[k + 1] * f
+        m = tab[row, k] * (1.0 - f) + tab[row, k + 1] * f
     return m if delta >= 0.0 else -m
 
 
 @njit(cache=True, fastmath=True, error_model="numpy", inline="always")
-def link_dynamics(qp, qy, vp, vy, tau_p, tau_y, P):
-    """Compound joint (Sec. 3.4): (pitch accel, yaw accel, stop power dissipated, M11, M22).
+def link_dynamics(qp, qy, vp, vy, tau_p, tau_y, ia, ixx0, iyy0, izz, m_link, l_c, m_pay, l_tip, g,
+                  sp_a, sp_b, sp_k, sp_fi, limits_on, limit, k_stop, c_stop):
+    """Compound joint (Sec. 3.4): (pitch force Q_p, yaw force Q_y, stop power dissipated, M11, M22),
+    the accelerations being Q_p / M11 and Q_y / M22 (the rigid structure adds reflected inertia).
 
     M11 = I_a + I_xx' c_y^2 + I_zz s_y^2, M22 = I_yy' with the tip payload as a point mass
     (I_xx' = I_xx + m_L l_o^2, I_yy' = I_yy + m_L l_o^2);
@@ -151,45 +167,42 @@ def link_dynamics(qp, qy, vp, vy, tau_p, tau_y, P):
     """
     sp, cp = math.sin(qp), math.cos(qp)
     sy, cy = math.sin(qy), math.cos(qy)
-    ml2 = P[MPAY] * P[LTIP] * P[LTIP]
-    ixx = P[IXX] + ml2
-    iyy = P[IYY] + ml2
-    izz = P[IZZ]
-    m11 = P[IA] + ixx * cy * cy + P[IZZ] * sy * sy
-    mgl = P[G] * (P[ML] * P[LC] + P[MPAY] * P[LTIP])
-    a, b = P[SPA], P[SPB]
-    ell = math.sqrt(a * a + b * b - 2.0 * a * b * sp)
-    dv_p = mgl * cp * cy - a * b * cp * (P[SPK] + P[SPFI] / ell)
+    ml2 = m_pay * l_tip * l_tip
+    ixx = ixx0 + ml2
+    iyy = iyy0 + ml2
+    m11 = ia + ixx * cy * cy + izz * sy * sy
+    mgl = g * (m_link * l_c + m_pay * l_tip)
+    ell = math.sqrt(sp_a * sp_a + sp_b * sp_b - 2.0 * sp_a * sp_b * sp)
+    dv_p = mgl * cp * cy - sp_a * sp_b * cp * (sp_k + sp_fi / ell)
     dv_y = -mgl * sp * sy
     tp = tau_p - 2.0 * (izz - ixx) * sy * cy * vp * vy - dv_p
     ty = tau_y + (izz - ixx) * sy * cy * vp * vp - dv_y
     diss = 0.0
-    if P[F_LIMITS] > 0.5:
-        s, d = stop_torque(qp, vp, P)
+    if limits_on > 0.5:
+        s, d = stop_torque(qp, vp, limit, k_stop, c_stop)
         tp += s
         diss += d
-        s, d = stop_torque(qy, vy, P)
+        s, d = stop_torque(qy, vy, limit, k_stop, c_stop)
         ty += s
         diss += d
-    return tp / m11, ty / iyy, diss, m11, iyy
+    return tp, ty, diss, m11, iyy
 
 
 @njit(cache=True, fastmath=True, error_model="numpy", inline="always")
-def stop_torque(q, v, P):
+def stop_torque(q, v, limit, k_stop, c_stop):
     """Stiff damped end stop beyond +-limit: (torque N m, dissipated power W). Never pulls."""
-    lim = P[LIMIT]
-    if q > lim:
-        pen = q - lim
-        t = -P[KSTOP] * pen - P[CSTOP] * v
+    if q > limit:
+        pen = q - limit
+        t = -k_stop * pen - c_stop * v
         if t > 0.0:
             t = 0.0
-        return t, -(t + P[KSTOP] * pen) * v
-    if q < -lim:
-        pen = q + lim
-        t = -P[KSTOP] * pen - P[CSTOP] * v
+        return t, -(t + k_stop * pen) * v
+    if q < -limit:
+        pen = q + limit
+        t = -k_stop * pen - c_stop * v
         if t < 0.0:
             t = 0.0
-        return t, -(t + P[KSTOP] * pen) * v
+        return t, -(t + k_stop * pen) * v
     return 0.0, 0.0
 
 
@@ -203,21 +216,23 @@ def rhs_flexible(x, u, P, tab, dx, y):
     """
     en = u[U_ENABLED]
     wmr, wml, wwr, wwl, w1, w2, vp, vy = x[8], x[9], x[10], x[11], x[12], x[13], x[14], x[15]
-    tmr, volt_r, di_r, dz_r = drive(x[16], x[18], u[U_CMD_R], en, wmr, P)
-    tml, volt_l, di_l, dz_l = drive(x[17], x[19], u[U_CMD_L], en, wml, P)
-    fr_r = motor_friction(wmr, P)
-    fr_l = motor_friction(wml, P)
+    tmr, volt_r, di_r, dz_r = drive(x[16], x[18], u[U_CMD_R], en, wmr, P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
+    tml, volt_l, di_l, dz_l = drive(x[17], x[19], u[U_CMD_L], en, wml, P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
+    fr_r = motor_friction(wmr, P[F_MFRIC], P[TAUC], P[BVISC], P[OMS])
+    fr_l = motor_friction(wml, P[F_MFRIC], P[TAUC], P[BVISC], P[OMS])
+    slack = P[F_SLACK]
+    t0 = P[T0]
     ea = P[EA]
     # stage 1: winch#1 drum r = R1A on the motor, R1B on winch#2
     k1 = ea / P[LS1]
     c1 = P[BETA_S] * k1
-    s1r, d1r = span_pair(P[R1A] * x[0] - P[R1B] * x[2], P[R1A] * wmr - P[R1B] * wwr, k1, c1, P)
-    s1l, d1l = span_pair(P[R1A] * x[1] - P[R1B] * x[3], P[R1A] * wml - P[R1B] * wwl, k1, c1, P)
+    s1r, d1r = span_pair(P[R1A] * x[0] - P[R1B] * x[2], P[R1A] * wmr - P[R1B] * wwr, k1, c1, slack, t0)
+    s1l, d1l = span_pair(P[R1A] * x[1] - P[R1B] * x[3], P[R1A] * wml - P[R1B] * wwl, k1, c1, slack, t0)
     # stage 2: winch#2 small drum R2A, pulley drum R2B
     k2 = ea / P[LS2]
     c2 = P[BETA_S] * k2
-    s2r, d2r = span_pair(P[R2A] * x[2] - P[R2B] * x[4], P[R2A] * wwr - P[R2B] * w1, k2, c2, P)
-    s2l, d2l = span_pair(P[R2A] * x[3] - P[R2B] * x[5], P[R2A] * wwl - P[R2B] * w2, k2, c2, P)
+    s2r, d2r = span_pair(P[R2A] * x[2] - P[R2B] * x[4], P[R2A] * wwr - P[R2B] * w1, k2, c2, slack, t0)
+    s2l, d2l = span_pair(P[R2A] * x[3] - P[R2B] * x[5], P[R2A] * wwl - P[R2B] * w2, k2, c2, slack, t0)
     # differential: delta_1 = theta_1 - (p + y), delta_2 = theta_2 - (p - y)
     rd = P[RD]
     dl1 = x[4] - (x[6] + x[7])
@@ -233,14 +248,14 @@ def rhs_flexible(x, u, P, tab, dx, y):
         rp = 0.5 * (rl1 + rl2)
         ry = 0.5 * (rl1 - rl2)
         cdiff = 4.0 * cd * rd * rd
-        tau_p = table_moment(dp, tab[0], P[TAB_DP]) + cdiff * rp
-        tau_y = table_moment(dyw, tab[1], P[TAB_DY]) + cdiff * ry
+        tau_p = table_moment(dp, tab, 0, P[TAB_DP]) + cdiff * rp
+        tau_y = table_moment(dyw, tab, 1, P[TAB_DY]) + cdiff * ry
         diss_d = cdiff * (rp * rp + ry * ry)
         t1 = 0.5 * (tau_p + tau_y)
         t2 = 0.5 * (tau_p - tau_y)
     else:
-        sd1, dd1 = span_pair(rd * dl1, rd * rl1, kd, cd, P)
-        sd2, dd2 = span_pair(rd * dl2, rd * rl2, kd, cd, P)
+        sd1, dd1 = span_pair(rd * dl1, rd * rl1, kd, cd, slack, t0)
+        sd2, dd2 = span_pair(rd * dl2, rd * rl2, kd, cd, slack, t0)
         t1 = rd * sd1
         t2 = rd * sd2
         tau_p = t1 + t2
@@ -250,14 +265,15 @@ def rhs_flexible(x, u, P, tab, dx, y):
     m1l = P[R1B] * s1l
     m2r = P[R2B] * s2r
     m2l = P[R2B] * s2l
+    bc, tc = _loss_coefs(P[F_BEAR], P[BCOEF], P[F_TLOSS], P[TL_SCALE], P[EA])
     oms_w = P[OMS] * P[R1A] / P[R1B]
     oms_p = oms_w * P[R2A] / P[R2B]
-    lw_r = shaft_losses(m1r, wwr, P[R1B], P[BD_W], oms_w, P)
-    lw_l = shaft_losses(m1l, wwl, P[R1B], P[BD_W], oms_w, P)
-    lp_1 = shaft_losses(m2r, w1, P[R2B], P[BD_P], oms_p, P)
-    lp_2 = shaft_losses(m2l, w2, P[R2B], P[BD_P], oms_p, P)
-    ll_p = shaft_losses(tau_p, vp, rd, P[BD_L], oms_p, P)
-    ll_y = shaft_losses(tau_y, vy, rd, P[BD_L], oms_p, P)
+    lw_r = shaft_losses(m1r, wwr, P[R1B], P[BD_W], oms_w, bc, tc)
+    lw_l = shaft_losses(m1l, wwl, P[R1B], P[BD_W], oms_w, bc, tc)
+    lp_1 = shaft_losses(m2r, w1, P[R2B], P[BD_P], oms_p, bc, tc)
+    lp_2 = shaft_losses(m2l, w2, P[R2B], P[BD_P], oms_p, bc, tc)
+    ll_p = shaft_losses(tau_p, vp, rd, P[BD_L], oms_p, bc, tc)
+    ll_y = shaft_losses(tau_y, vy, rd, P[BD_L], oms_p, bc, tc)
     ext_mr = u[U_EXT_MR]
     ext_ml = u[U_EXT_ML]
     for i in range(8):
@@ -268,10 +284,10 @@ def rhs_flexible(x, u, P, tab, dx, y):
     dx[11] = (m1l - P[R2A] * s2l + lw_l) / P[JW]
     dx[12] = (m2r - t1 + lp_1) / P[JPL]
     dx[13] = (m2l - t2 + lp_2) / P[JPL]
-    ap, ay, diss_stop, _m11, _m22 = link_dynamics(x[6], x[7], vp, vy, tau_p + ll_p + u[U_EXT_PITCH],
-                                                  tau_y + ll_y + u[U_EXT_YAW], P)
-    dx[14] = ap
-    dx[15] = ay
+    qf_p, qf_y, diss_stop, m11, m22 = link_dynamics(x[6], x[7], vp, vy, tau_p + ll_p + u[U_EXT_PITCH],
+                                                    tau_y + ll_y + u[U_EXT_YAW], P[IA], P[IXX], P[IYY], P[IZZ], P[ML], P[LC], P[MPAY], P[LTIP], P[G], P[SPA], P[SPB], P[SPK], P[SPFI], P[F_LIMITS], P[LIMIT], P[KSTOP], P[CSTOP])
+    dx[14] = qf_p / m11
+    dx[15] = qf_y / m22
     dx[16] = di_r
     dx[17] = di_l
     dx[18] = dz_r
@@ -334,10 +350,10 @@ def rhs_rigid(x, u, P, tab, dx, y):
     w2 = vp - vy
     wmr = nn * w1
     wml = nn * w2
-    tmr, volt_r, di_r, dz_r = drive(x[4], x[6], u[U_CMD_R], en, wmr, P)
-    tml, volt_l, di_l, dz_l = drive(x[5], x[7], u[U_CMD_L], en, wml, P)
-    fr_r = motor_friction(wmr, P)
-    fr_l = motor_friction(wml, P)
+    tmr, volt_r, di_r, dz_r = drive(x[4], x[6], u[U_CMD_R], en, wmr, P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
+    tml, volt_l, di_l, dz_l = drive(x[5], x[7], u[U_CMD_L], en, wml, P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
+    fr_r = motor_friction(wmr, P[F_MFRIC], P[TAUC], P[BVISC], P[OMS])
+    fr_l = motor_friction(wml, P[F_MFRIC], P[TAUC], P[BVISC], P[OMS])
     jm = P[JM] if P[F_ROTOR] > 0.5 else 0.0
     jd = 2.0 * (nn * nn * jm + n2 * n2 * P[JW] + P[JPL])
     net_r = tmr + fr_r + u[U_EXT_MR]
@@ -347,9 +363,11 @@ def rhs_rigid(x, u, P, tab, dx, y):
     # loss-free pass: the link sees tau = drive torque minus the reflected drive inertia
     # (solve the 2x2 diagonal system with the link's own dynamics)
     # link accel with zero drive torque, then superpose (link dynamics are affine in tau)
-    a0p, a0y, _d0, m11, m22 = link_dynamics(qp, qy, vp, vy, 0.0, 0.0, P)
-    ap = (m11 * a0p + qd_p) / (m11 + jd)
-    ay = (m22 * a0y + qd_y) / (m22 + jd)
+    q0p, q0y, _d0, m11, m22 = link_dynamics(qp, qy, vp, vy, 0.0, 0.0, P[IA], P[IXX], P[IYY], P[IZZ], P[ML], P[LC], P[MPAY], P[LTIP], P[G], P[SPA], P[SPB], P[SPK], P[SPFI], P[F_LIMITS], P[LIMIT], P[KSTOP], P[CSTOP])
+    inv_p = 1.0 / (m11 + jd)
+    inv_y = 1.0 / (m22 + jd)
+    ap = (q0p + qd_p) * inv_p
+    ay = (q0y + qd_y) * inv_y
     q_loss_p = 0.0
     q_loss_y = 0.0
     lw_r = lw_l = lp_1 = lp_2 = ll_p = ll_y = 0.0
@@ -365,19 +383,20 @@ def rhs_rigid(x, u, P, tab, dx, y):
         t2 = m2l - P[JPL] * a2
         tau_p = t1 + t2
         tau_y = t1 - t2
+        bc, tc = _loss_coefs(P[F_BEAR], P[BCOEF], P[F_TLOSS], P[TL_SCALE], P[EA])
         oms_w = P[OMS] / n1
         oms_p = oms_w / n2
-        lw_r = shaft_losses(m1r, n2 * w1, P[R1B], P[BD_W], oms_w, P)
-        lw_l = shaft_losses(m1l, n2 * w2, P[R1B], P[BD_W], oms_w, P)
-        lp_1 = shaft_losses(m2r, w1, P[R2B], P[BD_P], oms_p, P)
-        lp_2 = shaft_losses(m2l, w2, P[R2B], P[BD_P], oms_p, P)
-        ll_p = shaft_losses(tau_p, vp, P[RD], P[BD_L], oms_p, P)
-        ll_y = shaft_losses(tau_y, vy, P[RD], P[BD_L], oms_p, P)
+        lw_r = shaft_losses(m1r, n2 * w1, P[R1B], P[BD_W], oms_w, bc, tc)
+        lw_l = shaft_losses(m1l, n2 * w2, P[R1B], P[BD_W], oms_w, bc, tc)
+        lp_1 = shaft_losses(m2r, w1, P[R2B], P[BD_P], oms_p, bc, tc)
+        lp_2 = shaft_losses(m2l, w2, P[R2B], P[BD_P], oms_p, bc, tc)
+        ll_p = shaft_losses(tau_p, vp, P[RD], P[BD_L], oms_p, bc, tc)
+        ll_y = shaft_losses(tau_y, vy, P[RD], P[BD_L], oms_p, bc, tc)
         q_loss_p = n2 * (lw_r + lw_l) + (lp_1 + lp_2) + ll_p
         q_loss_y = n2 * (lw_r - lw_l) + (lp_1 - lp_2) + ll_y
         # full pass with the losses (the link terms, stops included, are those of the first pass)
-        ap = (m11 * a0p + qd_p + q_loss_p) / (m11 + jd)
-        ay = (m22 * a0y + qd_y + q_loss_y) / (m22 + jd)
+        ap = (q0p + qd_p + q_loss_p) * inv_p
+        ay = (q0y + qd_y + q_loss_y) * inv_y
     diss_stop = _d0
     dx[0] = vp
     dx[1] = vy

@@ -62,13 +62,28 @@ def _omega_bound(P: np.ndarray) -> float:
     return float(np.sqrt(max(motor, winch, pulley, link)))
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _rhs(flex, x, u, P, tab, dx, y):
-    """The structure's right-hand side (a branch, so that one cached kernel serves both)."""
+    """The structure's right-hand side (a branch, so that one cached kernel serves both); a call."""
     if flex:
         rhs_flexible(x, u, P, tab, dx, y)
     else:
         rhs_rigid(x, u, P, tab, dx, y)
+
+
+# The same right-hand sides inlined (numba IR) at the one call site of the stepping loop: a call
+# boundary costs about a third of a rigid evaluation (argument marshalling of six arrays), and one
+# call site per structure keeps the compile time of the inlined kernel moderate.
+_rhs_flexible_inline = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(rhs_flexible.py_func)
+_rhs_rigid_inline = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(rhs_rigid.py_func)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _rhs_inline(flex, x, u, P, tab, dx, y):
+    if flex:
+        _rhs_flexible_inline(x, u, P, tab, dx, y)
+    else:
+        _rhs_rigid_inline(x, u, P, tab, dx, y)
 
 
 @njit(cache=True, error_model="numpy")
@@ -93,44 +108,69 @@ def _elec_mode(x, u, P, ii, iz, m, omega, xs):
 
 
 @njit(cache=True, error_model="numpy")
-def _elec_mul(M, x, out, ii, iz, modes):
-    """out[elec] = M[mode] @ x[elec] for both motors' (current, integrator) pairs; others copied."""
+def _elec_mul(EL, w, x, out, ii, iz, modes):
+    """out[elec] = M[mode] @ x[elec] with M = EL[w] for both motors' (current, integrator) pairs;
+    the other entries of ``out`` are left as they are. (Indexing EL directly, no views: a view is
+    a reference-counted object, and these run several times per sub-step.)"""
     for m in range(2):
         a = x[ii + m]
         b = x[iz + m]
-        Mm = M[modes[m]]
-        out[ii + m] = Mm[0, 0] * a + Mm[0, 1] * b
-        out[iz + m] = Mm[1, 0] * a + Mm[1, 1] * b
+        md = modes[m]
+        out[ii + m] = EL[w, md, 0, 0] * a + EL[w, md, 0, 1] * b
+        out[iz + m] = EL[w, md, 1, 0] * a + EL[w, md, 1, 1] * b
 
 
 @njit(cache=True, error_model="numpy")
-def _elec_mul_state(M, x, out, xs, ii, iz, modes):
-    """out[elec] = x*[elec] + M[mode] @ (x - x*)[elec] (propagate a state); others copied before."""
+def _elec_mul_state(EL, w, x, out, xs, ii, iz, modes):
+    """out[elec] = x*[elec] + M[mode] @ (x - x*)[elec], M = EL[w] (propagate a state)."""
     for m in range(2):
         a = x[ii + m] - xs[ii + m]
         b = x[iz + m] - xs[iz + m]
-        Mm = M[modes[m]]
-        out[ii + m] = xs[ii + m] + Mm[0, 0] * a + Mm[0, 1] * b
-        out[iz + m] = xs[iz + m] + Mm[1, 0] * a + Mm[1, 1] * b
+        md = modes[m]
+        out[ii + m] = xs[ii + m] + EL[w, md, 0, 0] * a + EL[w, md, 0, 1] * b
+        out[iz + m] = xs[iz + m] + EL[w, md, 1, 0] * a + EL[w, md, 1, 1] * b
 
 
 @njit(cache=True, error_model="numpy")
-def _remainder(k, x, xs, A, ii, iz, modes):
-    """k[elec] -= A[mode] @ (x - x*)[elec]: the non-stiff remainder N = f(x) - A (x - x*)."""
+def _remainder(k, x, xs, EL, ii, iz, modes):
+    """k[elec] -= A[mode] @ (x - x*)[elec], A = EL[0]: the non-stiff remainder N = f(x) - A (x - x*)."""
     for m in range(2):
         a = x[ii + m] - xs[ii + m]
         b = x[iz + m] - xs[iz + m]
-        Am = A[modes[m]]
-        k[ii + m] -= Am[0, 0] * a + Am[0, 1] * b
-        k[iz + m] -= Am[1, 0] * a + Am[1, 1] * b
+        md = modes[m]
+        k[ii + m] -= EL[0, md, 0, 0] * a + EL[0, md, 0, 1] * b
+        k[iz + m] -= EL[0, md, 1, 0] * a + EL[0, md, 1, 1] * b
 
 
 @njit(cache=True, error_model="numpy")
-def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout, EL):
-    """Integrate over the samples of ``U`` (N x NU), writing outputs ``Y`` (N x NY) at each sample.
+def _copy(src, dst):
+    for j in range(src.shape[0]):
+        dst[j] = src[j]
 
-    Sample k: Y[k] = outputs at the state x_k under input U[k]; then x advances over dt with U[k]
-    held, in ``nsub`` steps. ``reset_idx`` (sorted sample indices) and ``reset_x`` re-set the
+
+@njit(cache=True, error_model="numpy")
+def _rk4_fine(x, u, P, tab, flex, hf, nfine, K, xt, noy):
+    """``nfine`` classical RK4 steps of ``hf`` (the fallback across a current-loop regime change)."""
+    nx = x.shape[0]
+    for _f in range(nfine):
+        for st in range(4):
+            if st == 0:
+                xt[:] = x
+            else:
+                c = hf if st == 3 else 0.5 * hf
+                for j in range(nx):
+                    xt[j] = x[j] + c * K[st - 1, j]
+            _rhs(flex, xt, u, P, tab, K[st], noy)
+        for j in range(nx):
+            x[j] += hf * (K[0, j] + 2.0 * K[1, j] + 2.0 * K[2, j] + K[3, j]) / 6.0
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Yt, Xout, EL):
+    """Integrate over the samples of ``U`` (N x NU), writing outputs ``Yt`` (NY x N) at each sample.
+
+    Sample k: Yt[:, k] = outputs at the state x_k under input U[k]; then x advances over dt with
+    U[k] held, in ``nsub`` steps. ``reset_idx`` (sorted sample indices) and ``reset_x`` re-set the
     state at those samples (short-horizon prediction). If ``Xout`` has N+1 rows the state after
     each sample is stored there (row 0 = initial state). Returns the final state.
 
@@ -139,19 +179,24 @@ def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout, 
     motor's (current, integrator) dynamics and exp(A h/2), exp(A h): the step is then the Lawson
     (integrating-factor) RK4 on x' = A x + N(x), exact for the stiff linear current loop and RK4
     for the rest (for states outside the current loop the formulas are those of RK4).
+
+    The four stages share one (inlined) right-hand-side call site.
     """
     n = U.shape[0]
     nx = x0.shape[0]
+    ny = Yt.shape[0]
     x = x0.copy()
     k1 = np.empty(nx)
     k2 = np.empty(nx)
     k3 = np.empty(nx)
     k4 = np.empty(nx)
+    K = np.empty((4, nx))
     xt = np.empty(nx)
     ex = np.empty(nx)
     e2x = np.empty(nx)
     tmp = np.empty(nx)
     noy = np.empty(0)
+    ybuf = np.empty(ny)
     h = dt / nsub
     ii = X_I_FLEX if flex else X_I_RIGID
     iz = X_Z_FLEX if flex else X_Z_RIGID
@@ -186,64 +231,67 @@ def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout, 
             x[ii + 1] = 0.0
             x[iz] = 0.0
             x[iz + 1] = 0.0
-        _rhs(flex, x, u, P, tab, k1, Y[k])
+        law = lawson and enabled
         for s in range(nsub):
-            if s > 0:
-                _rhs(flex, x, u, P, tab, k1, noy)
-            if not (lawson and enabled):
+            if law:
+                _copy(x, x_start)
+                for m in range(2):
+                    if flex:
+                        om = x[8 + m]
+                    else:
+                        om = nn * (x[2] + x[3]) if m == 0 else nn * (x[2] - x[3])
+                    modes[m] = _elec_mode(x, u, P, ii, iz, m, om, xs)
+            for st in range(4):
+                # stage point xt
+                if st == 0:
+                    _copy(x, xt)
+                elif not law:
+                    c = h if st == 3 else 0.5 * h
+                    for j in range(nx):
+                        xt[j] = x[j] + c * K[st - 1, j]
+                elif st == 1:  # E (x + h/2 k1)
+                    for j in range(nx):
+                        tmp[j] = x[j] + 0.5 * h * K[0, j]
+                    _copy(tmp, xt)
+                    _elec_mul_state(EL, 1, tmp, xt, xs, ii, iz, modes)
+                elif st == 2:  # E x + h/2 k2
+                    _copy(x, ex)
+                    _elec_mul_state(EL, 1, x, ex, xs, ii, iz, modes)
+                    for j in range(nx):
+                        xt[j] = ex[j] + 0.5 * h * K[1, j]
+                else:  # E^2 x + h E k3
+                    _copy(x, e2x)
+                    _elec_mul_state(EL, 2, x, e2x, xs, ii, iz, modes)
+                    for j in range(nx):
+                        tmp[j] = K[2, j]
+                    _elec_mul(EL, 1, k3, tmp, ii, iz, modes)
+                    for j in range(nx):
+                        xt[j] = e2x[j] + h * tmp[j]
+                out_y = s == 0 and st == 0
+                _rhs_inline(flex, xt, u, P, tab, k1, ybuf if out_y else noy)
+                if out_y:
+                    for i in range(ny):
+                        Yt[i, k] = ybuf[i]
+                if law:
+                    _remainder(k1, xt, xs, EL, ii, iz, modes)
                 for j in range(nx):
-                    xt[j] = x[j] + 0.5 * h * k1[j]
-                _rhs(flex, xt, u, P, tab, k2, noy)
+                    K[st, j] = k1[j]
+                if st == 2:
+                    _copy(k1, k3)
+            if not law:
                 for j in range(nx):
-                    xt[j] = x[j] + 0.5 * h * k2[j]
-                _rhs(flex, xt, u, P, tab, k3, noy)
-                for j in range(nx):
-                    xt[j] = x[j] + h * k3[j]
-                _rhs(flex, xt, u, P, tab, k4, noy)
-                for j in range(nx):
-                    x[j] += h * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) / 6.0
+                    x[j] += h * (K[0, j] + 2.0 * K[1, j] + 2.0 * K[2, j] + K[3, j]) / 6.0
                 continue
-            A, E, E2 = EL[0], EL[1], EL[2]
-            x_start[:] = x
-            for m in range(2):
-                if flex:
-                    om = x[8 + m]
-                else:
-                    om = nn * (x[2] + x[3]) if m == 0 else nn * (x[2] - x[3])
-                modes[m] = _elec_mode(x, u, P, ii, iz, m, om, xs)
-            _remainder(k1, x, xs, A, ii, iz, modes)
-            # stage 2 at E (x + h/2 k1)
-            for j in range(nx):
-                tmp[j] = x[j] + 0.5 * h * k1[j]
-            xt[:] = tmp
-            _elec_mul_state(E, tmp, xt, xs, ii, iz, modes)
-            _rhs(flex, xt, u, P, tab, k2, noy)
-            _remainder(k2, xt, xs, A, ii, iz, modes)
-            # stage 3 at E x + h/2 k2
-            ex[:] = x
-            _elec_mul_state(E, x, ex, xs, ii, iz, modes)
-            for j in range(nx):
-                xt[j] = ex[j] + 0.5 * h * k2[j]
-            _rhs(flex, xt, u, P, tab, k3, noy)
-            _remainder(k3, xt, xs, A, ii, iz, modes)
-            # stage 4 at E^2 x + h E k3
-            e2x[:] = x
-            _elec_mul_state(E2, x, e2x, xs, ii, iz, modes)
-            tmp[:] = k3
-            _elec_mul(E, k3, tmp, ii, iz, modes)
-            for j in range(nx):
-                xt[j] = e2x[j] + h * tmp[j]
-            _rhs(flex, xt, u, P, tab, k4, noy)
-            _remainder(k4, xt, xs, A, ii, iz, modes)
             # x+ = E^2 x + h/6 (E^2 k1 + 2 E (k2 + k3) + k4)
             for j in range(nx):
-                k2[j] += k3[j]
-            tmp[:] = k2
-            _elec_mul(E, k2, tmp, ii, iz, modes)
-            k3[:] = k1
-            _elec_mul(E2, k1, k3, ii, iz, modes)
+                k2[j] = K[1, j] + K[2, j]
+                k4[j] = K[0, j]
+            _copy(k2, tmp)
+            _elec_mul(EL, 1, k2, tmp, ii, iz, modes)
+            _copy(k4, k3)
+            _elec_mul(EL, 2, k4, k3, ii, iz, modes)
             for j in range(nx):
-                x[j] = e2x[j] + h * (k3[j] + 2.0 * tmp[j] + k4[j]) / 6.0
+                x[j] = e2x[j] + h * (k3[j] + 2.0 * tmp[j] + K[3, j]) / 6.0
             # a PI loop that entered or left voltage saturation within the step: redo the step with
             # classical RK4 at sub-steps short enough for the stiff loop (|lambda| h_f <= 0.5)
             switched = False
@@ -255,21 +303,8 @@ def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Y, Xout, 
                 if _elec_mode(x, u, P, ii, iz, m, om, xs_end) != modes[m]:
                     switched = True
             if switched:
-                x[:] = x_start
-                hf = h / nfine
-                for _f in range(nfine):
-                    _rhs(flex, x, u, P, tab, k1, noy)
-                    for j in range(nx):
-                        xt[j] = x[j] + 0.5 * hf * k1[j]
-                    _rhs(flex, xt, u, P, tab, k2, noy)
-                    for j in range(nx):
-                        xt[j] = x[j] + 0.5 * hf * k2[j]
-                    _rhs(flex, xt, u, P, tab, k3, noy)
-                    for j in range(nx):
-                        xt[j] = x[j] + hf * k3[j]
-                    _rhs(flex, xt, u, P, tab, k4, noy)
-                    for j in range(nx):
-                        x[j] += hf * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) / 6.0
+                _copy(x_start, x)
+                _rk4_fine(x, u, P, tab, flex, h / nfine, nfine, K, xt, noy)
         if store:
             Xout[k + 1, :] = x
     return x
@@ -295,7 +330,7 @@ def lawson_matrices(P: np.ndarray, h: float) -> np.ndarray:
 
 @njit(cache=True, error_model="numpy")
 def outputs_kernel(X, U, P, tab, flex, Y):
-    """Outputs Y[k] of states X[k] under inputs U[k] (no integration)."""
+    """Outputs Y[k] (N x NY) of states X[k] under inputs U[k] (no integration)."""
     nx = X.shape[1]
     dx = np.empty(nx)
     for k in range(X.shape[0]):

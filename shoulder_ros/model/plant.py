@@ -139,7 +139,7 @@ class Plant:
         U = self.input_rows(np.asarray(motor_torque_nm, dtype=float).reshape(1, 2), bool(enabled))
         if self._torque_effects:
             U[0, L.U_EXT_PITCH:] = self._user_torque(t_s, x, U[0])
-        Y = np.empty((1, L.NY))
+        Y = np.empty((L.NY, 1))
         nsub = self._nsub(dt_s)
         return simulate_kernel(np.asarray(x, dtype=float), U, float(dt_s), nsub, self.P, self.tab,
                                self.flexible, self._empty_idx, self._empty_x, Y, self._noX,
@@ -194,20 +194,22 @@ class Plant:
         ridx = self._empty_idx if reset_index is None else np.asarray(reset_index, dtype=np.int64)
         rx = self._empty_x if reset_states is None else np.asarray(reset_states, dtype=float)
         n = len(t)
-        Y = np.empty((n, L.NY))
+        Y = np.empty((L.NY, n))  # one contiguous row per signal (returned as views)
         nsub = self._nsub(dt)
         if self._torque_effects:
             X = np.empty((n + 1, self.nx))
             x = x0.copy()
             X[0] = x
             ri = 0
+            yk = np.empty((L.NY, 1))
             for k in range(n):
                 while ri < len(ridx) and ridx[ri] == k:
                     x = rx[ri].copy()
                     ri += 1
                 U[k, L.U_EXT_PITCH:] = self._user_torque(t[k], x, U[k])
                 x = simulate_kernel(x, U[k:k + 1], dt, nsub, self.P, self.tab, self.flexible, self._empty_idx,
-                                    self._empty_x, Y[k:k + 1], self._noX, self._lawson(dt / nsub))
+                                    self._empty_x, yk, self._noX, self._lawson(dt / nsub))
+                Y[:, k] = yk[:, 0]
                 X[k + 1] = x
             xf = x
             states = X if store_states else None
@@ -215,7 +217,7 @@ class Plant:
             X = np.empty((n + 1, self.nx)) if store_states else self._noX
             xf = simulate_kernel(x0, U, dt, nsub, self.P, self.tab, self.flexible, ridx, rx, Y, X, self._lawson(dt / nsub))
             states = X if store_states else None
-        sig = {name: Y[:, i].copy() for i, name in enumerate(L.OUTPUT_NAMES)}
+        sig = {name: Y[i] for i, name in enumerate(L.OUTPUT_NAMES)}
         return SimResult(t, sig, xf, states, {"dt_s": dt, "substeps": nsub, "flexible": self.flexible})
 
     # ---------------------------------------------------------------- convenience ----------------
