@@ -92,7 +92,8 @@ def stage_ros(out_dir: str, domain_id: int) -> str:
     rec = recording_from_bag(bag)
     counts = rec.meta.get("counts", {})
     rates = rec.meta.get("rates_hz", rec.meta.get("rates", {}))
-    print(f"bag {bag}: {len(rec.t)} samples on the joint_states grid; messages {counts}; rates {rates}",
+    rate_txt = ", ".join(f"{k} {float(v):.0f} Hz" for k, v in rates.items())
+    print(f"bag {bag}: {len(rec.t)} samples on the joint_states grid; messages {counts}; mean rates {rate_txt}",
           file=sys.stderr)
     return bag
 
@@ -102,7 +103,7 @@ def stage_analysis(out_dir: str) -> None:
     from .analysis.virtual_experiment import record_main
 
     _stage("3/3 analysis: hidden effect in a virtual recording -> diagnose -> add -> error falls")
-    truth = os.path.join(out_dir, "truth_hidden_spring_tension.yaml")
+    truth = os.path.join(out_dir, "truth_hidden_motor_friction.yaml")
     with open(truth, "w", encoding="utf-8") as fh:
         fh.write("model: shoulder\nname: truth_hidden\neffects:\n  rotor_inertia: {}\n  joint_limits: {}\n"
                  "  motor_friction: {coulomb_friction_nm: 0.02}\n")
