@@ -28,6 +28,30 @@ tick. Measured over ``--seconds`` (default 60) after a warm-up:
   other process on the machine (``/proc/stat`` minus the stack and the probe). The VM has two cores
   shared with other work; a loop whose thread waits for a CPU misses deadlines whatever it does.
 
+Loops: the deadline loops catch up a backlog of up to ``loop_max_catch_up`` (default 5) periods
+(see :class:`shoulder_ros.nodes.common.RateLoop`), so jitter of a few periods costs no iteration;
+``missed_deadlines_total`` counts only the skipped ones (since the node started, warm-up included).
+
+Multi-process latency floor (measured 2026-12-15 while two CPU-bound processes of other work used
+the two cores, load average 4-6). The path command -> joint_states crosses four DDS hops between
+Python processes: controller -> driver (``motor_commands``), driver -> plant
+(``hw/current_setpoint``), plant -> driver (``hw/encoders``), driver -> probe (``joint_states``),
+plus the wait for the plant's next tick. One hop (publish to callback, EventsExecutor in both
+processes, 4-joint JointState at 1 kHz, ping-pong) costs 0.14 ms p50 (round trip 0.26 ms, p90
+0.34 ms); inside the running stack a hop measured 0.2-0.5 ms p50 (the receiving process is often
+busy or waiting for a CPU). The plant's wait is set by the relative phase of the processes' loops,
+fixed by their start times: applied -> joint_states p50 was 0.62, 0.95, 1.03 and 0.99 ms in four
+10 s runs at the same load (command -> joint_states 0.99-1.63 ms). A fixed or adaptive plant
+phase right after the set-point arrives was tried and not kept: set-point arrival phases at the
+plant were spread nearly uniformly over the period under that load (circular concentration 0.16),
+fixed phases helped in some runs only, and the best honest value depends on the hop cost, i.e. on
+the load. Note that the first sample stamped after the applied time did not yet use the new
+set-point in 16-46 % of the commands (its set-point was still in flight), so applied ->
+joint_states is a lower bound of the time until a measurement reflects the command. The floor of
+command -> joint_states is four hops plus the tick work: an estimated 0.8-1.0 ms with an ideal
+phase on idle cores, 1.0-1.6 ms measured with the random phase under load; the 1 ms target is met in one process
+(one executor, no inter-process wake-ups), not reliably across processes in Python on 2 cores.
+
 Writes ``benchmarks/results/ros_loop.json`` and prints it. Runs with no arguments in about 3 minutes.
 """
 from __future__ import annotations
@@ -317,7 +341,13 @@ def main(argv=None) -> int:
     (ROOT / "out").mkdir(exist_ok=True)
     result = {"description": "plant_sim(nominal) + motor_driver(sim) + joint_controller at 1 kHz; see "
                              "benchmarks/ros_loop.py docstring for the definitions",
-              "targets": TARGETS, "machine": {"cpus": os.cpu_count(), "loadavg_start": os.getloadavg()}}
+              "targets": TARGETS, "machine": {"cpus": os.cpu_count(), "loadavg_start": os.getloadavg()},
+              "notes": ["loops catch up a backlog of up to loop_max_catch_up (default 5) periods; "
+                        "missed_deadlines_total counts skipped deadlines since node start (warm-up included)",
+                        "multi_process latency floor: four DDS hops between Python processes (one hop 0.14 ms p50 "
+                        "in a ping-pong, 0.2-0.5 ms inside the loaded stack) plus the wait for the plant tick, "
+                        "whose phase relative to the controller is set by the process start times (applied -> "
+                        "joint_states 0.62-1.03 ms p50 between runs at one load); see the module docstring"]}
     for i, layout in enumerate(a.layouts.split(",")):
         print(f"[ros_loop] {layout}: {a.seconds:.0f} s ...", flush=True)
         result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode, not a.no_write_on_command)

@@ -5,6 +5,7 @@
     robot_yaml: ""
     rate_hz: 1000.0
     loop_mode: "deadline"
+    loop_max_catch_up: 5
     kp_nm_per_rad: [200.0, 160.0]
     kd_nm_s_per_rad: [4.0, 3.0]
     feedback: "motor"

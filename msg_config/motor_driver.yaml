@@ -8,6 +8,7 @@
     robot_yaml: ""
     rate_hz: 1000.0
     loop_mode: "deadline"
+    loop_max_catch_up: 5
     torque_limit_nm: 2.0
     current_limit_a: 20.0
     watchdog_timeout_s: 0.2

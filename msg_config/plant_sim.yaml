@@ -8,6 +8,7 @@
     realtime_factor: 1.0
     publish_clock: false
     loop_mode: "deadline"
+    loop_max_catch_up: 5
     initial_pitch_deg: 0.0
     initial_yaw_deg: 0.0
     stamp_clock: "device"

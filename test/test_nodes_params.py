@@ -16,6 +16,20 @@ from shoulder_ros.model.yamlio import safe_load_file
 pytestmark = pytest.mark.ros
 ROS_DOMAIN_ID = 143
 
+# Waits on a node process. Its parameter services are discovered as soon as the node object
+# exists, but they answer only once the node spins, after its constructor built the backend (the
+# emulator plant: numba kernels loaded from the cache, or compiled after a model edit, which took
+# minutes with the two cores busy). So the first answer may legitimately take long; the waits stop
+# early when the process exits.
+START_TIMEOUT_S = 120.0  # the process appears on the graph (interpreter, rclpy, numpy imports)
+FIRST_ANSWER_TIMEOUT_S = 240.0  # the node spins: its first parameter answer
+RUNNING_TIMEOUT_S = 30.0  # a spinning node publishes diagnostics every 0.2 s
+
+
+def _wait(ex, proc, predicate, timeout):
+    """spin_until ``predicate`` or the process's exit (then False)."""
+    return spin_until(ex, lambda: predicate() or proc.poll() is not None, timeout) and proc.poll() is None
+
 
 def test_params_file_and_overrides_in_a_process(ros_env, ros_context, tmp_path):
     shipped = f"{config_dir()}/motor_driver.yaml"
@@ -31,10 +45,11 @@ def test_params_file_and_overrides_in_a_process(ros_env, ros_context, tmp_path):
     ex = make_executor(ros_context, probe)
     try:
         client = AsyncParameterClient(probe, "motor_driver")
-        assert spin_until(ex, client.services_are_ready, 30.0), "parameter services did not appear"
+        assert _wait(ex, proc, client.services_are_ready, START_TIMEOUT_S), \
+            f"parameter services did not appear (exit status {proc.poll()})"
         fut = client.get_parameters(["backend", "emulator_model", "watchdog_timeout_s", "torque_limit_nm", "rate_hz",
                                      "start_enabled"])
-        assert spin_until(ex, fut.done, 10.0)
+        assert _wait(ex, proc, fut.done, FIRST_ANSWER_TIMEOUT_S), f"no parameter answer (exit status {proc.poll()})"
         vals = [v for v in fut.result().values]
         assert vals[0].string_value == "emulator" and vals[1].string_value == "nominal"
         assert vals[2].double_value == pytest.approx(0.35)  # second params file
@@ -45,7 +60,7 @@ def test_params_file_and_overrides_in_a_process(ros_env, ros_context, tmp_path):
         def diag():
             m = probe.last("diagnostics")
             return m is not None and any("driver" in s.name for s in m.status)
-        assert spin_until(ex, diag, 10.0)
+        assert _wait(ex, proc, diag, RUNNING_TIMEOUT_S), f"no driver diagnostics (exit status {proc.poll()})"
         kv = {v.key: v.value for v in probe.last("diagnostics").status[0].values}
         assert kv["backend"] == "emulator" and float(kv["torque_limit_nm"]) == pytest.approx(1.25)
         assert float(kv["rate_hz"]) == 500.0 and float(kv["watchdog_timeout_s"]) == pytest.approx(0.35)
@@ -74,9 +89,12 @@ def test_three_node_processes_close_the_loop_and_exit_cleanly(ros_env, ros_conte
     probe.listen("motor_driver/applied", JointState)
     ex = make_executor(ros_context, probe)
     try:
-        ok = spin_until(ex, lambda: len(probe.msgs["joint_states"]) > 200
-                        and any(any(e != 0.0 for e in m.effort) for _, m in probe.msgs["motor_driver/applied"][-50:]),
-                        40.0)
+        def running():
+            return (len(probe.msgs["joint_states"]) > 200
+                    and any(any(e != 0.0 for e in m.effort) for _, m in probe.msgs["motor_driver/applied"][-50:]))
+
+        exited = lambda: any(p.poll() is not None for p in procs.values())  # noqa: E731
+        ok = spin_until(ex, lambda: running() or exited(), FIRST_ANSWER_TIMEOUT_S) and running()
         assert ok, {n: p.poll() for n, p in procs.items()}
         js = probe.last("joint_states")
         assert list(js.name) == ["shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left"]

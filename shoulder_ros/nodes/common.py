@@ -13,9 +13,11 @@ Loop (:class:`RateLoop`), parameter ``loop_mode``:
   :class:`LoopDriver` from the spinning thread (what :func:`run_node` and :func:`spin_executor` with
   ``nodes`` do): ``spin_once`` waits for events with a timeout up to the next deadline, then the
   due ticks run. No rcl timer in the loop, so no timer dispatch per tick and no period silently
-  skipped when a callback delays the executor (late ticks are counted as missed deadlines). The
-  loops of one process are staggered over the period. Under any other spinning (a test's own
-  ``spin_once`` loop) a fallback rcl timer ticks the loop as in ``timer`` mode.
+  skipped when a callback delays the executor: a late tick runs at once and keeps the grid, a
+  backlog of up to ``loop_max_catch_up`` periods (default 5) is run back to back (events spun in
+  between), an older backlog is skipped and counted as missed deadlines. The loops of one process
+  are staggered over the period. Under any other spinning (a test's own ``spin_once`` loop) a
+  fallback rcl timer ticks the loop as in ``timer`` mode.
 - ``timer``: ``create_timer`` on the node's clock (ROS time, so it follows ``/clock`` under
   ``use_sim_time``; use it for nodes that should follow simulated time). rcl skips a period when a
   callback is late.
@@ -190,17 +192,33 @@ class ThrottledLog:
 class RateLoop:
     """Fixed-rate loop calling ``tick(now_s, deadlines_passed)`` in the spinning thread.
 
-    ``now_s`` is the node clock (s). ``deadlines_passed`` > 1 means the tick came late by whole
-    periods (the extra periods are counted in ``missed`` and skipped, never run in a burst). Modes:
+    ``now_s`` is the node clock (s) when the tick runs. ``deadlines_passed`` is the number of loop
+    periods this tick serves: 1 normally; n > 1 when n - 1 periods were skipped (counted in
+    :attr:`missed`, never run). Summed over the ticks it is the number of periods elapsed, in
+    either mode, so a tick that advances a simulation by ``deadlines_passed`` periods (plant_sim,
+    up to its own ``max_catchup_steps``, dropping and counting the rest) keeps simulated time equal
+    to wall time; ticks that only act on the newest data (controller, driver) ignore it. Modes:
 
     - ``deadline`` (default): absolute deadlines t0 + k T on the monotonic clock. A
       :class:`LoopDriver` (what :func:`spin_executor` and :func:`run_node` use) runs the tick from the
       spinning thread at each deadline, waiting for executor events with ``spin_once`` and a timeout
       up to the next deadline: no rcl timer, so no timer dispatch and no period lost when a
-      callback makes the executor late. Under any other spinning (a test's own ``spin_once`` loop)
-      a fallback rcl timer at the rate ticks it, as in ``timer`` mode.
+      callback makes the executor late. Bounded catch-up, like a real-time loop on absolute
+      deadlines (``clock_nanosleep(TIMER_ABSTIME)``, ros2_control's ``next += period``): a late tick
+      runs at once with ``deadlines_passed`` = 1 and the grid is kept, so the next passed deadline
+      runs right after it (the driver spins the executor in between); jitter of a few periods costs
+      no iteration (counted in :attr:`caught_up`). A backlog of more than ``max_catch_up``
+      (node parameter ``loop_max_catch_up``) periods is cut: the oldest excess deadlines are
+      skipped and served by one tick (``deadlines_passed`` = 1 + skipped, counted in
+      :attr:`missed`), the last ``max_catch_up`` run back to back; a stall longer than
+      :attr:`RESYNC_PERIODS` restarts the grid at the tick. ``max_catch_up`` = 0 skips every passed
+      deadline (no catch-up). The price: under sustained overload (ticks slower than the rate) the
+      loop runs up to ``max_catch_up`` periods behind its grid, back to back, where the skipping
+      loop ran at most one period late; the tick still gets the current ``now_s``. Under any other spinning (a test's own ``spin_once`` loop) a fallback
+      rcl timer at the rate ticks the loop, as in ``timer`` mode.
     - ``timer``: one rcl timer at the rate on the node clock (follows ``/clock`` under
-      ``use_sim_time``); rcl skips periods when a callback is late.
+      ``use_sim_time``); rcl skips periods when a callback is late (no catch-up; the skipped ones
+      are reported in ``deadlines_passed`` and :attr:`missed`).
 
     The last :attr:`RING` tick times, tick CPU times and (driven) lateness are kept for
     :meth:`window_stats`.
@@ -208,18 +226,24 @@ class RateLoop:
 
     RING = 1 << 17  # 131 s of history at 1 kHz
     RESYNC_PERIODS = 50  # a stall longer than this many periods restarts the deadline grid
+    MAX_CATCH_UP = 5  # default backlog (periods) run late back to back in deadline mode
 
-    def __init__(self, node: Node, rate_hz: float, tick: Callable[[float, int], None], mode: str = "deadline") -> None:
+    def __init__(self, node: Node, rate_hz: float, tick: Callable[[float, int], None], mode: str = "deadline",
+                 max_catch_up: int = MAX_CATCH_UP) -> None:
         if not rate_hz > 0:
             raise ValueError("rate_hz must be positive")
         if mode not in ("deadline", "timer"):
             raise ValueError(f"loop_mode must be 'deadline' or 'timer', got {mode!r}")
+        if not 0 <= max_catch_up <= self.RESYNC_PERIODS:
+            raise ValueError(f"loop_max_catch_up must be in [0, {self.RESYNC_PERIODS}], got {max_catch_up!r}")
         self.node = node
         self.period_s = 1.0 / rate_hz
         self.mode = mode
+        self.max_catch_up = int(max_catch_up)
         self._tick = tick
         self.ticks = 0
-        self.missed = 0
+        self.missed = 0  # deadlines skipped: never run, reported in the deadlines_passed of the tick after them
+        self.caught_up = 0  # deadline mode: ticks run late, back to back with the next passed deadline
         self.max_period_s = 0.0
         self._last_tick: float | None = None
         self._ring_t = np.zeros(self.RING)  # monotonic tick times (s)
@@ -253,14 +277,25 @@ class RateLoop:
         return self._next if self.driven and self._next is not None else math.inf
 
     def run_if_due(self, now: float) -> bool:
-        """Run the tick if a deadline has passed at monotonic time ``now``; True if it ran."""
+        """Run the tick if a deadline has passed at monotonic time ``now``; True if it ran.
+
+        One tick per call (the :class:`LoopDriver` spins the executor between calls). A tick up to
+        :attr:`max_catch_up` periods behind serves one deadline and keeps the grid (the next call
+        runs the next passed deadline at once); a larger backlog is cut to :attr:`max_catch_up`
+        by skipping the oldest deadlines (this tick serves them too: ``deadlines_passed`` > 1,
+        counted in :attr:`missed`); beyond :attr:`RESYNC_PERIODS` the grid restarts from ``now``."""
         nxt = self._next
         if nxt is None or now < nxt:
             return False
-        n = 1 + int((now - nxt) / self.period_s)  # deadlines passed since the last tick
-        self._next = nxt + n * self.period_s
-        if n > self.RESYNC_PERIODS:  # a long stall: restart the grid rather than keep a backlog
+        backlog = 1 + int((now - nxt) / self.period_s)  # deadlines passed and not yet served
+        if backlog > self.RESYNC_PERIODS:  # a long stall: restart the grid rather than keep a backlog
+            n = backlog
             self._next = now + self.period_s
+        else:
+            n = max(1, backlog - self.max_catch_up)  # deadlines this tick serves (skips n - 1 of them)
+            self._next = nxt + n * self.period_s
+            if backlog > n:
+                self.caught_up += 1  # run late, back to back with the next one
         self.missed += n - 1
         self._record(now)
         self._run_tick(now_s(self.node), n, now - nxt)
@@ -323,7 +358,8 @@ class RateLoop:
 
     def stats(self) -> dict[str, Any]:
         return {"loop_mode": self.mode + (" (driven)" if self.driven else ""), "loop_ticks": self.ticks,
-                "loop_missed_deadlines": self.missed, "loop_max_period_ms": 1e3 * self.max_period_s}
+                "loop_missed_deadlines": self.missed, "loop_caught_up_ticks": self.caught_up,
+                "loop_max_catch_up": self.max_catch_up, "loop_max_period_ms": 1e3 * self.max_period_s}
 
     def stop(self) -> None:
         """Stop ticking (idempotent)."""
@@ -341,8 +377,11 @@ def rate_loops(nodes: Iterable[Node]) -> list[RateLoop]:
 class LoopDriver:
     """Runs deadline-mode :class:`RateLoop` ticks from the thread that spins ``executor``.
 
-    :meth:`spin_once` runs every tick whose deadline has passed, then waits for one executor event
-    at most until the next deadline. One thread, so ticks and callbacks never overlap.
+    :meth:`spin_once` runs every loop whose deadline has passed (one tick each), then waits for one
+    executor event at most until the next deadline. One thread, so ticks and callbacks never
+    overlap. A loop catching up (a backlog of passed deadlines, see :meth:`RateLoop.run_if_due`)
+    runs one tick per call, and each call spins the executor (timeout 0 when a deadline has already
+    passed), so a catch-up burst never starves subscriptions and services.
 
     Loops of nodes that follow ``/clock`` (``use_sim_time``) are left to their fallback timer, which
     runs on ROS time. With ``stagger`` (default) loop i of n starts i/n of its period later, so the loops of one

@@ -14,6 +14,10 @@ inf, size mismatch) are refused with a throttled warning.
 Identification: ``excitation`` = none | multisine | chirp | sweep | pitch_excursion | high_torque
 (see :mod:`shoulder_ros.control.excitation`) runs that trajectory once, centred on the hold posture,
 ``excitation_delay_s`` after the first joint state; ``joint_command`` is ignored while it runs.
+
+Each tick computes from the newest joint state and the node clock (excitation time included), so
+it ignores ``deadlines_passed``: ticks a late loop runs back to back to catch up (see
+:class:`~shoulder_ros.nodes.common.RateLoop`) publish the command for the current time.
 """
 from __future__ import annotations
 
@@ -41,6 +45,7 @@ DEFAULTS: dict[str, Any] = {
     "robot_yaml": "",
     "rate_hz": 1000.0,
     "loop_mode": "deadline",  # deadline (absolute monotonic deadlines) | timer (rcl timer, follows /clock), see nodes/common.py
+    "loop_max_catch_up": 5,  # deadline mode: a backlog of up to this many periods runs late, back to back; older ones are skipped
     "kp_nm_per_rad": [200.0, 160.0],
     "kd_nm_s_per_rad": [4.0, 3.0],  # higher kd excites the cable modes of the full model (measured: 8.0 limit-cycles)
     "feedback": "motor",  # motor | link
@@ -134,7 +139,8 @@ class JointController(Node):
         self.saturated_ticks = 0
         self.stale_ticks = 0
         self.last_output = None
-        self.loop = RateLoop(self, p["rate_hz"], self._tick, p["loop_mode"])
+        self.loop = RateLoop(self, p["rate_hz"], self._tick, p["loop_mode"],
+                             p["loop_max_catch_up"])
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
 
     def _on_states(self, msg: JointState) -> None:

@@ -8,7 +8,10 @@ Each loop tick (``rate_hz``, default 1 kHz, see :class:`~shoulder_ros.nodes.comm
    that torque on ``motor_driver/applied`` (effort; position/velocity NaN; stamp = send time);
    With ``write_on_command`` (default) a valid command is applied the moment it arrives (the
    tick of that period then does not write again), which removes up to one period of latency;
-   ``motor_driver/applied`` is published for every write.
+   ``motor_driver/applied`` is published for every write. The tick ignores ``deadlines_passed``;
+   the ticks a late loop runs back to back to catch up (see
+   :class:`~shoulder_ros.nodes.common.RateLoop`) each write unless a command arrived since the
+   previous one, so right after a stall the write rate briefly exceeds ``rate_hz``.
 2. a raw sample (counts, currents) is turned into ``joint_states`` as soon as it is available:
    on arrival for the ``sim`` backend, right after the write for the emulator (counts -> rad,
    current -> torque with K_t; shoulder_pitch, shoulder_yaw, motor_right, motor_left; link
@@ -55,6 +58,7 @@ DEFAULTS: dict[str, Any] = {
     "robot_yaml": "",  # the driver's own parameters (K_t, counts/rev); "" = shipped robot.yaml
     "rate_hz": 1000.0,
     "loop_mode": "deadline",  # deadline (absolute monotonic deadlines) | timer (rcl timer, follows /clock), see nodes/common.py
+    "loop_max_catch_up": 5,  # deadline mode: a backlog of up to this many periods runs late, back to back; older ones are skipped
     "torque_limit_nm": 2.0,  # per motor; the effective limit is min(this, K_t * current_limit_a)
     "current_limit_a": 20.0,
     "watchdog_timeout_s": 0.2,
@@ -100,7 +104,8 @@ class MotorDriver(Node):
         self.writes = 0
         self._written_since_tick = False
         self._now = 0.0
-        self.loop = RateLoop(self, p["rate_hz"], self._tick, p["loop_mode"])
+        self.loop = RateLoop(self, p["rate_hz"], self._tick, p["loop_mode"],
+                             p["loop_max_catch_up"])
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
 
     # --- commands -------------------------------------------------------------------------------

@@ -5,11 +5,16 @@ hardware-level topics of ``msg_config/contract.yaml``.
   ``hw/enable`` (Bool). The torque command to the plant is K_t (of this model) times the set-point
   current, held between set-points; a set-point older than ``setpoint_timeout_s`` is dropped to
   zero (the drive's own watchdog).
-- every tick advances the plant by ``1/rate_hz`` (or by every missed period too, up to
-  ``max_catchup_steps``, so simulated time keeps pace with wall time; beyond that the periods are
-  dropped and counted, so under overload simulated time slows down instead of integrating long
-  stretches under a stale command, which destabilised the loop), samples the sensor model and
-  publishes ``hw/encoders`` (JointState: names motor_right, motor_left [, shoulder_pitch,
+- every tick advances the plant by ``1/rate_hz`` times the periods it serves (``deadlines_passed``
+  of :class:`~shoulder_ros.nodes.common.RateLoop`), up to ``max_catchup_steps``, so simulated time
+  keeps pace with wall time; beyond that the periods are dropped and counted, so under overload
+  simulated time slows down instead of integrating long stretches under a stale command, which
+  destabilised the loop. In deadline mode the loop itself runs a late tick at once and a backlog of
+  up to ``loop_max_catch_up`` periods back to back (one step each, with the set-points that
+  arrived in between); only older skipped periods reach a tick as ``deadlines_passed`` > 1. So
+  ``steps + dropped_steps`` is the number of loop periods elapsed in either case (a grid restart
+  after a stall of more than ``RateLoop.RESYNC_PERIODS`` loses a fraction of one). The tick then
+  samples the sensor model and publishes ``hw/encoders`` (JointState: names motor_right, motor_left [, shoulder_pitch,
   shoulder_yaw]; position = raw counts; effort = measured current (A) for the motors, NaN for link
   encoders; velocity NaN; header stamp = sample time on the simulated device's clock, start time +
   simulated time, which equals wall time while the loop keeps up; ``stamp_clock: wall`` stamps with
@@ -50,6 +55,7 @@ DEFAULTS: dict[str, Any] = {
     "realtime_factor": 1.0,
     "publish_clock": False,
     "loop_mode": "deadline",  # deadline (absolute monotonic deadlines) | timer (rcl timer, follows /clock), see nodes/common.py
+    "loop_max_catch_up": 5,  # deadline mode: a backlog of up to this many periods runs late, back to back; older ones are skipped
     "initial_pitch_deg": 0.0,
     "initial_yaw_deg": 0.0,
     "stamp_clock": "device",  # device: start + simulated time | wall: node clock at sampling
@@ -102,7 +108,8 @@ class PlantSim(Node):
         self.pub_clock = self.create_publisher(Clock, "/clock", PUB_QOS) if p["publish_clock"] else None
         self.create_subscription(JointState, hw_topic("hw/current_setpoint"), self._on_setpoint, LOOP_SUB_QOS)
         self.create_subscription(Bool, hw_topic("hw/enable"), self._on_enable, CMD_SUB_QOS)
-        self.loop = RateLoop(self, p["rate_hz"] * p["realtime_factor"], self._tick, p["loop_mode"])
+        self.loop = RateLoop(self, p["rate_hz"] * p["realtime_factor"], self._tick, p["loop_mode"],
+                             p["loop_max_catch_up"])
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
 
     def _on_setpoint(self, msg: JointState) -> None:
