@@ -1,20 +1,32 @@
 """Diagnosis (DESIGN.md section 5, steps 4-5): fit every candidate effect not in the model, rank
 them, give a verdict, and the improve loop (add the best effect with its fitted values, repeat).
 
-A candidate is *significant* when it passes both tests:
+A candidate is *significant* when it passes three tests:
 
 - information: delta BIC = N_eff ln(RSS_c / RSS_0) + k_c ln(N_eff) < -``bic_threshold``, with N_eff
   the effective sample size of the base residual (so 60 000 correlated samples count as the few
   thousand independent ones they are worth);
-- practical: it explains at least ``min_fraction`` of the base residual's sum of squares.
+- practical: it explains at least ``min_fraction`` of the base residual's sum of squares;
+- consistency over the ``horizon_s`` blocks (the re-set windows; ``Scorer.block_consistency``):
+  the per-block reduction of the sum of squares is positive by a cluster-robust t test (t above
+  the t quantile 1 - ``block_alpha`` / 2, n_blocks - 1 dof) or by a one-sided Wilcoxon
+  signed-rank test (p < ``block_alpha`` / 2): one-sided level ``block_alpha`` in all (Bonferroni).
+  BIC with N_eff trusts the sum of squares; a few badly re-set windows (a biased rate estimate
+  in a fast move, a quasi-unstable yaw) can carry most of it, and a spurious parameter that
+  shrinks only those windows (8 s of nominal data: a 6 us sensor delay 'explaining' 69 %, a
+  0.6 g payload 63 %) makes most windows worse: it improves 5-25 % of the blocks and fails
+  both tests, while a real effect improves 60-100 % of them (a 12 V bus that saturates only in
+  the fast moves: t 1.1, rank test p 4e-6).
 
 Search: every candidate's principal (first free) parameter is first *screened* on a grid over its
-bounds (``identify.SCREEN_GRID_U``, dense near the lower bound), a global look that keeps the local
-fit out of local minima and saturated regions; the ``refine_top`` best-screened candidates, and any
-whose screened value already explains ``min_fraction / 2``, are refined by the bounded local fit
-(``max_nfev``); the others only get the Jacobian at their screened value (confidence intervals) and
-the note "screened only". Cost: about (grid + 2) predictions per candidate plus a few local fits,
-independent of the recording length beyond the family's scored-window cap.
+bounds (``identify.SCREEN_GRID_U``, dense near the lower bound) and at multiples of its typical
+magnitude (``identify.SCREEN_FACTORS``), a global look that keeps the local fit out of local minima
+and saturated regions, then minimised in 1-D inside the best point's bracket; the ``refine_top``
+best-screened candidates, and any whose screened value already explains ``min_fraction / 2``, are
+refined by the bounded local fit (``max_nfev``); the others only get the Jacobian at their screened
+value (confidence intervals) and the note "screened only". Cost: about (grid + 10) predictions per
+candidate plus a few local fits, independent of the recording length beyond the family's
+scored-window cap.
 
 It is *not identifiable* from the recording when its own parameters' Jacobian block, after
 projecting out every other free parameter's columns, is rank-deficient (condition > 1e6;
@@ -35,9 +47,11 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
+from scipy.stats import t as t_dist
 
 from shoulder_ros.analysis.compare import compare_mode, default_mode
 from shoulder_ros.analysis.family import ModelFamily, Recording
+
 from shoulder_ros.analysis.identify import (FitResult, ParamEstimate, Scorer, fit_effects, free_parameters,
                                             screen_parameter)
 
@@ -58,13 +72,16 @@ class Candidate:
     params: list[ParamEstimate] = field(default_factory=list)
     identifiable: bool = True
     significant: bool = False
+    block_t: float = float("nan")  # consistency over the re-set blocks (see diagnose)
+    block_p: float = float("nan")
     fit: FitResult | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
         def num(x: float):
             return float(x) if x is not None and math.isfinite(x) else None
         return {"effect": self.effect, "status": self.status, "explained_fraction": num(self.explained_fraction),
-                "delta_bic": num(self.delta_bic), "significant": self.significant,
+                "delta_bic": num(self.delta_bic), "block_t": num(self.block_t),
+                "block_p": num(self.block_p), "significant": self.significant,
                 "identifiable": self.identifiable, "note": self.note,
                 "params": [p.as_dict() for p in self.params],
                 "evaluations": self.fit.nfev if self.fit else 0,
@@ -128,7 +145,7 @@ def _noise_check(family: ModelFamily, scorer: Scorer, base: FitResult, factor: f
 def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fit_base: bool = False,
              candidates: Sequence[str] | None = None, horizon_s: float = 0.2, stride: int = 1,
              max_nfev: int = 12, bic_threshold: float = 10.0, min_fraction: float = 0.05,
-             floor_factor: float = 1.5, screen: bool = True, refine_top: int = 3,
+             floor_factor: float = 1.5, screen: bool = True, refine_top: int = 3, block_alpha: float = 0.05,
              progress: Callable[[str], None] | None = None) -> Diagnosis:
     """Rank the candidate effects (default: every library effect not in the model).
 
@@ -196,8 +213,14 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         k_c = len([1 for e, _ in free if e == name])
         dbic = n_eff * math.log(max(fit.rss, 1e-300) / max(base.rss, 1e-300)) + k_c * math.log(max(n_eff, 1.0))
         own = [p for p in fit.params if p.effect == name]
-        passes = dbic < -bic_threshold and frac >= min_fraction
-        cand = Candidate(name, "fitted", explained_fraction=frac, delta_bic=dbic, params=own, fit=fit)
+        bt, bp, nb = scorer.block_consistency(base.residual, fit.residual)
+        consistent = bt >= t_dist.ppf(1.0 - block_alpha / 2, max(nb - 1, 1)) or bp < block_alpha / 2
+        passes = dbic < -bic_threshold and frac >= min_fraction and consistent
+        cand = Candidate(name, "fitted", explained_fraction=frac, delta_bic=dbic, params=own, fit=fit,
+                         block_t=bt, block_p=bp)
+        if dbic < -bic_threshold and frac >= min_fraction and not consistent:
+            cand.note = (f"improvement not consistent over the {nb} re-set blocks (t {bt:.2f}, rank-test p "
+                         f"{bp:.2g}): it comes from a few windows, not from an effect acting throughout")
         cond_own = fit.condition_of(name)
         principal = own[0] if own else None
         if i not in refine_set:

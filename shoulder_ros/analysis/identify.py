@@ -21,13 +21,14 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize_scalar
+from scipy.stats import t as t_dist, wilcoxon
 
 from shoulder_ros.analysis.family import EffectValues, ModelFamily, ParamSpec, Recording
 from shoulder_ros.analysis.metrics import effective_sample_size
 
 __all__ = ["Scorer", "ParamEstimate", "FitResult", "fit_effects", "free_parameters", "bic", "screen_parameter",
-           "SCREEN_GRID_U"]
+           "SCREEN_GRID_U", "SCREEN_FACTORS"]
 
 Z95 = 1.959963984540054
 
@@ -61,7 +62,34 @@ class Scorer:
             sd = float(np.std(self.targets[c][self.masks[c]]))
             self.scales[c] = sd if sd > 0 else 1.0
         self.n = int(sum(m.sum() for m in self.masks.values()))
+        # block (``horizon_s`` of time) of every element of the residual vector: in short_horizon
+        # the prediction windows (re-set every horizon_s from sample 0), elsewhere contiguous time
+        # blocks; the unit of the block-consistency test
+        h = max(1, int(round(horizon_s / rec.dt))) if rec.dt > 0 else max(1, n)
+        sample_block = np.arange(n) // h
+        self.blocks = np.concatenate([sample_block[self.masks[c]] for c in self.channels])
         self.evaluations = 0
+
+    def block_consistency(self, r_base: np.ndarray, r_new: np.ndarray) -> tuple[float, float, int]:
+        """Is the improvement r_base -> r_new consistent over the blocks? Per block, the reduction
+        of the sum of squares d_b; returns (t, p_rank, n_blocks): t = mean(d) / (sd(d) / sqrt(n))
+        (a cluster-robust t: residuals are correlated within a block, nearly independent across
+        re-sets) and the one-sided p value of the Wilcoxon signed-rank test that d is centred
+        above 0. A missing effect lowers the residual wherever it is excited: t is large when the
+        improvement is spread evenly, the rank test when it is skewed (a few strongly excited
+        blocks, many a little better). A spurious fit that buys a large reduction in one or two
+        badly re-set blocks while the others get worse fails both."""
+        nb = int(self.blocks.max()) + 1 if len(self.blocks) else 0
+        d = np.bincount(self.blocks, weights=r_base ** 2 - r_new ** 2, minlength=nb)
+        d = d[np.bincount(self.blocks, minlength=nb) > 0]
+        if len(d) < 6:  # too few blocks to judge: no evidence against
+            return math.inf, 0.0, len(d)
+        sd = float(np.std(d, ddof=1))
+        m = float(np.mean(d))
+        t = m / (sd / math.sqrt(len(d))) if sd > 0 else (math.inf if m > 0 else 0.0)
+        nz = d[d != 0]
+        p = float(wilcoxon(nz, alternative="greater").pvalue) if len(nz) >= 6 else (0.0 if m > 0 else 1.0)
+        return t, p, len(d)
 
     # a scored sample whose prediction is not finite (the model diverged) or is further than this
     # many target standard deviations away counts as this error: a diverging candidate must
@@ -168,52 +196,63 @@ class FitResult:
 # points in the unit (bound-mapped) coordinate where a parameter is screened before the local fit:
 # dense near the lower bound (realistic magnitudes are usually small against physical bounds)
 SCREEN_GRID_U = (0.0, 0.01, 0.03, 0.07, 0.15, 0.3, 0.5, 0.75, 1.0)
+# and multiples of the parameter's typical magnitude (its candidate starting value), half a
+# decade apart: physical bounds are often decades wider than realistic values (a loss scale of 1
+# in [0, 10000] lies below the first bound-mapped grid point)
+SCREEN_FACTORS = (0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
 
 
 def screen_parameter(family: ModelFamily, effect: str, spec: ParamSpec, scorer: "Scorer",
-                     grid_u: Sequence[float] = SCREEN_GRID_U,
-                     refine_steps: int = 4) -> tuple[ModelFamily, float, list[tuple[float, float]]]:
-    """Evaluate the residual with ``effect.spec`` at the grid points (other values as in
-    ``family``) and return (the family at the best point, its RSS, [(value, rss)]).
+                     grid_u: Sequence[float] = SCREEN_GRID_U, factors: Sequence[float] = SCREEN_FACTORS,
+                     refine_steps: int = 10, rtol: float = 2e-3) -> tuple[ModelFamily, float, list[tuple[float, float]]]:
+    """Evaluate the residual with ``effect.spec`` at the grid points (``grid_u`` in the
+    bound-mapped coordinate, and ``factors`` x the typical magnitude ``|spec.default|``, else the
+    current value; other values as in ``family``) and return (the family at the best point, its
+    RSS, [(value, rss)]).
 
     A global look at one parameter costs len(grid) predictions and keeps the local fit out of
-    local minima and saturated regions (a start far from the optimum, a flat residual); then up
-    to ``refine_steps`` parabolic steps in the bracket around the best point.
+    local minima and saturated regions (a start far from the optimum, a flat residual). Then a
+    bounded 1-D minimisation (Brent: parabolic steps with golden-section safeguards) inside the
+    bracket of the best grid point's neighbours, at most ``refine_steps`` predictions, to a
+    tolerance of ``rtol`` x the bracket width: the grid is half a decade coarse near the typical
+    magnitude, and the local fit's finite-difference Jacobian cannot see past a kink (a Coulomb or
+    saturation onset) or a flat stretch.
     """
     base = family.effects()
-    pts = sorted({*(float(u) for u in grid_u), float(np.clip(_to_u(base[effect][spec.name], spec), 0.0, 1.0))})
+    x0 = float(base[effect][spec.name])
+    typical = abs(spec.default) or abs(x0)
+    pts = {*(float(u) for u in grid_u), float(np.clip(_to_u(x0, spec), 0.0, 1.0))}
+    if typical > 0:
+        for f in factors:
+            for x in (typical * f, -typical * f) if spec.lower < 0 else (typical * f,):
+                if spec.lower <= x <= spec.upper:
+                    pts.add(float(np.clip(_to_u(x, spec), 0.0, 1.0)))
     table: list[tuple[float, float]] = []
     fams: dict[float, ModelFamily] = {}
     scores: dict[float, float] = {}
 
-    def evaluate(u: float) -> None:
+    def evaluate(u: float) -> float:
+        if u in scores:
+            return scores[u]
         eff = {k: dict(v) for k, v in base.items()}
         eff[effect][spec.name] = _from_u(u, spec)
         fam = family.with_effects(eff)
         r = scorer.residual(fam)
         fams[u], scores[u] = fam, float(r @ r)
         table.append((eff[effect][spec.name], scores[u]))
+        return scores[u]
 
-    for u in pts:
+    for u in sorted(pts):
         evaluate(u)
-    # successive parabolic refinement inside the bracket around the best grid point (the local
-    # fit's finite-difference Jacobian cannot see past a saturation kink or a flat stretch)
-    for _ in range(refine_steps):
-        us = sorted(scores)
-        i = min(range(len(us)), key=lambda j: scores[us[j]])
-        if i == 0 or i == len(us) - 1:
-            break
-        a, b, c = us[i - 1], us[i], us[i + 1]
-        fa, fb, fc = scores[a], scores[b], scores[c]
-        den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
-        if den == 0 or not all(map(math.isfinite, (fa, fb, fc))):
-            break
-        v = b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den
-        if not (a < v < c) or min(abs(v - b), abs(v - a), abs(v - c)) < 1e-9:
-            v = 0.5 * (b + (a if fa < fc else c))  # bisect towards the lower neighbour
-        if v in scores:
-            break
-        evaluate(v)
+    us = sorted(scores)
+    i = min(range(len(us)), key=lambda j: scores[us[j]])
+    lo, hi = us[max(i - 1, 0)], us[min(i + 1, len(us) - 1)]
+    if refine_steps > 0 and hi > lo and math.isfinite(scores[us[i]]):
+        try:
+            minimize_scalar(evaluate, bounds=(lo, hi), method="bounded",
+                            options={"xatol": rtol * (hi - lo), "maxiter": int(refine_steps)})
+        except Exception:  # keep the grid's best point
+            pass
     u_best = min(scores, key=scores.get)
     return fams[u_best], scores[u_best], table
 
