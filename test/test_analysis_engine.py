@@ -185,3 +185,35 @@ def test_cli_improve_on_csv(tmp_path):
     assert "coulomb_friction" in load_family(out_model).effects()
     assert main(["diagnose", str(csv), "--model", str(cfg), "--fit", "--json", str(out_json), "--quiet"]) == 0
     assert json.loads(out_json.read_text())["verdict"] == "missing: coulomb_friction"
+
+
+# -- significance and search helpers ----------------------------------------------------------------
+def test_block_consistency_rejects_a_few_windows_and_accepts_a_skewed_real_gain():
+    from types import SimpleNamespace
+
+    from shoulder_ros.analysis.identify import Scorer
+    rng = np.random.default_rng(3)
+    nb, per = 40, 50
+    blocks = np.repeat(np.arange(nb), per)
+    fake = SimpleNamespace(blocks=blocks)
+    base = rng.standard_normal(nb * per)
+    # spurious: one window's error removed, every other window a little worse
+    spur = base * 1.02
+    spur[:per] = 0.1 * base[:per]
+    t, p, n = Scorer.block_consistency(fake, base, spur)
+    assert n == nb and t < 1.7 and p > 0.5, (t, p)
+    # real but skewed: every window better, by very different amounts (a few strongly excited)
+    gain = np.repeat(rng.lognormal(0.0, 2.0, nb), per)
+    real = base / np.sqrt(1.0 + gain)
+    t, p, _ = Scorer.block_consistency(fake, base, real)
+    assert p < 1e-6, (t, p)
+
+
+def test_plateau_of_a_screened_table():
+    from shoulder_ros.analysis.diagnose import _plateau
+    # rss flat from 16.3 V up (a saturation limit never reached), higher below
+    table = [(6.0, 5719.5), (11.0, 34.9), (14.0, 1.69), (15.5, 1.464), (16.3, 1.462), (18.0, 1.462),
+             (31.0, 1.462), (1000.0, 1.462)]
+    assert _plateau(table, 1.462) == (16.3, 1000.0)
+    # a proper minimum has no plateau
+    assert _plateau([(1.0, 3.0), (2.0, 1.0), (3.0, 2.0)], 1.0) is None

@@ -32,7 +32,10 @@ It is *not identifiable* from the recording when its own parameters' Jacobian bl
 projecting out every other free parameter's columns, is rank-deficient (condition > 1e6;
 ``FitResult.condition_of``), or when it would be significant but its principal parameter's 95 %
 CI half-width exceeds the value; the note then names the excitation that would reveal it
-(``EffectInfo.reveal``). A poorly determined *secondary* parameter only adds a note. Identifiable
+(``EffectInfo.reveal``). A poorly determined *secondary* parameter only adds a note. A significant
+candidate whose principal parameter has no influence around its fit (a plateau of the screened
+RSS: a bus voltage the recording never saturates) is present but its value is not determined: it
+stays identifiable as an effect, and the parameter's interval is the plateau, with a note. Identifiable
 candidates rank before unidentifiable ones (by explained fraction within each group). A candidate
 whose ``requires`` are not in the model is skipped with a note. The verdict is "no significant
 missing effect" when every scored channel's residual RMS is within ``floor_factor`` x
@@ -185,14 +188,14 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         eff = trial.effects()
         free = free_parameters(eff, lib, only=None if fit_base else [name])
         own_specs = [s for e, s in free if e == name]
-        rss_s = math.inf
+        rss_s, table = math.inf, []
         if own_specs and screen:
             try:
-                trial, rss_s, _table = screen_parameter(trial, name, own_specs[0], scorer)
+                trial, rss_s, table = screen_parameter(trial, name, own_specs[0], scorer)
             except Exception as exc:  # a user effect may fail; report it, keep going
                 out.append(Candidate(name, "failed", note=f"evaluation failed: {exc!r}"))
                 continue
-        screened.append((name, trial, free, rss_s))
+        screened.append((name, trial, free, rss_s, table))
     # 2. refine: a local fit of the most promising candidates; the others get a Jacobian at their
     # screened value (confidence intervals) only
     order = sorted(range(len(screened)), key=lambda i: screened[i][3])
@@ -201,7 +204,7 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         frac_s = 1.0 - screened[i][3] / base.rss if base.rss > 0 and math.isfinite(screened[i][3]) else 1.0
         if frac_s >= 0.5 * min_fraction:
             refine_set.add(i)
-    for i, (name, trial, free, rss_s) in enumerate(screened):
+    for i, (name, trial, free, rss_s, table) in enumerate(screened):
         info = lib[name]
         try:
             fit = fit_effects(trial, rec, mode, free, scorer=scorer, n_eff=n_eff, progress=progress, label=name,
@@ -218,14 +221,27 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         passes = dbic < -bic_threshold and frac >= min_fraction and consistent
         cand = Candidate(name, "fitted", explained_fraction=frac, delta_bic=dbic, params=own, fit=fit,
                          block_t=bt, block_p=bp)
-        if dbic < -bic_threshold and frac >= min_fraction and not consistent:
-            cand.note = (f"improvement not consistent over the {nb} re-set blocks (t {bt:.2f}, rank-test p "
-                         f"{bp:.2g}): it comes from a few windows, not from an effect acting throughout")
         cond_own = fit.condition_of(name)
         principal = own[0] if own else None
         if i not in refine_set:
             cand.note = "screened only (explains little on the parameter grid); not refined"
-        if not passes and any(d.startswith(name + ".") for d in fit.dead):
+        if dbic < -bic_threshold and frac >= min_fraction and not consistent:
+            cand.note = (f"improvement not consistent over the {nb} re-set blocks (t {bt:.2f}, rank-test p "
+                         f"{bp:.2g}): it comes from a few windows, not from an effect acting throughout")
+        plateau = _plateau(table, fit.rss) if principal is not None and passes and \
+            f"{name}.{principal.name}" in fit.dead else None
+        if plateau is not None:
+            # the effect is present (nested test: off is the base model) but its principal parameter
+            # has no influence around the fit: every value of the plateau fits equally (a saturation
+            # limit the recording never reaches); report the plateau as its interval
+            spec = next(sp for e, sp in free if e == name)
+            lo_p, hi_p = plateau
+            principal.ci_low, principal.ci_high = lo_p, (spec.upper if hi_p >= spec.upper else hi_p)
+            cand.note = (f"{principal.name} not determined by this recording: every value in "
+                         f"[{principal.ci_low:.4g}, {principal.ci_high:.4g}] fits equally (no influence there); "
+                         f"the effect itself is significant; excitation that would reveal the value: "
+                         f"{info.reveal or 'unknown'}")
+        elif not passes and any(d.startswith(name + ".") for d in fit.dead):
             cand.note = (f"no detectable contribution at the fitted values ({', '.join(fit.dead)} "
                          f"without influence)")
         elif cond_own > 1e6 or principal is None:
@@ -258,6 +274,22 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
     verdict = f"missing: {best_out.effect}" if best_out is not None else NO_MISSING
     say(f"diagnose: {verdict} ({time.perf_counter() - t0:.2f} s)")
     return Diagnosis(mode, base, ranking, verdict, best_out, at_floor, noise, notes, time.perf_counter() - t0)
+
+
+def _plateau(table: Sequence[tuple[float, float]], rss: float, rtol: float = 1e-6) -> tuple[float, float] | None:
+    """(lowest, highest) screened value whose RSS equals ``rss`` (the fit's) within ``rtol`` and
+    that are contiguous in the screened order around the best one; None if fewer than two."""
+    if not table or not math.isfinite(rss):
+        return None
+    pts = sorted(table)
+    flat = [abs(r - rss) <= rtol * max(abs(rss), 1e-300) for _, r in pts]
+    if sum(flat) < 2:
+        return None
+    k = flat.index(True)
+    j = k
+    while j + 1 < len(pts) and flat[j + 1]:
+        j += 1
+    return (pts[k][0], pts[j][0]) if j > k else None
 
 
 @dataclass
