@@ -1,9 +1,13 @@
 """Hidden-effect tests: data from nominal + one effect (virtual identification experiment through
 the sensor model), analyst model = nominal (+ cable_compliance where the effect requires it).
 
-Each case asserts: the hidden effect ranks first and is significant, its principal fitted parameter
-is within 25 % of the truth, and the short-horizon error falls by at least half (or to within 1.5x
-of the noise floor). Magnitudes (realistic, stated):
+Each case asserts: the hidden effect ranks first and is significant (BIC, explained fraction and
+consistency over the re-set windows, see diagnose), its principal fitted parameter is within 25 %
+of the truth, and the short-horizon error falls by at least half (or to within 1.5x of the noise
+floor). Each case prints its rank, estimate, error before/after and runner-up (``pytest -rA``).
+Fast cases (8 s) in the default suite; the full matrix (20 s), the second nominal seed, the long
+nominal record, the two-effect improve loop and transmission_loss behind ``-m slow``.
+Magnitudes (realistic, stated):
 
 - motor_friction: Coulomb 0.02 N m at each motor (2x the DESIGN assumption);
 - bearing_friction: Eq. 18 coefficient 0.0358125 (the paper's formula);
@@ -12,7 +16,11 @@ of the noise floor). Magnitudes (realistic, stated):
 - spring_initial_tension: F_i = 20 N; payload: 1 kg at the tip; sensor_delay: 3 ms;
 - motor_electrical: a 12 V bench supply instead of 48 V, so the PI loop's voltage saturates once
   back-EMF K_e omega + R i exceeds 12 V (motor speeds beyond about 60 rad/s in the chirps and fast
-  moves); at 48 V the 2 kHz current loop is indistinguishable from an ideal drive at 1 kHz sampling.
+  moves). At 16.8 V (seed 11) no scored window saturates: the drive dynamics are still found
+  (explained 93 %), the bus voltage is reported as not determined (interval [16.3, 1000] V, the
+  plateau of the screened residual), not as a value;
+- transmission_loss (Eq. 17) at its default magnitude (loss_scale 1): identifiable, but it is the
+  weakest effect of the library (see its test for the numbers).
 """
 from __future__ import annotations
 
@@ -64,6 +72,10 @@ def _check_case(effect: str, duration_s: float, seed: int = 1):
     floor_ok = all(float(np.sqrt(np.nanmean((rec.channels[c] - resid[c]) ** 2))) <= 1.5 * fam.noise_floor(rec, c)
                    for c in resid if c.endswith("/position"))
     assert after <= 0.5 * before or floor_ok, (before, after)
+    print(f"{effect}: rank 1 of {len(d.candidates)}, {principal} {est:.4g} (truth {values[principal]:.4g}), "
+          f"rss {before:.4g} -> {after:.4g} ({after / before:.3g}), explained {top.explained_fraction:.3f}, "
+          f"delta BIC {top.delta_bic:.0f}, block t {top.block_t:.2f} p {top.block_p:.2g}; runner-up "
+          f"{d.candidates[1].effect} {d.candidates[1].explained_fraction:.3f}")
     return d
 
 
@@ -106,18 +118,37 @@ def test_two_hidden_effects_found_in_two_steps():
     res = improve(ShoulderFamily(nominal), rec, max_steps=3)
     added = [s["effect"] for s in res.steps[1:]]
     assert set(added[:2]) == {"motor_friction", "payload"}, added
+    assert len(added) == 2 and res.diagnoses[-1].verdict == NO_MISSING, (added, res.diagnoses[-1].notes)
+    # each step lowers the error; after both, the values are near the truth
+    nrmse = [s["metrics"]["nrmse"] for s in res.steps]
+    assert nrmse[1] < nrmse[0] and nrmse[2] < nrmse[1], nrmse
+    vals = res.family.effects()
+    assert abs(vals["motor_friction"]["coulomb_friction_nm"] - 0.02) <= 0.25 * 0.02, vals["motor_friction"]
+    assert abs(vals["payload"]["payload_kg"] - 1.0) <= 0.25, vals["payload"]
+    print(f"two effects: steps {added}, nrmse {[round(x, 4) for x in nrmse]}, final verdict {res.diagnoses[-1].verdict}, "
+          f"coulomb {vals['motor_friction']['coulomb_friction_nm']:.4g}, payload {vals['payload']['payload_kg']:.4g}")
 
 
 @pytest.mark.slow
 def test_transmission_loss_identifiability_at_default_magnitude():
-    """Eq. 17 at loss_scale 1 (about 0.09 % of the torque): reported, not asserted found. The
-    diagnosis must not claim it with a confident estimate of the wrong size."""
+    """Eq. 17 at loss_scale 1 (its default magnitude) IS identifiable from 20 s of the default
+    identification experiment, as the weakest effect of the library. Measured (seed 4): the nominal
+    model's short-horizon residual is only 4.4x the noise floor (pitch); transmission_loss explains
+    54 % of it, delta BIC -952, loss_scale 0.99 (95 % CI 0.94-1.04), improvement consistent over
+    the 75 re-set windows (block t 2.54, 72 % of windows better), residual after 1.26x the floor;
+    runner-up bearing_friction (the other torque-proportional loss) explains 44 %, so the margin
+    of the ranking is ten points. Before the screening grid included multiples of the typical
+    magnitude the search never looked below loss_scale 100 in [0, 10000], fitted 0.002 and
+    reported "no significant missing effect"."""
     nominal = load_model("nominal")
     truth = nominal.added("transmission_loss", {"loss_scale": 1.0})
     rec = to_recording(run_experiment(truth, "identification", 20.0, 4))
     d = diagnose(ShoulderFamily(nominal), rec)
-    if d.verdict == "missing: transmission_loss":
-        est = d.best.params[0].value
-        assert 0.5 <= est <= 2.0, est
-    else:
-        assert d.verdict == NO_MISSING or "transmission_loss" not in d.verdict
+    assert d.verdict == "missing: transmission_loss", [(c.effect, c.explained_fraction) for c in d.candidates[:3]]
+    tl = d.candidates[0]
+    est = {p.name: p for p in tl.params}["loss_scale"]
+    assert abs(est.value - 1.0) <= 0.25, est
+    assert tl.identifiable and tl.explained_fraction > 0.2
+    print(f"transmission_loss: loss_scale {est.value:.4g} (95 % CI {est.ci_low:.3g}-{est.ci_high:.3g}), explained "
+          f"{tl.explained_fraction:.3f}, delta BIC {tl.delta_bic:.0f}, block t {tl.block_t:.2f} p {tl.block_p:.2g}; "
+          f"runner-up {d.candidates[1].effect} {d.candidates[1].explained_fraction:.3f}")
