@@ -20,7 +20,10 @@ tick. Measured over ``--seconds`` (default 60) after a warm-up:
 - latency applied -> joint_states: from that applied stamp to the arrival at the probe of the first
   ``joint_states`` whose sample time (header stamp) is not earlier than it, i.e. the first
   measurement that can reflect the command (plant_sim runs with ``stamp_clock: wall`` here so sample
-  stamps are wall-clock); ``latency_*`` = command -> joint_states (the sum path);
+  stamps are wall-clock); ``latency_applied_to_sample_*``: from the applied stamp to that
+  measurement's sample stamp (set-point hop to the plant plus the plant's wait for its step; the
+  rest, sample -> joint_states, is the hop back to the driver, the driver and the hop to the
+  probe); ``latency_*`` = command -> joint_states (the sum path);
 - CPU per node: ``/proc/<pid>/stat`` time over the window for processes; in one process the
   thread CPU spent in each node's ticks (subscription callbacks not included) plus the process total;
 - contention: the time each stack process's main thread spent runnable but waiting for a CPU
@@ -32,25 +35,35 @@ Loops: the deadline loops catch up a backlog of up to ``loop_max_catch_up`` (def
 (see :class:`shoulder_ros.nodes.common.RateLoop`), so jitter of a few periods costs no iteration;
 ``missed_deadlines_total`` counts only the skipped ones (since the node started, warm-up included).
 
-Multi-process latency floor (measured 2026-12-15 while two CPU-bound processes of other work used
-the two cores, load average 4-6). The path command -> joint_states crosses four DDS hops between
-Python processes: controller -> driver (``motor_commands``), driver -> plant
-(``hw/current_setpoint``), plant -> driver (``hw/encoders``), driver -> probe (``joint_states``),
-plus the wait for the plant's next tick. One hop (publish to callback, EventsExecutor in both
-processes, 4-joint JointState at 1 kHz, ping-pong) costs 0.14 ms p50 (round trip 0.26 ms, p90
-0.34 ms); inside the running stack a hop measured 0.2-0.5 ms p50 (the receiving process is often
-busy or waiting for a CPU). The plant's wait is set by the relative phase of the processes' loops,
-fixed by their start times: applied -> joint_states p50 was 0.62, 0.95, 1.03 and 0.99 ms in four
-10 s runs at the same load (command -> joint_states 0.99-1.63 ms). A fixed or adaptive plant
-phase right after the set-point arrives was tried and not kept: set-point arrival phases at the
-plant were spread nearly uniformly over the period under that load (circular concentration 0.16),
-fixed phases helped in some runs only, and the best honest value depends on the hop cost, i.e. on
-the load. Note that the first sample stamped after the applied time did not yet use the new
-set-point in 16-46 % of the commands (its set-point was still in flight), so applied ->
-joint_states is a lower bound of the time until a measurement reflects the command. The floor of
-command -> joint_states is four hops plus the tick work: an estimated 0.8-1.0 ms with an ideal
-phase on idle cores, 1.0-1.6 ms measured with the random phase under load; the 1 ms target is met in one process
-(one executor, no inter-process wake-ups), not reliably across processes in Python on 2 cores.
+plant_sim stepping (``sync``, see :class:`shoulder_ros.control.device_sync.SyncStepper`): the
+benchmark uses the node default (``command``: a set-point runs the due plant step at once, the
+device clock slaved to the driver); ``--plant-sync clock`` gives the previous behaviour (the plant
+steps on its own loop tick, a set-point waits for it). The plant runs the nominal model with a
+noise-free current sensor (written to ``out/bench_model/``): the ideal drive's measured current is
+then exactly the set-point of the plant's last step, so ``latency_reflected_*`` is the time from a
+command to the first ``joint_states`` whose motor efforts equal its applied torques, i.e. the
+first measurement that really used it (``commands_never_reflected``: none within 30 samples,
+because the set-point was superseded before a step or the measurement was lost on the way). The
+older ``latency_*`` (first sample stamped after the applied time) is only a lower bound in
+``clock`` mode, where that sample often still used the previous set-point.
+
+Measured 2026-12-15, 15 s per layout, A/B interleaved (command, clock, clock, command, command,
+clock), while another engineer's CPU-bound job used about one core (load average 3.3-5.1; "other
+processes" 11-100 % of a core). One process: ``command`` latency p50 0.82-1.33 ms, reflected
+0.80-1.13 ms; ``clock`` latency p50 0.91-1.66 ms but reflected 1.80-2.11 ms (the measured
+sample had not used the command yet; the honest latency was a period more). Multi process: 2.3-5.1
+ms (``command``) against 3.2-6.2 ms (``clock``), reflected 2.1-4.9 against 3.2-6.0 ms, both set by
+CPU contention: the three node processes and the probe use about 1.6 of the 2 cores themselves,
+their main threads waited for a CPU 24-74 % of the time, and a single DDS hop then costs 0.6-2 ms
+(command -> applied, one hop plus the driver, 0.77-2.1 ms p50), where it costs 0.14 ms p50 on idle
+cores (ping-pong, EventsExecutor both sides). So ``command`` removes the wait for the plant's tick
+(applied -> plant sample is one hop, no more: 0.34 ms in one process; in ``clock`` 0-1 ms of
+waiting that the lower-bound metric partly hides) and the 1 ms target holds in one process, but
+across processes the floor is four hops (controller -> driver -> plant -> driver -> probe) plus the
+tick work: an estimated 0.6-0.8 ms on idle cores (not measured here), far more on these loaded 2 cores, not reliably below
+1 ms in Python here. ``joint_states`` reached the probe at only 340-830 Hz in multi process under
+that load (the driver's best-effort, keep-last-1 ``hw/encoders`` subscription drops samples when
+its process waits for a CPU).
 
 Writes ``benchmarks/results/ros_loop.json`` and prints it. Runs with no arguments in about 3 minutes.
 """
@@ -71,15 +84,34 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 NODES = ["plant_sim", "motor_driver", "joint_controller"]
+
+
+def exact_current_model() -> str:
+    """The nominal model with a noise-free current sensor (written under out/bench_model/): the ideal
+    drive's measured current is then exactly the set-point of the plant's last step, so each
+    ``joint_states`` motor effort (K_t times it) tells which command that measurement reflects."""
+    d = ROOT / "out" / "bench_model"
+    d.mkdir(parents=True, exist_ok=True)
+    cfg = ROOT / "msg_config"
+    robot = (cfg / "robot.yaml").read_text()
+    lines = [ln if not ln.strip().startswith("current_noise_a:") else
+             "  current_noise_a: {value: 0.0, source: \"benchmark: noise-free current sensor\"}"
+             for ln in robot.splitlines()]
+    assert any("benchmark: noise-free" in ln for ln in lines)
+    (d / "robot.yaml").write_text("\n".join(lines) + "\n")
+    model = (cfg / "models" / "nominal.yaml").read_text().replace("name: nominal", "name: nominal_exact_current", 1)
+    (d / "nominal_exact_current.yaml").write_text(model.replace("model: shoulder", "model: shoulder\nrobot: robot.yaml", 1))
+    return str(d / "nominal_exact_current.yaml")
 CLASSES = {"plant_sim": "PlantSim", "motor_driver": "MotorDriver", "joint_controller": "JointController"}
 TARGETS = {"rate_hz_min": 990.0, "period_p99_ms_max": 2.5, "latency_p50_ms_max": 1.0}
 
 
-def node_params(seconds: float, loop_mode: str | None = None, write_on_command: bool = True) -> dict[str, dict]:
-    """Parameter overrides of the three nodes (``loop_mode`` None: the nodes' default)."""
+def node_params(seconds: float, loop_mode: str | None = None, write_on_command: bool = True,
+                plant_sync: str | None = None) -> dict[str, dict]:
+    """Parameter overrides of the three nodes (``loop_mode``, ``plant_sync`` None: the nodes' default)."""
     window = seconds
     params = {
-        "plant_sim": {"model": "nominal", "loop_stats_window_s": window,
+        "plant_sim": {"model": exact_current_model(), "loop_stats_window_s": window,
                       "stamp_clock": "wall"},  # wall-clock sample stamps: latencies need one clock
         "motor_driver": {"backend": "sim", "loop_stats_window_s": window, "write_on_command": write_on_command},
         "joint_controller": {"loop_stats_window_s": window, "excitation": "multisine",
@@ -89,6 +121,8 @@ def node_params(seconds: float, loop_mode: str | None = None, write_on_command: 
     if loop_mode is not None:
         for p in params.values():
             p["loop_mode"] = loop_mode
+    if plant_sync is not None:
+        params["plant_sim"]["sync"] = plant_sync
     return params
 
 
@@ -99,7 +133,8 @@ def fmt(v) -> str:
 
 
 # ---------------------------------------------------------------- child: all nodes in one process --
-def child_one_process(seconds: float, loop_mode: str | None, write_on_command: bool) -> None:
+def child_one_process(seconds: float, loop_mode: str | None, write_on_command: bool,
+                      plant_sync: str | None = None) -> None:
     import importlib
 
     import rclpy
@@ -108,7 +143,7 @@ def child_one_process(seconds: float, loop_mode: str | None, write_on_command: b
     from shoulder_ros.nodes.common import make_executor, spin_executor
 
     rclpy.init()
-    params = node_params(seconds, loop_mode, write_on_command)
+    params = node_params(seconds, loop_mode, write_on_command, plant_sync)
     nodes = []
     try:
         for name in NODES:
@@ -149,7 +184,7 @@ def machine_busy_s() -> float:
 
 
 def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str | None = None,
-               write_on_command: bool = True) -> dict:
+               write_on_command: bool = True, plant_sync: str | None = None) -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
@@ -161,14 +196,15 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p))
     env.setdefault("ROS_LOG_DIR", str(ROOT / "out" / "ros_log"))
-    params = node_params(seconds, loop_mode, write_on_command)
+    params = node_params(seconds, loop_mode, write_on_command, plant_sync)
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
     if layout == "one_process":
         logs["stack"] = open(ROOT / "out" / f"bench_{layout}.log", "w")
         procs["stack"] = subprocess.Popen([sys.executable, __file__, "--child", "--seconds", str(seconds)]
                                           + ([] if loop_mode is None else ["--loop-mode", loop_mode])
-                                          + ([] if write_on_command else ["--no-write-on-command"]), env=env,
+                                          + ([] if write_on_command else ["--no-write-on-command"])
+                                          + ([] if plant_sync is None else ["--plant-sync", plant_sync]), env=env,
                                           stdout=logs["stack"], stderr=subprocess.STDOUT)
     else:
         for name in NODES:
@@ -196,7 +232,8 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
 
     def on_states(m):
         if recording["on"]:
-            rec["states"].append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, time.time()))
+            rec["states"].append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, time.time(),
+                                  m.effort[2], m.effort[3]))
 
     def on_diag(m):
         for s in m.status:
@@ -255,12 +292,14 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     cmd_t: dict[tuple, float] = {}
     for t, eff in rec["cmd"]:
         cmd_t.setdefault(eff, t)
-    states = np.array(rec["states"]) if rec["states"] else np.zeros((0, 2))
+    states = np.array(rec["states"]) if rec["states"] else np.zeros((0, 4))
     order = np.argsort(states[:, 0]) if len(states) else np.zeros(0, int)
     st_stamp, st_arrival = states[order, 0], states[order, 1]
     # arrival of the first state at or after each stamp: a running minimum of arrivals from the end
     first_arrival = np.minimum.accumulate(st_arrival[::-1])[::-1] if len(states) else st_arrival
-    c2a, a2s, c2s = [], [], []
+    c2a, a2s, c2s, a2p, c2r = [], [], [], [], []
+    st_eff = states[order, 2:4]
+    unreflected = 0
     seen = set()
     for t_app, eff in rec["applied"]:
         if eff in seen or eff not in cmd_t or eff == (0.0, 0.0):
@@ -271,6 +310,13 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
             continue
         c2a.append(t_app - cmd_t[eff])
         a2s.append(first_arrival[i] - t_app)
+        a2p.append(st_stamp[i] - t_app)  # to the plant's sampling of that measurement (wall stamp)
+        # the first measurement that reflects the command: motor efforts equal to the applied torques
+        j = i + np.flatnonzero(np.all(np.abs(st_eff[i:i + 30] - np.asarray(eff)) <= 1e-9 * (1 + np.abs(eff)), axis=1))
+        if j.size:
+            c2r.append(st_arrival[j[0]] - cmd_t[eff])
+        else:
+            unreflected += 1
         c2s.append(first_arrival[i] - cmd_t[eff])
 
     def pct(a, q):
@@ -280,7 +326,11 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
                  "latency_p50_ms": pct(c2s, 50), "latency_p99_ms": pct(c2s, 99),
                  "latency_command_to_applied_p50_ms": pct(c2a, 50), "latency_command_to_applied_p99_ms": pct(c2a, 99),
                  "latency_applied_to_joint_states_p50_ms": pct(a2s, 50),
-                 "latency_applied_to_joint_states_p99_ms": pct(a2s, 99), "nodes": {}}
+                 "latency_applied_to_joint_states_p99_ms": pct(a2s, 99),
+                 "latency_applied_to_sample_p50_ms": pct(a2p, 50), "latency_applied_to_sample_p99_ms": pct(a2p, 99),
+                 "latency_reflected_p50_ms": pct(c2r, 50), "latency_reflected_p99_ms": pct(c2r, 99),
+                 "commands_never_reflected": unreflected,
+                 "nodes": {}}
     # contention: how long the stack's main threads waited for a CPU, and what the rest of the
     # machine (not the stack, not this probe) used meanwhile (percent of one core; 2 cores = 200)
     out["run_queue_wait_percent"] = wait
@@ -300,6 +350,14 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
         nd["cpu_percent"] = cpu[name] if layout == "multi_process" else nd["tick_cpu_percent"]
         if name == "plant_sim":
             nd["dropped_steps_total"] = int(f("dropped_steps")) if d else -1
+            # stepping (sync: command steps in the set-point callback, so in one process
+            # tick_cpu_percent leaves those steps out); totals since node start
+            nd["sync"] = d.get("sync", "")
+            for k in ("sync_command_steps", "sync_free_steps", "sync_latched_setpoints", "steps"):
+                nd[k + "_total"] = int(f(k)) if k in d else -1
+            ts = np.sort(st_arrival)  # measurements reaching the probe (one joint_states per plant step publish)
+            if ts.size > 2:
+                nd["joint_states_rate_hz"] = (ts.size - 1) / float(ts[-1] - ts[0])
         if name == "motor_driver":  # hardware writes (one per applied message): the driver's real output rate
             ta = np.array(sorted(t for t, _ in rec["applied"]))
             if ta.size > 2:
@@ -333,10 +391,12 @@ def main(argv=None) -> int:
                     help="RateLoop mode of the three nodes (default: the nodes' default; see shoulder_ros/nodes/common.py)")
     ap.add_argument("--no-write-on-command", action="store_true",
                     help="motor_driver writes only on its tick (write_on_command:=false)")
+    ap.add_argument("--plant-sync", default=None, choices=["clock", "command"],
+                    help="plant_sim sync mode (default: the node's default, command; see shoulder_ros/nodes/plant_sim.py)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
-        child_one_process(a.seconds, a.loop_mode, not a.no_write_on_command)
+        child_one_process(a.seconds, a.loop_mode, not a.no_write_on_command, a.plant_sync)
         return 0
     (ROOT / "out").mkdir(exist_ok=True)
     result = {"description": "plant_sim(nominal) + motor_driver(sim) + joint_controller at 1 kHz; see "
@@ -344,22 +404,33 @@ def main(argv=None) -> int:
               "targets": TARGETS, "machine": {"cpus": os.cpu_count(), "loadavg_start": os.getloadavg()},
               "notes": ["loops catch up a backlog of up to loop_max_catch_up (default 5) periods; "
                         "missed_deadlines_total counts skipped deadlines since node start (warm-up included)",
+                        "plant_sim sync (node default command): a set-point runs the due plant step at once, so "
+                        "no wait for the plant's own tick; --plant-sync clock for the previous behaviour",
+                        "latency_reflected_*: command to the first joint_states whose motor efforts equal the "
+                        "applied torques (noise-free current sensor), the measurement that really used it; "
+                        "latency_* (first sample stamped after applied) is only a lower bound with sync clock",
                         "multi_process latency floor: four DDS hops between Python processes (one hop 0.14 ms p50 "
-                        "in a ping-pong, 0.2-0.5 ms inside the loaded stack) plus the wait for the plant tick, "
-                        "whose phase relative to the controller is set by the process start times (applied -> "
-                        "joint_states 0.62-1.03 ms p50 between runs at one load); see the module docstring"]}
+                        "in an idle ping-pong, 0.6-2 ms when the stack's processes wait for a CPU, which they do "
+                        "24-74 % of the time on 2 shared cores) plus the tick work; see the module docstring"]}
     for i, layout in enumerate(a.layouts.split(",")):
         print(f"[ros_loop] {layout}: {a.seconds:.0f} s ...", flush=True)
-        result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode, not a.no_write_on_command)
+        load0 = os.getloadavg()
+        result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode, not a.no_write_on_command,
+                                    a.plant_sync)
         result[layout]["write_on_command"] = not a.no_write_on_command
+        result[layout]["plant_sync"] = a.plant_sync or "node default"
+        result[layout]["loadavg_start"], result[layout]["loadavg_end"] = load0, os.getloadavg()
         result[layout]["loop_mode"] = a.loop_mode or "node default"
         r = result[layout]
         print(f"  rate {r['rate_hz']:.1f} Hz (min over nodes), period p50 {r['period_p50_ms']:.3f} ms, "
               f"p99 {r['period_p99_ms']:.3f} ms, stalls>10ms {r['stalls_over_10ms']}")
         print(f"  latency command->joint_states p50 {r['latency_p50_ms']:.3f} ms, p99 {r['latency_p99_ms']:.3f} ms "
               f"(command->applied p50 {r['latency_command_to_applied_p50_ms']:.3f} ms; "
-              f"applied->joint_states p50 {r['latency_applied_to_joint_states_p50_ms']:.3f} ms; "
+              f"applied->joint_states p50 {r['latency_applied_to_joint_states_p50_ms']:.3f} ms, of it "
+              f"applied->plant sample {r['latency_applied_to_sample_p50_ms']:.3f} ms; "
               f"{r['matched_commands']} matched)")
+        print(f"  command->first joint_states reflecting it p50 {r['latency_reflected_p50_ms']:.3f} ms, p99 "
+              f"{r['latency_reflected_p99_ms']:.3f} ms ({r['commands_never_reflected']} commands never measured)")
         for n, v in r["nodes"].items():
             print(f"  {n:17s} rate {v['rate_hz']:7.1f} Hz  p50 {v['period_p50_ms']:.3f} ms  p99 {v['period_p99_ms']:.3f} ms"
                   f"  max {v['period_max_ms']:.1f} ms  stalls {v['stalls_over_10ms']}  cpu {v['cpu_percent']:.1f} %")
@@ -367,6 +438,10 @@ def main(argv=None) -> int:
                 print(f"  {'':17s} hardware writes {v['hardware_write_rate_hz']:7.1f} Hz  p50 "
                       f"{v['hardware_write_period_p50_ms']:.3f} ms  p99 {v['hardware_write_period_p99_ms']:.3f} ms  "
                       f"stalls {v['hardware_write_stalls_over_10ms']}")
+        ps = r["nodes"]["plant_sim"]
+        print(f"  plant_sim sync {ps['sync']}: steps on set-point {ps['sync_command_steps_total']}, by the loop "
+              f"{ps['sync_free_steps_total']}, set-points latched {ps['sync_latched_setpoints_total']} (since start); "
+              f"joint_states {ps.get('joint_states_rate_hz', float('nan')):.1f} Hz")
         print(f"  main threads waiting for a CPU (% of wall): "
               + ", ".join(f"{k} {v:.1f}" for k, v in r["run_queue_wait_percent"].items())
               + f"; other processes used {r['other_processes_cpu_percent']:.0f} % of a core, probe "

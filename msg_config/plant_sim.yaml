@@ -15,5 +15,6 @@
     true_state_every: 10
     setpoint_timeout_s: 0.1
     max_catchup_steps: 3
+    sync: "command"
     diagnostics_period_s: 1.0
     loop_stats_window_s: 10.0

@@ -5,7 +5,8 @@ hardware-level topics of ``msg_config/contract.yaml``.
   ``hw/enable`` (Bool). The torque command to the plant is K_t (of this model) times the set-point
   current, held between set-points; a set-point older than ``setpoint_timeout_s`` is dropped to
   zero (the drive's own watchdog).
-- every tick advances the plant by ``1/rate_hz`` times the periods it serves (``deadlines_passed``
+- the steps (``sync: clock``; in ``command`` mode the same while no set-points arrive, see below):
+  every tick advances the plant by ``1/rate_hz`` times the periods it serves (``deadlines_passed``
   of :class:`~shoulder_ros.nodes.common.RateLoop`), up to ``max_catchup_steps``, so simulated time
   keeps pace with wall time; beyond that the periods are dropped and counted, so under overload
   simulated time slows down instead of integrating long stretches under a stale command, which
@@ -13,8 +14,8 @@ hardware-level topics of ``msg_config/contract.yaml``.
   up to ``loop_max_catch_up`` periods back to back (one step each, with the set-points that
   arrived in between); only older skipped periods reach a tick as ``deadlines_passed`` > 1. So
   ``steps + dropped_steps`` is the number of loop periods elapsed in either case (a grid restart
-  after a stall of more than ``RateLoop.RESYNC_PERIODS`` loses a fraction of one). The tick then
-  samples the sensor model and publishes ``hw/encoders`` (JointState: names motor_right, motor_left [, shoulder_pitch,
+  after a stall of more than ``RateLoop.RESYNC_PERIODS`` loses a fraction of one). Every step
+  event (a tick, or a set-point in ``command`` mode) then samples the sensor model and publishes ``hw/encoders`` (JointState: names motor_right, motor_left [, shoulder_pitch,
   shoulder_yaw]; position = raw counts; effort = measured current (A) for the motors, NaN for link
   encoders; velocity NaN; header stamp = sample time on the simulated device's clock, start time +
   simulated time, which equals wall time while the loop keeps up; ``stamp_clock: wall`` stamps with
@@ -24,6 +25,25 @@ hardware-level topics of ``msg_config/contract.yaml``.
   as the stamp; ``realtime_factor`` r scales the loop rate (the loop period is 1/(r rate_hz) of
   wall time while each tick still advances 1/rate_hz of simulated time). Nodes that should follow
   it run with ``use_sim_time:=true`` and ``loop_mode:=timer``.
+- ``sync`` (:class:`~shoulder_ros.control.device_sync.SyncStepper`, which has the precise rules):
+  ``command`` (default) slaves the device clock to the driver like a synchronous fieldbus (EtherCAT
+  distributed clocks, ros2_control's read/update/write cycle): a set-point arriving when the next
+  step is due (at least half a period after the previous step run by a set-point, and simulated
+  time then not more than one period ahead of the loop's wall-time grid) runs that step at once
+  with the new set-point and publishes the measurement; later set-points of the same period are
+  latched for the next step.
+  The loop then only keeps the books, and steps by itself (as in ``clock``) when no set-point came
+  for 1.5 periods (driver stopped, watchdog, startup) or a step is overdue beyond the one left for
+  the driver. ``clock``: the loop steps, set-points are held until its next tick, so a measurement
+  waits for that tick (its phase relative to the driver is set by the process start times: 0-1
+  period, 0.5 on average, and a set-point just missing the tick waits a whole period). Default
+  ``command`` because it removes that wait, as a synchronous device does, without changing the
+  time accounting: steps + dropped steps still equal the loop periods elapsed, within one period
+  (``benchmarks/ros_loop.py``, one process: command -> first measurement that used it p50 0.80-1.13
+  ms against 1.80-2.11 ms with ``clock``, on a loaded machine). Simulated time may then run up to one
+  period ahead of the loop's grid, so ``device`` stamps may lead wall time by up to a period. With
+  ``publish_clock``, ``realtime_factor`` != 1 or ``use_sim_time`` the device is not on wall time and
+  ``clock`` is used whatever ``sync`` says (diagnostics ``sync``).
 - Overruns (ticks that served more than one period) and dropped steps are counted in diagnostics.
 """
 from __future__ import annotations
@@ -40,6 +60,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
+from shoulder_ros.control.device_sync import SYNC_MODES, SyncStepper
 from shoulder_ros.model import Plant, SensorModel, load_model
 
 from .common import (LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, CMD_SUB_QOS, DiagnosticsPublisher, NameIndex, RateLoop,
@@ -62,6 +83,7 @@ DEFAULTS: dict[str, Any] = {
     "true_state_every": 10,  # publish plant_sim/true_state every N ticks (100 Hz)
     "setpoint_timeout_s": 0.1,
     "max_catchup_steps": 3,  # more missed periods are dropped (sim time slows) rather than integrated open-loop
+    "sync": "command",  # command: a set-point runs the due step at once (device clock slaved to the driver) | clock: own loop only
     "diagnostics_period_s": 1.0,
     "loop_stats_window_s": 10.0,  # loop rate/period/CPU statistics in diagnostics over this window
 }
@@ -87,9 +109,19 @@ class PlantSim(Node):
         self._t0_ns: int | None = None  # device clock origin (system time at the first tick, ns)
         if p["stamp_clock"] not in ("device", "wall"):
             raise ValueError(f"stamp_clock must be 'device' or 'wall', got {p['stamp_clock']!r}")
+        if p["sync"] not in SYNC_MODES:
+            raise ValueError(f"sync must be one of {SYNC_MODES}, got {p['sync']!r}")
+        # slaving the device clock to set-point arrivals needs a real-time device on wall time: not
+        # when plant_sim is the time source (/clock, realtime_factor) or itself follows /clock
+        sim_time = bool(self.get_parameter("use_sim_time").value)
+        self.sync_mode = ("clock" if p["publish_clock"] or p["realtime_factor"] != 1.0 or sim_time
+                          else p["sync"])
+        if self.sync_mode != p["sync"]:
+            self.get_logger().info("sync: command needs real time on the wall clock (no publish_clock, "
+                                   "realtime_factor 1, no use_sim_time); stepping on the own clock")
+        self.stepper = SyncStepper(self.dt_s, self.sync_mode, p["max_catchup_steps"])
         self.steps = 0
         self.overrun_ticks = 0
-        self.dropped_steps = 0
         self.setpoint_timeouts = 0
         self.current_a = np.zeros(2)
         self.enabled = False
@@ -119,22 +151,31 @@ class PlantSim(Node):
             return
         if np.all(np.isfinite(cur)):
             self.current_a = cur
-            self._setpoint_t = time.monotonic()
+            self._setpoint_t = t = time.monotonic()
+            if self.stepper.on_setpoint(t):  # sync: command, the step was due: run it now
+                self._advance(1)
 
     def _on_enable(self, msg: Bool) -> None:
         self.enabled = bool(msg.data)
 
+    @property
+    def dropped_steps(self) -> int:
+        return self.stepper.dropped
+
     def _tick(self, now_s: float, deadlines: int) -> None:
-        n = deadlines
-        if n > 1:
+        if deadlines > 1:
             self.overrun_ticks += 1
-        if n > self.params["max_catchup_steps"]:
-            self.dropped_steps += n - self.params["max_catchup_steps"]
-            n = self.params["max_catchup_steps"]
-        if self._setpoint_t is not None and time.monotonic() - self._setpoint_t > self.params["setpoint_timeout_s"]:
+        t = time.monotonic()
+        if self._setpoint_t is not None and t - self._setpoint_t > self.params["setpoint_timeout_s"]:
             self.current_a = np.zeros(2)
             self._setpoint_t = None
             self.setpoint_timeouts += 1
+        n = self.stepper.on_tick(t, deadlines)
+        if n or self.sync_mode == "clock":  # clock: a measurement every tick, as before
+            self._advance(n)
+
+    def _advance(self, n: int) -> None:
+        """Run ``n`` steps under the held set-point, then sample and publish the measurement."""
         tau = self.kt * self.current_a
         for _ in range(n):
             self.x = self.plant.step(self.x, motor_torque_nm=tau, dt_s=self.dt_s, enabled=self.enabled,
@@ -174,6 +215,7 @@ class PlantSim(Node):
             level, msg = DiagnosticStatus.WARN, "simulation fell behind real time (steps dropped)"
         values = {"model": self.cfg.name, "sim_time_s": self.sim_time_s, "steps": self.steps,
                   "overrun_ticks": self.overrun_ticks, "dropped_steps": self.dropped_steps,
+                  **self.stepper.stats(),
                   "enabled": self.enabled, "setpoint_timeouts": self.setpoint_timeouts,
                   "current_right_a": float(self.current_a[0]), "current_left_a": float(self.current_a[1]),
                   "pitch_deg": math.degrees(self.signals["shoulder_pitch/position"]),
