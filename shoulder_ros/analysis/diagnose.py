@@ -21,12 +21,12 @@ A candidate is *significant* when it passes three tests:
 Search: every candidate's principal (first free) parameter is first *screened* on a grid over its
 bounds (``identify.SCREEN_GRID_U``, dense near the lower bound) and at multiples of its typical
 magnitude (``identify.SCREEN_FACTORS``), a global look that keeps the local fit out of local minima
-and saturated regions, then minimised in 1-D inside the best point's bracket; the ``refine_top``
-best-screened candidates, and any whose screened value already explains ``min_fraction / 2``, are
-refined by the bounded local fit (``max_nfev``); the others only get the Jacobian at their screened
-value (confidence intervals) and the note "screened only". Cost: about (grid + 10) predictions per
-candidate plus a few local fits, independent of the recording length beyond the family's
-scored-window cap.
+and saturated regions; the ``refine_top`` best-screened candidates, and any whose screened value
+already explains ``min_fraction / 2``, are refined: a 1-D minimisation inside the best grid
+point's bracket (``identify.refine_screened``), then the bounded local fit (``max_nfev``); the
+others only get the Jacobian at their screened value (confidence intervals) and the note
+"screened only". Cost: about (grid + 2) predictions per candidate plus a few 1-D refinements and
+local fits, independent of the recording length beyond the family's scored-window cap.
 
 It is *not identifiable* from the recording when its own parameters' Jacobian block, after
 projecting out every other free parameter's columns, is rank-deficient (condition > 1e6;
@@ -56,7 +56,7 @@ from shoulder_ros.analysis.compare import compare_mode, default_mode
 from shoulder_ros.analysis.family import ModelFamily, Recording
 
 from shoulder_ros.analysis.identify import (FitResult, ParamEstimate, Scorer, fit_effects, free_parameters,
-                                            screen_parameter)
+                                            refine_screened, screen_parameter)
 
 __all__ = ["Candidate", "Diagnosis", "diagnose", "improve", "ImproveResult", "metrics_summary", "NO_MISSING"]
 
@@ -191,7 +191,7 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         rss_s, table = math.inf, []
         if own_specs and screen:
             try:
-                trial, rss_s, table = screen_parameter(trial, name, own_specs[0], scorer)
+                trial, rss_s, table = screen_parameter(trial, name, own_specs[0], scorer, refine_steps=0)
             except Exception as exc:  # a user effect may fail; report it, keep going
                 out.append(Candidate(name, "failed", note=f"evaluation failed: {exc!r}"))
                 continue
@@ -206,6 +206,13 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
             refine_set.add(i)
     for i, (name, trial, free, rss_s, table) in enumerate(screened):
         info = lib[name]
+        if i in refine_set and table:  # 1-D refinement of the screened value (the others stay on the grid)
+            spec0 = next(sp for e, sp in free if e == name)
+            try:
+                trial, rss_s, table = refine_screened(trial, name, spec0, scorer, table)
+            except Exception as exc:  # a user effect may fail; report it, keep going
+                out.append(Candidate(name, "failed", note=f"evaluation failed: {exc!r}"))
+                continue
         try:
             fit = fit_effects(trial, rec, mode, free, scorer=scorer, n_eff=n_eff, progress=progress, label=name,
                               max_nfev=max_nfev if i in refine_set else 1)

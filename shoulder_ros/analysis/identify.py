@@ -28,7 +28,7 @@ from shoulder_ros.analysis.family import EffectValues, ModelFamily, ParamSpec, R
 from shoulder_ros.analysis.metrics import effective_sample_size
 
 __all__ = ["Scorer", "ParamEstimate", "FitResult", "fit_effects", "free_parameters", "bic", "screen_parameter",
-           "SCREEN_GRID_U", "SCREEN_FACTORS"]
+           "refine_screened", "SCREEN_GRID_U", "SCREEN_FACTORS"]
 
 Z95 = 1.959963984540054
 
@@ -211,12 +211,9 @@ def screen_parameter(family: ModelFamily, effect: str, spec: ParamSpec, scorer: 
     RSS, [(value, rss)]).
 
     A global look at one parameter costs len(grid) predictions and keeps the local fit out of
-    local minima and saturated regions (a start far from the optimum, a flat residual). Then a
-    bounded 1-D minimisation (Brent: parabolic steps with golden-section safeguards) inside the
-    bracket of the best grid point's neighbours, at most ``refine_steps`` predictions, to a
-    tolerance of ``rtol`` x the bracket width: the grid is half a decade coarse near the typical
-    magnitude, and the local fit's finite-difference Jacobian cannot see past a kink (a Coulomb or
-    saturation onset) or a flat stretch.
+    local minima and saturated regions (a start far from the optimum, a flat residual). Then
+    :func:`refine_screened` (``refine_steps`` > 0): the grid is half a decade coarse near the
+    typical magnitude.
     """
     base = family.effects()
     x0 = float(base[effect][spec.name])
@@ -227,23 +224,48 @@ def screen_parameter(family: ModelFamily, effect: str, spec: ParamSpec, scorer: 
             for x in (typical * f, -typical * f) if spec.lower < 0 else (typical * f,):
                 if spec.lower <= x <= spec.upper:
                     pts.add(float(np.clip(_to_u(x, spec), 0.0, 1.0)))
+    best: tuple[float, ModelFamily | None, float] = (math.inf, None, math.nan)
     table: list[tuple[float, float]] = []
+    for u in sorted(pts):
+        x = _from_u(u, spec)
+        fam = _with_value(family, base, effect, spec, x)
+        r = scorer.residual(fam)
+        table.append((x, float(r @ r)))
+        if table[-1][1] < best[0]:
+            best = (table[-1][1], fam, x)
+    if refine_steps > 0 and best[1] is not None:
+        return refine_screened(best[1], effect, spec, scorer, table, refine_steps, rtol)
+    return (best[1] if best[1] is not None else family), best[0], table
+
+
+def _with_value(family: ModelFamily, base: EffectValues, effect: str, spec: ParamSpec, x: float) -> ModelFamily:
+    eff = {k: dict(v) for k, v in base.items()}
+    eff[effect][spec.name] = x
+    return family.with_effects(eff)
+
+
+def refine_screened(family: ModelFamily, effect: str, spec: ParamSpec, scorer: "Scorer",
+                    table: list[tuple[float, float]], refine_steps: int = 10,
+                    rtol: float = 2e-3) -> tuple[ModelFamily, float, list[tuple[float, float]]]:
+    """Bounded 1-D minimisation (Brent: parabolic steps with golden-section safeguards) of the RSS
+    in ``effect.spec`` inside the bracket of the best screened point's neighbours in ``table``
+    ([(value, rss)], extended in place), at most ``refine_steps`` predictions, to ``rtol`` x the
+    bracket width (in the bound-mapped coordinate). The local fit's finite-difference Jacobian
+    cannot see past a kink (a Coulomb or saturation onset) or a flat stretch; this can. Returns
+    (the family at the best point, its RSS, table)."""
+    base = family.effects()
+    scores = {float(np.clip(_to_u(x, spec), 0.0, 1.0)): r for x, r in table}
     fams: dict[float, ModelFamily] = {}
-    scores: dict[float, float] = {}
 
     def evaluate(u: float) -> float:
-        if u in scores:
-            return scores[u]
-        eff = {k: dict(v) for k, v in base.items()}
-        eff[effect][spec.name] = _from_u(u, spec)
-        fam = family.with_effects(eff)
-        r = scorer.residual(fam)
-        fams[u], scores[u] = fam, float(r @ r)
-        table.append((eff[effect][spec.name], scores[u]))
+        u = float(u)
+        if u not in scores:
+            fam = _with_value(family, base, effect, spec, _from_u(u, spec))
+            r = scorer.residual(fam)
+            fams[u], scores[u] = fam, float(r @ r)
+            table.append((_from_u(u, spec), scores[u]))
         return scores[u]
 
-    for u in sorted(pts):
-        evaluate(u)
     us = sorted(scores)
     i = min(range(len(us)), key=lambda j: scores[us[j]])
     lo, hi = us[max(i - 1, 0)], us[min(i + 1, len(us) - 1)]
@@ -254,7 +276,9 @@ def screen_parameter(family: ModelFamily, effect: str, spec: ParamSpec, scorer: 
         except Exception:  # keep the grid's best point
             pass
     u_best = min(scores, key=scores.get)
-    return fams[u_best], scores[u_best], table
+    if u_best in fams:
+        return fams[u_best], scores[u_best], table
+    return family, scores[us[i]], table  # the screened best (``family`` is at it)
 
 
 def free_parameters(effects: EffectValues, library, only: Sequence[str] | None = None) -> list[tuple[str, ParamSpec]]:
