@@ -48,11 +48,18 @@ older ``latency_*`` (first sample stamped after the applied time) is only a lowe
 ``clock`` mode, where that sample often still used the previous set-point.
 
 Measured 2026-12-15, 15 s per layout, A/B interleaved (command, clock, clock, command, command,
-clock), while another engineer's CPU-bound job used about one core (load average 3.3-5.1; "other
-processes" 11-100 % of a core). One process: ``command`` latency p50 0.82-1.33 ms, reflected
-0.80-1.13 ms; ``clock`` latency p50 0.91-1.66 ms but reflected 1.80-2.11 ms (the measured
-sample had not used the command yet; the honest latency was a period more). Multi process: 2.3-5.1
-ms (``command``) against 3.2-6.2 ms (``clock``), reflected 2.1-4.9 against 3.2-6.0 ms, both set by
+clock), then 4 more (command, clock, clock, command) from 15:23, while another engineer's CPU-bound
+job used up to one core (load average 1.2-5.1; "other processes" 11-100 % of a core). The closest
+pair at low outside load (other processes 25 and 14 % of a core): one process ``command`` latency
+p50 0.58 ms, reflected 0.57 ms (stack waited for a CPU 0.2 % of the time); multi process
+reflected 1.75 ms (``command``) against 2.10 ms (``clock``), applied -> plant sample 0.43 against
+0.54 ms, command -> applied 0.65 and 0.57 ms (one hop plus the driver), latency 1.97 ms in both
+(the lower bound hides the clock mode's wait); even then the node processes waited for a CPU
+24-37 % of the time (the stack and probe alone use about 1.9 of the 2 cores). All 10 runs, under
+more load: one process: ``command`` latency p50 0.58-1.33 ms, reflected
+0.57-1.13 ms; ``clock`` latency p50 0.91-1.66 ms but reflected 1.80-2.11 ms (the measured
+sample had not used the command yet; the honest latency was a period more). Multi process: 2.0-5.1
+ms (``command``) against 2.0-6.2 ms (``clock``), reflected 1.7-4.9 against 2.1-6.0 ms, both set by
 CPU contention: the three node processes and the probe use about 1.6 of the 2 cores themselves,
 their main threads waited for a CPU 24-74 % of the time, and a single DDS hop then costs 0.6-2 ms
 (command -> applied, one hop plus the driver, 0.77-2.1 ms p50), where it costs 0.14 ms p50 on idle

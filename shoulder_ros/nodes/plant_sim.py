@@ -39,7 +39,7 @@ hardware-level topics of ``msg_config/contract.yaml``.
   period, 0.5 on average, and a set-point just missing the tick waits a whole period). Default
   ``command`` because it removes that wait, as a synchronous device does, without changing the
   time accounting: steps + dropped steps still equal the loop periods elapsed, within one period
-  (``benchmarks/ros_loop.py``, one process: command -> first measurement that used it p50 0.80-1.13
+  (``benchmarks/ros_loop.py``, one process: command -> first measurement that used it p50 0.57-1.13
   ms against 1.80-2.11 ms with ``clock``, on a loaded machine). Simulated time may then run up to one
   period ahead of the loop's grid, so ``device`` stamps may lead wall time by up to a period. With
   ``publish_clock``, ``realtime_factor`` != 1 or ``use_sim_time`` the device is not on wall time and
