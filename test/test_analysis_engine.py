@@ -214,6 +214,7 @@ def test_plateau_of_a_screened_table():
     # rss flat from 16.3 V up (a saturation limit never reached), higher below
     table = [(6.0, 5719.5), (11.0, 34.9), (14.0, 1.69), (15.5, 1.464), (16.3, 1.462), (18.0, 1.462),
              (31.0, 1.462), (1000.0, 1.462)]
-    assert _plateau(table, 1.462) == (16.3, 1000.0)
+    assert _plateau(table, 1.462) == (15.5, 1000.0)  # the edge lies between 15.5 and 16.3
+    assert _plateau(table[:-1] + [(1000.0, 1.5)], 1.462) == (15.5, 1000.0)
     # a proper minimum has no plateau
     assert _plateau([(1.0, 3.0), (2.0, 1.0), (3.0, 2.0)], 1.0) is None

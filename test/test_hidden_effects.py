@@ -17,8 +17,8 @@ Magnitudes (realistic, stated):
 - motor_electrical: a 12 V bench supply instead of 48 V, so the PI loop's voltage saturates once
   back-EMF K_e omega + R i exceeds 12 V (motor speeds beyond about 60 rad/s in the chirps and fast
   moves). At 16.8 V (seed 11) no scored window saturates: the drive dynamics are still found
-  (explained 93 %), the bus voltage is reported as not determined (interval [16.3, 1000] V, the
-  plateau of the screened residual), not as a value;
+  (explained 93 %), the bus voltage is reported as not determined (interval [11, 1000] V: the
+  plateau of the screened residual and its lower neighbour), not as a confident value;
 - transmission_loss (Eq. 17) at its default magnitude (loss_scale 1): identifiable, but it is the
   weakest effect of the library (see its test for the numbers).
 """

@@ -244,8 +244,8 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
             spec = next(sp for e, sp in free if e == name)
             lo_p, hi_p = plateau
             principal.ci_low, principal.ci_high = lo_p, (spec.upper if hi_p >= spec.upper else hi_p)
-            cand.note = (f"{principal.name} not determined by this recording: every value in "
-                         f"[{principal.ci_low:.4g}, {principal.ci_high:.4g}] fits equally (no influence there); "
+            cand.note = (f"{principal.name} not determined by this recording: values in "
+                         f"[{principal.ci_low:.4g}, {principal.ci_high:.4g}] fit equally (no influence there); "
                          f"the effect itself is significant; excitation that would reveal the value: "
                          f"{info.reveal or 'unknown'}")
         elif not passes and any(d.startswith(name + ".") for d in fit.dead):
@@ -284,8 +284,10 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
 
 
 def _plateau(table: Sequence[tuple[float, float]], rss: float, rtol: float = 1e-6) -> tuple[float, float] | None:
-    """(lowest, highest) screened value whose RSS equals ``rss`` (the fit's) within ``rtol`` and
-    that are contiguous in the screened order around the best one; None if fewer than two."""
+    """Interval of a flat stretch of the screened RSS: the screened values whose RSS equals
+    ``rss`` (the fit's) within ``rtol``, contiguous in value, widened to the neighbouring screened
+    values outside it (the edge of the plateau lies somewhere between), or None if fewer than two
+    values are flat."""
     if not table or not math.isfinite(rss):
         return None
     pts = sorted(table)
@@ -296,7 +298,9 @@ def _plateau(table: Sequence[tuple[float, float]], rss: float, rtol: float = 1e-
     j = k
     while j + 1 < len(pts) and flat[j + 1]:
         j += 1
-    return (pts[k][0], pts[j][0]) if j > k else None
+    if j == k:
+        return None
+    return pts[max(k - 1, 0)][0], pts[min(j + 1, len(pts) - 1)][0]
 
 
 @dataclass
