@@ -6,12 +6,12 @@ Each loop tick (``rate_hz``, default 1 kHz, see :class:`~shoulder_ros.nodes.comm
    disabled or when the command watchdog expired, else the last command clipped to the torque and
    current limits), write it to the backend as a current set-point tau/K_t, and publish exactly
    that torque on ``motor_driver/applied`` (effort; position/velocity NaN; stamp = send time);
-   With ``write_on_command`` (default) a valid command is applied the moment it arrives (the
-   tick of that period then does not write again), which removes up to one period of latency;
-   ``motor_driver/applied`` is published for every write. The tick ignores ``deadlines_passed``;
-   the ticks a late loop runs back to back to catch up (see
-   :class:`~shoulder_ros.nodes.common.RateLoop`) each write unless a command arrived since the
-   previous one, so right after a stall the write rate briefly exceeds ``rate_hz``.
+   With ``write_on_command`` (default) a valid command is applied the moment it arrives, which
+   removes up to one period of latency, and the tick writes only when no command was written on
+   arrival within the last 1.5 periods (commands stopped: the watchdog's zero torque still goes
+   out at the loop rate); a tick write of the old command just before the new one arrives would
+   otherwise take a synchronous device's step. ``motor_driver/applied`` is published for every
+   write. The tick ignores ``deadlines_passed`` (see :class:`~shoulder_ros.nodes.common.RateLoop`).
 2. a raw sample (counts, currents) is turned into ``joint_states`` as soon as it is available:
    on arrival for the ``sim`` backend, right after the write for the emulator (counts -> rad,
    current -> torque with K_t; shoulder_pitch, shoulder_yaw, motor_right, motor_left; link
@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import array
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -102,7 +103,7 @@ class MotorDriver(Node):
         self.last_applied = np.zeros(2)
         self.states_published = 0
         self.writes = 0
-        self._written_since_tick = False
+        self._last_command_write = -math.inf  # monotonic s of the last write on command arrival
         self._now = 0.0
         self.loop = RateLoop(self, p["rate_hz"], self._tick, p["loop_mode"],
                              p["loop_max_catch_up"])
@@ -120,7 +121,7 @@ class MotorDriver(Node):
         self.supervisor.accept(now, torque)
         if self.params["write_on_command"]:
             self._write(now)
-            self._written_since_tick = True
+            self._last_command_write = time.monotonic()
 
     def _on_motor_commands(self, msg: JointState) -> None:
         self._accept(lambda: validate_named_command(msg.name, msg.effort, MOTOR_JOINTS))
@@ -165,9 +166,11 @@ class MotorDriver(Node):
 
     def _tick(self, now_s: float, deadlines: int) -> None:
         self._now = now_s
-        if self._written_since_tick:
-            self._written_since_tick = False  # a command was applied on arrival during this period
-        else:
+        # While commands arrive (written on arrival within the last 1.5 periods) the tick does not
+        # write: a tick write of the previous command just before the new one arrives would take a
+        # synchronous device's step (plant_sim sync: command) and delay the new one by a period.
+        # When commands stop, the tick writes the supervisor's output (the watchdog's zero torque).
+        if time.monotonic() - self._last_command_write > 1.5 * self.loop.period_s:
             self._write(now_s)
         if not self._push:
             reading = self.backend.read()
