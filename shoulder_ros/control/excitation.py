@@ -111,7 +111,14 @@ class Excitation:
         """Scalar (u, du/dt) for channel 0 (pitch or the single axis) / 1 (yaw when both)."""
         raise NotImplementedError
 
+    def profile_at(self, t: float, channel: int) -> tuple[float, float]:
+        """:meth:`profile` at one time, as floats (subclasses may override it with scalar code)."""
+        u, du = self.profile(np.array([t]), channel)
+        return float(u[0]), float(du[0])
+
     def __call__(self, t: Any) -> tuple[np.ndarray, np.ndarray]:
+        if isinstance(t, (float, int)) and not isinstance(t, bool):  # one control tick: no array masks
+            return self._at(float(t))
         tt = np.asarray(t, dtype=float)
         flat = np.atleast_1d(tt).ravel()
         pos = np.zeros(flat.shape + (2,))
@@ -125,6 +132,18 @@ class Excitation:
         pos += np.asarray(self.center_rad, dtype=float)
         shape = tt.shape + (2,)
         return pos.reshape(shape), vel.reshape(shape)
+
+    def _at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``self(t)`` for a float ``t`` (shape (2,) each): the same values through :meth:`profile_at`."""
+        pos, vel = [0.0, 0.0], [0.0, 0.0]
+        if self.axis == "both":
+            pos[0], vel[0] = self.profile_at(t, 0)
+            pos[1], vel[1] = self.profile_at(t, 1)
+        else:
+            ch = 0 if self.axis == "pitch" else 1
+            pos[ch], vel[ch] = self.profile_at(t, 0)
+        c0, c1 = self.center_rad
+        return np.array((pos[0] + float(c0), pos[1] + float(c1))), np.array(vel)
 
     def check_limits(self, limit_rad: float, margin_rad: float = 0.0, samples: int = 20001) -> None:
         """Raise ValueError if the trajectory leaves +-(limit - margin) anywhere in [0, duration]."""
@@ -167,15 +186,20 @@ class Multisine(Excitation):
         """Excited lines per channel (Hz)."""
         return {ch: v[0] for ch, v in self._lines.items()}
 
+    def profile_at(self, t, channel):
+        # one sample per control tick: dot products instead of (1, lines) matrices
+        f, ph, scale = self._lines[channel]
+        arg = (2 * math.pi * t) * f + ph
+        s0 = scale * float(np.sin(arg).sum())
+        ds0 = scale * 2 * math.pi * float(np.dot(f, np.cos(arg)))
+        w0, dw0 = _fade_scalar(t, self.duration_s, self.fade_s)
+        return w0 * s0, dw0 * s0 + w0 * ds0
+
     def profile(self, t, channel):
         f, ph, scale = self._lines[channel]
-        if t.size == 1:  # one sample per control tick: dot products instead of (1, lines) matrices
-            t0 = float(t.reshape(-1)[0])
-            arg = (2 * math.pi * t0) * f + ph
-            s0 = scale * float(np.sin(arg).sum())
-            ds0 = scale * 2 * math.pi * float(np.dot(f, np.cos(arg)))
-            w0, dw0 = _fade_scalar(t0, self.duration_s, self.fade_s)
-            return np.full_like(t, w0 * s0), np.full_like(t, dw0 * s0 + w0 * ds0)
+        if t.size == 1:
+            u, du = self.profile_at(float(t.reshape(-1)[0]), channel)
+            return np.full_like(t, u), np.full_like(t, du)
         arg = 2 * math.pi * np.outer(t, f) + ph
         s = scale * np.sin(arg).sum(axis=1)
         ds = scale * (2 * math.pi * f * np.cos(arg)).sum(axis=1)

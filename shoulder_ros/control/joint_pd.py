@@ -135,28 +135,38 @@ class JointPDController:
 
     def compute(self, fb: JointFeedback, target_rad: np.ndarray, target_velocity_rad_s: np.ndarray | None = None,
                 feedforward_nm: np.ndarray | None = None) -> PDOutput:
-        """Motor torques [right, left] (N m) for a joint target [pitch, yaw]."""
-        q, qd = self.measured(fb)
-        tgt = np.asarray(target_rad, dtype=float)
+        """Motor torques [right, left] (N m) for a joint target [pitch, yaw].
+
+        Evaluated per joint in Python floats (at 1 kHz a numpy call on a 2-vector costs more than
+        the arithmetic); same operations, in the same order, as the vector form of the law."""
+        q_arr, qd_arr = self.measured(fb)
+        q, qd = q_arr.tolist(), qd_arr.tolist()
         bound = self.target_bound_rad
-        tgt_c = np.clip(tgt, -bound, bound)
-        clamped = bool(np.any(tgt_c != tgt))
-        vel = np.zeros(2) if target_velocity_rad_s is None else np.asarray(target_velocity_rad_s, float).copy()
-        vel[tgt_c != tgt] = 0.0  # no velocity feed-forward along a clamped axis
-        ff = np.zeros(2) if feedforward_nm is None else np.asarray(feedforward_nm, dtype=float)
-        active = self.kp * (tgt_c - q) + self.kd * (vel - qd) + ff
-        # End-stop guard: inside the margin band near a stop, no active torque further outward.
-        guard = False
+        kp, kd = self.kp.tolist(), self.kd.tolist()
+        tgt_c, active = [0.0, 0.0], [0.0, 0.0]
+        clamped = guard = False
         for j in range(2):
-            if abs(q[j]) >= bound and np.sign(active[j]) == np.sign(q[j]) and active[j] != 0.0:
-                active[j] = 0.0
-                guard = True
-        comp = self.compensation(q)
-        tau_joint = active + comp
-        tau_motor = joint_to_motor_torque(tau_joint, self.ratio)
-        peak = float(np.max(np.abs(tau_motor)))
+            t = float(target_rad[j])
+            tc = bound if t > bound else (-bound if t < -bound else t)  # np.clip (NaN stays NaN)
+            v = 0.0 if target_velocity_rad_s is None else float(target_velocity_rad_s[j])
+            if tc != t:  # no velocity feed-forward along a clamped axis
+                clamped, v = True, 0.0
+            ff = 0.0 if feedforward_nm is None else float(feedforward_nm[j])
+            a = kp[j] * (tc - q[j]) + kd[j] * (v - qd[j]) + ff
+            # End-stop guard: inside the margin band near a stop, no active torque further outward.
+            if abs(q[j]) >= bound and a != 0.0 and (a > 0.0) == (q[j] > 0.0) and a == a:
+                a, guard = 0.0, True
+            tgt_c[j], active[j] = tc, a
+        comp = self.compensation(q_arr)
+        tp, ty = active[0] + float(comp[0]), active[1] + float(comp[1])
+        two_ratio = 2.0 * self.ratio
+        mr, ml = (tp + ty) / two_ratio, (tp - ty) / two_ratio  # joint_to_motor_torque
+        ar, al = abs(mr), abs(ml)
+        peak = (ar if ar >= al else al) if (ar == ar and al == al) else math.nan
         saturated = peak > self.motor_torque_limit_nm
         if saturated:
-            tau_motor = tau_motor * (self.motor_torque_limit_nm / peak)
-        return PDOutput(tau_motor, motor_to_joint_torque(tau_motor, self.ratio), comp, q, tgt_c,
+            scale = self.motor_torque_limit_nm / peak
+            mr, ml = mr * scale, ml * scale
+        joint = (self.ratio * (mr + ml), self.ratio * (mr - ml))  # motor_to_joint_torque
+        return PDOutput(np.array((mr, ml)), np.array(joint), comp, q_arr, np.array(tgt_c),
                         saturated, clamped, guard)

@@ -43,6 +43,14 @@ def _finite_vector(values: Sequence[float], what: str) -> np.ndarray:
     return arr
 
 
+def _floats(values) -> list[float] | None:
+    """The values as Python floats, or None when one does not convert (the numpy path decides)."""
+    try:
+        return [float(v) for v in values]
+    except (TypeError, ValueError):
+        return None
+
+
 def validate_named_command(names: Sequence[str], values: Sequence[float],
                            expected: Sequence[str] = MOTOR_NAMES, what: str = "effort") -> np.ndarray:
     """Validate a name/value command (JointState style) and return values ordered as ``expected``.
@@ -50,6 +58,11 @@ def validate_named_command(names: Sequence[str], values: Sequence[float],
     Every expected name must appear exactly once; unknown names, duplicates, a size mismatch
     between names and values, and NaN/inf values raise :class:`CommandRejected` with the reason.
     """
+    if len(names) == len(expected) == len(values) and all(a == b for a, b in zip(names, expected)):
+        # the stream's usual case (names exactly in the expected order): plain float checks, no sets
+        vals = _floats(values)
+        if vals is not None and all(map(math.isfinite, vals)):
+            return np.array(vals)
     names = list(names)
     values = list(values)
     if len(names) != len(values):
@@ -72,6 +85,9 @@ def validate_array_command(values: Sequence[float], size: int = 2, what: str = "
     values = list(values)
     if len(values) != size:
         raise CommandRejected(f"{what} has {len(values)} values, expected {size}")
+    vals = _floats(values)
+    if vals is not None and all(map(math.isfinite, vals)):
+        return np.array(vals)
     return _finite_vector(values, what)
 
 
@@ -171,7 +187,7 @@ class SafetySupervisor:
     def accept(self, t_s: float, torque_nm: np.ndarray) -> None:
         """A validated motor torque command [motor_right, motor_left] (N m) arrived at ``t_s``."""
         torque_nm = np.asarray(torque_nm, dtype=float)
-        if torque_nm.shape != (2,) or not np.all(np.isfinite(torque_nm)):
+        if torque_nm.shape != (2,) or not (math.isfinite(torque_nm[0]) and math.isfinite(torque_nm[1])):
             raise CommandRejected("supervisor accepts only finite 2-vectors")  # defence in depth
         self._command = torque_nm.copy()
         self.accepted += 1
@@ -188,8 +204,11 @@ class SafetySupervisor:
         requested = self._command.copy()
         if not self._enabled or expired:
             applied, sat = np.zeros(2), False
-        else:
-            applied, sat = self.limiter.apply(requested)
+        else:  # TorqueLimiter.apply on the (finite) 2-vector, in scalars
+            lim = self.limiter.limit_nm
+            r, l = requested.tolist()
+            cr, cl = min(max(r, -lim), lim), min(max(l, -lim), lim)
+            applied, sat = np.array((cr, cl)), cr != r or cl != l
         if sat:
             self.saturations += 1
         return SafetyStatus(self._enabled, expired, sat, requested, applied)

@@ -48,29 +48,42 @@ def counts_to_rad(counts, counts_per_rev: float) -> np.ndarray:
 
 
 class FilteredDifference:
-    """Velocity by backward difference through a first-order low-pass (cut-off in Hz)."""
+    """Velocity by backward difference through a first-order low-pass (cut-off in Hz).
+
+    The state is kept in Python floats (a few joints: scalar arithmetic is several times cheaper
+    than numpy calls on 2-element arrays); :attr:`value` is the filtered velocity as an array."""
 
     def __init__(self, cutoff_hz: float, size: int = 2) -> None:
         if cutoff_hz <= 0:
             raise ValueError("cutoff_hz must be positive")
         self.tau_s = 1.0 / (2.0 * math.pi * cutoff_hz)
         self._last_t: float | None = None
-        self._last_x = np.zeros(size)
-        self.value = np.zeros(size)
+        self._last_x = [0.0] * size
+        self._value = [0.0] * size
 
-    def update(self, t_s: float, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
+    @property
+    def value(self) -> np.ndarray:
+        """The filtered velocity (a new array)."""
+        return np.array(self._value)
+
+    def update_values(self, t_s: float, x) -> list[float]:
+        """:meth:`update` returning a list of floats (the filter state itself: do not modify it)."""
         if self._last_t is None:
-            self._last_t, self._last_x = t_s, x.copy()
-            return self.value
+            self._last_t, self._last_x = t_s, [float(v) for v in x]
+            return self._value
         dt = t_s - self._last_t
         if dt <= 0.0:
-            return self.value
-        raw = (x - self._last_x) / dt
+            return self._value
         alpha = 1.0 - math.exp(-dt / self.tau_s)
-        self.value = self.value + alpha * (raw - self.value)
-        self._last_t, self._last_x = t_s, x.copy()
-        return self.value
+        xs = [float(v) for v in x]
+        if len(xs) != len(self._value):
+            raise ValueError(f"expected {len(self._value)} values, got {len(xs)}")
+        self._value = [v + alpha * ((xi - xl) / dt - v) for v, xi, xl in zip(self._value, xs, self._last_x)]
+        self._last_t, self._last_x = t_s, xs
+        return self._value
+
+    def update(self, t_s: float, x: np.ndarray) -> np.ndarray:
+        return np.array(self.update_values(t_s, x))
 
 
 class JointStateEstimator:
@@ -86,12 +99,15 @@ class JointStateEstimator:
         self._link_vel = FilteredDifference(velocity_cutoff_hz)
 
     def update(self, r: EncoderReading) -> JointEstimate:
-        mp = counts_to_rad(r.motor_counts, self.motor_cpr)
-        mv = self._motor_vel.update(r.stamp_s, mp).copy()
+        k = 2.0 * math.pi / self.motor_cpr  # counts_to_rad, in scalars
+        mr, ml = float(r.motor_counts[0]) * k, float(r.motor_counts[1]) * k
+        mv = self._motor_vel.update_values(r.stamp_s, (mr, ml))
         from_link = self.use_link_encoders and r.link_counts is not None
         if from_link:
-            lp = counts_to_rad(r.link_counts, self.link_cpr)
+            kl = 2.0 * math.pi / self.link_cpr
+            lp = (float(r.link_counts[0]) * kl, float(r.link_counts[1]) * kl)
         else:
-            lp = np.array(motor_to_joint(mp[0], mp[1]), dtype=float)
-        lv = self._link_vel.update(r.stamp_s, lp).copy()
-        return JointEstimate(r.stamp_s, lp, lv, mp, mv, self.kt * np.asarray(r.current_a, dtype=float), from_link)
+            lp = tuple(float(v) for v in motor_to_joint(mr, ml))
+        lv = self._link_vel.update_values(r.stamp_s, lp)
+        return JointEstimate(r.stamp_s, np.array(lp), np.array(lv), np.array((mr, ml)), np.array(mv),
+                             np.array((self.kt * float(r.current_a[0]), self.kt * float(r.current_a[1]))), from_link)

@@ -401,11 +401,13 @@ class LoopDriver:
 
     def spin_once(self, timeout_sec: float = 0.1) -> None:
         now = time.monotonic()
-        end = now + timeout_sec
+        nxt = now + timeout_sec  # then the earliest next deadline
         for lp in self.loops:
             if lp.run_if_due(now):
                 now = time.monotonic()
-        nxt = min([end] + [lp.next_deadline for lp in self.loops])
+            d = lp.next_deadline  # changes only when lp runs
+            if d < nxt:
+                nxt = d
         self.executor.spin_once(timeout_sec=max(0.0, nxt - time.monotonic()))
 
     def close(self) -> None:

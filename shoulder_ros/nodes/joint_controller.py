@@ -180,7 +180,7 @@ class JointController(Node):
         if now_s - self._state_t > self.params["state_timeout_s"]:
             self.stale_ticks += 1
             return
-        if self.target is None or np.isnan(self.target).any():
+        if self.target is None or math.isnan(self.target[0]) or math.isnan(self.target[1]):
             q = self.pd.measured(self.feedback)[0]
             self.target = q.copy() if self.target is None else np.where(np.isnan(self.target), q, self.target)
         tgt, vel, ff = self.target, self.target_velocity, self.feedforward
@@ -192,11 +192,11 @@ class JointController(Node):
                     self.excitation_state = "running"
                 if t_rel <= self.excitation.duration_s:
                     pos, v = self.excitation(t_rel)
-                    tgt, vel, ff = self.excitation_center + pos, v, np.zeros(2)
+                    tgt, vel, ff = self.excitation_center + pos, v, None  # None: no feed-forward
                 else:
                     self.excitation_state = "done"
                     self.target = self.excitation_center.copy()
-                    tgt, vel, ff = self.target, np.zeros(2), np.zeros(2)
+                    tgt, vel, ff = self.target, None, None
         out = self.pd.compute(self.feedback, tgt, vel, ff)
         self.last_output = out
         if out.saturated:

@@ -149,7 +149,7 @@ class PlantSim(Node):
             cur = self._setpoint_index(msg, "effort")
         except (KeyError, IndexError):
             return
-        if np.all(np.isfinite(cur)):
+        if math.isfinite(cur[0]) and math.isfinite(cur[1]):
             self.current_a = cur
             self._setpoint_t = t = time.monotonic()
             if self.stepper.on_setpoint(t):  # sync: command, the step was due: run it now
