@@ -80,6 +80,7 @@ import argparse
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -190,6 +191,59 @@ def machine_busy_s() -> float:
     return (sum(v[:8]) - idle) / os.sysconf("SC_CLK_TCK")
 
 
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+
+
+def joint_state_stamp_effort(data: bytes) -> tuple[float, tuple[float, ...]]:
+    """(header stamp in s, effort) of a serialized sensor_msgs/JointState, read straight from the CDR
+    bytes (little endian, XCDR1 or XCDR2): the probe's subscriptions take serialized messages, so no
+    Python message object is built per sample. Other encodings: ValueError."""
+    if data[:2] == b"\x00\x01":
+        wide = 8  # XCDR1: doubles aligned to 8 bytes (offsets count from after the 4-byte header)
+    elif data[:2] == b"\x00\x07":
+        wide = 4  # XCDR2 plain: at most 4
+    else:
+        raise ValueError(f"unexpected CDR encapsulation {data[:2].hex()}")
+    sec, nsec = _STAMP.unpack_from(data, 4)
+    o = 12 + 4 + _U32.unpack_from(data, 12)[0]  # past frame_id
+    o += -(o - 4) % 4
+    n = _U32.unpack_from(data, o)[0]
+    o += 4
+    for _ in range(n):  # names
+        o += -(o - 4) % 4
+        o += 4 + _U32.unpack_from(data, o)[0]
+    for _ in range(2):  # position, velocity
+        o += -(o - 4) % 4
+        k = _U32.unpack_from(data, o)[0]
+        o += 4
+        if k:
+            o += -(o - 4) % wide + 8 * k
+    o += -(o - 4) % 4
+    k = _U32.unpack_from(data, o)[0]
+    o += 4
+    if k:
+        o += -(o - 4) % wide
+    return sec + 1e-9 * nsec, struct.unpack_from(f"<{k}d", data, o)
+
+
+def _check_stamp_effort_parser(JointState) -> None:
+    """joint_state_stamp_effort against rclpy's own serialization (odd name lengths, empty arrays)."""
+    from rclpy.serialization import serialize_message
+
+    for names, pos, vel, eff in ((["motor_right", "motor_left"], [0.1, 0.2], [], [0.5, -0.25]),
+                                 (list(JOINT_STATE_NAMES_FOR_CHECK), [1.0] * 4, [2.0] * 4, [float("nan"), 3.0, 4.0, -5.0]),
+                                 (["a"], [], [1.0], [])):
+        m = JointState(name=names, position=pos, velocity=vel, effort=eff)
+        m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id = 1765812345, 987654321, "xy"
+        t, e = joint_state_stamp_effort(serialize_message(m))
+        assert t == m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, t
+        assert len(e) == len(eff) and all(a == b or (a != a and b != b) for a, b in zip(e, eff)), (e, eff)
+
+
+JOINT_STATE_NAMES_FOR_CHECK = ("shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left")
+
+
 def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str | None = None,
                write_on_command: bool = True, plant_sync: str | None = None) -> dict:
     import rclpy
@@ -229,26 +283,32 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     diags: dict[str, tuple[float, dict]] = {}
     recording = {"on": False}
 
-    def on_cmd(m):
-        if recording["on"]:
-            rec["cmd"].append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, tuple(m.effort)))
+    # the three 1 kHz streams are taken serialized (raw=True) and only the stamp and efforts are read
+    # from the bytes: no message object per sample, so the probe takes less of the 2 cores
+    _check_stamp_effort_parser(JointState)
+    cmd_append, applied_append, states_append = rec["cmd"].append, rec["applied"].append, rec["states"].append
 
-    def on_applied(m):
+    def on_cmd(data):
         if recording["on"]:
-            rec["applied"].append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, tuple(m.effort)))
+            cmd_append(joint_state_stamp_effort(data))
 
-    def on_states(m):
+    def on_applied(data):
         if recording["on"]:
-            rec["states"].append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, time.time(),
-                                  m.effort[2], m.effort[3]))
+            applied_append(joint_state_stamp_effort(data))
+
+    def on_states(data):
+        if recording["on"]:
+            arrival = time.time()
+            t, eff = joint_state_stamp_effort(data)
+            states_append((t, arrival, eff[2], eff[3]))
 
     def on_diag(m):
         for s in m.status:
             diags[s.name.split(":")[0]] = (time.monotonic(), {v.key: v.value for v in s.values})
 
-    probe.create_subscription(JointState, "motor_commands", on_cmd, qos)
-    probe.create_subscription(JointState, "motor_driver/applied", on_applied, qos)
-    probe.create_subscription(JointState, "joint_states", on_states, qos)
+    probe.create_subscription(JointState, "motor_commands", on_cmd, qos, raw=True)
+    probe.create_subscription(JointState, "motor_driver/applied", on_applied, qos, raw=True)
+    probe.create_subscription(JointState, "joint_states", on_states, qos, raw=True)
     probe.create_subscription(DiagnosticArray, "diagnostics", on_diag, qos)
     ex = EventsExecutor(context=ctx)
     ex.add_node(probe)
