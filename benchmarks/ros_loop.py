@@ -7,7 +7,9 @@ Two layouts on an isolated domain (localhost discovery):
 - ``multi_process``: each node its own process (``python -m shoulder_ros.nodes.<name>``).
 
 The benchmark process itself is the probe (a separate process in both layouts, so it does not load
-the stack's executor). The controller runs a small multisine excitation so commands change every
+the stack's executor). It takes ``motor_commands``, ``motor_driver/applied`` and ``joint_states``
+serialized and reads only the stamp and the efforts from the bytes (:func:`joint_state_stamp_effort`),
+so no message object is built per sample. The controller runs a small multisine excitation so commands change every
 tick. Measured over ``--seconds`` (default 60) after a warm-up:
 
 - loop rate, period p50/p99/max and stalls (periods > 10 ms) of each node, from the nodes' own
