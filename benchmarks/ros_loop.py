@@ -30,7 +30,7 @@ tick. Measured over ``--seconds`` (default 60) after a warm-up:
   thread CPU spent in each node's ticks (subscription callbacks not included) plus the process total;
 - contention: the time each stack process's main thread spent runnable but waiting for a CPU
   (``/proc/<pid>/task/<pid>/schedstat``, percent of the window) and the CPU used meanwhile by every
-  other process on the machine (``/proc/stat`` minus the stack and the probe). The VM has two cores
+  other process on the machine (the sum over ``/proc/<pid>/stat`` of every other process). The VM has two cores
   shared with other work; a loop whose thread waits for a CPU misses deadlines whatever it does.
 
 Loops: the deadline loops catch up a backlog of up to ``loop_max_catch_up`` (default 5) periods
@@ -185,12 +185,19 @@ def run_queue_wait_s(pid: int) -> float:
         return float("nan")
 
 
-def machine_busy_s() -> float:
-    """CPU time used by everything on the machine (s, all cores, /proc/stat)."""
-    with open("/proc/stat") as fh:
-        v = [int(x) for x in fh.readline().split()[1:]]
-    idle = v[3] + v[4]  # idle + iowait
-    return (sum(v[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+def other_processes_cpu_s(exclude: set[int]) -> dict[int, float]:
+    """CPU time (s) of every process on the machine except ``exclude``, by pid (/proc/<pid>/stat;
+    the difference of two snapshots is the CPU they used in between, processes started in between
+    counted from zero). The /proc/stat machine total is not used: on this VM it counted less busy
+    time than the stack's own processes used (negative 'other' figures)."""
+    out: dict[int, float] = {}
+    for name in os.listdir("/proc"):
+        if name.isdigit() and int(name) not in exclude:
+            try:
+                out[int(name)] = cpu_seconds(int(name))
+            except (OSError, IndexError, ValueError):
+                pass  # ended meanwhile
+    return out
 
 
 _U32 = struct.Struct("<I")
@@ -331,7 +338,8 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     spin(warmup)
     cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
     wait0 = {n: run_queue_wait_s(p.pid) for n, p in procs.items()}
-    me0, busy0 = cpu_seconds(os.getpid()), machine_busy_s()
+    mine = {os.getpid(), *(p.pid for p in procs.values())}
+    me0, others0 = cpu_seconds(os.getpid()), other_processes_cpu_s(mine)
     t0 = time.monotonic()
     recording["on"] = True
     spin(seconds)
@@ -340,7 +348,8 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     cpu = {n: 100.0 * (cpu_seconds(p.pid) - cpu0[n]) / span for n, p in procs.items()}
     wait = {n: 100.0 * (run_queue_wait_s(p.pid) - wait0[n]) / span for n, p in procs.items()}
     probe_cpu = 100.0 * (cpu_seconds(os.getpid()) - me0) / span
-    other_cpu = 100.0 * (machine_busy_s() - busy0) / span - sum(cpu.values()) - probe_cpu
+    others1 = other_processes_cpu_s(mine)
+    other_cpu = 100.0 * sum(max(0.0, v - others0.get(pid, 0.0)) for pid, v in others1.items()) / span
     spin(1.2)  # one more diagnostics round: window statistics that end now
     final = {k: v[1] for k, v in diags.items()}
     ex.shutdown()
