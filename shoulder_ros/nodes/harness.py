@@ -135,6 +135,7 @@ class Stack:
         self.log_dir: Path | None = None
         self.context = None
         self.executor = None
+        self._driver = None  # LoopDriver of the in-process nodes' loops (one_process)
         self.nodes: dict[str, Any] = {}  # label -> Node (one_process)
         self.processes: dict[str, subprocess.Popen] = {}  # label -> process (multi_process)
         self.returncodes: dict[str, int] = {}
@@ -148,14 +149,16 @@ class Stack:
     def _init_context(self) -> None:
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-
         os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         args = ["--ros-args"] + [a for p in self.params_files for a in ("--params-file", str(p))] \
             if self.params_files and self.mode == "one_process" else None
         self.context = Context()
         rclpy.init(args=args, context=self.context, domain_id=self.domain_id)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        # the executor the node processes use (EventsExecutor): with SingleThreadedExecutor and the
+        # loops on rcl timers, six nodes in one process ran their 1 kHz loops at 250-500 Hz
+        from .common import make_executor
+
+        self.executor = make_executor([], context=self.context)
 
     def start(self) -> "Stack":
         """Construct (one_process) or spawn (multi_process) every node."""
@@ -185,6 +188,10 @@ class Stack:
             node = cls(context=self.context, parameter_overrides=overrides)
             self.nodes[spec.label] = node
             self.executor.add_node(node)
+        # the nodes' deadline loops ticked from the spinning thread, as in a node process
+        from .common import LoopDriver, rate_loops
+
+        self._driver = LoopDriver(self.executor, rate_loops(self.nodes.values()))
 
     def command(self, spec: NodeSpec) -> list[str]:
         """The command line that runs ``spec`` as a process."""
@@ -244,7 +251,10 @@ class Stack:
     def spin_once(self, timeout_sec: float = 0.01) -> None:
         if self.executor is None:
             raise StackError("stack not started")
-        self.executor.spin_once(timeout_sec=timeout_sec)
+        if self._driver is not None:
+            self._driver.spin_once(timeout_sec=timeout_sec)
+        else:
+            self.executor.spin_once(timeout_sec=timeout_sec)
 
     def spin_for(self, seconds: float) -> None:
         """Spin the local executor for ``seconds`` (processes: also check they are alive)."""
@@ -299,6 +309,9 @@ class Stack:
             self.returncodes[label] = p.returncode
         for log in self._logs.values():
             log.close()
+        if self._driver is not None:
+            self._driver.close()
+            self._driver = None
         if self.executor is not None:
             self.executor.shutdown(timeout_sec=1.0)
         for node in list(self.nodes.values()) + self._local_nodes:
