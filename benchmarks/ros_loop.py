@@ -49,7 +49,9 @@ because the set-point was superseded before a step or the measurement was lost o
 older ``latency_*`` (first sample stamped after the applied time) is only a lower bound in
 ``clock`` mode, where that sample often still used the previous set-point.
 
-Measured 2026-12-15, 15 s per layout, A/B interleaved (command, clock, clock, command, command,
+The last full run (60 s per layout, idle VM) is ``benchmarks/results/ros_loop.json``, summarised in
+the README. The A/B study of ``sync`` behind the defaults, under load from other work:
+measured 2026-12-15, 15 s per layout, A/B interleaved (command, clock, clock, command, command,
 clock), then 4 more (command, clock, clock, command) from 15:23, while another engineer's CPU-bound
 job used up to one core (load average 1.2-5.1; "other processes" 11-100 % of a core). The closest
 pair at low outside load (other processes 25 and 14 % of a core): one process ``command`` latency
