@@ -73,17 +73,9 @@ def _rhs(flex, x, u, P, tab, dx, y):
 
 # The same right-hand sides inlined (numba IR) at the one call site of the stepping loop: a call
 # boundary costs about a third of a rigid evaluation (argument marshalling of six arrays), and one
-# call site per structure keeps the compile time of the inlined kernel moderate.
+# call site per structure keeps the compile time of the inlined kernel moderate (see _kernel_rigid).
 _rhs_flexible_inline = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(rhs_flexible.py_func)
 _rhs_rigid_inline = njit(cache=True, fastmath=True, error_model="numpy", inline="always")(rhs_rigid.py_func)
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _rhs_inline(flex, x, u, P, tab, dx, y):
-    if flex:
-        _rhs_flexible_inline(x, u, P, tab, dx, y)
-    else:
-        _rhs_rigid_inline(x, u, P, tab, dx, y)
 
 
 @njit(cache=True, error_model="numpy")
@@ -165,8 +157,8 @@ def _rk4_fine(x, u, P, tab, flex, hf, nfine, K, xt, noy):
             x[j] += hf * (K[0, j] + 2.0 * K[1, j] + 2.0 * K[2, j] + K[3, j]) / 6.0
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
-def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Yt, Xout, EL):
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
+def _kernel_body(rhs, x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Yt, Xout, EL):
     """Integrate over the samples of ``U`` (N x NU), writing outputs ``Yt`` (NY x N) at each sample.
 
     Sample k: Yt[:, k] = outputs at the state x_k under input U[k]; then x advances over dt with
@@ -268,7 +260,7 @@ def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Yt, Xout,
                     for j in range(nx):
                         xt[j] = e2x[j] + h * tmp[j]
                 out_y = s == 0 and st == 0
-                _rhs_inline(flex, xt, u, P, tab, k1, ybuf if out_y else noy)
+                rhs(xt, u, P, tab, k1, ybuf if out_y else noy)
                 if out_y:
                     for i in range(ny):
                         Yt[i, k] = ybuf[i]
@@ -308,6 +300,28 @@ def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Yt, Xout,
         if store:
             Xout[k + 1, :] = x
     return x
+
+
+# One kernel per structure, each with only its own right-hand side inlined at the stage loop's call
+# site: with both behind a runtime branch the rigid model ran 1.75x slower (30 vs 17 ms for 60 s,
+# measured in one process), the unused flexible body costing the rigid path. ``rhs`` is a function
+# argument of the inlined body, resolved to the global dispatcher and inlined in turn; a constant
+# ``flex`` selecting inside one body did not remove the dead branch, and a closure factory missed
+# numba's disk cache on every process.
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _kernel_rigid(x0, U, dt, nsub, P, tab, reset_idx, reset_x, Yt, Xout, EL):
+    return _kernel_body(_rhs_rigid_inline, x0, U, dt, nsub, P, tab, False, reset_idx, reset_x, Yt, Xout, EL)
+
+
+@njit(cache=True, fastmath=True, error_model="numpy")
+def _kernel_flexible(x0, U, dt, nsub, P, tab, reset_idx, reset_x, Yt, Xout, EL):
+    return _kernel_body(_rhs_flexible_inline, x0, U, dt, nsub, P, tab, True, reset_idx, reset_x, Yt, Xout, EL)
+
+
+def simulate_kernel(x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Yt, Xout, EL):
+    """Integrate over the samples of ``U`` with the structure's compiled kernel (arguments and
+    method: :func:`_kernel_body`)."""
+    return (_kernel_flexible if flex else _kernel_rigid)(x0, U, dt, nsub, P, tab, reset_idx, reset_x, Yt, Xout, EL)
 
 
 def lawson_matrices(P: np.ndarray, h: float) -> np.ndarray:
