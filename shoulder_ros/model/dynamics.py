@@ -216,8 +216,10 @@ def rhs_flexible(x, u, P, tab, dx, y):
     """
     en = u[U_ENABLED]
     wmr, wml, wwr, wwl, w1, w2, vp, vy = x[8], x[9], x[10], x[11], x[12], x[13], x[14], x[15]
-    tmr, volt_r, di_r, dz_r = drive(x[16], x[18], u[U_CMD_R], en, wmr, P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
-    tml, volt_l, di_l, dz_l = drive(x[17], x[19], u[U_CMD_L], en, wml, P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
+    tmr, volt_r, di_r, dz_r = drive(x[16], x[18], u[U_CMD_R], en, wmr,
+                                    P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
+    tml, volt_l, di_l, dz_l = drive(x[17], x[19], u[U_CMD_L], en, wml,
+                                    P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
     fr_r = motor_friction(wmr, P[F_MFRIC], P[TAUC], P[BVISC], P[OMS])
     fr_l = motor_friction(wml, P[F_MFRIC], P[TAUC], P[BVISC], P[OMS])
     slack = P[F_SLACK]
@@ -285,7 +287,9 @@ def rhs_flexible(x, u, P, tab, dx, y):
     dx[12] = (m2r - t1 + lp_1) / P[JPL]
     dx[13] = (m2l - t2 + lp_2) / P[JPL]
     qf_p, qf_y, diss_stop, m11, m22 = link_dynamics(x[6], x[7], vp, vy, tau_p + ll_p + u[U_EXT_PITCH],
-                                                    tau_y + ll_y + u[U_EXT_YAW], P[IA], P[IXX], P[IYY], P[IZZ], P[ML], P[LC], P[MPAY], P[LTIP], P[G], P[SPA], P[SPB], P[SPK], P[SPFI], P[F_LIMITS], P[LIMIT], P[KSTOP], P[CSTOP])
+                                                    tau_y + ll_y + u[U_EXT_YAW],
+                                                    P[IA], P[IXX], P[IYY], P[IZZ], P[ML], P[LC], P[MPAY], P[LTIP], P[G],
+                                                    P[SPA], P[SPB], P[SPK], P[SPFI], P[F_LIMITS], P[LIMIT], P[KSTOP], P[CSTOP])
     dx[14] = qf_p / m11
     dx[15] = qf_y / m22
     dx[16] = di_r
@@ -350,8 +354,10 @@ def rhs_rigid(x, u, P, tab, dx, y):
     w2 = vp - vy
     wmr = nn * w1
     wml = nn * w2
-    tmr, volt_r, di_r, dz_r = drive(x[4], x[6], u[U_CMD_R], en, wmr, P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
-    tml, volt_l, di_l, dz_l = drive(x[5], x[7], u[U_CMD_L], en, wml, P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
+    tmr, volt_r, di_r, dz_r = drive(x[4], x[6], u[U_CMD_R], en, wmr,
+                                    P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
+    tml, volt_l, di_l, dz_l = drive(x[5], x[7], u[U_CMD_L], en, wml,
+                                    P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
     fr_r = motor_friction(wmr, P[F_MFRIC], P[TAUC], P[BVISC], P[OMS])
     fr_l = motor_friction(wml, P[F_MFRIC], P[TAUC], P[BVISC], P[OMS])
     jm = P[JM] if P[F_ROTOR] > 0.5 else 0.0
@@ -360,10 +366,12 @@ def rhs_rigid(x, u, P, tab, dx, y):
     net_l = tml + fr_l + u[U_EXT_ML]
     qd_p = nn * (net_r + net_l) + u[U_EXT_PITCH]
     qd_y = nn * (net_r - net_l) + u[U_EXT_YAW]
-    # loss-free pass: the link sees tau = drive torque minus the reflected drive inertia
-    # (solve the 2x2 diagonal system with the link's own dynamics)
-    # link accel with zero drive torque, then superpose (link dynamics are affine in tau)
-    q0p, q0y, _d0, m11, m22 = link_dynamics(qp, qy, vp, vy, 0.0, 0.0, P[IA], P[IXX], P[IYY], P[IZZ], P[ML], P[LC], P[MPAY], P[LTIP], P[G], P[SPA], P[SPB], P[SPK], P[SPFI], P[F_LIMITS], P[LIMIT], P[KSTOP], P[CSTOP])
+    # loss-free pass: the link sees tau = drive torque minus the reflected drive inertia; the link's
+    # generalised forces at zero drive torque, then superposed (the dynamics are affine in tau) and
+    # divided by M + J_d (diagonal)
+    q0p, q0y, _d0, m11, m22 = link_dynamics(qp, qy, vp, vy, 0.0, 0.0,
+                                            P[IA], P[IXX], P[IYY], P[IZZ], P[ML], P[LC], P[MPAY], P[LTIP], P[G],
+                                            P[SPA], P[SPB], P[SPK], P[SPFI], P[F_LIMITS], P[LIMIT], P[KSTOP], P[CSTOP])
     inv_p = 1.0 / (m11 + jd)
     inv_y = 1.0 / (m22 + jd)
     ap = (q0p + qd_p) * inv_p

@@ -266,10 +266,10 @@ def _kernel_body(rhs, x0, U, dt, nsub, P, tab, flex, reset_idx, reset_x, Yt, Xou
                         Yt[i, k] = ybuf[i]
                 if law:
                     _remainder(k1, xt, xs, EL, ii, iz, modes)
+                    if st == 2:
+                        _copy(k1, k3)  # E k3 of stage 4 (an array of its own: a row view costs a refcount)
                 for j in range(nx):
                     K[st, j] = k1[j]
-                if st == 2:
-                    _copy(k1, k3)
             if not law:
                 for j in range(nx):
                     x[j] += h * (K[0, j] + 2.0 * K[1, j] + 2.0 * K[2, j] + K[3, j]) / 6.0
