@@ -38,16 +38,23 @@ __all__ = ["joint_to_motor_torque", "motor_to_joint_torque", "JointFeedback", "P
 Feedback = Literal["motor", "link"]
 
 
+def _joint_to_motor(tp: float, ty: float, ratio: float) -> tuple[float, float]:
+    two_ratio = 2.0 * ratio
+    return (tp + ty) / two_ratio, (tp - ty) / two_ratio
+
+
+def _motor_to_joint(tr: float, tl: float, ratio: float) -> tuple[float, float]:
+    return ratio * (tr + tl), ratio * (tr - tl)
+
+
 def joint_to_motor_torque(joint_torque_nm: np.ndarray, ratio: float = MOTOR_TO_PULLEY) -> np.ndarray:
     """[tau_mr, tau_ml] (N m) producing joint torques [tau_p, tau_y] through ideal ratios."""
-    tp, ty = float(joint_torque_nm[0]), float(joint_torque_nm[1])
-    return np.array([(tp + ty), (tp - ty)]) / (2.0 * ratio)
+    return np.array(_joint_to_motor(float(joint_torque_nm[0]), float(joint_torque_nm[1]), ratio))
 
 
 def motor_to_joint_torque(motor_torque_nm: np.ndarray, ratio: float = MOTOR_TO_PULLEY) -> np.ndarray:
     """[tau_p, tau_y] = ratio [tau_mr + tau_ml, tau_mr - tau_ml] (transpose of the ideal ratios)."""
-    tr, tl = float(motor_torque_nm[0]), float(motor_torque_nm[1])
-    return ratio * np.array([tr + tl, tr - tl])
+    return np.array(_motor_to_joint(float(motor_torque_nm[0]), float(motor_torque_nm[1]), ratio))
 
 
 @dataclass(frozen=True)
@@ -159,14 +166,13 @@ class JointPDController:
             tgt_c[j], active[j] = tc, a
         comp = self.compensation(q_arr)
         tp, ty = active[0] + float(comp[0]), active[1] + float(comp[1])
-        two_ratio = 2.0 * self.ratio
-        mr, ml = (tp + ty) / two_ratio, (tp - ty) / two_ratio  # joint_to_motor_torque
+        mr, ml = _joint_to_motor(tp, ty, self.ratio)
         ar, al = abs(mr), abs(ml)
         peak = (ar if ar >= al else al) if (ar == ar and al == al) else math.nan
         saturated = peak > self.motor_torque_limit_nm
         if saturated:
             scale = self.motor_torque_limit_nm / peak
             mr, ml = mr * scale, ml * scale
-        joint = (self.ratio * (mr + ml), self.ratio * (mr - ml))  # motor_to_joint_torque
+        joint = _motor_to_joint(mr, ml, self.ratio)
         return PDOutput(np.array((mr, ml)), np.array(joint), comp, q_arr, np.array(tgt_c),
                         saturated, clamped, guard)

@@ -111,10 +111,18 @@ class TorqueLimiter:
         return min(self.torque_limit_nm, self.current_limit_a * self.torque_constant_nm_per_a)
 
     def apply(self, torque_nm: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Clip each motor torque to +-limit; returns (torque, whether anything was clipped)."""
+        """Clip each motor torque to +-limit; returns (torque, whether anything was clipped).
+
+        A 1-D command (the per-tick case) is clipped in Python floats: at 1 kHz a numpy call on a
+        2-vector costs more than the arithmetic; same values as ``np.clip`` (NaN stays NaN)."""
         lim = self.limit_nm
-        out = np.clip(torque_nm, -lim, lim)
-        return out, bool(np.any(out != torque_nm))
+        arr = np.asarray(torque_nm, dtype=float)
+        if arr.ndim != 1:
+            out = np.clip(arr, -lim, lim)
+            return out, bool(np.any(out != arr))
+        vals = arr.tolist()
+        clipped = [min(max(v, -lim), lim) for v in vals]
+        return np.array(clipped), any(c != v for c, v in zip(clipped, vals))
 
     def current_a(self, torque_nm: np.ndarray) -> np.ndarray:
         """Current set-point for a (limited) torque: i = tau / K_t."""
@@ -204,11 +212,8 @@ class SafetySupervisor:
         requested = self._command.copy()
         if not self._enabled or expired:
             applied, sat = np.zeros(2), False
-        else:  # TorqueLimiter.apply on the (finite) 2-vector, in scalars
-            lim = self.limiter.limit_nm
-            r, l = requested.tolist()
-            cr, cl = min(max(r, -lim), lim), min(max(l, -lim), lim)
-            applied, sat = np.array((cr, cl)), cr != r or cl != l
+        else:
+            applied, sat = self.limiter.apply(requested)
         if sat:
             self.saturations += 1
         return SafetyStatus(self._enabled, expired, sat, requested, applied)

@@ -42,9 +42,14 @@ class JointEstimate:
     link_from_link_encoders: bool
 
 
+def rad_per_count(counts_per_rev: float) -> float:
+    """Encoder resolution (rad per count)."""
+    return 2.0 * math.pi / counts_per_rev
+
+
 def counts_to_rad(counts, counts_per_rev: float) -> np.ndarray:
     """Encoder counts -> angle (rad)."""
-    return np.asarray(counts, dtype=float) * (2.0 * math.pi / counts_per_rev)
+    return np.asarray(counts, dtype=float) * rad_per_count(counts_per_rev)
 
 
 class FilteredDifference:
@@ -99,12 +104,12 @@ class JointStateEstimator:
         self._link_vel = FilteredDifference(velocity_cutoff_hz)
 
     def update(self, r: EncoderReading) -> JointEstimate:
-        k = 2.0 * math.pi / self.motor_cpr  # counts_to_rad, in scalars
+        k = rad_per_count(self.motor_cpr)  # counts_to_rad, in scalars
         mr, ml = float(r.motor_counts[0]) * k, float(r.motor_counts[1]) * k
         mv = self._motor_vel.update_values(r.stamp_s, (mr, ml))
         from_link = self.use_link_encoders and r.link_counts is not None
         if from_link:
-            kl = 2.0 * math.pi / self.link_cpr
+            kl = rad_per_count(self.link_cpr)
             lp = (float(r.link_counts[0]) * kl, float(r.link_counts[1]) * kl)
         else:
             lp = tuple(float(v) for v in motor_to_joint(mr, ml))
