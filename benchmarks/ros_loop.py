@@ -96,6 +96,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 NODES = ["plant_sim", "motor_driver", "joint_controller"]
+#: layout -> processes ("one": the three nodes in one process, "multi": one process each) and whether
+#: the real-time settings (--realtime-priority, --cpu-dma-latency-us) apply
+LAYOUTS = {"one_process": ("one", True), "multi_process": ("multi", True),
+           "multi_process_default_scheduling": ("multi", False)}
 
 
 def exact_current_model() -> str:
@@ -118,9 +122,16 @@ CLASSES = {"plant_sim": "PlantSim", "motor_driver": "MotorDriver", "joint_contro
 TARGETS = {"rate_hz_min": 990.0, "period_p99_ms_max": 2.5, "latency_p50_ms_max": 1.0}
 
 
+def trace_file(layout: str, name: str) -> Path:
+    """Where node ``name`` of ``layout`` writes its timing trace (parameter ``timing_trace_file``)."""
+    return ROOT / "out" / "bench_trace" / f"{layout}_{name}.npz"
+
+
 def node_params(seconds: float, loop_mode: str | None = None, write_on_command: bool = True,
-                plant_sync: str | None = None) -> dict[str, dict]:
-    """Parameter overrides of the three nodes (``loop_mode``, ``plant_sync`` None: the nodes' default)."""
+                plant_sync: str | None = None, realtime_priority: int = 0, cpu_dma_latency_us: int = -1,
+                trace_layout: str | None = None) -> dict[str, dict]:
+    """Parameter overrides of the three nodes (``loop_mode``, ``plant_sync`` None: the nodes' default;
+    ``trace_layout``: write timing traces to :func:`trace_file` of that layout)."""
     window = seconds
     params = {
         "plant_sim": {"model": exact_current_model(), "loop_stats_window_s": window,
@@ -135,6 +146,11 @@ def node_params(seconds: float, loop_mode: str | None = None, write_on_command: 
             p["loop_mode"] = loop_mode
     if plant_sync is not None:
         params["plant_sim"]["sync"] = plant_sync
+    for name, p in params.items():
+        p["realtime_priority"] = realtime_priority
+        p["cpu_dma_latency_us"] = cpu_dma_latency_us
+        if trace_layout is not None:
+            p["timing_trace_file"] = str(trace_file(trace_layout, name))
     return params
 
 
@@ -145,8 +161,7 @@ def fmt(v) -> str:
 
 
 # ---------------------------------------------------------------- child: all nodes in one process --
-def child_one_process(seconds: float, loop_mode: str | None, write_on_command: bool,
-                      plant_sync: str | None = None) -> None:
+def child_one_process(params: dict[str, dict]) -> None:
     import importlib
 
     import rclpy
@@ -155,7 +170,6 @@ def child_one_process(seconds: float, loop_mode: str | None, write_on_command: b
     from shoulder_ros.nodes.common import make_executor, spin_executor
 
     rclpy.init()
-    params = node_params(seconds, loop_mode, write_on_command, plant_sync)
     nodes = []
     try:
         for name in NODES:
@@ -256,7 +270,8 @@ JOINT_STATE_NAMES_FOR_CHECK = ("shoulder_pitch", "shoulder_yaw", "motor_right", 
 
 
 def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str | None = None,
-               write_on_command: bool = True, plant_sync: str | None = None) -> dict:
+               write_on_command: bool = True, plant_sync: str | None = None, realtime_priority: int = 0,
+               cpu_dma_latency_us: int = -1, latency_from: str = "trace") -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
@@ -268,15 +283,16 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p))
     env.setdefault("ROS_LOG_DIR", str(ROOT / "out" / "ros_log"))
-    params = node_params(seconds, loop_mode, write_on_command, plant_sync)
+    traced = latency_from == "trace"
+    params = node_params(seconds, loop_mode, write_on_command, plant_sync, realtime_priority, cpu_dma_latency_us,
+                         layout if traced else None)
+    for name in NODES:
+        trace_file(layout, name).unlink(missing_ok=True)  # never read a previous run's trace
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
-    if layout == "one_process":
+    if LAYOUTS[layout][0] == "one":
         logs["stack"] = open(ROOT / "out" / f"bench_{layout}.log", "w")
-        procs["stack"] = subprocess.Popen([sys.executable, __file__, "--child", "--seconds", str(seconds)]
-                                          + ([] if loop_mode is None else ["--loop-mode", loop_mode])
-                                          + ([] if write_on_command else ["--no-write-on-command"])
-                                          + ([] if plant_sync is None else ["--plant-sync", plant_sync]), env=env,
+        procs["stack"] = subprocess.Popen([sys.executable, __file__, "--child", json.dumps(params)], env=env,
                                           stdout=logs["stack"], stderr=subprocess.STDOUT)
     else:
         for name in NODES:
@@ -286,6 +302,11 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
             logs[name] = open(ROOT / "out" / f"bench_{layout}_{name}.log", "w")
             procs[name] = subprocess.Popen(cmd, env=env, stdout=logs[name], stderr=subprocess.STDOUT)
 
+    if realtime_priority and not traced:
+        # the probe measures arrivals: under the nodes' SCHED_FIFO a normal probe thread would wait
+        # behind them and add that wait to every latency (its DDS threads are started by rclpy.init)
+        from shoulder_ros.nodes.realtime import set_process_fifo_priority
+        set_process_fifo_priority(realtime_priority)
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     probe = Node("bench_probe", context=ctx, start_parameter_services=False)
@@ -317,9 +338,10 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
         for s in m.status:
             diags[s.name.split(":")[0]] = (time.monotonic(), {v.key: v.value for v in s.values})
 
-    probe.create_subscription(JointState, "motor_commands", on_cmd, qos, raw=True)
-    probe.create_subscription(JointState, "motor_driver/applied", on_applied, qos, raw=True)
-    probe.create_subscription(JointState, "joint_states", on_states, qos, raw=True)
+    if not traced:
+        probe.create_subscription(JointState, "motor_commands", on_cmd, qos, raw=True)
+        probe.create_subscription(JointState, "motor_driver/applied", on_applied, qos, raw=True)
+        probe.create_subscription(JointState, "joint_states", on_states, qos, raw=True)
     probe.create_subscription(DiagnosticArray, "diagnostics", on_diag, qos)
     ex = EventsExecutor(context=ctx)
     ex.add_node(probe)
@@ -342,11 +364,11 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     wait0 = {n: run_queue_wait_s(p.pid) for n, p in procs.items()}
     mine = {os.getpid(), *(p.pid for p in procs.values())}
     me0, others0 = cpu_seconds(os.getpid()), other_processes_cpu_s(mine)
-    t0 = time.monotonic()
+    t0, t0_wall = time.monotonic(), time.time()
     recording["on"] = True
     spin(seconds)
     recording["on"] = False
-    span = time.monotonic() - t0
+    span, t1_wall = time.monotonic() - t0, time.time()
     cpu = {n: 100.0 * (cpu_seconds(p.pid) - cpu0[n]) / span for n, p in procs.items()}
     wait = {n: 100.0 * (run_queue_wait_s(p.pid) - wait0[n]) / span for n, p in procs.items()}
     probe_cpu = 100.0 * (cpu_seconds(os.getpid()) - me0) / span
@@ -367,8 +389,57 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
             p.wait()
     for fh in logs.values():
         fh.close()
+    hops: dict[str, float] = {}
+    if traced:
+        rec, hops = traced_records(layout, t0_wall, t1_wall)
+    return summarize(layout, rec, hops, span, final, cpu, wait, probe_cpu, other_cpu, latency_from)
 
-    # latencies
+
+def traced_records(layout: str, t0_wall: float, t1_wall: float) -> tuple[dict, dict[str, float]]:
+    """The probe's three streams rebuilt from the nodes' timing traces over [t0_wall, t1_wall]:
+    ``cmd`` and ``applied`` as (stamp, efforts), ``states`` as (stamp, arrival at the controller,
+    motor efforts); and the hop breakdown p50 (ms) from the driver's and the plant's traces."""
+    from shoulder_ros.nodes.timing_trace import load_trace
+
+    tr = {}
+    for name in NODES:
+        f = trace_file(layout, name)
+        if not f.exists():
+            raise RuntimeError(f"{name} wrote no timing trace {f}; see out/bench_{layout}*.log")
+        tr[name] = load_trace(str(f))
+    for name, t in tr.items():
+        for ch, cols in t.items():
+            if int(cols["_dropped"]):
+                raise RuntimeError(f"{name} trace {ch} is full ({int(cols['_dropped'])} events dropped)")
+    c, a, st = tr["joint_controller"]["command"], tr["motor_driver"]["applied"], tr["joint_controller"]["state"]
+    inw = lambda t: (t >= t0_wall) & (t <= t1_wall)  # noqa: E731
+    mc, ma, ms = inw(c["stamp_s"]), inw(a["stamp_s"]), inw(st["arrival_s"])
+    rec = {"cmd": list(zip(c["stamp_s"][mc], zip(c["effort_right_nm"][mc], c["effort_left_nm"][mc]))),
+           "applied": list(zip(a["stamp_s"][ma], zip(a["effort_right_nm"][ma], a["effort_left_nm"][ma]))),
+           "states": list(zip(st["stamp_s"][ms], st["arrival_s"][ms], st["effort_right_nm"][ms], st["effort_left_nm"][ms]))}
+    rd, sm = tr["motor_driver"]["reading"], tr["plant_sim"]["sample"]
+    mr, mp = inw(rd["arrival_s"]), inw(sm["published_s"]) & np.isfinite(sm["setpoint_arrival_s"])
+    med = lambda x: float(1e3 * np.median(x)) if len(x) else float("nan")  # noqa: E731
+    hops = {"plant_step_p50_ms": med(sm["published_s"][mp] - sm["setpoint_arrival_s"][mp]),
+            "sample_to_driver_p50_ms": med(rd["arrival_s"][mr] - rd["stamp_s"][mr]),
+            "driver_reading_to_joint_states_p50_ms": med(rd["published_s"][mr] - rd["arrival_s"][mr]),
+            "joint_states_to_controller_p50_ms": float("nan")}
+    # joint_states publish (driver) -> arrival at the controller, matched on the sample stamp (the same
+    # ns integer made seconds on two paths: equal within 1 us; samples are about 1 ms apart)
+    order = np.argsort(rd["stamp_s"][mr])
+    stamps, published_s = rd["stamp_s"][mr][order], rd["published_s"][mr][order]
+    if stamps.size > 1 and ms.any():
+        want, arrival = st["stamp_s"][ms], st["arrival_s"][ms]
+        i = np.clip(np.searchsorted(stamps, want), 1, stamps.size - 1)
+        i = np.where(np.abs(stamps[i - 1] - want) < np.abs(stamps[i] - want), i - 1, i)
+        ok = np.abs(stamps[i] - want) < 1e-6
+        hops["joint_states_to_controller_p50_ms"] = med(arrival[ok] - published_s[i[ok]])
+    return rec, hops
+
+
+def summarize(layout: str, rec: dict, hops: dict[str, float], span: float, final: dict, cpu: dict, wait: dict,
+              probe_cpu: float, other_cpu: float, latency_from: str) -> dict:
+    """The layout's result: latencies matched from ``rec`` and the nodes' final diagnostics."""
     cmd_t: dict[tuple, float] = {}
     for t, eff in rec["cmd"]:
         cmd_t.setdefault(eff, t)
@@ -402,7 +473,7 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     def pct(a, q):
         return float(1e3 * np.percentile(a, q)) if len(a) else float("nan")
 
-    out: dict = {"window_s": span, "matched_commands": len(c2s), "commands": len(rec["cmd"]),
+    out: dict = {"window_s": span, "latency_from": latency_from, "matched_commands": len(c2s), "commands": len(rec["cmd"]),
                  "latency_p50_ms": pct(c2s, 50), "latency_p99_ms": pct(c2s, 99),
                  "latency_command_to_applied_p50_ms": pct(c2a, 50), "latency_command_to_applied_p99_ms": pct(c2a, 99),
                  "latency_applied_to_joint_states_p50_ms": pct(a2s, 50),
@@ -410,13 +481,14 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
                  "latency_applied_to_sample_p50_ms": pct(a2p, 50), "latency_applied_to_sample_p99_ms": pct(a2p, 99),
                  "latency_reflected_p50_ms": pct(c2r, 50), "latency_reflected_p99_ms": pct(c2r, 99),
                  "commands_never_reflected": unreflected,
+                 **({"hops": hops} if hops else {}),
                  "nodes": {}}
     # contention: how long the stack's main threads waited for a CPU, and what the rest of the
     # machine (not the stack, not this probe) used meanwhile (percent of one core; 2 cores = 200)
     out["run_queue_wait_percent"] = wait
     out["probe_cpu_percent"] = probe_cpu
     out["other_processes_cpu_percent"] = other_cpu
-    if layout == "one_process":
+    if LAYOUTS[layout][0] == "one":
         out["process_cpu_percent"] = cpu["stack"]
     for name in NODES:
         d = final.get(name, {})
@@ -426,8 +498,9 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
               "stalls_over_10ms": int(f("window_stalls_over_10ms")) if d else -1,
               "tick_cpu_percent": f("window_tick_cpu_percent"),
               "tick_lateness_p50_ms": f("window_lateness_p50_ms"), "tick_lateness_p99_ms": f("window_lateness_p99_ms"),
-              "missed_deadlines_total": int(f("loop_missed_deadlines")) if d else -1, "loop_mode": d.get("loop_mode", "")}
-        nd["cpu_percent"] = cpu[name] if layout == "multi_process" else nd["tick_cpu_percent"]
+              "missed_deadlines_total": int(f("loop_missed_deadlines")) if d else -1, "loop_mode": d.get("loop_mode", ""),
+              "scheduling": d.get("scheduling", "")}
+        nd["cpu_percent"] = cpu[name] if LAYOUTS[layout][0] == "multi" else nd["tick_cpu_percent"]
         if name == "plant_sim":
             nd["dropped_steps_total"] = int(f("dropped_steps")) if d else -1
             # stepping (sync: command steps in the set-point callback, so in one process
@@ -435,7 +508,7 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
             nd["sync"] = d.get("sync", "")
             for k in ("sync_command_steps", "sync_free_steps", "sync_latched_setpoints", "steps"):
                 nd[k + "_total"] = int(f(k)) if k in d else -1
-            ts = np.sort(st_arrival)  # measurements reaching the probe (one joint_states per plant step publish)
+            ts = np.sort(st_arrival)  # measurements reaching the probe or controller (one joint_states per plant step)
             if ts.size > 2:
                 nd["joint_states_rate_hz"] = (ts.size - 1) / float(ts[-1] - ts[0])
         if name == "motor_driver":  # hardware writes (one per applied message): the driver's real output rate
@@ -465,7 +538,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="measurement window per layout (s)")
     ap.add_argument("--warmup", type=float, default=5.0)
     ap.add_argument("--domain", type=int, default=165)
-    ap.add_argument("--layouts", default="one_process,multi_process")
+    ap.add_argument("--layouts", default=",".join(LAYOUTS), help=f"comma-separated, of {', '.join(LAYOUTS)}")
     ap.add_argument("--output", default=str(ROOT / "benchmarks" / "results" / "ros_loop.json"))
     ap.add_argument("--loop-mode", default=None, choices=["timer", "deadline"],
                     help="RateLoop mode of the three nodes (default: the nodes' default; see shoulder_ros/nodes/common.py)")
@@ -473,10 +546,19 @@ def main(argv=None) -> int:
                     help="motor_driver writes only on its tick (write_on_command:=false)")
     ap.add_argument("--plant-sync", default=None, choices=["clock", "command"],
                     help="plant_sim sync mode (default: the node's default, command; see shoulder_ros/nodes/plant_sim.py)")
-    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--realtime-priority", type=int, default=50,
+                    help="realtime_priority of the three nodes (1-99: SCHED_FIFO, see shoulder_ros/nodes/realtime.py; "
+                         "0 = off) in the layouts with real-time settings")
+    ap.add_argument("--cpu-dma-latency-us", type=int, default=0,
+                    help="cpu_dma_latency_us of the three nodes (PM QoS request, 0 = idle CPUs poll; -1 = off) in the "
+                         "layouts with real-time settings")
+    ap.add_argument("--latency-from", default="trace", choices=["trace", "probe"],
+                    help="trace: the nodes' timing traces (arrival of joint_states at the controller); probe: this "
+                         "process subscribes to the three 1 kHz streams (arrival at the probe)")
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)  # one_process child: the nodes' parameters (JSON)
     a = ap.parse_args(argv)
-    if a.child:
-        child_one_process(a.seconds, a.loop_mode, not a.no_write_on_command, a.plant_sync)
+    if a.child is not None:
+        child_one_process(json.loads(a.child))
         return 0
     (ROOT / "out").mkdir(exist_ok=True)
     result = {"description": "plant_sim(nominal) + motor_driver(sim) + joint_controller at 1 kHz; see "
@@ -492,11 +574,18 @@ def main(argv=None) -> int:
                         "multi_process latency floor: four DDS hops between Python processes (one hop 0.14 ms p50 "
                         "in an idle ping-pong, 0.6-2 ms when the stack's processes wait for a CPU, which they do "
                         "24-74 % of the time on 2 shared cores) plus the tick work; see the module docstring"]}
-    for i, layout in enumerate(a.layouts.split(",")):
+    layouts = a.layouts.split(",")
+    unknown = [x for x in layouts if x not in LAYOUTS]
+    if unknown:
+        ap.error(f"unknown layout(s) {unknown}; choose from {list(LAYOUTS)}")
+    for i, layout in enumerate(layouts):
+        rt = LAYOUTS[layout][1]
+        prio, lat = (a.realtime_priority, a.cpu_dma_latency_us) if rt else (0, -1)
         print(f"[ros_loop] {layout}: {a.seconds:.0f} s ...", flush=True)
         load0 = os.getloadavg()
         result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode, not a.no_write_on_command,
-                                    a.plant_sync)
+                                    a.plant_sync, prio, lat, a.latency_from)
+        result[layout]["realtime_priority"], result[layout]["cpu_dma_latency_us"] = prio, lat
         result[layout]["write_on_command"] = not a.no_write_on_command
         result[layout]["plant_sync"] = a.plant_sync or "node default"
         result[layout]["loadavg_start"], result[layout]["loadavg_end"] = load0, os.getloadavg()
@@ -509,6 +598,8 @@ def main(argv=None) -> int:
               f"applied->joint_states p50 {r['latency_applied_to_joint_states_p50_ms']:.3f} ms, of it "
               f"applied->plant sample {r['latency_applied_to_sample_p50_ms']:.3f} ms; "
               f"{r['matched_commands']} matched)")
+        if "hops" in r:
+            print("  hops p50 (ms): " + ", ".join(f"{k[:-7]} {v:.3f}" for k, v in r["hops"].items()))
         print(f"  command->first joint_states reflecting it p50 {r['latency_reflected_p50_ms']:.3f} ms, p99 "
               f"{r['latency_reflected_p99_ms']:.3f} ms ({r['commands_never_reflected']} commands never measured)")
         for n, v in r["nodes"].items():

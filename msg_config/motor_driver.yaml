@@ -19,3 +19,6 @@
     hardware_timeout_s: 0.1
     diagnostics_period_s: 1.0
     loop_stats_window_s: 10.0
+    realtime_priority: 0
+    cpu_dma_latency_us: -1
+    timing_trace_file: ""

@@ -18,3 +18,6 @@
     sync: "command"
     diagnostics_period_s: 1.0
     loop_stats_window_s: 10.0
+    realtime_priority: 0
+    cpu_dma_latency_us: -1
+    timing_trace_file: ""

@@ -38,7 +38,8 @@ def test_params_file_and_overrides_in_a_process(ros_env, ros_context, tmp_path):
     extra.write_text("/**:\n  ros__parameters:\n    watchdog_timeout_s: 0.35\n    torque_limit_nm: 1.5\n")
     cmd = [sys.executable, "-m", "shoulder_ros.nodes.motor_driver", "--ros-args", "--params-file", shipped,
            "--params-file", str(extra), "-p", "backend:=emulator", "-p", "emulator_model:=nominal",
-           "-p", "torque_limit_nm:=1.25", "-p", "rate_hz:=500", "-p", "diagnostics_period_s:=0.2"]
+           "-p", "torque_limit_nm:=1.25", "-p", "rate_hz:=500", "-p", "diagnostics_period_s:=0.2",
+           "-p", "realtime_priority:=5"]
     proc = subprocess.Popen(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     probe = Probe(ros_context)
     probe.listen("diagnostics", DiagnosticArray)
@@ -64,6 +65,8 @@ def test_params_file_and_overrides_in_a_process(ros_env, ros_context, tmp_path):
         kv = {v.key: v.value for v in probe.last("diagnostics").status[0].values}
         assert kv["backend"] == "emulator" and float(kv["torque_limit_nm"]) == pytest.approx(1.25)
         assert float(kv["rate_hz"]) == 500.0 and float(kv["watchdog_timeout_s"]) == pytest.approx(0.35)
+        # SCHED_FIFO 5 for the process's threads, or the system's refusal reported (the node runs on)
+        assert kv["scheduling"].startswith("SCHED_FIFO 5 (") or "SCHED_FIFO 5 refused" in kv["scheduling"], kv["scheduling"]
     finally:
         shutdown(ex, probe)
         proc.send_signal(signal.SIGINT)

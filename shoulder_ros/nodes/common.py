@@ -53,12 +53,15 @@ from rcl_interfaces.msg import ParameterDescriptor
 from shoulder_ros.model.parameters import config_dir
 from shoulder_ros.model.yamlio import safe_load_file
 
+from .realtime import CpuLatencyRequest, scheduling_summary, set_process_fifo_priority
+from .timing_trace import TimingTrace
+
 __all__ = [
     "PUB_QOS", "LOOP_SUB_QOS", "CMD_SUB_QOS", "LATEST_SUB_QOS", "contract", "topic", "hw_topic", "JOINT_STATE_NAMES",
     "LINK_JOINTS", "MOTOR_JOINTS", "normalize_overrides", "declare_parameters", "params_file",
     "make_status", "DiagnosticsPublisher", "RateLoop", "ThrottledLog", "stamp_to_s", "s_to_stamp", "run_node",
     "make_executor", "spin_executor", "named", "clock_s", "now_s", "now_ns", "set_stamp_ns", "NameIndex",
-    "LoopDriver", "rate_loops",
+    "LoopDriver", "rate_loops", "configure_realtime", "make_timing_trace", "save_timing_trace",
 ]
 
 PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -413,6 +416,53 @@ class LoopDriver:
     def close(self) -> None:
         for lp in self.loops:
             lp.detach()
+
+
+def configure_realtime(node: Node, priority: int, cpu_dma_latency_us: int = -1) -> tuple[str, CpuLatencyRequest | None]:
+    """Parameters ``realtime_priority`` and ``cpu_dma_latency_us`` of a loop node
+    (:mod:`shoulder_ros.nodes.realtime`). Priority 0 leaves the scheduling alone, 1-99 puts every
+    thread of the process under SCHED_FIFO at that priority; latency -1 leaves the CPU idle states
+    alone, >= 0 holds a PM QoS request (release it in ``destroy_node``). A refusal by the system is
+    logged as a warning and the node runs on without it (as ros2_control's controller manager does);
+    values out of range raise ValueError. Returns (summary for diagnostics, the request or None)."""
+    if priority == 0:
+        summary = scheduling_summary()
+    else:
+        try:
+            summary = set_process_fifo_priority(priority)
+        except PermissionError as exc:
+            node.get_logger().warning(f"{exc}; running without real-time priority")
+            summary = f"{scheduling_summary()} (SCHED_FIFO {priority} refused)"
+    request = None
+    if cpu_dma_latency_us != -1:
+        try:
+            request = CpuLatencyRequest(cpu_dma_latency_us)
+            summary += f"; cpu_dma_latency {cpu_dma_latency_us} us"
+        except (PermissionError, FileNotFoundError) as exc:
+            node.get_logger().warning(f"{exc}; CPU idle states left alone")
+            summary += f"; cpu_dma_latency {cpu_dma_latency_us} us refused"
+    return summary, request
+
+
+def make_timing_trace(node: Node, path: str, channels: Mapping[str, Sequence[str]]) -> TimingTrace | None:
+    """Parameter ``timing_trace_file`` of a loop node: "" = no trace, else a
+    :class:`~shoulder_ros.nodes.timing_trace.TimingTrace` written to that path when the node is
+    destroyed (``~`` and environment variables expanded)."""
+    if not path:
+        return None
+    trace = TimingTrace(os.path.expandvars(os.path.expanduser(path)), channels)
+    node.get_logger().info(f"timing trace of {sorted(channels)} -> {trace.path} (written at shutdown)")
+    return trace
+
+
+def save_timing_trace(node: Node, trace: TimingTrace | None) -> None:
+    """Write ``trace`` (if any) at node shutdown; a failure is logged, never raised from destroy_node."""
+    if trace is None:
+        return
+    try:
+        trace.save()
+    except OSError as exc:
+        node.get_logger().error(f"timing trace not written to {trace.path}: {exc}")
 
 
 def named(msg, field: str, names: Sequence[str]) -> np.ndarray:

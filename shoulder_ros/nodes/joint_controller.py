@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import array
 import math
+import time
 from typing import Any
 
 import numpy as np
@@ -36,8 +37,9 @@ from shoulder_ros.control.safety import CommandRejected
 from shoulder_ros.model.parameters import load_robot_parameters
 
 from .common import (CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, NameIndex,
-                     RateLoop, ThrottledLog, clock_s, declare_parameters, make_status, normalize_overrides, now_ns,
-                     run_node, set_stamp_ns, topic)
+                     RateLoop, ThrottledLog, clock_s, configure_realtime, declare_parameters, make_status,
+                     make_timing_trace, normalize_overrides, now_ns, run_node, save_timing_trace, set_stamp_ns,
+                     topic)
 
 __all__ = ["JointController", "DEFAULTS", "parse_joint_command", "main"]
 
@@ -65,6 +67,9 @@ DEFAULTS: dict[str, Any] = {
     "excitation_delay_s": 1.0,
     "diagnostics_period_s": 1.0,
     "loop_stats_window_s": 10.0,  # loop rate/period/CPU statistics in diagnostics over this window
+    "realtime_priority": 0,  # 1-99: SCHED_FIFO for every thread of the process (nodes/realtime.py); 0 = leave the scheduling alone
+    "cpu_dma_latency_us": -1,  # >= 0: hold this CPU wake-up latency limit (PM QoS, 0 = idle CPUs poll; nodes/realtime.py); -1 = off
+    "timing_trace_file": "",  # "" = off; else the loop's event times to this .npz at shutdown (nodes/timing_trace.py)
 }
 
 
@@ -103,6 +108,12 @@ class JointController(Node):
         super().__init__(node_name, context=context, parameter_overrides=normalize_overrides(parameter_overrides),
                          **kwargs)
         p = self.params = declare_parameters(self, DEFAULTS)
+        self.scheduling, self._cpu_latency = configure_realtime(self, p["realtime_priority"], p["cpu_dma_latency_us"])
+        # command: its stamp and motor torques; state: arrival of joint_states in the callback, its
+        # sample stamp and motor efforts (the closed loop's latency, benchmarks/ros_loop.py)
+        self.trace = make_timing_trace(self, p["timing_trace_file"], {
+            "command": ("stamp_s", "effort_right_nm", "effort_left_nm"),
+            "state": ("arrival_s", "stamp_s", "effort_right_nm", "effort_left_nm")})
         self.robot = load_robot_parameters(p["robot_yaml"] or None)
         self.pd = JointPDController(
             self.robot, kp_nm_per_rad=tuple(p["kp_nm_per_rad"]), kd_nm_s_per_rad=tuple(p["kd_nm_s_per_rad"]),
@@ -144,6 +155,11 @@ class JointController(Node):
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
 
     def _on_states(self, msg: JointState) -> None:
+        if self.trace is not None:
+            arrival = time.time()
+            st = msg.header.stamp
+            eff = self._motor_index(msg, "effort") if len(msg.effort) == len(msg.name) else (math.nan, math.nan)
+            self.trace.add("state", arrival, st.sec + 1e-9 * st.nanosec, eff[0], eff[1])
         try:
             mi, li = self._motor_index, self._link_index
             mp, mv, lp, lv = mi(msg, "position"), mi(msg, "velocity"), li(msg, "position"), li(msg, "velocity")
@@ -206,6 +222,8 @@ class JointController(Node):
         c.effort = array.array("d", (out.motor_torque_nm[0], out.motor_torque_nm[1]))
         self.pub.publish(c)
         self.published += 1
+        if self.trace is not None:
+            self.trace.add("command", c.header.stamp.sec + 1e-9 * c.header.stamp.nanosec, c.effort[0], c.effort[1])
 
     def _diagnostics(self) -> list[DiagnosticStatus]:
         level, msg = DiagnosticStatus.OK, "ok"
@@ -213,7 +231,7 @@ class JointController(Node):
         if stale:
             level, msg = DiagnosticStatus.WARN, "no fresh joint_states: not commanding"
         out = self.last_output
-        values: dict[str, Any] = {"feedback": self.pd.feedback, "commands_published": self.published,
+        values: dict[str, Any] = {"scheduling": self.scheduling, "feedback": self.pd.feedback, "commands_published": self.published,
                                   "joint_commands_rejected": self.commands_rejected,
                                   "last_reject_reason": self.last_reject_reason, "saturated_ticks": self.saturated_ticks,
                                   "stale_state_ticks": self.stale_ticks, "excitation": self.params["excitation"],
@@ -229,6 +247,9 @@ class JointController(Node):
 
     def destroy_node(self) -> None:
         self.loop.stop()
+        save_timing_trace(self, self.trace)
+        if self._cpu_latency is not None:
+            self._cpu_latency.release()
         super().destroy_node()
 
 

@@ -47,8 +47,8 @@ from shoulder_ros.model.parameters import load_robot_parameters
 
 from .backends import make_backend
 from .common import (LATEST_SUB_QOS, JOINT_STATE_NAMES, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, RateLoop,
-                     ThrottledLog, declare_parameters, make_status, normalize_overrides, now_ns, run_node,
-                     set_stamp_ns, topic)
+                     ThrottledLog, configure_realtime, declare_parameters, make_status, make_timing_trace,
+                     normalize_overrides, now_ns, run_node, save_timing_trace, set_stamp_ns, topic)
 
 __all__ = ["MotorDriver", "DEFAULTS", "main"]
 
@@ -70,6 +70,9 @@ DEFAULTS: dict[str, Any] = {
     "hardware_timeout_s": 0.1,  # no sample for this long -> diagnostics ERROR
     "diagnostics_period_s": 1.0,
     "loop_stats_window_s": 10.0,  # loop rate/period/CPU statistics in diagnostics over this window
+    "realtime_priority": 0,  # 1-99: SCHED_FIFO for every thread of the process (nodes/realtime.py); 0 = leave the scheduling alone
+    "cpu_dma_latency_us": -1,  # >= 0: hold this CPU wake-up latency limit (PM QoS, 0 = idle CPUs poll; nodes/realtime.py); -1 = off
+    "timing_trace_file": "",  # "" = off; else the loop's event times to this .npz at shutdown (nodes/timing_trace.py)
 }
 
 
@@ -80,6 +83,12 @@ class MotorDriver(Node):
         super().__init__(node_name, context=context, parameter_overrides=normalize_overrides(parameter_overrides),
                          **kwargs)
         p = self.params = declare_parameters(self, DEFAULTS)
+        self.scheduling, self._cpu_latency = configure_realtime(self, p["realtime_priority"], p["cpu_dma_latency_us"])
+        # applied: each hardware write (send stamp, torques); reading: each raw sample (arrival,
+        # sample stamp, publish time of its joint_states)
+        self.trace = make_timing_trace(self, p["timing_trace_file"], {
+            "applied": ("stamp_s", "effort_right_nm", "effort_left_nm"),
+            "reading": ("arrival_s", "stamp_s", "published_s")})
         self.robot = load_robot_parameters(p["robot_yaml"] or None)
         self.kt = self.robot.motor.torque_constant_nm_per_a
         self.supervisor = SafetySupervisor(TorqueLimiter(p["torque_limit_nm"], p["current_limit_a"], self.kt),
@@ -139,6 +148,7 @@ class MotorDriver(Node):
     # --- loop -----------------------------------------------------------------------------------
     def _publish_reading(self, reading) -> None:
         """Counts/currents -> joint_states, published as soon as the sample is available."""
+        arrival = time.time()
         est = self.estimator.update(reading)
         self.last_reading_t = now_ns(self) * 1e-9
         m = self._states_msg
@@ -149,6 +159,8 @@ class MotorDriver(Node):
         m.effort = array.array("d", (math.nan, math.nan, est.motor_effort_nm[0], est.motor_effort_nm[1]))
         self.pub_states.publish(m)
         self.states_published += 1
+        if self.trace is not None:
+            self.trace.add("reading", arrival, reading.stamp_s, time.time())
 
     def _write(self, now_s: float) -> None:
         """Send the supervisor's output to the backend and publish exactly that on motor_driver/applied."""
@@ -161,6 +173,8 @@ class MotorDriver(Node):
         set_stamp_ns(a.header.stamp, now_ns(self))
         a.effort = array.array("d", (applied[0], applied[1]))
         self.pub_applied.publish(a)
+        if self.trace is not None:
+            self.trace.add("applied", a.header.stamp.sec + 1e-9 * a.header.stamp.nanosec, applied[0], applied[1])
         self.last_status = status
         self.writes += 1
 
@@ -189,7 +203,7 @@ class MotorDriver(Node):
             level, msg = DiagnosticStatus.WARN, "watchdog: no valid command, zero torque"
         if stale_hw:
             level, msg = DiagnosticStatus.ERROR, "no encoder data from the hardware"
-        values = {"backend": self.backend.name, "enabled": sup.enabled,
+        values = {"scheduling": self.scheduling, "backend": self.backend.name, "enabled": sup.enabled,
                   "watchdog_expired": bool(st.watchdog_expired) if st else True,
                   "watchdog_trips": sup.watchdog.trips, "commands_accepted": sup.accepted,
                   "commands_rejected": sup.rejected, "last_reject_reason": sup.last_reject_reason,
@@ -204,6 +218,9 @@ class MotorDriver(Node):
 
     def destroy_node(self) -> None:
         self.loop.stop()
+        save_timing_trace(self, self.trace)
+        if self._cpu_latency is not None:
+            self._cpu_latency.release()
         try:
             self.backend.close()
         finally:

@@ -64,8 +64,8 @@ from shoulder_ros.control.device_sync import SYNC_MODES, SyncStepper
 from shoulder_ros.model import Plant, SensorModel, load_model
 
 from .common import (LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, CMD_SUB_QOS, DiagnosticsPublisher, NameIndex, RateLoop,
-                     declare_parameters, hw_topic, make_status, normalize_overrides, now_ns, run_node, s_to_stamp,
-                     set_stamp_ns)
+                     configure_realtime, declare_parameters, hw_topic, make_status, make_timing_trace,
+                     normalize_overrides, now_ns, run_node, s_to_stamp, save_timing_trace, set_stamp_ns)
 
 __all__ = ["PlantSim", "DEFAULTS", "main"]
 
@@ -86,6 +86,9 @@ DEFAULTS: dict[str, Any] = {
     "sync": "command",  # command: a set-point runs the due step at once (device clock slaved to the driver) | clock: own loop only
     "diagnostics_period_s": 1.0,
     "loop_stats_window_s": 10.0,  # loop rate/period/CPU statistics in diagnostics over this window
+    "realtime_priority": 0,  # 1-99: SCHED_FIFO for every thread of the process (nodes/realtime.py); 0 = leave the scheduling alone
+    "cpu_dma_latency_us": -1,  # >= 0: hold this CPU wake-up latency limit (PM QoS, 0 = idle CPUs poll; nodes/realtime.py); -1 = off
+    "timing_trace_file": "",  # "" = off; else the loop's event times to this .npz at shutdown (nodes/timing_trace.py)
 }
 
 
@@ -98,6 +101,12 @@ class PlantSim(Node):
         p = self.params = declare_parameters(self, DEFAULTS)
         if not p["realtime_factor"] > 0:
             raise ValueError("realtime_factor must be positive")
+        self.scheduling, self._cpu_latency = configure_realtime(self, p["realtime_priority"], p["cpu_dma_latency_us"])
+        # sample: each measurement published (system time of the set-point that triggered it, NaN
+        # for a step of the own loop; publish time; steps run)
+        self.trace = make_timing_trace(self, p["timing_trace_file"], {
+            "sample": ("setpoint_arrival_s", "published_s", "steps")})
+        self._setpoint_wall_s = math.nan
         self.cfg = load_model(p["model"])
         self.plant = Plant(self.cfg)
         self.sensors = SensorModel(self.cfg, seed=p["seed"])
@@ -153,7 +162,10 @@ class PlantSim(Node):
             self.current_a = cur
             self._setpoint_t = t = time.monotonic()
             if self.stepper.on_setpoint(t):  # sync: command, the step was due: run it now
+                if self.trace is not None:
+                    self._setpoint_wall_s = time.time() - (time.monotonic() - t)  # the arrival
                 self._advance(1)
+                self._setpoint_wall_s = math.nan
 
     def _on_enable(self, msg: Bool) -> None:
         self.enabled = bool(msg.data)
@@ -203,6 +215,8 @@ class PlantSim(Node):
             e.position = array.array("d", (m["motor_right/counts"], m["motor_left/counts"]))
             e.effort = array.array("d", (m["motor_right/current_a"], m["motor_left/current_a"]))
         self.pub_enc.publish(e)
+        if self.trace is not None:
+            self.trace.add("sample", self._setpoint_wall_s, time.time(), n)
         if self.steps % max(1, self.params["true_state_every"]) < n:
             t = self._true
             t.header.stamp = e.header.stamp
@@ -213,7 +227,7 @@ class PlantSim(Node):
         level, msg = DiagnosticStatus.OK, "ok"
         if self.dropped_steps:
             level, msg = DiagnosticStatus.WARN, "simulation fell behind real time (steps dropped)"
-        values = {"model": self.cfg.name, "sim_time_s": self.sim_time_s, "steps": self.steps,
+        values = {"scheduling": self.scheduling, "model": self.cfg.name, "sim_time_s": self.sim_time_s, "steps": self.steps,
                   "overrun_ticks": self.overrun_ticks, "dropped_steps": self.dropped_steps,
                   **self.stepper.stats(),
                   "enabled": self.enabled, "setpoint_timeouts": self.setpoint_timeouts,
@@ -227,6 +241,9 @@ class PlantSim(Node):
 
     def destroy_node(self) -> None:
         self.loop.stop()
+        save_timing_trace(self, self.trace)
+        if self._cpu_latency is not None:
+            self._cpu_latency.release()
         super().destroy_node()
 
 

@@ -1,0 +1,136 @@
+"""Real-time settings of a node process: SCHED_FIFO scheduling (parameter ``realtime_priority``) and
+a CPU wake-up latency request (``cpu_dma_latency_us``), of the loop nodes (plant_sim, motor_driver,
+joint_controller). No rclpy here.
+
+The practice of ros2_control's controller manager: the control loop runs under ``SCHED_FIFO`` when the
+system allows it, and runs on (with a warning) when it does not. Here the policy is applied to every
+thread of the process, not only the spinning one: a message reaches a node through the middleware's
+receive threads (Fast DDS's shared-memory and UDP listeners) before the executor thread sees it, and
+those threads wait behind every other runnable thread of the machine too. Threads started later by a
+FIFO thread inherit the policy (Linux ``PTHREAD_INHERIT_SCHED``).
+
+Why it matters on the project's 2-core VM (``benchmarks/ros_loop.py``, three node processes and a
+probe): under the default scheduler the node threads waited for a CPU 21-29 % of the time and a DDS
+hop cost 0.4-0.7 ms instead of 0.14 ms; under ``SCHED_FIFO`` they wait 2-7 %.
+
+Risks, which is why the default is off (0): a FIFO thread that never sleeps takes a whole core from
+everything else but the kernel's RT throttling (``/proc/sys/kernel/sched_rt_runtime_us``, by default
+95 % of each second); the deadline loops sleep between ticks, but ``plant_sim`` faster than real time
+(``realtime_factor`` > 1) does not while it keeps up. Requires ``CAP_SYS_NICE`` or an ``rtprio`` limit
+(``ulimit -r``, ``/etc/security/limits.conf``) at least ``priority``.
+
+CPU wake-up latency (Linux PM QoS, ``/dev/cpu_dma_latency``): while a process holds the device open
+with a value written, the kernel keeps every CPU out of idle states whose exit latency exceeds it;
+0 means the idle CPUs poll instead of halting. cyclictest does this by default for the same reason.
+On the project's Firecracker VM the only other idle state is ``haltpoll`` with guest halt polling
+disabled (kernel command line ``haltpoll.guest_halt_poll_ns=0``), so every wake-up of an idle vCPU
+costs a trip through the hypervisor, and a message between node processes wakes two threads:
+``benchmarks/ros_loop.py`` multi-process, command -> joint_states p50 1.28 ms under SCHED_FIFO alone,
+0.86 ms with the latency request at 0 as well. The price: idle CPUs spin (power on a laptop, host
+CPU in a VM); the request ends when the process exits.
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+__all__ = ["set_process_fifo_priority", "scheduling_summary", "CpuLatencyRequest"]
+
+MAX_PRIORITY = 99
+
+
+def set_process_fifo_priority(priority: int) -> str:
+    """Put every thread of this process under ``SCHED_FIFO`` at ``priority`` (1-99).
+
+    Returns a one-line summary for diagnostics (``"SCHED_FIFO 50 (7 threads)"``). Raises
+    ValueError for a priority outside 1-99 and PermissionError (with what to do) when the system
+    refuses it; on a refusal part way, the threads already changed are set back to ``SCHED_OTHER``.
+    """
+    if not isinstance(priority, int) or not 1 <= priority <= MAX_PRIORITY:
+        raise ValueError(f"realtime_priority must be an integer 1-{MAX_PRIORITY} (0 = off), got {priority!r}")
+    param = os.sched_param(priority)
+    done: list[int] = []
+    for tid in _thread_ids():
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+        except ProcessLookupError:  # the thread ended meanwhile
+            continue
+        except PermissionError as exc:
+            for t in done:
+                try:
+                    os.sched_setscheduler(t, os.SCHED_OTHER, os.sched_param(0))
+                except OSError:
+                    pass
+            raise PermissionError(
+                f"SCHED_FIFO priority {priority} refused ({exc.strerror}): needs CAP_SYS_NICE or an rtprio limit "
+                f">= {priority} (ulimit -r is {_rtprio_limit()}; see /etc/security/limits.conf)") from None
+        done.append(tid)
+    return f"SCHED_FIFO {priority} ({len(done)} threads)"
+
+
+def scheduling_summary() -> str:
+    """The scheduling policy and priority of the calling thread, e.g. ``"SCHED_OTHER"``."""
+    policy = os.sched_getscheduler(0)
+    name = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}.get(policy, str(policy))
+    prio = os.sched_getparam(0).sched_priority
+    return name if prio == 0 else f"{name} {prio}"
+
+
+def _thread_ids() -> list[int]:
+    try:
+        return sorted(int(t) for t in os.listdir("/proc/self/task"))
+    except OSError:  # no procfs: the calling thread only
+        return [0]
+
+
+def _rtprio_limit() -> str:
+    try:
+        import resource
+
+        soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+        return "unlimited" if soft == resource.RLIM_INFINITY else str(soft)
+    except (ImportError, AttributeError, OSError):
+        return "unknown"
+
+
+class CpuLatencyRequest:
+    """A held PM QoS request on ``/dev/cpu_dma_latency``: CPUs stay out of idle states whose exit
+    latency exceeds ``max_latency_us`` (0 = polling idle) until :meth:`release` or process exit.
+
+    Raises ValueError for a negative value and PermissionError/FileNotFoundError (with what to do)
+    when the device is missing or not writable (root or a udev rule giving the group write access).
+    """
+
+    DEVICE = "/dev/cpu_dma_latency"
+
+    def __init__(self, max_latency_us: int, device: str = DEVICE) -> None:
+        if not isinstance(max_latency_us, int) or max_latency_us < 0:
+            raise ValueError(f"cpu_dma_latency_us must be an integer >= 0 (-1 = off), got {max_latency_us!r}")
+        self.max_latency_us = max_latency_us
+        self.device = device
+        try:
+            self._fd: int | None = os.open(device, os.O_WRONLY)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"{device} does not exist (kernel without PM QoS)") from None
+        except PermissionError:
+            raise PermissionError(f"{device} is not writable by this user (needs root or a udev rule "
+                                  f"granting write access)") from None
+        try:
+            os.write(self._fd, max_latency_us.to_bytes(4, sys.byteorder, signed=True))  # an s32 in native order
+        except OSError:
+            self.release()
+            raise
+
+    @property
+    def active(self) -> bool:
+        """True while the request is held."""
+        return self._fd is not None
+
+    def release(self) -> None:
+        """Drop the request (idempotent)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __repr__(self) -> str:
+        return f"CpuLatencyRequest({self.max_latency_us} us, {'held' if self.active else 'released'})"
