@@ -17,7 +17,7 @@ from .config import ModelConfig, load_model, parameter_vector
 from .integrator import derivative_kernel, lawson_matrices, outputs_kernel, simulate_kernel, substep_s
 from .kinematics import joint_to_pulley
 
-__all__ = ["Plant", "SimResult"]
+__all__ = ["Plant", "PlantStream", "SimResult"]
 
 
 @dataclass
@@ -157,6 +157,10 @@ class Plant:
         U = self.input_rows(np.asarray(motor_torque_nm, dtype=float).reshape(1, 2), bool(enabled))
         return derivative_kernel(np.asarray(x, dtype=float), U[0], self.P, self.tab, self.flexible)
 
+    def stream(self, dt_s: float) -> PlantStream:
+        """A :class:`PlantStream`: one-sample steps of ``dt_s`` (s) with preallocated buffers."""
+        return PlantStream(self, dt_s)
+
     def _user_torque(self, t_s: float, x: np.ndarray, u_row: np.ndarray) -> np.ndarray:
         Y = np.empty((1, L.NY))
         outputs_kernel(np.asarray(x, dtype=float).reshape(1, -1), u_row.reshape(1, -1), self.P, self.tab,
@@ -237,3 +241,70 @@ class Plant:
     def describe(self) -> Mapping[str, object]:
         return {"model": self.cfg.name, "flexible": self.flexible, "effects": sorted(self.cfg.effects),
                 "max_substep_s": self.max_substep_s}
+
+
+class PlantStream:
+    """Sample-by-sample stepping of a :class:`Plant` at a fixed sample time (the simulator node's path).
+
+    The same compiled calls as :meth:`Plant.step` and :meth:`Plant.signals`, with the same results
+    bit for bit, without their per-call set-up: the sub-step count and current-loop propagators
+    for ``dt_s`` are computed once, the input rows and the output row are preallocated, and the
+    outputs are written into an array (:attr:`y`) instead of a dict. Torque commands are the two
+    motor-shaft torques (N m), held over the sample; ``enabled`` is the amplifiers' enable flag.
+    Create it with :meth:`Plant.stream`. The parameter vector is read at each call; the
+    propagators are those computed at creation (as cached by :meth:`Plant.step` too).
+    """
+
+    def __init__(self, plant: Plant, dt_s: float) -> None:
+        """``dt_s``: the sample time (s) every :meth:`step` advances by."""
+        self.plant = plant
+        self.dt_s = float(dt_s)
+        if not self.dt_s > 0:
+            raise ValueError(f"dt_s must be positive, got {dt_s!r}")
+        self.nsub = plant._nsub(self.dt_s)
+        self._el = plant._lawson(self.dt_s / self.nsub)
+        self._user = bool(plant._torque_effects)
+        self._u_step = np.zeros((1, L.NU))  # input row of a step (external torques of user effects)
+        self._u_out = np.zeros((1, L.NU))  # input row of the outputs (no external torques, as signals())
+        self._y_step = np.empty((L.NY, 1))  # the kernel's own sample-start outputs (not used)
+        self._y_out = np.empty((1, L.NY))
+        #: the outputs of the latest :meth:`outputs` call, in ``layout.OUTPUT_NAMES`` order (SI units)
+        self.y: np.ndarray = self._y_out[0]
+
+    def step(self, x: np.ndarray, tau_right_nm: float, tau_left_nm: float, enabled: bool = True,
+             t_s: float = 0.0) -> np.ndarray:
+        """The state ``dt_s`` later under the held motor torques (N m): :meth:`Plant.step`'s value.
+
+        ``x``: float64 state vector (not modified; a new array is returned); ``t_s``: the sample's
+        time (s), read only by user effects with a generalised torque.
+        """
+        p = self.plant
+        u = self._u_step
+        u[0, L.U_CMD_R] = tau_right_nm
+        u[0, L.U_CMD_L] = tau_left_nm
+        u[0, L.U_ENABLED] = 1.0 if enabled else 0.0
+        if self._user:
+            u[0, L.U_EXT_PITCH:] = 0.0  # the effects see the command row as in Plant.step
+            u[0, L.U_EXT_PITCH:] = p._user_torque(t_s, x, u[0])
+        return simulate_kernel(x, u, self.dt_s, self.nsub, p.P, p.tab, p.flexible, p._empty_idx, p._empty_x,
+                               self._y_step, p._noX, self._el)
+
+    def outputs(self, x: np.ndarray, tau_right_nm: float = 0.0, tau_left_nm: float = 0.0,
+                enabled: bool = True) -> np.ndarray:
+        """True signals at state ``x`` under the command (N m) into :attr:`y`, which is returned.
+
+        The values of :meth:`Plant.signals` in ``layout.OUTPUT_NAMES`` order (SI units); the
+        buffer is overwritten by the next call (copy it, or take ``y.tolist()``, to keep them).
+        """
+        p = self.plant
+        u = self._u_out
+        u[0, L.U_CMD_R] = tau_right_nm
+        u[0, L.U_CMD_L] = tau_left_nm
+        u[0, L.U_ENABLED] = 1.0 if enabled else 0.0
+        outputs_kernel(x.reshape(1, -1), u, p.P, p.tab, p.flexible, self._y_out)
+        return self.y
+
+    @staticmethod
+    def as_signals(y: Sequence[float]) -> dict[str, float]:
+        """The dict of :meth:`Plant.signals` (``<body>/<quantity>`` -> value) from an output row."""
+        return {n: float(v) for n, v in zip(L.OUTPUT_NAMES, y)}

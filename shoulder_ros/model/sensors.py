@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from .config import ModelConfig
+from .layout import Y_INDEX
 
 __all__ = ["SensorModel", "MEASURED_SOURCES"]
 
@@ -26,6 +27,9 @@ MEASURED_SOURCES = {
     "motor_right/current_a": "motor_right/current",
     "motor_left/current_a": "motor_left/current",
 }
+# their rows in the plant's output vector (layout.OUTPUT_NAMES), in MEASURED_SOURCES order
+_SOURCE_ROWS = tuple(Y_INDEX[v] for v in MEASURED_SOURCES.values())
+_INT64_BOUND = 9.2e18  # |counts| below this round in Python ints as numpy's int64 cast does
 
 
 class SensorModel:
@@ -41,6 +45,7 @@ class SensorModel:
         self.delay_s = s.latency_s + (cfg.effects["sensor_delay"]["delay_s"] if "sensor_delay" in cfg.effects else 0.0)
         self.rng = np.random.default_rng(seed)
         self._hist: deque[tuple[float, dict[str, float]]] = deque()
+        self._hist_y: deque[tuple[float, tuple[float, ...]]] = deque()  # sample_outputs' own history
 
     @property
     def channels(self) -> tuple[str, ...]:
@@ -89,6 +94,47 @@ class SensorModel:
                 out[ch] = int(self._quantise(ch, v))
             else:
                 out[ch] = v + (float(self.rng.normal(0.0, self.current_noise_a)) if self.current_noise_a > 0 else 0.0)
+        return out
+
+    def sample_outputs(self, t_s: float, y: Sequence[float]) -> list[float]:
+        """:meth:`sample` from the plant's output row instead of a dict of named signals.
+
+        ``y``: the true signals at ``t_s`` (s) in ``layout.OUTPUT_NAMES`` order (e.g.
+        ``PlantStream.y`` or its ``tolist()``); only the measured sources are read, by index.
+        Returns the measurements in :attr:`channels` order: counts (int) then currents (A). The
+        values, the noise draws (from :attr:`rng`, in the same order) and the delay interpolation
+        are those of :meth:`sample`, bit for bit. The delay history is this method's own: feed a
+        model through one of the two methods.
+        """
+        r = _SOURCE_ROWS
+        hist = self._hist_y
+        hist.append((float(t_s), (float(y[r[0]]), float(y[r[1]]), float(y[r[2]]), float(y[r[3]]),
+                                  float(y[r[4]]), float(y[r[5]]))))
+        target = t_s - self.delay_s
+        while len(hist) > 2 and hist[1][0] <= target:
+            hist.popleft()
+        t0, a = hist[0]
+        if target <= t0 or len(hist) == 1:
+            vals = a
+        else:
+            t1, b = hist[1]
+            f = 0.0 if t1 == t0 else min(1.0, (target - t0) / (t1 - t0))
+            vals = [a[k] + f * (b[k] - a[k]) for k in range(6)]
+        pos_noise = self.position_noise_rad
+        cur_noise = self.current_noise_a
+        rng = self.rng
+        mres = self.motor_rad_per_count
+        lres = self.link_rad_per_count
+        out: list[float] = []
+        for k in ((0, 1, 2, 3) if self.link_encoders else (0, 1)):
+            v = vals[k]
+            if pos_noise > 0:
+                v = v + float(rng.normal(0.0, pos_noise))
+            q = v / (lres if k >= 2 else mres)
+            # np.rint rounds half to even as round() does; beyond int64 (or NaN) keep numpy's cast
+            out.append(round(q) if -_INT64_BOUND < q < _INT64_BOUND else int(np.rint(np.asarray(q)).astype(np.int64)))
+        for k in (4, 5):
+            out.append(vals[k] + (float(rng.normal(0.0, cur_noise)) if cur_noise > 0 else 0.0))
         return out
 
     def counts_to_rad(self, name: str, counts):

@@ -62,6 +62,7 @@ from std_msgs.msg import Bool
 
 from shoulder_ros.control.device_sync import SYNC_MODES, SyncStepper
 from shoulder_ros.model import Plant, SensorModel, load_model
+from shoulder_ros.model.plant import PlantStream
 
 from .common import (LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, CMD_SUB_QOS, DiagnosticsPublisher, NameIndex, RateLoop,
                      configure_realtime, declare_parameters, hw_topic, make_status, make_timing_trace,
@@ -135,7 +136,10 @@ class PlantSim(Node):
         self.current_a = np.zeros(2)
         self.enabled = False
         self._setpoint_t: float | None = None
-        self.signals = self.plant.signals(self.x, (0.0, 0.0), False)
+        # the per-sample path: fixed-dt stepping with preallocated buffers; the true signals of the
+        # latest step are kept as a row (layout.OUTPUT_NAMES order) and named only on demand
+        self._stream = self.plant.stream(self.dt_s)
+        self._y: list[float] = self._stream.outputs(self.x, 0.0, 0.0, False).tolist()
         self._link = bool(self.sensors.link_encoders)
         names = list(MOTOR_JOINTS) + (["shoulder_pitch", "shoulder_yaw"] if self._link else [])
         n = len(names)
@@ -174,6 +178,12 @@ class PlantSim(Node):
     def dropped_steps(self) -> int:
         return self.stepper.dropped
 
+    @property
+    def signals(self) -> dict[str, float]:
+        """Every true signal after the latest step (``<body>/<quantity>``, SI units), named on demand
+        (the values of ``Plant.signals`` at the state and command of that step)."""
+        return PlantStream.as_signals(self._y)
+
     def _tick(self, now_s: float, deadlines: int) -> None:
         if deadlines > 1:
             self.overrun_ticks += 1
@@ -188,14 +198,16 @@ class PlantSim(Node):
 
     def _advance(self, n: int) -> None:
         """Run ``n`` steps under the held set-point, then sample and publish the measurement."""
-        tau = self.kt * self.current_a
+        kt = self.kt
+        tau_r, tau_l = kt * float(self.current_a[0]), kt * float(self.current_a[1])
+        enabled = self.enabled
+        stream = self._stream
         for _ in range(n):
-            self.x = self.plant.step(self.x, motor_torque_nm=tau, dt_s=self.dt_s, enabled=self.enabled,
-                                     t_s=self.sim_time_s)
+            self.x = stream.step(self.x, tau_r, tau_l, enabled, self.sim_time_s)
             self.sim_time_s += self.dt_s
             self.steps += 1
-        s = self.signals = self.plant.signals(self.x, tau, self.enabled)
-        m = self.sensors.sample(self.sim_time_s, s)
+        y = self._y = stream.outputs(self.x, tau_r, tau_l, enabled).tolist()
+        m = self.sensors.sample_outputs(self.sim_time_s, y)
         e = self._enc
         if self.pub_clock is not None:
             stamp = s_to_stamp(self.sim_time_s)
@@ -207,20 +219,19 @@ class PlantSim(Node):
             if self._t0_ns is None:  # time when steps are dropped, so velocities from differences stay right)
                 self._t0_ns = now_ns(self) - round(self.sim_time_s * 1e9)
             set_stamp_ns(e.header.stamp, self._t0_ns + round(self.sim_time_s * 1e9))
-        if self._link:
-            e.position = array.array("d", (m["motor_right/counts"], m["motor_left/counts"],
-                                           m["shoulder_pitch/counts"], m["shoulder_yaw/counts"]))
-            e.effort = array.array("d", (m["motor_right/current_a"], m["motor_left/current_a"], math.nan, math.nan))
-        else:
-            e.position = array.array("d", (m["motor_right/counts"], m["motor_left/counts"]))
-            e.effort = array.array("d", (m["motor_right/current_a"], m["motor_left/current_a"]))
+        if self._link:  # m: counts of motor_right, motor_left, shoulder_pitch, shoulder_yaw; currents right, left
+            e.position = array.array("d", m[:4])
+            e.effort = array.array("d", (m[4], m[5], math.nan, math.nan))
+        else:  # m: counts of motor_right, motor_left; currents right, left
+            e.position = array.array("d", m[:2])
+            e.effort = array.array("d", m[2:])
         self.pub_enc.publish(e)
         if self.trace is not None:
             self.trace.add("sample", self._setpoint_wall_s, time.time(), n)
         if self.steps % max(1, self.params["true_state_every"]) < n:
             t = self._true
             t.header.stamp = e.header.stamp
-            t.position = array.array("d", s.values())
+            t.position = array.array("d", y)  # layout.OUTPUT_NAMES order, as the names of self._true
             self.pub_true.publish(t)
 
     def _diagnostics(self) -> list[DiagnosticStatus]:
