@@ -1,31 +1,57 @@
 """ROS loop benchmark: plant_sim (nominal) + motor_driver (sim backend) + joint_controller at 1 kHz.
 
-Two layouts on an isolated domain (localhost discovery):
+Layouts on an isolated domain (localhost discovery), each measured over ``--seconds`` (default 60)
+after a warm-up:
 
 - ``one_process``: the three nodes in one child process, one executor (the nodes' own
   :func:`shoulder_ros.nodes.common.make_executor`, i.e. rclpy's EventsExecutor);
-- ``multi_process``: each node its own process (``python -m shoulder_ros.nodes.<name>``).
+- ``multi_process``: each node its own process (``python -m shoulder_ros.nodes.<name>``);
+- ``multi_process_default_scheduling``: the same without the real-time settings, for comparison.
 
-The benchmark process itself is the probe (a separate process in both layouts, so it does not load
-the stack's executor). It takes ``motor_commands``, ``motor_driver/applied`` and ``joint_states``
-serialized and reads only the stamp and the efforts from the bytes (:func:`joint_state_stamp_effort`),
-so no message object is built per sample. The controller runs a small multisine excitation so commands change every
-tick. Measured over ``--seconds`` (default 60) after a warm-up:
+Real-time settings (``one_process`` and ``multi_process``; :mod:`shoulder_ros.nodes.realtime`): the
+nodes run with ``realtime_priority`` 50 (SCHED_FIFO for every thread of the process, as ros2_control's
+controller manager runs its loop; ``--realtime-priority``) and ``cpu_dma_latency_us`` 0 (a PM QoS
+request that keeps idle CPUs polling instead of halting, as cyclictest does;
+``--cpu-dma-latency-us``). Each node reports what it got in diagnostics (``scheduling``, copied to
+the JSON per node): a system that refuses them runs the benchmark without, and says so there.
+
+Latency is measured where the loop closes (``--latency-from trace``, default): the nodes write
+timing traces (parameter ``timing_trace_file``, :mod:`shoulder_ros.nodes.timing_trace`): the
+controller its command stamps and the arrival of every ``joint_states`` in its callback, the driver
+every hardware write (``motor_driver/applied``) and raw sample, the plant every measurement it
+publishes. The benchmark process only listens to ``diagnostics``. ``--latency-from probe`` is the
+earlier way: this process subscribes to ``motor_commands``, ``motor_driver/applied`` and
+``joint_states`` (serialized; only the stamp and efforts are read from the CDR bytes,
+:func:`joint_state_stamp_effort`) and takes their arrival there. On two cores that probe used a
+quarter of a core and was one more reader of each stream, and it measured the arrival at a fourth
+process, not at the controller: multi process, default scheduling, 1.82 ms p50 with the probe
+against 1.37-1.41 ms traced (20 s runs).
+
+Definitions (the controller runs a small multisine excitation so commands change every tick):
 
 - loop rate, period p50/p99/max and stalls (periods > 10 ms) of each node, from the nodes' own
   tick histories (:meth:`RateLoop.window_stats`, reported on ``diagnostics``). The driver applies
   commands on arrival (``write_on_command``), so its tick mostly only checks the watchdog; its real
   output rate is reported as ``hardware_write_*`` (from the stamps of ``motor_driver/applied``);
-- latency command -> applied: ``motor_commands`` header stamp (controller publish time) to the
+- ``latency_command_to_applied_*``: ``motor_commands`` header stamp (controller publish time) to the
   header stamp of the ``motor_driver/applied`` message carrying the identical torques (driver send
   time); both stamped by the nodes with the same system clock;
-- latency applied -> joint_states: from that applied stamp to the arrival at the probe of the first
-  ``joint_states`` whose sample time (header stamp) is not earlier than it, i.e. the first
-  measurement that can reflect the command (plant_sim runs with ``stamp_clock: wall`` here so sample
-  stamps are wall-clock); ``latency_applied_to_sample_*``: from the applied stamp to that
-  measurement's sample stamp (set-point hop to the plant plus the plant's wait for its step; the
-  rest, sample -> joint_states, is the hop back to the driver, the driver and the hop to the
-  probe); ``latency_*`` = command -> joint_states (the sum path);
+- ``latency_applied_to_joint_states_*``: from that applied stamp to the arrival (at the controller,
+  or the probe) of the first ``joint_states`` whose sample time (header stamp) is not earlier than
+  it, i.e. the first measurement that can reflect the command (plant_sim runs with
+  ``stamp_clock: wall`` here so sample stamps are wall-clock); ``latency_applied_to_sample_*``: from
+  the applied stamp to that measurement's sample stamp; ``latency_*`` = command -> joint_states (the
+  sum path), the figure the target is about;
+- ``latency_reflected_*``: the plant runs the nominal model with a noise-free current sensor (written
+  to ``out/bench_model/``), so the ideal drive's measured current is exactly the set-point of the
+  plant's last step: the time from a command to the first ``joint_states`` whose motor efforts equal
+  its applied torques, i.e. the first measurement that really used it (``commands_never_reflected``:
+  none within 30 samples, because the set-point was superseded before a step or the measurement was
+  lost on the way: the measurement subscriptions are best effort, keep last 1);
+- ``hops`` (trace only, p50): ``plant_step`` set-point arrival at the plant -> its measurement
+  published; ``sample_to_driver`` sample stamp -> arrival at the driver; ``driver_reading_to_joint_states``
+  the driver's conversion and publish; ``joint_states_to_controller`` publish -> arrival at the
+  controller. With the command -> applied time they make up the latency;
 - CPU per node: ``/proc/<pid>/stat`` time over the window for processes; in one process the
   thread CPU spent in each node's ticks (subscription callbacks not included) plus the process total;
 - contention: the time each stack process's main thread spent runnable but waiting for a CPU
@@ -36,47 +62,23 @@ tick. Measured over ``--seconds`` (default 60) after a warm-up:
 Loops: the deadline loops catch up a backlog of up to ``loop_max_catch_up`` (default 5) periods
 (see :class:`shoulder_ros.nodes.common.RateLoop`), so jitter of a few periods costs no iteration;
 ``missed_deadlines_total`` counts only the skipped ones (since the node started, warm-up included).
+plant_sim steps synchronously (``sync: command``, :class:`shoulder_ros.control.device_sync.SyncStepper`):
+a set-point runs the due plant step at once; ``--plant-sync clock`` makes it step on its own tick.
 
-plant_sim stepping (``sync``, see :class:`shoulder_ros.control.device_sync.SyncStepper`): the
-benchmark uses the node default (``command``: a set-point runs the due plant step at once, the
-device clock slaved to the driver); ``--plant-sync clock`` gives the previous behaviour (the plant
-steps on its own loop tick, a set-point waits for it). The plant runs the nominal model with a
-noise-free current sensor (written to ``out/bench_model/``): the ideal drive's measured current is
-then exactly the set-point of the plant's last step, so ``latency_reflected_*`` is the time from a
-command to the first ``joint_states`` whose motor efforts equal its applied torques, i.e. the
-first measurement that really used it (``commands_never_reflected``: none within 30 samples,
-because the set-point was superseded before a step or the measurement was lost on the way). The
-older ``latency_*`` (first sample stamped after the applied time) is only a lower bound in
-``clock`` mode, where that sample often still used the previous set-point.
+Why the real-time settings (A/B on the idle VM, 10-60 s runs, multi process, traced latency p50):
+default scheduling 1.37-1.41 ms (node threads waiting for a CPU 13-15 % of the time); SCHED_FIFO 50
+alone 1.28 ms (wait 2-4 %); PM QoS 0 alone 1.07 ms; both 0.77-0.86 ms. The Firecracker VM's only
+idle state besides polling is ``haltpoll`` with guest halt polling off (kernel command line
+``haltpoll.guest_halt_poll_ns=0``), so waking an idle vCPU is a trip through the hypervisor, and
+every DDS hop between processes wakes two threads (the Fast DDS receive thread, then the executor):
+the cycle controller -> driver -> plant -> driver -> controller has four hops.
 
-The last full run (60 s per layout, idle VM) is ``benchmarks/results/ros_loop.json``, summarised in
-the README. The A/B study of ``sync`` behind the defaults, under load from other work:
-measured 2026-12-15, 15 s per layout, A/B interleaved (command, clock, clock, command, command,
-clock), then 4 more (command, clock, clock, command) from 15:23, while another engineer's CPU-bound
-job used up to one core (load average 1.2-5.1; "other processes" 11-100 % of a core). The closest
-pair at low outside load (other processes 25 and 14 % of a core): one process ``command`` latency
-p50 0.58 ms, reflected 0.57 ms (stack waited for a CPU 0.2 % of the time); multi process
-reflected 1.75 ms (``command``) against 2.10 ms (``clock``), applied -> plant sample 0.43 against
-0.54 ms, command -> applied 0.65 and 0.57 ms (one hop plus the driver), latency 1.97 ms in both
-(the lower bound hides the clock mode's wait); even then the node processes waited for a CPU
-24-37 % of the time (the stack and probe alone use about 1.9 of the 2 cores). All 10 runs, under
-more load: one process: ``command`` latency p50 0.58-1.33 ms, reflected
-0.57-1.13 ms; ``clock`` latency p50 0.91-1.66 ms but reflected 1.80-2.11 ms (the measured
-sample had not used the command yet; the honest latency was a period more). Multi process: 2.0-5.1
-ms (``command``) against 2.0-6.2 ms (``clock``), reflected 1.7-4.9 against 2.1-6.0 ms, both set by
-CPU contention: the three node processes and the probe use about 1.6 of the 2 cores themselves,
-their main threads waited for a CPU 24-74 % of the time, and a single DDS hop then costs 0.6-2 ms
-(command -> applied, one hop plus the driver, 0.77-2.1 ms p50), where it costs 0.14 ms p50 on idle
-cores (ping-pong, EventsExecutor both sides). So ``command`` removes the wait for the plant's tick
-(applied -> plant sample is one hop, no more: 0.34 ms in one process; in ``clock`` 0-1 ms of
-waiting that the lower-bound metric partly hides) and the 1 ms target holds in one process, but
-across processes the floor is four hops (controller -> driver -> plant -> driver -> probe) plus the
-tick work: an estimated 0.6-0.8 ms on idle cores (not measured here), far more on these loaded 2 cores, not reliably below
-1 ms in Python here. ``joint_states`` reached the probe at only 340-830 Hz in multi process under
-that load (the driver's best-effort, keep-last-1 ``hw/encoders`` subscription drops samples when
-its process waits for a CPU).
+The earlier study behind ``sync: command`` (2026-12-15, under load from other work, probe latency):
+one process ``command`` reflected p50 0.57-1.13 ms against 1.80-2.11 ms with ``clock`` (there the
+first sample after the command often had not used it yet); multi process 1.7-4.9 ms against
+2.1-6.0 ms, set by CPU contention (node main threads waiting for a CPU 24-74 % of the time).
 
-Writes ``benchmarks/results/ros_loop.json`` and prints it. Runs with no arguments in about 3 minutes.
+Writes ``benchmarks/results/ros_loop.json`` and prints it. Runs with no arguments in about 3.5 minutes.
 """
 from __future__ import annotations
 
@@ -571,9 +573,13 @@ def main(argv=None) -> int:
                         "latency_reflected_*: command to the first joint_states whose motor efforts equal the "
                         "applied torques (noise-free current sensor), the measurement that really used it; "
                         "latency_* (first sample stamped after applied) is only a lower bound with sync clock",
-                        "multi_process latency floor: four DDS hops between Python processes (one hop 0.14 ms p50 "
-                        "in an idle ping-pong, 0.6-2 ms when the stack's processes wait for a CPU, which they do "
-                        "24-74 % of the time on 2 shared cores) plus the tick work; see the module docstring"]}
+                        "latency measured from the nodes' timing traces (arrival of joint_states at the controller) "
+                        "unless latency_from says probe (arrival at this process, which subscribes to the streams)",
+                        "real-time settings (realtime_priority: SCHED_FIFO; cpu_dma_latency_us: PM QoS request, 0 = "
+                        "idle CPUs poll) in one_process and multi_process, not in multi_process_default_scheduling; "
+                        "what each node got is its 'scheduling'",
+                        "multi_process: four DDS hops between Python processes per cycle (controller -> driver -> "
+                        "plant -> driver -> controller), each waking two threads; see the module docstring"]}
     layouts = a.layouts.split(",")
     unknown = [x for x in layouts if x not in LAYOUTS]
     if unknown:
@@ -617,6 +623,7 @@ def main(argv=None) -> int:
               + ", ".join(f"{k} {v:.1f}" for k, v in r["run_queue_wait_percent"].items())
               + f"; other processes used {r['other_processes_cpu_percent']:.0f} % of a core, probe "
               f"{r['probe_cpu_percent']:.0f} %")
+        print("  scheduling: " + "; ".join(f"{n} {v['scheduling'] or '?'}" for n, v in r["nodes"].items()))
         print(f"  targets met: {r['meets_targets']}", flush=True)
     result["machine"]["loadavg_end"] = os.getloadavg()
     Path(a.output).parent.mkdir(parents=True, exist_ok=True)

@@ -9,14 +9,15 @@ receive threads (Fast DDS's shared-memory and UDP listeners) before the executor
 those threads wait behind every other runnable thread of the machine too. Threads started later by a
 FIFO thread inherit the policy (Linux ``PTHREAD_INHERIT_SCHED``).
 
-Why it matters on the project's 2-core VM (``benchmarks/ros_loop.py``, three node processes and a
-probe): under the default scheduler the node threads waited for a CPU 21-29 % of the time and a DDS
-hop cost 0.4-0.7 ms instead of 0.14 ms; under ``SCHED_FIFO`` they wait 2-7 %.
+Why it matters on the project's 2-core VM (``benchmarks/ros_loop.py``, three node processes): under
+the default scheduler the nodes' main threads waited for a CPU 10-15 % of the time, under
+``SCHED_FIFO`` 1-4 %.
 
 Risks, which is why the default is off (0): a FIFO thread that never sleeps takes a whole core from
-everything else but the kernel's RT throttling (``/proc/sys/kernel/sched_rt_runtime_us``, by default
-95 % of each second); the deadline loops sleep between ticks, but ``plant_sim`` faster than real time
-(``realtime_factor`` > 1) does not while it keeps up. Requires ``CAP_SYS_NICE`` or an ``rtprio`` limit
+every normal process, limited only by the kernel's RT throttling
+(``/proc/sys/kernel/sched_rt_runtime_us``, by default 95 % of each second). The deadline loops sleep
+between ticks; a node that cannot keep up (``plant_sim`` with a large ``realtime_factor``, the
+``full`` model on a slow machine) does not. Requires ``CAP_SYS_NICE`` or an ``rtprio`` limit
 (``ulimit -r``, ``/etc/security/limits.conf``) at least ``priority``.
 
 CPU wake-up latency (Linux PM QoS, ``/dev/cpu_dma_latency``): while a process holds the device open
@@ -25,8 +26,8 @@ with a value written, the kernel keeps every CPU out of idle states whose exit l
 On the project's Firecracker VM the only other idle state is ``haltpoll`` with guest halt polling
 disabled (kernel command line ``haltpoll.guest_halt_poll_ns=0``), so every wake-up of an idle vCPU
 costs a trip through the hypervisor, and a message between node processes wakes two threads:
-``benchmarks/ros_loop.py`` multi-process, command -> joint_states p50 1.28 ms under SCHED_FIFO alone,
-0.86 ms with the latency request at 0 as well. The price: idle CPUs spin (power on a laptop, host
+``benchmarks/ros_loop.py`` multi-process, command -> joint_states p50: default 1.34-1.41 ms,
+SCHED_FIFO alone 1.28 ms, the latency request at 0 alone 1.07 ms, both 0.74-0.86 ms. The price: idle CPUs spin (power on a laptop, host
 CPU in a VM); the request ends when the process exits.
 """
 from __future__ import annotations
