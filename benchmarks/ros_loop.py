@@ -48,10 +48,19 @@ Definitions (the controller runs a small multisine excitation so commands change
   its applied torques, i.e. the first measurement that really used it (``commands_never_reflected``:
   none within 30 samples, because the set-point was superseded before a step or the measurement was
   lost on the way: the measurement subscriptions are best effort, keep last 1);
-- ``hops`` (trace only, p50): ``plant_step`` set-point arrival at the plant -> its measurement
-  published; ``sample_to_driver`` sample stamp -> arrival at the driver; ``driver_reading_to_joint_states``
-  the driver's conversion and publish; ``joint_states_to_controller`` publish -> arrival at the
-  controller. With the command -> applied time they make up the latency;
+- ``commands_never_applied``: commands whose torques no ``motor_driver/applied`` carried (superseded
+  in the driver's keep-last-1 queue before it took them); they are not in the latencies;
+- ``hops`` (trace only, medians, so they need not add up exactly): ``setpoint_to_plant`` the driver's
+  set-point stamp (just before its publish, so inside command -> applied) -> arrival at the plant;
+  ``plant_step`` that arrival -> the measurement published; ``sample_to_driver`` sample stamp -> arrival
+  at the driver; ``driver_reading_to_joint_states`` the driver's conversion and publish;
+  ``joint_states_to_controller`` publish -> arrival at the controller. Command -> applied, then
+  plant_step onwards, cover the latency path (``setpoint_to_plant`` overlaps the applied stamp);
+- ``realtime_applied``: every node reports the requested scheduling and PM QoS request (else the
+  benchmark warns: the system refused them and the layout ran without); ``idle_polling_cpu_percent``:
+  CPU time (percent of one core, all CPUs) spent polling in idle over the window, the price of
+  ``cpu_dma_latency_us`` 0 that per-process CPU figures do not show; ``probe_scheduling``: this
+  process's scheduling during the layout;
 - CPU per node: ``/proc/<pid>/stat`` time over the window for processes; in one process the
   thread CPU spent in each node's ticks (subscription callbacks not included) plus the process total;
 - contention: the time each stack process's main thread spent runnable but waiting for a CPU
@@ -304,11 +313,18 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
             logs[name] = open(ROOT / "out" / f"bench_{layout}_{name}.log", "w")
             procs[name] = subprocess.Popen(cmd, env=env, stdout=logs[name], stderr=subprocess.STDOUT)
 
+    from shoulder_ros.nodes.realtime import scheduling_summary, set_process_fifo_priority
+
+    policy_before = (os.sched_getscheduler(0), os.sched_getparam(0))
     if realtime_priority and not traced:
         # the probe measures arrivals: under the nodes' SCHED_FIFO a normal probe thread would wait
-        # behind them and add that wait to every latency (its DDS threads are started by rclpy.init)
-        from shoulder_ros.nodes.realtime import set_process_fifo_priority
-        set_process_fifo_priority(realtime_priority)
+        # behind them and add that wait to every latency (its DDS threads are started by rclpy.init);
+        # set back after the layout, so a later layout's probe is not real-time by accident
+        try:
+            set_process_fifo_priority(realtime_priority)
+        except PermissionError as exc:
+            print(f"  probe: {exc}; the probe runs without it", flush=True)
+    probe_scheduling = scheduling_summary()
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     probe = Node("bench_probe", context=ctx, start_parameter_services=False)
@@ -366,11 +382,13 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     wait0 = {n: run_queue_wait_s(p.pid) for n, p in procs.items()}
     mine = {os.getpid(), *(p.pid for p in procs.values())}
     me0, others0 = cpu_seconds(os.getpid()), other_processes_cpu_s(mine)
+    poll0 = idle_polling_s()
     t0, t0_wall = time.monotonic(), time.time()
     recording["on"] = True
     spin(seconds)
     recording["on"] = False
     span, t1_wall = time.monotonic() - t0, time.time()
+    idle_poll = 100.0 * (idle_polling_s() - poll0) / span
     cpu = {n: 100.0 * (cpu_seconds(p.pid) - cpu0[n]) / span for n, p in procs.items()}
     wait = {n: 100.0 * (run_queue_wait_s(p.pid) - wait0[n]) / span for n, p in procs.items()}
     probe_cpu = 100.0 * (cpu_seconds(os.getpid()) - me0) / span
@@ -381,6 +399,7 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     ex.shutdown()
     probe.destroy_node()
     rclpy.try_shutdown(context=ctx)
+    set_all_threads(*policy_before)
     for p in procs.values():
         p.send_signal(signal.SIGINT)
     for name, p in procs.items():
@@ -394,7 +413,33 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     hops: dict[str, float] = {}
     if traced:
         rec, hops = traced_records(layout, t0_wall, t1_wall)
-    return summarize(layout, rec, hops, span, final, cpu, wait, probe_cpu, other_cpu, latency_from)
+    out = summarize(layout, rec, hops, span, final, cpu, wait, probe_cpu, other_cpu, latency_from)
+    out["probe_scheduling"] = probe_scheduling
+    out["idle_polling_cpu_percent"] = idle_poll
+    return out
+
+
+def set_all_threads(policy: int, param) -> None:
+    """Every thread of this process to ``policy`` / ``param`` (undoes the probe's SCHED_FIFO)."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setscheduler(int(tid), policy, param)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
+def idle_polling_s() -> float:
+    """CPU seconds all CPUs spent in the polling idle state (cpuidle state ``POLL``) since boot: the
+    price of ``cpu_dma_latency_us`` 0, which idle time in /proc/stat hides (0 without cpuidle)."""
+    total_us = 0
+    base = Path("/sys/devices/system/cpu")
+    for state in base.glob("cpu[0-9]*/cpuidle/state*"):
+        try:
+            if (state / "name").read_text().strip() == "POLL":
+                total_us += int((state / "time").read_text())
+        except (OSError, ValueError):
+            continue
+    return total_us * 1e-6
 
 
 def traced_records(layout: str, t0_wall: float, t1_wall: float) -> tuple[dict, dict[str, float]]:
@@ -422,7 +467,8 @@ def traced_records(layout: str, t0_wall: float, t1_wall: float) -> tuple[dict, d
     rd, sm = tr["motor_driver"]["reading"], tr["plant_sim"]["sample"]
     mr, mp = inw(rd["arrival_s"]), inw(sm["published_s"]) & np.isfinite(sm["setpoint_arrival_s"])
     med = lambda x: float(1e3 * np.median(x)) if len(x) else float("nan")  # noqa: E731
-    hops = {"plant_step_p50_ms": med(sm["published_s"][mp] - sm["setpoint_arrival_s"][mp]),
+    hops = {"setpoint_to_plant_p50_ms": med(sm["setpoint_arrival_s"][mp] - sm["setpoint_stamp_s"][mp]),
+            "plant_step_p50_ms": med(sm["published_s"][mp] - sm["setpoint_arrival_s"][mp]),
             "sample_to_driver_p50_ms": med(rd["arrival_s"][mr] - rd["stamp_s"][mr]),
             "driver_reading_to_joint_states_p50_ms": med(rd["published_s"][mr] - rd["arrival_s"][mr]),
             "joint_states_to_controller_p50_ms": float("nan")}
@@ -450,6 +496,8 @@ def summarize(layout: str, rec: dict, hops: dict[str, float], span: float, final
     st_stamp, st_arrival = states[order, 0], states[order, 1]
     # arrival of the first state at or after each stamp: a running minimum of arrivals from the end
     first_arrival = np.minimum.accumulate(st_arrival[::-1])[::-1] if len(states) else st_arrival
+    applied_effs = {eff for _, eff in rec["applied"]}
+    never_applied = sum(1 for eff in cmd_t if eff not in applied_effs and eff != (0.0, 0.0))
     c2a, a2s, c2s, a2p, c2r = [], [], [], [], []
     st_eff = states[order, 2:4]
     unreflected = 0
@@ -482,7 +530,7 @@ def summarize(layout: str, rec: dict, hops: dict[str, float], span: float, final
                  "latency_applied_to_joint_states_p99_ms": pct(a2s, 99),
                  "latency_applied_to_sample_p50_ms": pct(a2p, 50), "latency_applied_to_sample_p99_ms": pct(a2p, 99),
                  "latency_reflected_p50_ms": pct(c2r, 50), "latency_reflected_p99_ms": pct(c2r, 99),
-                 "commands_never_reflected": unreflected,
+                 "commands_never_reflected": unreflected, "commands_never_applied": never_applied,
                  **({"hops": hops} if hops else {}),
                  "nodes": {}}
     # contention: how long the stack's main threads waited for a CPU, and what the rest of the
@@ -501,7 +549,7 @@ def summarize(layout: str, rec: dict, hops: dict[str, float], span: float, final
               "tick_cpu_percent": f("window_tick_cpu_percent"),
               "tick_lateness_p50_ms": f("window_lateness_p50_ms"), "tick_lateness_p99_ms": f("window_lateness_p99_ms"),
               "missed_deadlines_total": int(f("loop_missed_deadlines")) if d else -1, "loop_mode": d.get("loop_mode", ""),
-              "scheduling": d.get("scheduling", "")}
+              "scheduling": d.get("scheduling", ""), "realtime_setup": d.get("realtime_setup", "")}
         nd["cpu_percent"] = cpu[name] if LAYOUTS[layout][0] == "multi" else nd["tick_cpu_percent"]
         if name == "plant_sim":
             nd["dropped_steps_total"] = int(f("dropped_steps")) if d else -1
@@ -580,6 +628,9 @@ def main(argv=None) -> int:
                         "what each node got is its 'scheduling'",
                         "multi_process: four DDS hops between Python processes per cycle (controller -> driver -> "
                         "plant -> driver -> controller), each waking two threads; see the module docstring"]}
+    if a.latency_from == "trace" and a.seconds + a.warmup + 100.0 > 600.0:
+        ap.error("the nodes' timing traces hold 600 s at 1 kHz (discovery and warm-up included): use "
+                 "--seconds <= 495 or --latency-from probe")
     layouts = a.layouts.split(",")
     unknown = [x for x in layouts if x not in LAYOUTS]
     if unknown:
@@ -592,6 +643,11 @@ def main(argv=None) -> int:
         result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode, not a.no_write_on_command,
                                     a.plant_sync, prio, lat, a.latency_from)
         result[layout]["realtime_priority"], result[layout]["cpu_dma_latency_us"] = prio, lat
+        nodes = result[layout]["nodes"].values()
+        result[layout]["realtime_applied"] = all(
+            v["scheduling"] == (f"SCHED_FIFO {prio}" if prio else "SCHED_OTHER")
+            and (lat == -1 or f"cpu_dma_latency {lat} us" in v["realtime_setup"]) and "refused" not in v["realtime_setup"]
+            for v in nodes)
         result[layout]["write_on_command"] = not a.no_write_on_command
         result[layout]["plant_sync"] = a.plant_sync or "node default"
         result[layout]["loadavg_start"], result[layout]["loadavg_end"] = load0, os.getloadavg()
@@ -607,7 +663,8 @@ def main(argv=None) -> int:
         if "hops" in r:
             print("  hops p50 (ms): " + ", ".join(f"{k[:-7]} {v:.3f}" for k, v in r["hops"].items()))
         print(f"  command->first joint_states reflecting it p50 {r['latency_reflected_p50_ms']:.3f} ms, p99 "
-              f"{r['latency_reflected_p99_ms']:.3f} ms ({r['commands_never_reflected']} commands never measured)")
+              f"{r['latency_reflected_p99_ms']:.3f} ms ({r['commands_never_reflected']} commands never measured, "
+              f"{r['commands_never_applied']} never applied)")
         for n, v in r["nodes"].items():
             print(f"  {n:17s} rate {v['rate_hz']:7.1f} Hz  p50 {v['period_p50_ms']:.3f} ms  p99 {v['period_p99_ms']:.3f} ms"
                   f"  max {v['period_max_ms']:.1f} ms  stalls {v['stalls_over_10ms']}  cpu {v['cpu_percent']:.1f} %")
@@ -623,7 +680,12 @@ def main(argv=None) -> int:
               + ", ".join(f"{k} {v:.1f}" for k, v in r["run_queue_wait_percent"].items())
               + f"; other processes used {r['other_processes_cpu_percent']:.0f} % of a core, probe "
               f"{r['probe_cpu_percent']:.0f} %")
-        print("  scheduling: " + "; ".join(f"{n} {v['scheduling'] or '?'}" for n, v in r["nodes"].items()))
+        print("  scheduling: " + "; ".join(f"{n} {v['scheduling'] or '?'} [{v['realtime_setup']}]"
+                                          for n, v in r["nodes"].items())
+              + f"; idle CPUs polling {r['idle_polling_cpu_percent']:.0f} % of a core")
+        if not r["realtime_applied"]:
+            print(f"  WARNING: the nodes did not get the requested settings (priority {prio}, cpu_dma_latency {lat}); "
+                  "this layout ran without them", flush=True)
         print(f"  targets met: {r['meets_targets']}", flush=True)
     result["machine"]["loadavg_end"] = os.getloadavg()
     Path(a.output).parent.mkdir(parents=True, exist_ok=True)

@@ -66,7 +66,8 @@ def test_params_file_and_overrides_in_a_process(ros_env, ros_context, tmp_path):
         assert kv["backend"] == "emulator" and float(kv["torque_limit_nm"]) == pytest.approx(1.25)
         assert float(kv["rate_hz"]) == 500.0 and float(kv["watchdog_timeout_s"]) == pytest.approx(0.35)
         # SCHED_FIFO 5 for the process's threads, or the system's refusal reported (the node runs on)
-        assert kv["scheduling"].startswith("SCHED_FIFO 5 (") or "SCHED_FIFO 5 refused" in kv["scheduling"], kv["scheduling"]
+        got = (kv["scheduling"], kv["realtime_setup"])
+        assert (got[0] == "SCHED_FIFO 5" and got[1].startswith("SCHED_FIFO 5 (")) or "SCHED_FIFO 5 refused" in got[1], got
     finally:
         shutdown(ex, probe)
         proc.send_signal(signal.SIGINT)

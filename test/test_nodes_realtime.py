@@ -34,26 +34,32 @@ def test_fifo_priority_reaches_every_thread_or_is_refused_cleanly():
     r = _run_child("""
         import json, os, threading
         from shoulder_ros.nodes.realtime import set_process_fifo_priority
-        ev, tids = threading.Event(), {}
-        def worker(key):
+        initial = [os.sched_getscheduler(0), os.sched_getparam(0).sched_priority]
+        done, tids = threading.Event(), {}
+        def worker(key, started):
             tids[key] = threading.get_native_id()
-            ev.wait(10)
-        before = threading.Thread(target=worker, args=("before",)); before.start()
-        while "before" not in tids: pass
+            started.set()
+            done.wait(10)
+        def start(key):
+            started = threading.Event()
+            th = threading.Thread(target=worker, args=(key, started))
+            th.start()
+            started.wait(10)
+            return th
+        before = start("before")
         try:
             summary = set_process_fifo_priority(7)
         except PermissionError as exc:
             summary = "refused: " + str(exc)
-        after = threading.Thread(target=worker, args=("after",)); after.start()
-        while "after" not in tids: pass
-        pol = {k: (os.sched_getscheduler(t), os.sched_getparam(t).sched_priority)
+        after = start("after")
+        pol = {k: [os.sched_getscheduler(t), os.sched_getparam(t).sched_priority]
                for k, t in dict(tids, main=threading.get_native_id()).items()}
-        ev.set(); before.join(); after.join()
-        print(json.dumps({"summary": summary, "pol": pol, "fifo": os.SCHED_FIFO, "other": os.SCHED_OTHER}))
+        done.set(); before.join(); after.join()
+        print(json.dumps({"summary": summary, "pol": pol, "fifo": os.SCHED_FIFO, "initial": initial}))
     """)
-    if r["summary"].startswith("refused"):
+    if r["summary"].startswith("refused"):  # e.g. CI as a user without CAP_SYS_NICE: nothing changed
         assert "CAP_SYS_NICE" in r["summary"] and "ulimit -r" in r["summary"]
-        assert all(p == [r["other"], 0] for p in r["pol"].values()), r
+        assert all(p == r["initial"] for p in r["pol"].values()), r
     else:
         assert r["summary"].startswith("SCHED_FIFO 7 (") and "threads" in r["summary"]
         assert all(p == [r["fifo"], 7] for p in r["pol"].values()), r
@@ -61,9 +67,10 @@ def test_fifo_priority_reaches_every_thread_or_is_refused_cleanly():
 
 @pytest.mark.parametrize("bad", [0, 100, -3, 5.0, "50"])
 def test_fifo_priority_out_of_range_is_refused_before_touching_anything(bad):
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
     with pytest.raises(ValueError, match="1-99"):
         set_process_fifo_priority(bad)
-    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
 
 
 def test_cpu_latency_request_writes_an_s32_and_releases(tmp_path):
@@ -101,6 +108,8 @@ def test_timing_trace_round_trip_cap_and_bad_rows(tmp_path):
     assert not list((tmp_path / "sub").glob("*partial*"))
     with pytest.raises(ValueError):
         TimingTrace("", {"a": ("t",)})
+    with pytest.raises(ValueError, match="__"):
+        TimingTrace(str(tmp_path / "u"), {"a__b": ("t",)})
 
 
 @pytest.mark.ros
@@ -117,7 +126,8 @@ def test_traces_of_a_running_loop_agree_with_the_nodes(ros_context, tmp_path):
     drv = MotorDriver(context=ros_context, parameter_overrides={
         "backend": "emulator", "emulator_model": "nominal", "loop_mode": "timer", "timing_trace_file": str(dt)})
     ctl = JointController(context=ros_context, parameter_overrides={"loop_mode": "timer", "timing_trace_file": str(ct)})
-    assert "SCHED_OTHER" in drv.scheduling and "cpu_dma_latency" not in drv.scheduling  # defaults: untouched
+    assert "SCHED_FIFO" not in drv.realtime_setup and "cpu_dma_latency" not in drv.realtime_setup  # defaults: untouched
+    assert drv._cpu_latency is None
     ex = make_executor(ros_context, drv, ctl)
     try:
         spin_for(ex, 1.5)
@@ -142,3 +152,24 @@ def test_traces_of_a_running_loop_agree_with_the_nodes(ros_context, tmp_path):
     i = np.where(np.abs(stamps[i - 1] - st["stamp_s"]) < np.abs(stamps[i] - st["stamp_s"]), i - 1, i)
     assert st["arrival_s"].size > 100 and np.all(np.abs(stamps[i] - st["stamp_s"]) < 1e-6)
     assert np.all(st["arrival_s"] >= published_s[i])
+
+
+@pytest.mark.ros
+def test_a_traced_controller_still_refuses_malformed_joint_states(ros_context, tmp_path):
+    """Tracing must not change what the controller does with a joint_states lacking the contract
+    joints: a throttled warning, no feedback, no trace row, no exception out of the callback."""
+    from sensor_msgs.msg import JointState
+    from shoulder_ros.nodes.joint_controller import JointController
+
+    ctl = JointController(context=ros_context, parameter_overrides={"timing_trace_file": str(tmp_path / "c.npz")})
+    try:
+        ctl._on_states(JointState(name=["shoulder_pitch", "motor_right"], position=[0.0, 0.0], velocity=[0.0, 0.0],
+                                  effort=[0.0, 0.0]))
+        assert ctl.feedback is None and ctl.trace.rows("state") == 0
+        good = JointState(name=["shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left"], position=[0.0] * 4,
+                          velocity=[0.0] * 4, effort=[0.0, 0.0, 0.25, -0.5])
+        ctl._on_states(good)
+        assert ctl.feedback is not None and ctl.trace.rows("state") == 1
+        assert list(ctl.trace.arrays()["state"][0, 2:]) == [0.25, -0.5]  # motor efforts, by name
+    finally:
+        ctl.destroy_node()

@@ -61,7 +61,7 @@ __all__ = [
     "LINK_JOINTS", "MOTOR_JOINTS", "normalize_overrides", "declare_parameters", "params_file",
     "make_status", "DiagnosticsPublisher", "RateLoop", "ThrottledLog", "stamp_to_s", "s_to_stamp", "run_node",
     "make_executor", "spin_executor", "named", "clock_s", "now_s", "now_ns", "set_stamp_ns", "NameIndex",
-    "LoopDriver", "rate_loops", "configure_realtime", "make_timing_trace", "save_timing_trace",
+    "LoopDriver", "rate_loops", "configure_realtime", "release_realtime", "make_timing_trace", "save_timing_trace",
 ]
 
 PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -442,6 +442,12 @@ def configure_realtime(node: Node, priority: int, cpu_dma_latency_us: int = -1) 
             node.get_logger().warning(f"{exc}; CPU idle states left alone")
             summary += f"; cpu_dma_latency {cpu_dma_latency_us} us refused"
     return summary, request
+
+
+def release_realtime(request: CpuLatencyRequest | None) -> None:
+    """Drop the PM QoS request :func:`configure_realtime` returned (None: nothing to do)."""
+    if request is not None:
+        request.release()
 
 
 def make_timing_trace(node: Node, path: str, channels: Mapping[str, Sequence[str]]) -> TimingTrace | None:

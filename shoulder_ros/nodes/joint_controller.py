@@ -38,8 +38,9 @@ from shoulder_ros.model.parameters import load_robot_parameters
 
 from .common import (CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, NameIndex,
                      RateLoop, ThrottledLog, clock_s, configure_realtime, declare_parameters, make_status,
-                     make_timing_trace, normalize_overrides, now_ns, run_node, save_timing_trace, set_stamp_ns,
-                     topic)
+                     make_timing_trace, normalize_overrides, now_ns, release_realtime, run_node, save_timing_trace,
+                     set_stamp_ns, topic)
+from .realtime import scheduling_summary
 
 __all__ = ["JointController", "DEFAULTS", "parse_joint_command", "main"]
 
@@ -108,7 +109,6 @@ class JointController(Node):
         super().__init__(node_name, context=context, parameter_overrides=normalize_overrides(parameter_overrides),
                          **kwargs)
         p = self.params = declare_parameters(self, DEFAULTS)
-        self.scheduling, self._cpu_latency = configure_realtime(self, p["realtime_priority"], p["cpu_dma_latency_us"])
         # command: its stamp and motor torques; state: arrival of joint_states in the callback, its
         # sample stamp and motor efforts (the closed loop's latency, benchmarks/ros_loop.py)
         self.trace = make_timing_trace(self, p["timing_trace_file"], {
@@ -153,19 +153,23 @@ class JointController(Node):
         self.loop = RateLoop(self, p["rate_hz"], self._tick, p["loop_mode"],
                              p["loop_max_catch_up"])
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
+        # last, so a constructor that fails leaves the process's scheduling alone (threads started
+        # later by these threads inherit SCHED_FIFO; in one process it applies to every node in it)
+        self.realtime_setup, self._cpu_latency = configure_realtime(self, p["realtime_priority"],
+                                                                    p["cpu_dma_latency_us"])
 
     def _on_states(self, msg: JointState) -> None:
-        if self.trace is not None:
-            arrival = time.time()
-            st = msg.header.stamp
-            eff = self._motor_index(msg, "effort") if len(msg.effort) == len(msg.name) else (math.nan, math.nan)
-            self.trace.add("state", arrival, st.sec + 1e-9 * st.nanosec, eff[0], eff[1])
+        arrival = time.time() if self.trace is not None else 0.0
         try:
             mi, li = self._motor_index, self._link_index
             mp, mv, lp, lv = mi(msg, "position"), mi(msg, "velocity"), li(msg, "position"), li(msg, "velocity")
         except (KeyError, IndexError):
             self._warn.warn("joint_states without the contract joints")
             return
+        if self.trace is not None:
+            st = msg.header.stamp
+            eff = mi(msg, "effort") if len(msg.effort) == len(msg.name) else (math.nan, math.nan)
+            self.trace.add("state", arrival, st.sec + 1e-9 * st.nanosec, eff[0], eff[1])
         self.feedback = JointFeedback(mp, mv, lp, lv)
         self._state_t = clock_s(self)
         if self._first_state_t is None:
@@ -231,7 +235,7 @@ class JointController(Node):
         if stale:
             level, msg = DiagnosticStatus.WARN, "no fresh joint_states: not commanding"
         out = self.last_output
-        values: dict[str, Any] = {"scheduling": self.scheduling, "feedback": self.pd.feedback, "commands_published": self.published,
+        values: dict[str, Any] = {"scheduling": scheduling_summary(), "realtime_setup": self.realtime_setup, "feedback": self.pd.feedback, "commands_published": self.published,
                                   "joint_commands_rejected": self.commands_rejected,
                                   "last_reject_reason": self.last_reject_reason, "saturated_ticks": self.saturated_ticks,
                                   "stale_state_ticks": self.stale_ticks, "excitation": self.params["excitation"],
@@ -247,10 +251,11 @@ class JointController(Node):
 
     def destroy_node(self) -> None:
         self.loop.stop()
-        save_timing_trace(self, self.trace)
-        if self._cpu_latency is not None:
-            self._cpu_latency.release()
-        super().destroy_node()
+        try:
+            save_timing_trace(self, self.trace)
+        finally:
+            release_realtime(self._cpu_latency)
+            super().destroy_node()
 
 
 def main(args=None) -> None:

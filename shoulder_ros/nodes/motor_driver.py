@@ -48,7 +48,8 @@ from shoulder_ros.model.parameters import load_robot_parameters
 from .backends import make_backend
 from .common import (LATEST_SUB_QOS, JOINT_STATE_NAMES, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, RateLoop,
                      ThrottledLog, configure_realtime, declare_parameters, make_status, make_timing_trace,
-                     normalize_overrides, now_ns, run_node, save_timing_trace, set_stamp_ns, topic)
+                     normalize_overrides, now_ns, release_realtime, run_node, save_timing_trace, set_stamp_ns, topic)
+from .realtime import scheduling_summary
 
 __all__ = ["MotorDriver", "DEFAULTS", "main"]
 
@@ -83,7 +84,6 @@ class MotorDriver(Node):
         super().__init__(node_name, context=context, parameter_overrides=normalize_overrides(parameter_overrides),
                          **kwargs)
         p = self.params = declare_parameters(self, DEFAULTS)
-        self.scheduling, self._cpu_latency = configure_realtime(self, p["realtime_priority"], p["cpu_dma_latency_us"])
         # applied: each hardware write (send stamp, torques); reading: each raw sample (arrival,
         # sample stamp, publish time of its joint_states)
         self.trace = make_timing_trace(self, p["timing_trace_file"], {
@@ -117,6 +117,10 @@ class MotorDriver(Node):
         self.loop = RateLoop(self, p["rate_hz"], self._tick, p["loop_mode"],
                              p["loop_max_catch_up"])
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
+        # last, so a constructor that fails leaves the process's scheduling alone (threads started
+        # later by these threads inherit SCHED_FIFO; in one process it applies to every node in it)
+        self.realtime_setup, self._cpu_latency = configure_realtime(self, p["realtime_priority"],
+                                                                    p["cpu_dma_latency_us"])
 
     # --- commands -------------------------------------------------------------------------------
     def _accept(self, make) -> None:
@@ -203,7 +207,7 @@ class MotorDriver(Node):
             level, msg = DiagnosticStatus.WARN, "watchdog: no valid command, zero torque"
         if stale_hw:
             level, msg = DiagnosticStatus.ERROR, "no encoder data from the hardware"
-        values = {"scheduling": self.scheduling, "backend": self.backend.name, "enabled": sup.enabled,
+        values = {"scheduling": scheduling_summary(), "realtime_setup": self.realtime_setup, "backend": self.backend.name, "enabled": sup.enabled,
                   "watchdog_expired": bool(st.watchdog_expired) if st else True,
                   "watchdog_trips": sup.watchdog.trips, "commands_accepted": sup.accepted,
                   "commands_rejected": sup.rejected, "last_reject_reason": sup.last_reject_reason,
@@ -218,12 +222,11 @@ class MotorDriver(Node):
 
     def destroy_node(self) -> None:
         self.loop.stop()
-        save_timing_trace(self, self.trace)
-        if self._cpu_latency is not None:
-            self._cpu_latency.release()
         try:
+            save_timing_trace(self, self.trace)
             self.backend.close()
         finally:
+            release_realtime(self._cpu_latency)
             super().destroy_node()
 
 

@@ -66,7 +66,9 @@ from shoulder_ros.model.plant import PlantStream
 
 from .common import (LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, CMD_SUB_QOS, DiagnosticsPublisher, NameIndex, RateLoop,
                      configure_realtime, declare_parameters, hw_topic, make_status, make_timing_trace,
-                     normalize_overrides, now_ns, run_node, s_to_stamp, save_timing_trace, set_stamp_ns)
+                     normalize_overrides, now_ns, release_realtime, run_node, s_to_stamp, save_timing_trace,
+                     set_stamp_ns)
+from .realtime import scheduling_summary
 
 __all__ = ["PlantSim", "DEFAULTS", "main"]
 
@@ -102,12 +104,11 @@ class PlantSim(Node):
         p = self.params = declare_parameters(self, DEFAULTS)
         if not p["realtime_factor"] > 0:
             raise ValueError("realtime_factor must be positive")
-        self.scheduling, self._cpu_latency = configure_realtime(self, p["realtime_priority"], p["cpu_dma_latency_us"])
-        # sample: each measurement published (system time of the set-point that triggered it, NaN
-        # for a step of the own loop; publish time; steps run)
+        # sample: each measurement published (header stamp and system time of arrival of the set-point
+        # that triggered it, NaN for a step of the own loop; publish time; steps run)
         self.trace = make_timing_trace(self, p["timing_trace_file"], {
-            "sample": ("setpoint_arrival_s", "published_s", "steps")})
-        self._setpoint_wall_s = math.nan
+            "sample": ("setpoint_stamp_s", "setpoint_arrival_s", "published_s", "steps")})
+        self._setpoint_stamp_s = self._setpoint_wall_s = math.nan
         self.cfg = load_model(p["model"])
         self.plant = Plant(self.cfg)
         self.sensors = SensorModel(self.cfg, seed=p["seed"])
@@ -156,6 +157,10 @@ class PlantSim(Node):
         self.loop = RateLoop(self, p["rate_hz"] * p["realtime_factor"], self._tick, p["loop_mode"],
                              p["loop_max_catch_up"])
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
+        # last, so a constructor that fails leaves the process's scheduling alone (threads started
+        # later by these threads inherit SCHED_FIFO; in one process it applies to every node in it)
+        self.realtime_setup, self._cpu_latency = configure_realtime(self, p["realtime_priority"],
+                                                                    p["cpu_dma_latency_us"])
 
     def _on_setpoint(self, msg: JointState) -> None:
         try:
@@ -168,8 +173,9 @@ class PlantSim(Node):
             if self.stepper.on_setpoint(t):  # sync: command, the step was due: run it now
                 if self.trace is not None:
                     self._setpoint_wall_s = time.time() - (time.monotonic() - t)  # the arrival
+                    self._setpoint_stamp_s = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
                 self._advance(1)
-                self._setpoint_wall_s = math.nan
+                self._setpoint_stamp_s = self._setpoint_wall_s = math.nan
 
     def _on_enable(self, msg: Bool) -> None:
         self.enabled = bool(msg.data)
@@ -227,7 +233,7 @@ class PlantSim(Node):
             e.effort = array.array("d", m[2:])
         self.pub_enc.publish(e)
         if self.trace is not None:
-            self.trace.add("sample", self._setpoint_wall_s, time.time(), n)
+            self.trace.add("sample", self._setpoint_stamp_s, self._setpoint_wall_s, time.time(), n)
         if self.steps % max(1, self.params["true_state_every"]) < n:
             t = self._true
             t.header.stamp = e.header.stamp
@@ -238,7 +244,7 @@ class PlantSim(Node):
         level, msg = DiagnosticStatus.OK, "ok"
         if self.dropped_steps:
             level, msg = DiagnosticStatus.WARN, "simulation fell behind real time (steps dropped)"
-        values = {"scheduling": self.scheduling, "model": self.cfg.name, "sim_time_s": self.sim_time_s, "steps": self.steps,
+        values = {"scheduling": scheduling_summary(), "realtime_setup": self.realtime_setup, "model": self.cfg.name, "sim_time_s": self.sim_time_s, "steps": self.steps,
                   "overrun_ticks": self.overrun_ticks, "dropped_steps": self.dropped_steps,
                   **self.stepper.stats(),
                   "enabled": self.enabled, "setpoint_timeouts": self.setpoint_timeouts,
@@ -252,10 +258,11 @@ class PlantSim(Node):
 
     def destroy_node(self) -> None:
         self.loop.stop()
-        save_timing_trace(self, self.trace)
-        if self._cpu_latency is not None:
-            self._cpu_latency.release()
-        super().destroy_node()
+        try:
+            save_timing_trace(self, self.trace)
+        finally:
+            release_realtime(self._cpu_latency)
+            super().destroy_node()
 
 
 def main(args=None) -> None:

@@ -105,12 +105,13 @@ class CpuLatencyRequest:
     DEVICE = "/dev/cpu_dma_latency"
 
     def __init__(self, max_latency_us: int, device: str = DEVICE) -> None:
+        self._fd: int | None = None
         if not isinstance(max_latency_us, int) or max_latency_us < 0:
             raise ValueError(f"cpu_dma_latency_us must be an integer >= 0 (-1 = off), got {max_latency_us!r}")
         self.max_latency_us = max_latency_us
         self.device = device
         try:
-            self._fd: int | None = os.open(device, os.O_WRONLY)
+            self._fd = os.open(device, os.O_WRONLY)
         except FileNotFoundError:
             raise FileNotFoundError(f"{device} does not exist (kernel without PM QoS)") from None
         except PermissionError:
@@ -128,10 +129,16 @@ class CpuLatencyRequest:
         return self._fd is not None
 
     def release(self) -> None:
-        """Drop the request (idempotent)."""
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
+        """Drop the request (idempotent; never raises: the kernel drops it with the descriptor)."""
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __del__(self) -> None:
+        self.release()
 
     def __repr__(self) -> str:
         return f"CpuLatencyRequest({self.max_latency_us} us, {'held' if self.active else 'released'})"

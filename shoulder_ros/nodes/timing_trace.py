@@ -8,8 +8,11 @@ the arrival of each ``joint_states`` in its callback) and the driver's (each har
 instead of from a fourth process subscribing to the three 1 kHz streams: on two cores that probe used
 a quarter of a core and was one more reader of every stream, so it changed what it measured.
 
-Each channel is a fixed set of float64 fields, times in seconds of the system clock
-(``time.time()``; float64 resolves 0.24 us at today's epoch). Recording stops at
+Each channel is a fixed set of float64 fields. Times are seconds: arrival and publish times
+(``*arrival_s``, ``published_s``) of the system clock (``time.time()``); ``stamp_s`` fields are
+message header stamps, on the node clock (the system clock unless the node follows ``/clock``;
+plant_sim's samples are on its device clock unless ``stamp_clock: wall``). float64 resolves 0.24 us
+at today's epoch. Recording stops at
 ``max_events`` per channel (counted in ``dropped``), so a forgotten trace never grows without
 bound: the default 600,000 rows (10 min at 1 kHz) of 4 fields is 19 MB. Appending a row costs
 about 0.3 us.
@@ -37,6 +40,9 @@ class TimingTrace:
         if max_events < 1:
             raise ValueError(f"max_events must be >= 1, got {max_events}")
         self.path = path if path.endswith(".npz") else path + ".npz"
+        bad = [name for name in channels if "__" in name or not name]
+        if bad:
+            raise ValueError(f"channel names must be non-empty without '__' (the file's suffix separator): {bad}")
         self.fields = {name: tuple(f) for name, f in channels.items()}
         self.max_events = int(max_events)
         self._data = {name: array.array("d") for name in self.fields}
