@@ -24,8 +24,8 @@ earlier way: this process subscribes to ``motor_commands``, ``motor_driver/appli
 ``joint_states`` (serialized; only the stamp and efforts are read from the CDR bytes,
 :func:`joint_state_stamp_effort`) and takes their arrival there. On two cores that probe used a
 quarter of a core and was one more reader of each stream, and it measured the arrival at a fourth
-process, not at the controller: multi process, default scheduling, 1.82 ms p50 with the probe
-against 1.37-1.41 ms traced (20 s runs).
+process, not at the controller: multi process, default scheduling, 1.61-1.82 ms p50 with the
+probe (20 s runs) against 1.13-1.65 ms traced (20-60 s runs), both over the day on the idle VM.
 
 Definitions (the controller runs a small multisine excitation so commands change every tick):
 
@@ -74,9 +74,11 @@ Loops: the deadline loops catch up a backlog of up to ``loop_max_catch_up`` (def
 plant_sim steps synchronously (``sync: command``, :class:`shoulder_ros.control.device_sync.SyncStepper`):
 a set-point runs the due plant step at once; ``--plant-sync clock`` makes it step on its own tick.
 
-Why the real-time settings (A/B on the idle VM, 10-60 s runs, multi process, traced latency p50):
-default scheduling 1.37-1.41 ms (node threads waiting for a CPU 13-15 % of the time); SCHED_FIFO 50
-alone 1.28 ms (wait 2-4 %); PM QoS 0 alone 1.07 ms; both 0.77-0.86 ms. The Firecracker VM's only
+Why the real-time settings (``benchmarks/results/ros_loop_ab/``: 30 s multi-process runs on the idle
+VM with ``--realtime-priority`` 0/50 and ``--cpu-dma-latency-us`` -1/0, traced latency p50 / p99):
+default scheduling 1.65 / 5.16 ms (node main threads waiting for a CPU 14-21 % of the time);
+SCHED_FIFO 50 alone 1.20 / 2.35 ms (wait 2 %); PM QoS 0 alone 0.80 / 2.69 ms (idle CPUs polling 91 %
+of a core); both 0.85 / 2.04 ms (66 %). The Firecracker VM's only
 idle state besides polling is ``haltpoll`` with guest halt polling off (kernel command line
 ``haltpoll.guest_halt_poll_ns=0``), so waking an idle vCPU is a trip through the hypervisor, and
 every DDS hop between processes wakes two threads (the Fast DDS receive thread, then the executor):

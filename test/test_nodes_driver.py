@@ -150,6 +150,17 @@ def test_sim_backend_applied_equals_setpoint_times_kt(ros_context):
         assert max(max(abs(a) for a in s) for s in sp) == pytest.approx(0.5)  # the limit acted
         # every set-point sent to the plant is exactly an applied torque / K_t
         assert all(any(np.allclose(s, a, rtol=0, atol=1e-12) for a in app) for s in sp[-50:])
-        assert plant.current_a * plant.kt == pytest.approx(drv.last_applied, abs=1e-12)
+        # and the plant runs on them (K_t of driver and plant agree). The last command keeps coming
+        # while this is checked: a stall of the executor longer than setpoint_timeout_s (0.1 s)
+        # zeroes the plant's current until the next set-point (the likely cause of one failure of
+        # the old one-shot check in a full suite run, current 0 against applied (-0.37, 0.5)), and
+        # the driver's watchdog (0.2 s) would zero both, which a non-zero applied torque rules out.
+        def plant_runs_on_applied():
+            pub.publish(Float64MultiArray(data=[0.8 * math.sin(0.1 * 99), 0.01 * 99]))
+            spin_for(ex, 0.005)
+            return (bool(np.any(drv.last_applied != 0.0))
+                    and np.allclose(plant.current_a * plant.kt, drv.last_applied, rtol=0, atol=1e-12))
+        assert any(plant_runs_on_applied() for _ in range(200)), (plant.current_a * plant.kt, drv.last_applied)
+        assert drv.last_applied == pytest.approx([0.8 * math.sin(9.9), 0.5], abs=1e-12)  # the clipped last command
     finally:
         shutdown(ex, plant, drv, probe)

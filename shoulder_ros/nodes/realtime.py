@@ -10,7 +10,7 @@ those threads wait behind every other runnable thread of the machine too. Thread
 FIFO thread inherit the policy (Linux ``PTHREAD_INHERIT_SCHED``).
 
 Why it matters on the project's 2-core VM (``benchmarks/ros_loop.py``, three node processes): under
-the default scheduler the nodes' main threads waited for a CPU 10-15 % of the time, under
+the default scheduler the nodes' main threads waited for a CPU 8-21 % of the time, under
 ``SCHED_FIFO`` 1-4 %.
 
 Risks, which is why the default is off (0): a FIFO thread that never sleeps takes a whole core from
@@ -26,9 +26,10 @@ with a value written, the kernel keeps every CPU out of idle states whose exit l
 On the project's Firecracker VM the only other idle state is ``haltpoll`` with guest halt polling
 disabled (kernel command line ``haltpoll.guest_halt_poll_ns=0``), so every wake-up of an idle vCPU
 costs a trip through the hypervisor, and a message between node processes wakes two threads:
-``benchmarks/ros_loop.py`` multi-process, command -> joint_states p50: default 1.34-1.41 ms,
-SCHED_FIFO alone 1.28 ms, the latency request at 0 alone 1.07 ms, both 0.74-0.86 ms. The price: idle CPUs spin (power on a laptop, host
-CPU in a VM); the request ends when the process exits.
+``benchmarks/results/ros_loop_ab/`` (multi process, command -> joint_states p50): default 1.65 ms,
+SCHED_FIFO alone 1.20 ms, the latency request at 0 alone 0.80 ms, both 0.85 ms. The price: idle CPUs
+spin (66-91 % of a core there; power on a laptop, host CPU in a VM); the request ends with the
+process.
 """
 from __future__ import annotations
 
