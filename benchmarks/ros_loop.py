@@ -62,7 +62,9 @@ Definitions (the controller runs a small multisine excitation so commands change
   ``cpu_dma_latency_us`` 0 that per-process CPU figures do not show; ``probe_scheduling``: this
   process's scheduling during the layout;
 - CPU per node: ``/proc/<pid>/stat`` time over the window for processes; in one process the
-  thread CPU spent in each node's ticks (subscription callbacks not included) plus the process total;
+  thread CPU spent in each node's ticks plus its hot subscription callbacks (``callback_cpu_s`` in
+  diagnostics, :class:`shoulder_ros.nodes.common.CallbackCpu`; rclpy's take and deserialization and
+  the executor are only in the process total, ``process_cpu_percent``);
 - contention: the time each stack process's main thread spent runnable but waiting for a CPU
   (``/proc/<pid>/task/<pid>/schedstat``, percent of the window) and the CPU used meanwhile by every
   other process on the machine (the sum over ``/proc/<pid>/stat`` of every other process). The VM has two cores
@@ -380,6 +382,7 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     if len(diags) < 3:
         raise RuntimeError(f"only {sorted(diags)} reported diagnostics")
     spin(warmup)
+    diag0 = dict(diags)  # (receipt time, values) per node at the window's start
     cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
     wait0 = {n: run_queue_wait_s(p.pid) for n, p in procs.items()}
     mine = {os.getpid(), *(p.pid for p in procs.values())}
@@ -398,6 +401,12 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     other_cpu = 100.0 * sum(max(0.0, v - others0.get(pid, 0.0)) for pid, v in others1.items()) / span
     spin(1.2)  # one more diagnostics round: window statistics that end now
     final = {k: v[1] for k, v in diags.items()}
+    # the nodes' own callback CPU (cumulative in diagnostics) over the window, per receipt time
+    callback_cpu = {}
+    for name in NODES:
+        if name in diag0 and name in diags and "callback_cpu_s" in diags[name][1]:
+            (ta, va), (tb, vb) = diag0[name], diags[name]
+            callback_cpu[name] = 100.0 * (float(vb["callback_cpu_s"]) - float(va["callback_cpu_s"])) / (tb - ta)
     ex.shutdown()
     probe.destroy_node()
     rclpy.try_shutdown(context=ctx)
@@ -415,7 +424,7 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     hops: dict[str, float] = {}
     if traced:
         rec, hops = traced_records(layout, t0_wall, t1_wall)
-    out = summarize(layout, rec, hops, span, final, cpu, wait, probe_cpu, other_cpu, latency_from)
+    out = summarize(layout, rec, hops, span, final, cpu, wait, probe_cpu, other_cpu, latency_from, callback_cpu)
     out["probe_scheduling"] = probe_scheduling
     out["idle_polling_cpu_percent"] = idle_poll
     return out
@@ -488,8 +497,10 @@ def traced_records(layout: str, t0_wall: float, t1_wall: float) -> tuple[dict, d
 
 
 def summarize(layout: str, rec: dict, hops: dict[str, float], span: float, final: dict, cpu: dict, wait: dict,
-              probe_cpu: float, other_cpu: float, latency_from: str) -> dict:
-    """The layout's result: latencies matched from ``rec`` and the nodes' final diagnostics."""
+              probe_cpu: float, other_cpu: float, latency_from: str, callback_cpu: dict | None = None) -> dict:
+    """The layout's result: latencies matched from ``rec`` and the nodes' final diagnostics
+    (``callback_cpu``: percent of a core in each node's hot subscription callbacks over the window)."""
+    callback_cpu = callback_cpu or {}
     cmd_t: dict[tuple, float] = {}
     for t, eff in rec["cmd"]:
         cmd_t.setdefault(eff, t)
@@ -552,7 +563,11 @@ def summarize(layout: str, rec: dict, hops: dict[str, float], span: float, final
               "tick_lateness_p50_ms": f("window_lateness_p50_ms"), "tick_lateness_p99_ms": f("window_lateness_p99_ms"),
               "missed_deadlines_total": int(f("loop_missed_deadlines")) if d else -1, "loop_mode": d.get("loop_mode", ""),
               "scheduling": d.get("scheduling", ""), "realtime_setup": d.get("realtime_setup", "")}
-        nd["cpu_percent"] = cpu[name] if LAYOUTS[layout][0] == "multi" else nd["tick_cpu_percent"]
+        nd["callback_cpu_percent"] = callback_cpu.get(name, float("nan"))
+        # one process: the node's share of the process is its ticks plus its own callbacks (rclpy's
+        # take/deserialize and the executor are the process total's rest); separate: the process
+        nd["cpu_percent"] = (cpu[name] if LAYOUTS[layout][0] == "multi"
+                             else nd["tick_cpu_percent"] + nd["callback_cpu_percent"])
         if name == "plant_sim":
             nd["dropped_steps_total"] = int(f("dropped_steps")) if d else -1
             # stepping (sync: command steps in the set-point callback, so in one process

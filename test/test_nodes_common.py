@@ -260,3 +260,34 @@ def test_plant_sim_time_accounts_for_every_period_with_or_without_catch_up(ros_c
             assert loop.missed == 13 and plant.dropped_steps == 9 and plant.steps == 9
     finally:
         plant.destroy_node()
+
+
+def test_callback_cpu_counts_thread_cpu_of_nested_calls_once():
+    """CallbackCpu: thread CPU (not wall time: a sleep costs nothing), a wrapped call inside a
+    wrapped call counted once, and an exception neither lost nor leaving the meter stuck."""
+    import time
+
+    from shoulder_ros.nodes.common import CallbackCpu
+
+    def busy(s=0.02):
+        t = time.thread_time()
+        while time.thread_time() - t < s:
+            pass
+
+    cc = CallbackCpu()
+    inner = cc.wrap(busy)
+    cc.wrap(lambda: (busy(), inner()))()
+    assert 0.04 <= cc.seconds < 0.055  # 2 x 20 ms of work; counting the inner call again would give >= 0.06
+    before = cc.seconds
+    cc.wrap(time.sleep)(0.05)
+    assert cc.seconds - before < 0.005
+
+    def fail():
+        busy()
+        raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        cc.wrap(fail)()
+    before = cc.seconds
+    inner()
+    assert cc.seconds - before >= 0.02  # counted again at depth 1 after the exception

@@ -61,7 +61,7 @@ __all__ = [
     "LINK_JOINTS", "MOTOR_JOINTS", "normalize_overrides", "declare_parameters", "params_file",
     "make_status", "DiagnosticsPublisher", "RateLoop", "ThrottledLog", "stamp_to_s", "s_to_stamp", "run_node",
     "make_executor", "spin_executor", "named", "clock_s", "now_s", "now_ns", "set_stamp_ns", "NameIndex",
-    "LoopDriver", "rate_loops", "configure_realtime", "release_realtime", "make_timing_trace", "save_timing_trace",
+    "LoopDriver", "rate_loops", "CallbackCpu", "configure_realtime", "release_realtime", "make_timing_trace", "save_timing_trace",
 ]
 
 PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -370,6 +370,30 @@ class RateLoop:
         self._next = None
         if self._timer is not None:
             self._timer.cancel()
+
+
+class CallbackCpu:
+    """Thread CPU time spent in a node's hot subscription callbacks (s, cumulative,
+    :attr:`seconds`): with the loop's tick CPU it is the node's own work when several nodes share
+    one process and thread, where process CPU cannot be split (rclpy's take and deserialization
+    before a callback are not included). Nested wrapped calls count once."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+        self._depth = 0
+
+    def wrap(self, callback: Callable[..., Any]) -> Callable[..., Any]:
+        """``callback`` with its thread CPU time added to :attr:`seconds`."""
+        def charged(*args: Any) -> Any:
+            self._depth += 1
+            c0 = time.thread_time() if self._depth == 1 else 0.0
+            try:
+                return callback(*args)
+            finally:
+                if self._depth == 1:
+                    self.seconds += time.thread_time() - c0
+                self._depth -= 1
+        return charged
 
 
 def rate_loops(nodes: Iterable[Node]) -> list[RateLoop]:

@@ -36,8 +36,8 @@ from shoulder_ros.control.joint_pd import JointFeedback, JointPDController
 from shoulder_ros.control.safety import CommandRejected
 from shoulder_ros.model.parameters import load_robot_parameters
 
-from .common import (CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, NameIndex,
-                     RateLoop, ThrottledLog, clock_s, configure_realtime, declare_parameters, make_status,
+from .common import (CMD_SUB_QOS, CallbackCpu, LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher,
+                     NameIndex, RateLoop, ThrottledLog, clock_s, configure_realtime, declare_parameters, make_status,
                      make_timing_trace, normalize_overrides, now_ns, release_realtime, run_node, save_timing_trace,
                      set_stamp_ns, topic)
 from .realtime import scheduling_summary
@@ -131,8 +131,10 @@ class JointController(Node):
             self.excitation = make_excitation(p["excitation"], **kw)
         self._warn = ThrottledLog(self)
         self.pub = self.create_publisher(JointState, topic("motor_commands"), PUB_QOS)
-        self.create_subscription(JointState, topic("joint_states"), self._on_states, LOOP_SUB_QOS)
-        self.create_subscription(JointState, topic("joint_command"), self._on_command, CMD_SUB_QOS)
+        self.callback_cpu = CallbackCpu()
+        self.create_subscription(JointState, topic("joint_states"), self.callback_cpu.wrap(self._on_states), LOOP_SUB_QOS)
+        self.create_subscription(JointState, topic("joint_command"), self.callback_cpu.wrap(self._on_command),
+                                 CMD_SUB_QOS)
         self._cmd = JointState(name=list(MOTOR_JOINTS), position=[math.nan] * 2, velocity=[math.nan] * 2)
         self._motor_index = NameIndex(MOTOR_JOINTS)
         self._link_index = NameIndex(LINK_JOINTS)
@@ -246,6 +248,7 @@ class JointController(Node):
                            "pitch_deg": math.degrees(out.position_rad[0]), "yaw_deg": math.degrees(out.position_rad[1]),
                            "target_clamped": out.target_clamped, "end_stop_guard": out.stop_guard})
         values.update(self.loop.stats())
+        values["callback_cpu_s"] = self.callback_cpu.seconds
         values.update({f"window_{k}": v for k, v in self.loop.window_stats(self.params["loop_stats_window_s"]).items()})
         return [make_status(f"{self.get_name()}: controller", level, msg, values)]
 

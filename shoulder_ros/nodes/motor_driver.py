@@ -46,8 +46,8 @@ from shoulder_ros.control.state_estimation import JointStateEstimator
 from shoulder_ros.model.parameters import load_robot_parameters
 
 from .backends import make_backend
-from .common import (LATEST_SUB_QOS, JOINT_STATE_NAMES, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher, RateLoop,
-                     ThrottledLog, configure_realtime, declare_parameters, make_status, make_timing_trace,
+from .common import (LATEST_SUB_QOS, CallbackCpu, JOINT_STATE_NAMES, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher,
+                     RateLoop, ThrottledLog, configure_realtime, declare_parameters, make_status, make_timing_trace,
                      normalize_overrides, now_ns, release_realtime, run_node, save_timing_trace, set_stamp_ns, topic)
 from .realtime import scheduling_summary
 
@@ -99,12 +99,14 @@ class MotorDriver(Node):
         self.backend = make_backend(p["backend"], self, emulator_model=p["emulator_model"],
                                     emulator_seed=p["emulator_seed"], dt_s=1.0 / p["rate_hz"])
         self._warn = ThrottledLog(self)
-        self._push = self.backend.set_reading_callback(self._publish_reading)
+        self.callback_cpu = CallbackCpu()
+        self._push = self.backend.set_reading_callback(self.callback_cpu.wrap(self._publish_reading))
         self.pub_states = self.create_publisher(JointState, topic("joint_states"), PUB_QOS)
         self.pub_applied = self.create_publisher(JointState, topic("motor_driver/applied"), PUB_QOS)
-        self.create_subscription(JointState, topic("motor_commands"), self._on_motor_commands, LATEST_SUB_QOS)
-        self.create_subscription(Float64MultiArray, topic("effort_controller/commands"), self._on_array_commands,
+        self.create_subscription(JointState, topic("motor_commands"), self.callback_cpu.wrap(self._on_motor_commands),
                                  LATEST_SUB_QOS)
+        self.create_subscription(Float64MultiArray, topic("effort_controller/commands"),
+                                 self.callback_cpu.wrap(self._on_array_commands), LATEST_SUB_QOS)
         self.create_service(SetBool, "motor_driver/enable", self._on_enable)
         self._states_msg = JointState(name=list(JOINT_STATE_NAMES))
         self._applied_msg = JointState(name=list(MOTOR_JOINTS), position=[math.nan] * 2, velocity=[math.nan] * 2)
@@ -216,6 +218,7 @@ class MotorDriver(Node):
                   "joint_states_published": self.states_published, "hardware_writes": self.writes, "rate_hz": self.params["rate_hz"],
                   "watchdog_timeout_s": self.params["watchdog_timeout_s"]}
         values.update(self.loop.stats())
+        values["callback_cpu_s"] = self.callback_cpu.seconds
         values.update({f"window_{k}": v for k, v in self.loop.window_stats(self.params["loop_stats_window_s"]).items()})
         values.update(self.backend.status())
         return [make_status(f"{self.get_name()}: driver", level, msg, values)]

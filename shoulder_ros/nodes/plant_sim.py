@@ -64,8 +64,8 @@ from shoulder_ros.control.device_sync import SYNC_MODES, SyncStepper
 from shoulder_ros.model import Plant, SensorModel, load_model
 from shoulder_ros.model.plant import PlantStream
 
-from .common import (LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, CMD_SUB_QOS, DiagnosticsPublisher, NameIndex, RateLoop,
-                     configure_realtime, declare_parameters, hw_topic, make_status, make_timing_trace,
+from .common import (LOOP_SUB_QOS, CallbackCpu, MOTOR_JOINTS, PUB_QOS, CMD_SUB_QOS, DiagnosticsPublisher, NameIndex,
+                     RateLoop, configure_realtime, declare_parameters, hw_topic, make_status, make_timing_trace,
                      normalize_overrides, now_ns, release_realtime, run_node, s_to_stamp, save_timing_trace,
                      set_stamp_ns)
 from .realtime import scheduling_summary
@@ -152,7 +152,9 @@ class PlantSim(Node):
         self.pub_enc = self.create_publisher(JointState, hw_topic("hw/encoders"), PUB_QOS)
         self.pub_true = self.create_publisher(JointState, hw_topic("plant_sim/true_state"), PUB_QOS)
         self.pub_clock = self.create_publisher(Clock, "/clock", PUB_QOS) if p["publish_clock"] else None
-        self.create_subscription(JointState, hw_topic("hw/current_setpoint"), self._on_setpoint, LOOP_SUB_QOS)
+        self.callback_cpu = CallbackCpu()
+        self.create_subscription(JointState, hw_topic("hw/current_setpoint"), self.callback_cpu.wrap(self._on_setpoint),
+                                 LOOP_SUB_QOS)
         self.create_subscription(Bool, hw_topic("hw/enable"), self._on_enable, CMD_SUB_QOS)
         self.loop = RateLoop(self, p["rate_hz"] * p["realtime_factor"], self._tick, p["loop_mode"],
                              p["loop_max_catch_up"])
@@ -253,6 +255,7 @@ class PlantSim(Node):
                   "yaw_deg": math.degrees(self.signals["shoulder_yaw/position"]),
                   "realtime_factor": self.params["realtime_factor"]}
         values.update(self.loop.stats())
+        values["callback_cpu_s"] = self.callback_cpu.seconds
         values.update({f"window_{k}": v for k, v in self.loop.window_stats(self.params["loop_stats_window_s"]).items()})
         return [make_status(f"{self.get_name()}: plant", level, msg, values)]
 
