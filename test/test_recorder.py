@@ -124,8 +124,11 @@ def test_recorder_sigint_leaves_complete_bag(ros_env, ros_context, tmp_path):
         assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1 or proc.poll() is not None, 20.0)
         assert proc.poll() is None, (tmp_path / "recorder.log").read_text()
         _publish_at_rate(ex, node, [(pub, JOINTS)], n, 500.0)
-        _spin_until(ex, lambda: seen.get("joint_states") == n, 5.0)  # diagnostics at 1 Hz
-        assert seen.get("joint_states") == n, seen
+        # diagnostics at 1 Hz; wait until the recorder reports one of its own diagnostics recorded:
+        # a SIGINT right after its first one could otherwise beat the recorder taking that message
+        # (it was delivered to its reader but not yet taken: seen once on a fresh clone)
+        _spin_until(ex, lambda: seen.get("joint_states") == n and seen.get("diagnostics", 0) >= 1, 8.0)
+        assert seen.get("joint_states") == n and seen.get("diagnostics", 0) >= 1, seen
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(timeout=15)
     finally:
