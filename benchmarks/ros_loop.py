@@ -317,9 +317,9 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
             logs[name] = open(ROOT / "out" / f"bench_{layout}_{name}.log", "w")
             procs[name] = subprocess.Popen(cmd, env=env, stdout=logs[name], stderr=subprocess.STDOUT)
 
-    from shoulder_ros.nodes.realtime import scheduling_summary, set_process_fifo_priority
+    from shoulder_ros.nodes.realtime import scheduling_summary, set_process_fifo_priority, set_process_scheduling
 
-    policy_before = (os.sched_getscheduler(0), os.sched_getparam(0))
+    policy_before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
     if realtime_priority and not traced:
         # the probe measures arrivals: under the nodes' SCHED_FIFO a normal probe thread would wait
         # behind them and add that wait to every latency (its DDS threads are started by rclpy.init);
@@ -410,7 +410,7 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     ex.shutdown()
     probe.destroy_node()
     rclpy.try_shutdown(context=ctx)
-    set_all_threads(*policy_before)
+    set_process_scheduling(*policy_before)
     for p in procs.values():
         p.send_signal(signal.SIGINT)
     for name, p in procs.items():
@@ -428,15 +428,6 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     out["probe_scheduling"] = probe_scheduling
     out["idle_polling_cpu_percent"] = idle_poll
     return out
-
-
-def set_all_threads(policy: int, param) -> None:
-    """Every thread of this process to ``policy`` / ``param`` (undoes the probe's SCHED_FIFO)."""
-    for tid in os.listdir("/proc/self/task"):
-        try:
-            os.sched_setscheduler(int(tid), policy, param)
-        except (ProcessLookupError, PermissionError):
-            pass
 
 
 def idle_polling_s() -> float:

@@ -44,8 +44,7 @@ class SensorModel:
         self.position_noise_rad = s.position_noise_rad
         self.delay_s = s.latency_s + (cfg.effects["sensor_delay"]["delay_s"] if "sensor_delay" in cfg.effects else 0.0)
         self.rng = np.random.default_rng(seed)
-        self._hist: deque[tuple[float, dict[str, float]]] = deque()
-        self._hist_y: deque[tuple[float, tuple[float, ...]]] = deque()  # sample_outputs' own history
+        self._hist: deque[tuple[float, tuple[float, ...]]] = deque()  # (t, sources) for the delay
 
     @property
     def channels(self) -> tuple[str, ...]:
@@ -75,26 +74,9 @@ class SensorModel:
         return out
 
     def sample(self, t_s: float, signals: Mapping[str, float]) -> dict[str, float]:
-        """One measurement at time ``t_s`` (step-wise use by the simulator node; keeps a history)."""
-        self._hist.append((float(t_s), {k: float(signals[v]) for k, v in MEASURED_SOURCES.items()}))
-        target = t_s - self.delay_s
-        while len(self._hist) > 2 and self._hist[1][0] <= target:
-            self._hist.popleft()
-        (t0, a), = [self._hist[0]]
-        if target <= t0 or len(self._hist) == 1:
-            vals = a
-        else:
-            t1, b = self._hist[1]
-            f = 0.0 if t1 == t0 else min(1.0, (target - t0) / (t1 - t0))
-            vals = {k: a[k] + f * (b[k] - a[k]) for k in a}
-        out: dict[str, float] = {}
-        for ch in self.channels:
-            v = vals[ch]
-            if ch.endswith("/counts"):
-                out[ch] = int(self._quantise(ch, v))
-            else:
-                out[ch] = v + (float(self.rng.normal(0.0, self.current_noise_a)) if self.current_noise_a > 0 else 0.0)
-        return out
+        """One measurement at time ``t_s`` (step-wise use; keeps a history for the delay):
+        channel name -> value (counts as int, currents in A), from the named true signals."""
+        return dict(zip(self.channels, self._sample(t_s, tuple(float(signals[v]) for v in MEASURED_SOURCES.values()))))
 
     def sample_outputs(self, t_s: float, y: Sequence[float]) -> list[float]:
         """:meth:`sample` from the plant's output row instead of a dict of named signals.
@@ -102,14 +84,18 @@ class SensorModel:
         ``y``: the true signals at ``t_s`` (s) in ``layout.OUTPUT_NAMES`` order (e.g.
         ``PlantStream.y`` or its ``tolist()``); only the measured sources are read, by index.
         Returns the measurements in :attr:`channels` order: counts (int) then currents (A). The
-        values, the noise draws (from :attr:`rng`, in the same order) and the delay interpolation
-        are those of :meth:`sample`, bit for bit. The delay history is this method's own: feed a
-        model through one of the two methods.
+        same mechanism and history as :meth:`sample`, which only names the values.
         """
         r = _SOURCE_ROWS
-        hist = self._hist_y
-        hist.append((float(t_s), (float(y[r[0]]), float(y[r[1]]), float(y[r[2]]), float(y[r[3]]),
-                                  float(y[r[4]]), float(y[r[5]]))))
+        return self._sample(t_s, (float(y[r[0]]), float(y[r[1]]), float(y[r[2]]), float(y[r[3]]),
+                                  float(y[r[4]]), float(y[r[5]])))
+
+    def _sample(self, t_s: float, src: tuple[float, ...]) -> list[float]:
+        """The step-wise measurement from the six sources in MEASURED_SOURCES order: the delay
+        (linear interpolation in the kept history), quantised counts with position noise, currents
+        with noise; :attr:`channels` order."""
+        hist = self._hist
+        hist.append((float(t_s), src))
         target = t_s - self.delay_s
         while len(hist) > 2 and hist[1][0] <= target:
             hist.popleft()

@@ -61,7 +61,8 @@ __all__ = [
     "LINK_JOINTS", "MOTOR_JOINTS", "normalize_overrides", "declare_parameters", "params_file",
     "make_status", "DiagnosticsPublisher", "RateLoop", "ThrottledLog", "stamp_to_s", "s_to_stamp", "run_node",
     "make_executor", "spin_executor", "named", "clock_s", "now_s", "now_ns", "set_stamp_ns", "NameIndex",
-    "LoopDriver", "rate_loops", "CallbackCpu", "configure_realtime", "release_realtime", "make_timing_trace", "save_timing_trace",
+    "LoopDriver", "rate_loops", "CallbackCpu", "configure_realtime", "release_realtime", "realtime_values",
+    "make_timing_trace", "save_timing_trace",
 ]
 
 PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -466,6 +467,13 @@ def configure_realtime(node: Node, priority: int, cpu_dma_latency_us: int = -1) 
             node.get_logger().warning(f"{exc}; CPU idle states left alone")
             summary += f"; cpu_dma_latency {cpu_dma_latency_us} us refused"
     return summary, request
+
+
+def realtime_values(realtime_setup: str, callback_cpu: CallbackCpu) -> dict[str, Any]:
+    """Diagnostics values of a loop node's real-time settings and own CPU: ``scheduling`` (the
+    calling thread's policy now), ``realtime_setup`` (what :func:`configure_realtime` asked and
+    got) and ``callback_cpu_s`` (:class:`CallbackCpu`)."""
+    return {"scheduling": scheduling_summary(), "realtime_setup": realtime_setup, "callback_cpu_s": callback_cpu.seconds}
 
 
 def release_realtime(request: CpuLatencyRequest | None) -> None:

@@ -38,9 +38,8 @@ from shoulder_ros.model.parameters import load_robot_parameters
 
 from .common import (CMD_SUB_QOS, CallbackCpu, LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher,
                      NameIndex, RateLoop, ThrottledLog, clock_s, configure_realtime, declare_parameters, make_status,
-                     make_timing_trace, normalize_overrides, now_ns, release_realtime, run_node, save_timing_trace,
-                     set_stamp_ns, topic)
-from .realtime import scheduling_summary
+                     make_timing_trace, normalize_overrides, now_ns, realtime_values, release_realtime, run_node,
+                     save_timing_trace, set_stamp_ns, stamp_to_s, topic)
 
 __all__ = ["JointController", "DEFAULTS", "parse_joint_command", "main"]
 
@@ -68,8 +67,8 @@ DEFAULTS: dict[str, Any] = {
     "excitation_delay_s": 1.0,
     "diagnostics_period_s": 1.0,
     "loop_stats_window_s": 10.0,  # loop rate/period/CPU statistics in diagnostics over this window
-    "realtime_priority": 0,  # 1-99: SCHED_FIFO for every thread of the process (nodes/realtime.py); 0 = leave the scheduling alone
-    "cpu_dma_latency_us": -1,  # >= 0: hold this CPU wake-up latency limit (PM QoS, 0 = idle CPUs poll; nodes/realtime.py); -1 = off
+    "realtime_priority": 0,  # 1-99: SCHED_FIFO for every thread of the process (nodes/realtime.py); 0 = off
+    "cpu_dma_latency_us": -1,  # >= 0: PM QoS CPU wake-up latency request (0 = idle CPUs poll; nodes/realtime.py); -1 = off
     "timing_trace_file": "",  # "" = off; else the loop's event times to this .npz at shutdown (nodes/timing_trace.py)
 }
 
@@ -132,7 +131,8 @@ class JointController(Node):
         self._warn = ThrottledLog(self)
         self.pub = self.create_publisher(JointState, topic("motor_commands"), PUB_QOS)
         self.callback_cpu = CallbackCpu()
-        self.create_subscription(JointState, topic("joint_states"), self.callback_cpu.wrap(self._on_states), LOOP_SUB_QOS)
+        self.create_subscription(JointState, topic("joint_states"), self.callback_cpu.wrap(self._on_states),
+                                 LOOP_SUB_QOS)
         self.create_subscription(JointState, topic("joint_command"), self.callback_cpu.wrap(self._on_command),
                                  CMD_SUB_QOS)
         self._cmd = JointState(name=list(MOTOR_JOINTS), position=[math.nan] * 2, velocity=[math.nan] * 2)
@@ -169,9 +169,8 @@ class JointController(Node):
             self._warn.warn("joint_states without the contract joints")
             return
         if self.trace is not None:
-            st = msg.header.stamp
             eff = mi(msg, "effort") if len(msg.effort) == len(msg.name) else (math.nan, math.nan)
-            self.trace.add("state", arrival, st.sec + 1e-9 * st.nanosec, eff[0], eff[1])
+            self.trace.add("state", arrival, stamp_to_s(msg.header.stamp), eff[0], eff[1])
         self.feedback = JointFeedback(mp, mv, lp, lv)
         self._state_t = clock_s(self)
         if self._first_state_t is None:
@@ -229,7 +228,7 @@ class JointController(Node):
         self.pub.publish(c)
         self.published += 1
         if self.trace is not None:
-            self.trace.add("command", c.header.stamp.sec + 1e-9 * c.header.stamp.nanosec, c.effort[0], c.effort[1])
+            self.trace.add("command", stamp_to_s(c.header.stamp), c.effort[0], c.effort[1])
 
     def _diagnostics(self) -> list[DiagnosticStatus]:
         level, msg = DiagnosticStatus.OK, "ok"
@@ -237,7 +236,7 @@ class JointController(Node):
         if stale:
             level, msg = DiagnosticStatus.WARN, "no fresh joint_states: not commanding"
         out = self.last_output
-        values: dict[str, Any] = {"scheduling": scheduling_summary(), "realtime_setup": self.realtime_setup, "feedback": self.pd.feedback, "commands_published": self.published,
+        values: dict[str, Any] = {"feedback": self.pd.feedback, "commands_published": self.published,
                                   "joint_commands_rejected": self.commands_rejected,
                                   "last_reject_reason": self.last_reject_reason, "saturated_ticks": self.saturated_ticks,
                                   "stale_state_ticks": self.stale_ticks, "excitation": self.params["excitation"],
@@ -248,7 +247,7 @@ class JointController(Node):
                            "pitch_deg": math.degrees(out.position_rad[0]), "yaw_deg": math.degrees(out.position_rad[1]),
                            "target_clamped": out.target_clamped, "end_stop_guard": out.stop_guard})
         values.update(self.loop.stats())
-        values["callback_cpu_s"] = self.callback_cpu.seconds
+        values.update(realtime_values(self.realtime_setup, self.callback_cpu))
         values.update({f"window_{k}": v for k, v in self.loop.window_stats(self.params["loop_stats_window_s"]).items()})
         return [make_status(f"{self.get_name()}: controller", level, msg, values)]
 

@@ -48,8 +48,8 @@ from shoulder_ros.model.parameters import load_robot_parameters
 from .backends import make_backend
 from .common import (LATEST_SUB_QOS, CallbackCpu, JOINT_STATE_NAMES, MOTOR_JOINTS, PUB_QOS, DiagnosticsPublisher,
                      RateLoop, ThrottledLog, configure_realtime, declare_parameters, make_status, make_timing_trace,
-                     normalize_overrides, now_ns, release_realtime, run_node, save_timing_trace, set_stamp_ns, topic)
-from .realtime import scheduling_summary
+                     normalize_overrides, now_ns, realtime_values, release_realtime, run_node, save_timing_trace,
+                     set_stamp_ns, stamp_to_s, topic)
 
 __all__ = ["MotorDriver", "DEFAULTS", "main"]
 
@@ -71,8 +71,8 @@ DEFAULTS: dict[str, Any] = {
     "hardware_timeout_s": 0.1,  # no sample for this long -> diagnostics ERROR
     "diagnostics_period_s": 1.0,
     "loop_stats_window_s": 10.0,  # loop rate/period/CPU statistics in diagnostics over this window
-    "realtime_priority": 0,  # 1-99: SCHED_FIFO for every thread of the process (nodes/realtime.py); 0 = leave the scheduling alone
-    "cpu_dma_latency_us": -1,  # >= 0: hold this CPU wake-up latency limit (PM QoS, 0 = idle CPUs poll; nodes/realtime.py); -1 = off
+    "realtime_priority": 0,  # 1-99: SCHED_FIFO for every thread of the process (nodes/realtime.py); 0 = off
+    "cpu_dma_latency_us": -1,  # >= 0: PM QoS CPU wake-up latency request (0 = idle CPUs poll; nodes/realtime.py); -1 = off
     "timing_trace_file": "",  # "" = off; else the loop's event times to this .npz at shutdown (nodes/timing_trace.py)
 }
 
@@ -154,7 +154,7 @@ class MotorDriver(Node):
     # --- loop -----------------------------------------------------------------------------------
     def _publish_reading(self, reading) -> None:
         """Counts/currents -> joint_states, published as soon as the sample is available."""
-        arrival = time.time()
+        arrival = time.time() if self.trace is not None else 0.0
         est = self.estimator.update(reading)
         self.last_reading_t = now_ns(self) * 1e-9
         m = self._states_msg
@@ -180,7 +180,7 @@ class MotorDriver(Node):
         a.effort = array.array("d", (applied[0], applied[1]))
         self.pub_applied.publish(a)
         if self.trace is not None:
-            self.trace.add("applied", a.header.stamp.sec + 1e-9 * a.header.stamp.nanosec, applied[0], applied[1])
+            self.trace.add("applied", stamp_to_s(a.header.stamp), applied[0], applied[1])
         self.last_status = status
         self.writes += 1
 
@@ -209,7 +209,7 @@ class MotorDriver(Node):
             level, msg = DiagnosticStatus.WARN, "watchdog: no valid command, zero torque"
         if stale_hw:
             level, msg = DiagnosticStatus.ERROR, "no encoder data from the hardware"
-        values = {"scheduling": scheduling_summary(), "realtime_setup": self.realtime_setup, "backend": self.backend.name, "enabled": sup.enabled,
+        values = {"backend": self.backend.name, "enabled": sup.enabled,
                   "watchdog_expired": bool(st.watchdog_expired) if st else True,
                   "watchdog_trips": sup.watchdog.trips, "commands_accepted": sup.accepted,
                   "commands_rejected": sup.rejected, "last_reject_reason": sup.last_reject_reason,
@@ -218,7 +218,7 @@ class MotorDriver(Node):
                   "joint_states_published": self.states_published, "hardware_writes": self.writes, "rate_hz": self.params["rate_hz"],
                   "watchdog_timeout_s": self.params["watchdog_timeout_s"]}
         values.update(self.loop.stats())
-        values["callback_cpu_s"] = self.callback_cpu.seconds
+        values.update(realtime_values(self.realtime_setup, self.callback_cpu))
         values.update({f"window_{k}": v for k, v in self.loop.window_stats(self.params["loop_stats_window_s"]).items()})
         values.update(self.backend.status())
         return [make_status(f"{self.get_name()}: driver", level, msg, values)]

@@ -66,9 +66,8 @@ from shoulder_ros.model.plant import PlantStream
 
 from .common import (LOOP_SUB_QOS, CallbackCpu, MOTOR_JOINTS, PUB_QOS, CMD_SUB_QOS, DiagnosticsPublisher, NameIndex,
                      RateLoop, configure_realtime, declare_parameters, hw_topic, make_status, make_timing_trace,
-                     normalize_overrides, now_ns, release_realtime, run_node, s_to_stamp, save_timing_trace,
-                     set_stamp_ns)
-from .realtime import scheduling_summary
+                     normalize_overrides, now_ns, realtime_values, release_realtime, run_node, s_to_stamp,
+                     save_timing_trace, set_stamp_ns, stamp_to_s)
 
 __all__ = ["PlantSim", "DEFAULTS", "main"]
 
@@ -89,8 +88,8 @@ DEFAULTS: dict[str, Any] = {
     "sync": "command",  # command: a set-point runs the due step at once (device clock slaved to the driver) | clock: own loop only
     "diagnostics_period_s": 1.0,
     "loop_stats_window_s": 10.0,  # loop rate/period/CPU statistics in diagnostics over this window
-    "realtime_priority": 0,  # 1-99: SCHED_FIFO for every thread of the process (nodes/realtime.py); 0 = leave the scheduling alone
-    "cpu_dma_latency_us": -1,  # >= 0: hold this CPU wake-up latency limit (PM QoS, 0 = idle CPUs poll; nodes/realtime.py); -1 = off
+    "realtime_priority": 0,  # 1-99: SCHED_FIFO for every thread of the process (nodes/realtime.py); 0 = off
+    "cpu_dma_latency_us": -1,  # >= 0: PM QoS CPU wake-up latency request (0 = idle CPUs poll; nodes/realtime.py); -1 = off
     "timing_trace_file": "",  # "" = off; else the loop's event times to this .npz at shutdown (nodes/timing_trace.py)
 }
 
@@ -175,7 +174,7 @@ class PlantSim(Node):
             if self.stepper.on_setpoint(t):  # sync: command, the step was due: run it now
                 if self.trace is not None:
                     self._setpoint_wall_s = time.time() - (time.monotonic() - t)  # the arrival
-                    self._setpoint_stamp_s = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+                    self._setpoint_stamp_s = stamp_to_s(msg.header.stamp)
                 self._advance(1)
                 self._setpoint_stamp_s = self._setpoint_wall_s = math.nan
 
@@ -246,7 +245,7 @@ class PlantSim(Node):
         level, msg = DiagnosticStatus.OK, "ok"
         if self.dropped_steps:
             level, msg = DiagnosticStatus.WARN, "simulation fell behind real time (steps dropped)"
-        values = {"scheduling": scheduling_summary(), "realtime_setup": self.realtime_setup, "model": self.cfg.name, "sim_time_s": self.sim_time_s, "steps": self.steps,
+        values = {"model": self.cfg.name, "sim_time_s": self.sim_time_s, "steps": self.steps,
                   "overrun_ticks": self.overrun_ticks, "dropped_steps": self.dropped_steps,
                   **self.stepper.stats(),
                   "enabled": self.enabled, "setpoint_timeouts": self.setpoint_timeouts,
@@ -255,7 +254,7 @@ class PlantSim(Node):
                   "yaw_deg": math.degrees(self.signals["shoulder_yaw/position"]),
                   "realtime_factor": self.params["realtime_factor"]}
         values.update(self.loop.stats())
-        values["callback_cpu_s"] = self.callback_cpu.seconds
+        values.update(realtime_values(self.realtime_setup, self.callback_cpu))
         values.update({f"window_{k}": v for k, v in self.loop.window_stats(self.params["loop_stats_window_s"]).items()})
         return [make_status(f"{self.get_name()}: plant", level, msg, values)]
 

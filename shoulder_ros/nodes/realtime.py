@@ -36,7 +36,7 @@ from __future__ import annotations
 import os
 import sys
 
-__all__ = ["set_process_fifo_priority", "scheduling_summary", "CpuLatencyRequest"]
+__all__ = ["set_process_fifo_priority", "set_process_scheduling", "scheduling_summary", "CpuLatencyRequest"]
 
 MAX_PRIORITY = 99
 
@@ -46,28 +46,41 @@ def set_process_fifo_priority(priority: int) -> str:
 
     Returns a one-line summary for diagnostics (``"SCHED_FIFO 50 (7 threads)"``). Raises
     ValueError for a priority outside 1-99 and PermissionError (with what to do) when the system
-    refuses it; on a refusal part way, the threads already changed are set back to ``SCHED_OTHER``.
+    refuses it; on a refusal part way, the threads already changed get their previous policy back.
     """
     if not isinstance(priority, int) or not 1 <= priority <= MAX_PRIORITY:
         raise ValueError(f"realtime_priority must be an integer 1-{MAX_PRIORITY} (0 = off), got {priority!r}")
+    try:
+        n = set_process_scheduling(os.SCHED_FIFO, priority)
+    except PermissionError as exc:
+        raise PermissionError(
+            f"SCHED_FIFO priority {priority} refused ({exc.strerror}): needs CAP_SYS_NICE or an rtprio limit "
+            f">= {priority} (ulimit -r is {_rtprio_limit()}; see /etc/security/limits.conf)") from None
+    return f"SCHED_FIFO {priority} ({n} threads)"
+
+
+def set_process_scheduling(policy: int, priority: int) -> int:
+    """Every thread of this process to ``policy`` (``os.SCHED_*``) at ``priority``; returns the
+    number of threads changed (threads that end meanwhile are skipped). On PermissionError the
+    threads already changed get their previous policy back and the error propagates. Lowering to
+    ``SCHED_OTHER`` (priority 0) is always allowed: this is how a caller undoes a FIFO setting."""
     param = os.sched_param(priority)
-    done: list[int] = []
+    done: list[tuple[int, int, os.sched_param]] = []
     for tid in _thread_ids():
         try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+            before = os.sched_getscheduler(tid), os.sched_getparam(tid)
+            os.sched_setscheduler(tid, policy, param)
         except ProcessLookupError:  # the thread ended meanwhile
             continue
-        except PermissionError as exc:
-            for t in done:
+        except PermissionError:
+            for t, pol, par in reversed(done):
                 try:
-                    os.sched_setscheduler(t, os.SCHED_OTHER, os.sched_param(0))
+                    os.sched_setscheduler(t, pol, par)
                 except OSError:
                     pass
-            raise PermissionError(
-                f"SCHED_FIFO priority {priority} refused ({exc.strerror}): needs CAP_SYS_NICE or an rtprio limit "
-                f">= {priority} (ulimit -r is {_rtprio_limit()}; see /etc/security/limits.conf)") from None
-        done.append(tid)
-    return f"SCHED_FIFO {priority} ({len(done)} threads)"
+            raise
+        done.append((tid, *before))
+    return len(done)
 
 
 def scheduling_summary() -> str:
