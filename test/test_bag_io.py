@@ -219,17 +219,19 @@ def test_official_bag_truncated_copy_is_refused(tmp_path):
 
 
 def test_write_read_speed(tmp_path, capsys):
-    """Throughput (measured, loosely bounded so a slow VM does not fail it)."""
+    """Throughput (measured, loosely bounded so a slow VM does not fail it). Process CPU time, not
+    wall time: a stall of the machine is not the writer's cost (wall rates printed beside)."""
     n = 5000
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     with BagWriter(tmp_path / "bag", "mcap") as w:
         for i in range(n):
             w.write_joint_state("joint_states", T0 + i * 1_000_000, JOINTS, [i, 0, 0, 0], [0] * 4, [0] * 4)
-    w_rate = n / (time.perf_counter() - t)
-    t = time.perf_counter()
+    w_wall, w_rate = n / (time.perf_counter() - t), n / max(time.process_time() - c, 1e-9)
+    t, c = time.perf_counter(), time.process_time()
     bag = read_bag(tmp_path / "bag")
-    r_rate = n / (time.perf_counter() - t)
+    r_wall, r_rate = n / (time.perf_counter() - t), n / max(time.process_time() - c, 1e-9)
     assert bag.counts() == {"joint_states": n}
     with capsys.disabled():
-        print(f"\n[bag_io] write {w_rate:.0f} msg/s, read+deserialise {r_rate:.0f} msg/s")
+        print(f"\n[bag_io] write {w_rate:.0f} msg/s of CPU ({w_wall:.0f} wall), "
+              f"read+deserialise {r_rate:.0f} msg/s of CPU ({r_wall:.0f} wall)")
     assert w_rate > 2000 and r_rate > 2000
