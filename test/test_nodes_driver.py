@@ -41,7 +41,16 @@ def applied(probe):
     return list(probe.last("motor_driver/applied").effort)
 
 
-def send_until(ex, probe, publish, expect, timeout=2.0):
+def stamp_s(msg) -> float:
+    """Header stamp (s). The driver stamps ``motor_driver/applied`` with ``now_ns(node)``, the same
+    node clock it feeds and checks the watchdog on (``_accept``/``_tick``); no use_sim_time here."""
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+EPS = 1e-6  # s: float rounding of stamps/feed times near 1.7e9 s (ulp ~0.24 us)
+
+
+def send_until(ex, probe, publish, expect, timeout=10.0):
     """Keep commanding (like a controller) until the applied torque equals ``expect``."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -59,18 +68,44 @@ def test_commands_limits_and_watchdog(rig):
     assert send_until(ex, probe, lambda: pub_js.publish(JointState(name=["motor_left", "motor_right"],
                                                                     effort=[0.3, 2.5])), [1.0, 0.3])
     assert send_until(ex, probe, lambda: pub_arr.publish(Float64MultiArray(data=[-0.2, 0.1])), [-0.2, 0.1])
-    # the emulated device got exactly the applied torque (its held current times K_t)
+    # the emulated device got exactly the applied torque (its held current times K_t): compared
+    # once the probe has the driver's latest write (a stall may have tripped the watchdog meanwhile)
     spin_for(ex, 0.02)
+    assert spin_until(ex, lambda: applied(probe) == list(drv.last_applied), 10.0)
     assert drv.backend._current * drv.kt == pytest.approx(applied(probe), abs=1e-12)
-    # stop commanding: zero torque within the timeout (+ loop slack), reported
-    t0 = time.monotonic()
-    assert spin_until(ex, lambda: applied(probe) == [0.0, 0.0], 2.0)
-    assert 0.15 < time.monotonic() - t0 < 0.6
-    assert drv.supervisor.watchdog.trips >= 1
-    spin_for(ex, 0.4)
-    st = probe.last("diagnostics").status[0]
-    kv = {v.key: v.value for v in st.values}
-    assert kv["watchdog_expired"] == "True" and "watchdog" in st.message
+    # stop commanding: the watchdog zeroes the torque once the last valid command is older than the
+    # timeout. Checked on the applied stamps against the watchdog's own deadline (no wall-clock
+    # window). A write decides at its node-clock time t and stamps after that (stamp >= t), and the
+    # next write decides after the previous stamp (one thread): so every write stamped at or before
+    # the deadline holds the last command, every zero is stamped after it, and the write after one
+    # stamped past the deadline is zero. (At most one non-zero write can be stamped past it: one
+    # decided just before the deadline whose stamp a stall delayed, so no fixed slack in time.)
+    assert spin_until(ex, lambda: applied(probe) == [0.0, 0.0], 10.0)
+    wd = drv.supervisor.watchdog
+    assert wd.trips >= 1
+    deadline = wd.last_feed_s + wd.timeout_s
+    assert spin_until(ex, lambda: sum(stamp_s(m) > deadline + EPS for _, m in probe.msgs["motor_driver/applied"]) >= 5,
+                      10.0)
+    after = [(stamp_s(m), list(m.effort)) for _, m in probe.msgs["motor_driver/applied"]
+             if stamp_s(m) >= wd.last_feed_s - EPS]  # from the write of the last command on
+    rel = [(round(t - deadline, 4), e) for t, e in after]  # for the messages below
+    held = [e for t, e in after if t <= deadline - EPS]
+    assert held and all(e == [-0.2, 0.1] for e in held), rel  # the last command until the deadline
+    i0 = next(i for i, (_, e) in enumerate(after) if e == [0.0, 0.0])
+    assert after[i0][0] > deadline - EPS, rel  # the first zero comes after the deadline ...
+    assert all(e == [-0.2, 0.1] for _, e in after[:i0]), rel  # ... the last command before it ...
+    assert all(e == [0.0, 0.0] for _, e in after[i0:]), rel  # ... and zero from then on (nothing re-arms it)
+    j = next(i for i, (t, _) in enumerate(after) if t > deadline + EPS)
+    assert i0 <= j + 1 and len(after) > j + 1, rel  # the write after the first one stamped past the deadline is zero
+    # reported: every diagnostics collected after the first zero write says so
+    t_zero = after[i0][0]
+    def diags_after():
+        return [m for _, m in probe.msgs["diagnostics"] if stamp_s(m) >= t_zero]
+    assert spin_until(ex, diags_after, 10.0)
+    for m in diags_after():
+        st = m.status[0]
+        kv = {v.key: v.value for v in st.values}
+        assert kv["watchdog_expired"] == "True" and "watchdog" in st.message, (kv, st.message)
 
 
 @pytest.mark.parametrize("bad", ["nan", "inf", "unknown", "size_names", "size_array_short", "size_array_long",
@@ -89,18 +124,29 @@ def test_bad_commands_are_refused(rig, bad):
         "inf_array": (pub_arr, Float64MultiArray(data=[0.1, -math.inf])),
     }
     pub, msg = msgs[bad]
-    assert send_until(ex, probe, lambda: pub_arr.publish(Float64MultiArray(data=good)), good)
+    # good commands, then one distinct good command: once it is applied, no earlier good command is
+    # still in flight (one publisher, in order, depth-1 queue), so nothing but bad commands follows
+    assert send_until(ex, probe, lambda: pub_arr.publish(Float64MultiArray(data=[0.2, -0.1])), [0.2, -0.1])
+    i0 = len(probe.msgs["motor_driver/applied"])
+    pub_arr.publish(Float64MultiArray(data=good))
+    assert spin_until(ex, lambda: any(list(m.effort) == good for _, m in probe.msgs["motor_driver/applied"][i0:]),
+                      10.0)
+    i0 = len(probe.msgs["motor_driver/applied"])
+    feed0 = drv.supervisor.watchdog.last_feed_s
     rejected0 = drv.supervisor.rejected
-    # a stream of bad commands: never applied, and they do not feed the watchdog
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 0.6:
+    # a stream of bad commands: never applied, and they do not feed the watchdog, which therefore
+    # expires (with valid commands instead the torque would stay and this would time out)
+    done = lambda: drv.supervisor.rejected > rejected0 and applied(probe) == [0.0, 0.0]  # noqa: E731
+    deadline = time.monotonic() + 10.0
+    while not done() and time.monotonic() < deadline:
         pub.publish(msg)
         spin_for(ex, 0.01)
         eff = applied(probe)
         assert all(math.isfinite(v) for v in eff)
         assert eff in (good, [0.0, 0.0])
-    assert drv.supervisor.rejected > rejected0
-    assert applied(probe) == [0.0, 0.0]  # watchdog expired: bad commands are not "valid commands"
+    assert done(), (drv.supervisor.rejected - rejected0, applied(probe))
+    assert all(list(m.effort) in (good, [0.0, 0.0]) for _, m in probe.msgs["motor_driver/applied"][i0:])
+    assert drv.supervisor.watchdog.last_feed_s == feed0  # bad commands are not "valid commands"
     assert drv.supervisor.last_reject_reason
 
 
@@ -111,16 +157,25 @@ def test_enable_disable_service(rig, ros_context):
 
     def call(flag):
         fut = cli.call_async(SetBool.Request(data=flag))
-        assert spin_until(ex, fut.done, 5.0)
+        assert spin_until(ex, fut.done, 10.0)
         return fut.result()
 
     cmd = lambda: pub_arr.publish(Float64MultiArray(data=[0.4, 0.2]))  # noqa: E731
     assert send_until(ex, probe, cmd, [0.4, 0.2])
     assert call(False).success and not drv.supervisor.enabled
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 0.3:  # commands keep coming, output stays zero
+    # every write from now on (stamped after the service ran) must be zero
+    t_off = drv.get_clock().now().nanoseconds * 1e-9
+    def after_off():
+        return [list(m.effort) for _, m in probe.msgs["motor_driver/applied"] if stamp_s(m) >= t_off]
+    # commands keep coming and are accepted (each written on arrival, where the watchdog has just
+    # been fed, so only the disable can zero them): output stays zero
+    accepted0 = drv.supervisor.accepted
+    deadline = time.monotonic() + 10.0
+    while not (drv.supervisor.accepted >= accepted0 + 20 and len(after_off()) >= 20) and time.monotonic() < deadline:
         cmd()
         spin_for(ex, 0.01)
+    assert drv.supervisor.accepted >= accepted0 + 20 and len(after_off()) >= 20
+    assert all(e == [0.0, 0.0] for e in after_off()), after_off()
     assert applied(probe) == [0.0, 0.0] and drv.backend._enabled is False
     assert call(True).success
     assert send_until(ex, probe, cmd, [0.4, 0.2])

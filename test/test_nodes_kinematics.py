@@ -1,6 +1,7 @@
 """kinematics node: pose/twist/Jacobian topics equal shoulder_ros.model.kinematics; queries; teleop
 resolved rate (checked with finite differences of tip_position)."""
 import math
+import time
 
 import numpy as np
 import pytest
@@ -112,9 +113,18 @@ def test_teleop_twist_to_joint_targets(rig):
     assert list(first.name) == ["shoulder_pitch", "shoulder_yaw"]
     assert first.velocity == pytest.approx([0.2, -0.1], abs=1e-3)
     assert first.position == pytest.approx([q0[0] + 0.2 / 100, q0[1] - 0.1 / 100], abs=1e-4)
-    # stop: the twist goes stale; one hold command (zero rate) and then silence
+    # stop: the twist goes stale; one hold command (zero rate) and then silence. Wait for the hold
+    # (teleop stopped, the twist stale, the probe has the zero-rate command) instead of a fixed time;
+    # then once more after a short spin, in case a stall left a twist queued behind the hold tick
+    # (teleop would restart on it, legitimately).
     n = len(probe.msgs["joint_command"])
-    spin_for(ex, 0.6)
+    def held():
+        return (kin.teleop_target is None
+                and time.monotonic() - kin._twist_t > kin.params["twist_timeout_s"]
+                and list(probe.last("joint_command").velocity) == [0.0, 0.0])
+    assert spin_until(ex, held, 5.0)
+    spin_for(ex, 0.05)
+    assert spin_until(ex, held, 5.0)
     k = len(probe.msgs["joint_command"])
     spin_for(ex, 0.3)
     assert len(probe.msgs["joint_command"]) == k and k - n < 40

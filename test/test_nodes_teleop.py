@@ -34,19 +34,22 @@ def test_keys_to_twist_jog_and_zero_on_exit(ros_context):
                                position=[0.1, -0.2, 0.0, 0.0], velocity=[0.0] * 4, effort=[0.0] * 4))
         assert spin_until(ex, lambda: tel.q is not None, 5.0)
         queue.append("w")
-        assert spin_until(ex, lambda: probe.last("teleop/twist").twist.linear.y > 0, 2.0)
-        assert probe.last("teleop/twist").twist.linear.y == pytest.approx(0.1)
+        # the key's twist (any message: a stall past hold_s may already have zeroed the latest)
+        def up():
+            return [m.twist.linear.y for _, m in probe.msgs["teleop/twist"] if m.twist.linear.y > 0]
+        assert spin_until(ex, up, 10.0)
+        assert up()[0] == pytest.approx(0.1)
         queue.extend(["i", "i"])
-        assert spin_until(ex, lambda: len(probe.msgs["joint_command"]) == 2, 2.0)
+        assert spin_until(ex, lambda: len(probe.msgs["joint_command"]) == 2, 10.0)
         assert list(probe.last("joint_command").position) == pytest.approx([0.1 + 2 * math.radians(2), -0.2])
         queue.append("x")
-        assert spin_until(ex, lambda: tel.state.quit, 2.0) or True
+        assert spin_until(ex, lambda: tel.state.quit, 10.0) or True
     except KeyboardInterrupt:
         pass  # the quit key leaves spin like Ctrl-C
     finally:
         n = len(probe.msgs["teleop/twist"])
         tel.destroy_node()  # publishes the zero twist
-        spin_until(ex, lambda: len(probe.msgs["teleop/twist"]) > n, 2.0)
+        spin_until(ex, lambda: len(probe.msgs["teleop/twist"]) > n, 10.0)
         last = probe.last("teleop/twist").twist.linear
         ex.shutdown()
         probe.destroy_node()
