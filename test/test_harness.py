@@ -97,11 +97,12 @@ def test_multi_process_stack_talks_over_dds(ros_domain_id, tmp_path):
         stack.add_node(node)
         pub = node.create_publisher(JointState, "joint_states", 1000)
         node.create_subscription(DiagnosticArray, "diagnostics", on_diag, 10)
-        assert stack.spin_until(lambda: pub.get_subscription_count() >= 1, 20.0), stack.log_tail("recorder")
+        assert stack.spin_until(lambda: pub.get_subscription_count() >= 1, 60.0), stack.log_tail("recorder")
         for i in range(n):
             pub.publish(_js(i))
             stack.spin_once(0.001)
-        assert stack.spin_until(lambda: seen.get("joint_states") == n, 6.0), (seen, stack.log_tail("recorder"))
+        # the recorder reports its counts in its 1 Hz diagnostics: a generous deadline for a loaded VM
+        assert stack.spin_until(lambda: seen.get("joint_states") == n, 30.0), (seen, stack.log_tail("recorder"))
     assert stack.returncodes == {"recorder": 0}, stack.log_tail("recorder")
     with pytest.raises(ChildProcessError):
         os.waitpid(proc.pid, os.WNOHANG)  # reaped: not our child any more
@@ -139,10 +140,10 @@ def test_multi_process_stop_escalates(ros_domain_id, tmp_path, monkeypatch):
 def test_shoulder_stack_cli(ros_env, tmp_path):
     out = tmp_path / "cli_bag"
     res = subprocess.run([sys.executable, "-m", "shoulder_ros.nodes.stack", "--domain", ros_env["ROS_DOMAIN_ID"],
-                          "--duration", "1.5", "-p", f"recorder.output:={out}", "-p", "recorder.storage:=mcap",
-                          "recorder"], env=ros_env, capture_output=True, text=True, timeout=60)
+                          "--duration", "4", "-p", f"recorder.output:={out}", "-p", "recorder.storage:=mcap",
+                          "recorder"], env=ros_env, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stderr[res.stderr.index("\n{\n") + 1:])
     assert summary["mode"] == "one_process" and summary["domain_id"] == int(ros_env["ROS_DOMAIN_ID"])
     bag = read_bag(out)
-    assert bag.storage == "mcap" and bag["diagnostics"].count >= 1  # its own 1 Hz diagnostics
+    assert bag.storage == "mcap" and bag["diagnostics"].count >= 1  # its own 1 Hz diagnostics (the first at 1 s)

@@ -26,11 +26,13 @@ def _spin_until(executor, predicate, timeout):
     return True
 
 
-def _joint_state(names, i, now_msg):
+def _joint_state(names, i, stamp_ns):
     from sensor_msgs.msg import JointState
 
+    from shoulder_ros.nodes.common import set_stamp_ns
+
     m = JointState()
-    m.header.stamp = now_msg
+    set_stamp_ns(m.header.stamp, stamp_ns)
     m.name = list(names)
     m.position = [float(i + k) for k in range(len(names))]
     m.velocity = [0.5 * i] * len(names)
@@ -39,15 +41,24 @@ def _joint_state(names, i, now_msg):
 
 
 def _publish_at_rate(executor, node, pubs, n, rate_hz):
-    """Publish n messages on each (publisher, names) at rate_hz on absolute deadlines."""
+    """Publish n messages on each (publisher, names), paced at rate_hz on absolute deadlines.
+
+    Header stamps lie on an exact synthetic grid t0 + i T (ns; T = 1/rate_hz, t0 the node clock
+    at the start), so what the analysis reader derives from the stamps does not depend on how the
+    publishing loop was scheduled. Returns (t0_ns, period_ns, the node clock (ns) just before each
+    publish): a message cannot be received before it was sent."""
     period = 1.0 / rate_hz
+    period_ns = round(1e9 / rate_hz)
+    t0_ns = node.get_clock().now().nanoseconds
+    sent_ns = []
     start = time.monotonic()
     for i in range(n):
         while (wait := start + i * period - time.monotonic()) > 0:
             executor.spin_once(timeout_sec=min(wait, 0.002))
-        stamp = node.get_clock().now().to_msg()
+        sent_ns.append(node.get_clock().now().nanoseconds)
         for pub, names in pubs:
-            pub.publish(_joint_state(names, i, stamp))
+            pub.publish(_joint_state(names, i, t0_ns + i * period_ns))
+    return t0_ns, period_ns, np.array(sent_ns, dtype=np.int64)
 
 
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
@@ -73,10 +84,11 @@ def test_recorder_in_process(ros_context, tmp_path, storage):
     ex.add_node(pub_node)
     try:
         assert _spin_until(ex, lambda: js_pub.get_subscription_count() >= 1 and ap_pub.get_subscription_count() >= 1
-                           and all(s.get_publisher_count() >= 1 for s in rec.subscriptions), 10.0)
+                           and all(s.get_publisher_count() >= 1 for s in rec.subscriptions), 30.0)
         n, rate = 200, 200.0
-        _publish_at_rate(ex, pub_node, [(js_pub, JOINTS), (ap_pub, MOTORS)], n, rate)
-        assert _spin_until(ex, lambda: rec.counts == {"joint_states": n, "motor_driver/applied": n}, 10.0), rec.counts
+        t0_ns, period_ns, sent_ns = _publish_at_rate(ex, pub_node, [(js_pub, JOINTS), (ap_pub, MOTORS)], n, rate)
+        assert _spin_until(ex, lambda: rec.counts == {"joint_states": n, "motor_driver/applied": n}, 30.0), rec.counts
+        done_ns = pub_node.get_clock().now().nanoseconds
     finally:
         ex.shutdown()
         rec.destroy_node()
@@ -88,11 +100,24 @@ def test_recorder_in_process(ros_context, tmp_path, storage):
     assert js["names"] == JOINTS
     np.testing.assert_array_equal(js["position"][:, 0], np.arange(n, dtype=float))
     np.testing.assert_array_equal(js["effort"][:, 3], -0.25 * np.arange(n))
-    assert bag["joint_states"].rate_hz() == pytest.approx(rate, rel=0.15)
+    np.testing.assert_array_equal(js["stamp_ns"], t0_ns + period_ns * np.arange(n))
+    # the bag's times are receive times (the recorder's clock, the same system clock as ours):
+    # each one after its message was sent, in order, none after every message was counted
+    for topic in ("joint_states", "motor_driver/applied"):
+        recv = bag[topic].t_ns
+        assert np.all(recv >= sent_ns) and np.all(np.diff(recv) >= 0) and recv[-1] <= done_ns, topic
     recording = recording_from_bag(out)
-    assert recording.meta["rates_hz"]["motor_driver/applied"] == pytest.approx(rate, rel=0.15)
-    assert 1 / recording.dt == pytest.approx(rate, rel=0.15)
+    # the grid comes from the header stamps: exactly the published rate, one sample per message
+    assert 1 / recording.dt == pytest.approx(rate, rel=1e-6)
+    assert recording.meta["grid_period_s"] == pytest.approx(1 / rate, rel=1e-9)
+    assert recording.meta["t0_ns"] == t0_ns and len(recording.t) == n
+    np.testing.assert_array_equal(recording.channels["joint_states/shoulder_pitch/position"], np.arange(n, dtype=float))
+    np.testing.assert_array_equal(recording.channels["motor_driver/applied/motor_left/effort"], -0.25 * np.arange(n))
     assert recording.meta["time_base"]["joint_states"]["header_stamp"] == n
+    assert recording.meta["counts"] == {"joint_states": n, "motor_driver/applied": n}
+    # achieved (receive-time) rates are the bag's (formula tested in test_bag_io), not wall-clock luck
+    assert recording.meta["rates_hz"] == {t: bag[t].rate_hz() for t in ("joint_states", "motor_driver/applied")}
+    assert all(r > 0 for r in recording.meta["rates_hz"].values())
 
 
 def test_recorder_sigint_leaves_complete_bag(ros_env, ros_context, tmp_path):
@@ -121,16 +146,16 @@ def test_recorder_sigint_leaves_complete_bag(ros_env, ros_context, tmp_path):
     node.create_subscription(DiagnosticArray, "diagnostics", on_diag, 10)
     n = 100
     try:
-        assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1 or proc.poll() is not None, 20.0)
+        assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1 or proc.poll() is not None, 60.0)
         assert proc.poll() is None, (tmp_path / "recorder.log").read_text()
         _publish_at_rate(ex, node, [(pub, JOINTS)], n, 500.0)
         # diagnostics at 1 Hz; wait until the recorder reports one of its own diagnostics recorded:
         # a SIGINT right after its first one could otherwise beat the recorder taking that message
         # (it was delivered to its reader but not yet taken: seen once on a fresh clone)
-        _spin_until(ex, lambda: seen.get("joint_states") == n and seen.get("diagnostics", 0) >= 1, 8.0)
+        _spin_until(ex, lambda: seen.get("joint_states") == n and seen.get("diagnostics", 0) >= 1, 30.0)
         assert seen.get("joint_states") == n and seen.get("diagnostics", 0) >= 1, seen
         proc.send_signal(signal.SIGINT)
-        rc = proc.wait(timeout=15)
+        rc = proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -11,8 +11,8 @@ Parameters:
 Subscriptions are ``raw=True`` (no deserialisation, and none of rclpy's re-serialisation problems
 with empty float64[] arrays); each message is written with its receive time (the node clock, ns).
 ``diagnostics`` (diagnostic_msgs/DiagnosticArray) carries the per-topic counts at 1 Hz. The bag is
-flushed and closed in :meth:`Recorder.destroy_node` (idempotent), which ``main`` always reaches
-on SIGINT, SIGTERM or shutdown.
+flushed and closed in :meth:`Recorder.destroy_node` (idempotent), which ``main`` (the common
+``run_node``) always reaches on SIGINT, SIGTERM or shutdown, with exit code 0.
 """
 from __future__ import annotations
 
@@ -22,13 +22,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 
 from shoulder_ros.analysis.bag_io import BagWriter
 from shoulder_ros.model.yamlio import safe_load_file
+from shoulder_ros.nodes.common import run_node
 
 __all__ = ["Recorder", "main", "load_contract", "message_class"]
 
@@ -143,18 +142,13 @@ class Recorder(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Console entry point: ``recorder --ros-args -p output:=bags/run1 -p storage:=mcap``."""
-    rclpy.init(args=args if args is not None else sys.argv)
-    node = None
-    try:
-        node = Recorder()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Console entry point: ``recorder --ros-args -p output:=bags/run1 -p storage:=mcap``.
+
+    Spun like every node process (:func:`~shoulder_ros.nodes.common.run_node`): a ``spin_once``
+    loop that ends when SIGINT/SIGTERM shuts the context down, where an exception from a callback
+    or wait interrupted by that shutdown is the shutdown, not an error (``rclpy.spin`` raised
+    ``RCLError`` then, exit code 1). ``run_node`` then destroys the node, which closes the bag."""
+    run_node(Recorder, args)
 
 
 if __name__ == "__main__":
