@@ -82,7 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("shoulder-stack: interrupted, stopping", file=sys.stderr)
     except Exception as exc:  # noqa: BLE001 - report, stop cleanly, non-zero exit
-        if type(exc).__name__ != "ExternalShutdownException":
+        # SIGINT shuts the context down first; a callback then failing to publish is the shutdown
+        shutting_down = stack.context is not None and not stack.context.ok()
+        if type(exc).__name__ != "ExternalShutdownException" and not shutting_down:
             print(f"shoulder-stack: error: {exc}", file=sys.stderr)
             rc = 1
     finally:

@@ -24,7 +24,8 @@ from sensor_msgs.msg import JointState
 
 from shoulder_ros.control.teleop_keys import HELP, TeleopState, map_key
 
-from .common import LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, declare_parameters, named, normalize_overrides, topic
+from .common import (LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, declare_parameters, named, normalize_overrides,
+                     spin_executor, topic)
 
 __all__ = ["TeleopKeyboard", "TerminalKeys", "DEFAULTS", "main"]
 
@@ -145,8 +146,8 @@ def main(args=None) -> None:
         node = TeleopKeyboard()
         ex = SingleThreadedExecutor()
         ex.add_node(node)
-        ex.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        spin_executor(ex)  # an error raised while SIGINT shuts the context down is the shutdown, not a failure
+    except (KeyboardInterrupt, ExternalShutdownException):  # "q" raises KeyboardInterrupt from the tick
         pass
     finally:
         if node is not None:
