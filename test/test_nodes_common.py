@@ -1,4 +1,8 @@
 """nodes/common.py: contract names, parameter coercion, RateLoop statistics (both modes)."""
+import math
+import time as _time
+
+import numpy as np
 import pytest
 from rclpy.node import Node
 
@@ -6,6 +10,24 @@ from node_helpers import make_executor, spin_for
 
 pytestmark = pytest.mark.ros
 ROS_DOMAIN_ID = 147
+
+
+class _InjectedClock:
+    """Stands in for the ``time`` module of ``shoulder_ros.nodes.common`` (what RateLoop and
+    LoopDriver read): ``monotonic()`` is the real clock while :attr:`now` is None, else exactly
+    :attr:`now`, which only the test moves. So a late tick or a stall is exactly as many periods as
+    the test says, whatever the machine does meanwhile (a loaded VM sleeps 10+ ms too long and
+    stalls for 50-800 ms, which made real sleeps miss or overshoot the backlog they meant to
+    build). Everything else (``time_ns``, ``thread_time``) is the real ``time``."""
+
+    def __init__(self, now=None):
+        self.now = now
+
+    def monotonic(self):
+        return _time.monotonic() if self.now is None else self.now
+
+    def __getattr__(self, name):
+        return getattr(_time, name)
 
 
 def test_contract_names():
@@ -35,11 +57,13 @@ def test_parameter_coercion(ros_context):
 
 @pytest.mark.parametrize("mode", ["timer", "deadline"])
 def test_rate_loop_ticks_and_window_stats(ros_context, mode):
+    import time
+
     from shoulder_ros.nodes.common import RateLoop
 
     node = Node(f"loop_{mode}", context=ros_context)
-    seen = []
-    loop = RateLoop(node, 200.0, lambda now, n: seen.append((now, n)), mode)
+    seen = []  # (monotonic time in the tick, deadlines passed)
+    loop = RateLoop(node, 200.0, lambda now, n: seen.append((time.monotonic(), n)), mode)
     ex = make_executor(ros_context, node)
     try:
         spin_for(ex, 1.0)
@@ -47,10 +71,26 @@ def test_rate_loop_ticks_and_window_stats(ros_context, mode):
         loop.stop()
         ex.shutdown()
         node.destroy_node()
-    assert 140 <= loop.ticks <= 205 and len(seen) == loop.ticks
-    assert sum(n for _, n in seen) >= loop.ticks  # deadlines passed are reported, never fewer than ticks
+    T = loop.period_s
+    # 1 s at 200 Hz: never more ticks than periods; how many fewer is the machine's (a stall of
+    # 0.2 s on the loaded CI VM costs 40), so the rate is checked through the accounting below
+    assert 20 <= loop.ticks <= 205 and len(seen) == loop.ticks
+    # every period between the first and the last tick is served: run, or reported as passed by the
+    # tick after it (deadlines_passed) and counted in missed
+    served = sum(n for _, n in seen)
+    assert served == loop.ticks + loop.missed
+    span = seen[-1][0] - seen[0][0]
+    elapsed = span / T + 1
+    assert served >= elapsed - (0.03 * elapsed + 2), (served, elapsed, loop.ticks, loop.missed)  # none lost
+    # ... and none reported twice (RateLoop's docstring: summed, the periods elapsed, in either mode).
+    # A tick more than T/2 late reports 2 and the on-time one after it still reports 1:
+    double = sum(1 for (t1, n), (t2, _) in zip(seen[1:], seen[2:]) if n > 1 and t2 - t1 < T / 2)
+    assert served <= elapsed + (0.03 * elapsed + 2), (served, elapsed, loop.ticks, loop.missed,
+                                                      f"{double} late ticks reported a period the next one did too")
     st = loop.window_stats(10.0)
-    assert 140 <= st["rate_hz"] <= 205 and 4.0 <= st["period_p50_ms"] <= 6.0
+    assert st["window_ticks"] == loop.ticks  # the window holds every tick of the run ...
+    assert st["rate_hz"] == pytest.approx((loop.ticks - 1) / span, rel=2e-3)  # ... and its rate is theirs
+    assert 4.5 <= st["period_p50_ms"] <= 5.5  # most periods are one period (stalls are the exception)
     assert st["period_p99_ms"] >= st["period_p50_ms"] and st["stalls_over_10ms"] >= 0
     with pytest.raises(ValueError):
         RateLoop(node, 100.0, lambda now, n: None, "bogus")
@@ -122,36 +162,49 @@ class _RecordingExecutor:
         self.ex.spin_once(timeout_sec=timeout_sec)
 
 
-def test_catch_up_ticks_spin_the_executor_in_between(ros_context):
+def test_catch_up_ticks_spin_the_executor_in_between(ros_context, monkeypatch):
     """A backlog is run back to back but the executor is spun between the ticks: a message that
-    arrived during the stall is taken before the catch-up ends."""
-    import time
-
+    arrived during the stall is taken before the catch-up ends. The loop's clock is injected and
+    only moved by the test, so the backlog is exactly 5 deadlines (a real sleep overshot it on the
+    loaded CI VM, and a stall beyond RESYNC_PERIODS turned it into one resync tick)."""
+    from rclpy.duration import Duration
     from std_msgs.msg import Int32
 
+    from shoulder_ros.nodes import common
     from shoulder_ros.nodes.common import LoopDriver, RateLoop
 
+    clock = _InjectedClock(now=1000.0)
+    monkeypatch.setattr(common, "time", clock)
     node = Node("catch_up", context=ros_context)
     talker = Node("catch_up_talker", context=ros_context)
     log = []
     node.loop = RateLoop(node, 200.0, lambda now, n: log.append(("tick", n)), max_catch_up=5)
-    node.create_subscription(Int32, "catch_up_topic", lambda m: log.append(("msg", m.data)), 10)
+    sub = node.create_subscription(Int32, "catch_up_topic", lambda m: log.append(("msg", m.data)), 10)
     pub = talker.create_publisher(Int32, "catch_up_topic", 10)
     ex = make_executor(ros_context, node)
     driver = LoopDriver(_RecordingExecutor(ex, log), [node.loop])
+    T = node.loop.period_s
     try:
-        end = time.monotonic() + 5.0
-        while pub.get_subscription_count() == 0 and time.monotonic() < end:
+        assert node.loop.next_deadline == 1000.0  # attached at the injected instant
+        end = _time.monotonic() + 5.0
+        while not (pub.get_subscription_count() and sub.get_publisher_count()) and _time.monotonic() < end:
+            driver.spin_once(0.05)  # the clock stands still: only the first deadline runs
+        assert pub.get_subscription_count() and sub.get_publisher_count()
+        for _ in range(20):  # on time: each deadline runs when the clock reaches it
+            clock.now = node.loop.next_deadline
             driver.spin_once(0.05)
-        spin_end = time.monotonic() + 0.3
-        while time.monotonic() < spin_end:
-            driver.spin_once(0.05)
+        on_time = [e for e in log if e[0] == "tick"]
+        assert len(on_time) >= 20 and set(on_time) == {("tick", 1)} and node.loop.caught_up == node.loop.missed == 0
         pub.publish(Int32(data=7))
+        # reliable: acknowledged once it is in the subscription's queue (taken only by a spin)
+        assert pub.wait_for_all_acked(Duration(seconds=5.0))
+        assert ("msg", 7) not in log
         nxt = node.loop.next_deadline
-        time.sleep(max(0.0, nxt - time.monotonic()) + 4.2 * node.loop.period_s)  # 5 deadlines passed
+        clock.now = nxt + 4.2 * T  # a stall: 5 deadlines passed, within max_catch_up = 5
         start = len(log)
         for _ in range(12):
             driver.spin_once(0.05)
+        next_after = node.loop.next_deadline
     finally:
         driver.close()
         node.loop.stop()
@@ -160,47 +213,75 @@ def test_catch_up_ticks_spin_the_executor_in_between(ros_context):
         talker.destroy_node()
     burst = log[start:]
     ticks = [i for i, e in enumerate(burst) if e[0] == "tick"]
-    assert len(ticks) >= 5, burst  # the 5 passed deadlines all ran (plus later ones)
-    assert burst[ticks[0]] == ("tick", 1)  # nothing skipped: the backlog is within max_catch_up
+    # the 5 passed deadlines all ran, one period each: nothing skipped; and the next deadline has
+    # not passed, so nothing more ran
+    assert [burst[i] for i in ticks] == [("tick", 1)] * 5, burst
+    assert node.loop.missed == 0 and node.loop.caught_up == 4 and next_after == pytest.approx(nxt + 5 * T)
     for i, j in zip(ticks, ticks[1:]):
-        assert any(e[0] == "spin" for e in burst[i + 1:j]), burst  # events between any two ticks
+        # between any two ticks the executor was spun once, without waiting (a deadline had passed)
+        assert [e for e in burst[i + 1:j] if e[0] == "spin"] == [("spin", 0.0)], burst
     assert ("msg", 7) in burst[:ticks[4]], burst  # taken during the catch-up, not after it
 
 
-def test_loop_driver_ticks_on_absolute_deadlines_and_catches_up_late_ones(ros_context):
+def test_loop_driver_ticks_on_absolute_deadlines_and_catches_up_late_ones(ros_context, monkeypatch):
+    """Real time first (deadline grid, accounting), then, on an injected clock that
+    stands still while the driver runs, a tick exactly 1.5 periods late and a stall of exactly 10
+    periods (real sleeps overshot them on the loaded CI VM, and a stall beyond RESYNC_PERIODS
+    restarts the grid instead of catching up)."""
     import time
 
     from rclpy.parameter import Parameter
 
+    from shoulder_ros.nodes import common
     from shoulder_ros.nodes.common import LoopDriver, RateLoop, rate_loops
 
+    clock = _InjectedClock()  # the real clock until the test sets clock.now
+    monkeypatch.setattr(common, "time", clock)
     a = Node("driven_a", context=ros_context)
     b = Node("driven_b", context=ros_context)
     sim = Node("driven_sim", context=ros_context, parameter_overrides=[Parameter("use_sim_time", value=True)])
-    seen = {"a": [], "b": []}
-    a.loop = RateLoop(a, 200.0, lambda now, n: seen["a"].append((time.monotonic(), n)), max_catch_up=3)
-    b.loop = RateLoop(b, 200.0, lambda now, n: seen["b"].append((time.monotonic(), n)))
+    seen = {"a": [], "b": []}  # (the loop's clock in the tick, deadlines passed)
+    a.loop = RateLoop(a, 200.0, lambda now, n: seen["a"].append((clock.monotonic(), n)), max_catch_up=3)
+    b.loop = RateLoop(b, 200.0, lambda now, n: seen["b"].append((clock.monotonic(), n)))
     sim.loop = RateLoop(sim, 200.0, lambda now, n: None)
     ex = make_executor(ros_context, a, b, sim)
     driver = LoopDriver(ex, rate_loops([a, b, sim]))
     T = a.loop.period_s
     t_first = a.loop.next_deadline  # a's first deadline (phase 0)
+    grid_offset_s = b.loop.next_deadline - t_first  # nothing has ticked yet
 
-    def spin(sec):
-        end = time.monotonic() + sec
+    def catch_up():
+        """Spin until every passed deadline of a and b has run; the instant by which they had."""
+        end = time.monotonic() + 10.0
         while time.monotonic() < end:
-            driver.spin_once(0.05)
+            now = clock.monotonic()
+            if min(a.loop.next_deadline, b.loop.next_deadline) > now:
+                return now
+            driver.spin_once(0.0)
+        raise AssertionError("the loops did not catch up")
 
     try:
         assert [lp.driven for lp in (a.loop, b.loop, sim.loop)] == [True, True, False]  # sim time: its timer
-        spin(1.0)
+        end = time.monotonic() + 10.0
+        while a.loop.ticks < 200 and time.monotonic() < end:  # about 1 s at 200 Hz
+            driver.spin_once(0.05)
+        t_real = catch_up()
         k = len(seen["a"])
-        time.sleep(max(0.0, a.loop.next_deadline - time.monotonic()) + 1.5 * T)  # 1.5 periods late
-        spin(0.3)
-        m1 = a.loop.missed
-        time.sleep(max(0.0, a.loop.next_deadline - time.monotonic()) + 9.5 * T)  # a stall of 10 periods
+        accounting = (a.loop.ticks, a.loop.missed, sum(n > RateLoop.RESYNC_PERIODS for _, n in seen["a"]))
+        # a tick 1.5 periods late
+        late_by = a.loop.next_deadline
+        m0, c0 = a.loop.missed, a.loop.caught_up
+        clock.now = late_by + 1.5 * T
+        catch_up()
+        after_late = (a.loop.missed - m0, a.loop.caught_up - c0, a.loop.next_deadline - late_by)
+        # a stall of 10 periods
         k2 = len(seen["a"])
-        spin(0.2)
+        stall_from = a.loop.next_deadline
+        m1 = a.loop.missed
+        clock.now = stall_from + 9.5 * T
+        catch_up()
+        after_stall = (a.loop.missed - m1, a.loop.next_deadline - stall_from)
+        st = a.loop.window_stats(10.0)
     finally:
         driver.close()
         for n in (a, b, sim):
@@ -209,26 +290,102 @@ def test_loop_driver_ticks_on_absolute_deadlines_and_catches_up_late_ones(ros_co
         for n in (a, b, sim):
             n.destroy_node()
     ticks = seen["a"]
-    assert 160 <= k <= 202  # 1 s at 200 Hz on absolute deadlines (a loaded VM misses a few)
+    # real time: every deadline that passed was served, run or counted as missed, none twice (a grid
+    # restart after a stall beyond RESYNC_PERIODS loses less than a period)
+    ticks_run, missed, resyncs = accounting
+    assert ticks_run == k >= 200 and sum(n for _, n in ticks[:k]) == ticks_run + missed
+    elapsed = int((t_real - t_first) / T) + 1
+    assert elapsed - resyncs <= ticks_run + missed <= elapsed, (elapsed, ticks_run, missed, resyncs)
     # 1.5 periods late: the late tick and the next passed deadline both run (one period each), back
-    # to back, and nothing is skipped
-    assert ticks[k][1] == 1 and ticks[k + 1][1] == 1
+    # to back, and nothing is skipped; the grid is kept
+    assert [n for _, n in ticks[k:k2]] == [1, 1], ticks[k:]
+    assert after_late[:2] == (0, 1) and after_late[2] == pytest.approx(2 * T)
     # the 10-period stall: the backlog is cut to max_catch_up = 3, the rest is served by the late tick
-    assert ticks[k2][1] >= 7 and a.loop.missed - m1 >= 6
-    assert [n for _, n in ticks[k2 + 1:k2 + 4]] == [1, 1, 1]
+    assert [n for _, n in ticks[k2:]] == [7, 1, 1, 1], ticks[k2:]
+    assert after_stall[0] == 6 and after_stall[1] == pytest.approx(10 * T)
     # at every tick the loop has served every elapsed period but at most max_catch_up (+1 for the
-    # deadline that may pass while the tick starts), and never runs ahead of the grid
-    served = 0
+    # deadline that may pass while the tick starts, + 1 per grid restart), and never runs ahead of
+    # the grid
+    served = restarts = 0
     for t, n in ticks:
         served += n
+        restarts += n > RateLoop.RESYNC_PERIODS
         elapsed = int((t - t_first) / T) + 1
-        assert elapsed - 4 <= served <= elapsed, (t - t_first, served, elapsed)
-    st = a.loop.window_stats(10.0)
+        assert elapsed - 4 - restarts <= served <= elapsed, (t - t_first, served, elapsed, restarts)
     assert 4.5 <= st["period_p50_ms"] <= 5.5 and st["lateness_p50_ms"] >= 0.0
-    # staggered: b ticks half a period after a (2 loops driven)
-    ta, tb = seen["a"][5][0], seen["b"][5][0]
-    assert 0.0015 <= tb - ta <= 0.0035
+    # staggered: b's deadlines lie half a period after a's (2 loops driven; its ticks:
+    # test_loop_driver_staggers_the_loops_it_drives)
+    assert abs(grid_offset_s - T / 2) < 2e-4, grid_offset_s
 
+
+def test_loop_driver_staggers_the_loops_it_drives(ros_context, monkeypatch):
+    """Loop i of n starts i/n of a period late and the driver waits for the earliest deadline, so
+    two loops tick in turn half a period apart: exactly, on an injected clock; and in real time, in
+    the median phase of their ticks (one late wake-up on a loaded machine must not decide it: a
+    single pair of ticks did, and failed in CI by 0.3 ms). A stall beyond RESYNC_PERIODS restarts
+    both grids at the same instant, ending the staggering (the CI VM stalls for up to 0.8 s), so the
+    real ticks are taken up to a restart, the loops then attached again by a new driver."""
+    import time
+
+    from shoulder_ros.nodes import common
+    from shoulder_ros.nodes.common import LoopDriver, RateLoop
+
+    clock = _InjectedClock(now=1000.0)
+    monkeypatch.setattr(common, "time", clock)
+    a = Node("stagger_a", context=ros_context)
+    b = Node("stagger_b", context=ros_context)
+    log = []
+    seen = {"a": [], "b": []}  # (the loop's clock in the tick, deadlines passed)
+
+    def tick(key):
+        def record(now, n):
+            log.append(("tick", key, n))
+            seen[key].append((clock.monotonic(), n))
+        return record
+
+    a.loop = RateLoop(a, 200.0, tick("a"))
+    b.loop = RateLoop(b, 200.0, tick("b"))
+    T = a.loop.period_s
+    ex = make_executor(ros_context, a, b)
+    driver = LoopDriver(_RecordingExecutor(ex, log), [a.loop, b.loop])
+    phases = {"a": [], "b": []}  # of the real ticks before any restart, from a's first deadline
+    attempts = 0
+    try:
+        assert (a.loop.next_deadline, b.loop.next_deadline) == (1000.0, pytest.approx(1000.0 + T / 2))
+        for _ in range(10):  # the clock moves to the driver's next wake-up each time
+            driver.spin_once(0.05)
+            clock.now = min(a.loop.next_deadline, b.loop.next_deadline)
+        ticks = [e[1] for e in log if e[0] == "tick"]
+        waits = [e[1] for e in log if e[0] == "spin"]
+        assert ticks == ["a", "b"] * 5 and waits == pytest.approx([T / 2] * 10), log
+        assert a.loop.next_deadline == pytest.approx(1000.0 + 5 * T)
+        assert b.loop.next_deadline == pytest.approx(1000.0 + 5.5 * T)
+        driver.close()
+        clock.now = None  # real time from here on
+        end = time.monotonic() + 30.0
+        while min(len(phases["a"]), len(phases["b"])) < 100 and time.monotonic() < end:
+            attempts += 1
+            seen["a"].clear()
+            seen["b"].clear()
+            driver = LoopDriver(ex, [a.loop, b.loop])
+            t_first = a.loop.next_deadline
+            stop = time.monotonic() + 0.6
+            while time.monotonic() < stop and not any(n > RateLoop.RESYNC_PERIODS for k in "ab" for _, n in seen[k]):
+                driver.spin_once(0.05)
+            driver.close()
+            restart = min([t for k in "ab" for t, n in seen[k] if n > RateLoop.RESYNC_PERIODS], default=math.inf)
+            for k in "ab":
+                phases[k] += [(t - t_first) % T for t, _ in seen[k] if t < restart]
+    finally:
+        driver.close()
+        a.loop.stop()
+        b.loop.stop()
+        ex.shutdown()
+        a.destroy_node()
+        b.destroy_node()
+    assert min(len(phases["a"]), len(phases["b"])) >= 100, (attempts, len(phases["a"]), len(phases["b"]))
+    phase_a, phase_b = np.median(phases["a"]), np.median(phases["b"])
+    assert 0.0015 <= phase_b - phase_a <= 0.0035, (phase_a, phase_b, attempts)
 
 
 @pytest.mark.parametrize("max_catch_up", [5, 0])

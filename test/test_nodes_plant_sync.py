@@ -12,43 +12,100 @@ pytestmark = pytest.mark.ros
 ROS_DOMAIN_ID = 152
 
 
-def drive(plant, probe, seconds, writes_per_period, stop_after_s=None):
+COUNTERS = ("periods", "steps", "dropped", "command_steps", "free_steps", "latched")  # of SyncStepper
+
+
+def drive(plant, probe, seconds, writes_per_period, stop_after_s=None, final_setpoint=False):
     """Spin plant + probe as run_node does (EventsExecutor, LoopDriver) while the probe writes
-    hw/current_setpoint on its own deadline grid; returns the wall time spanned (s)."""
-    from shoulder_ros.nodes.common import PUB_QOS, LoopDriver, make_executor, rate_loops
+    hw/current_setpoint on its own deadline grid (for ``stop_after_s`` s if given) for ``seconds``.
+
+    The run starts and ends with every passed deadline of the plant's loop served, so its periods
+    are the wall time between (a stall just before the end otherwise left them behind). Returns a
+    dict: ``wall`` (s), ``resyncs`` (ticks that restarted the loop's grid after a stall of more than
+    RESYNC_PERIODS), the stepper counters of the run (``run``, plus ``ticks``: loop ticks) and, with
+    ``stop_after_s``, of the ``writing`` and ``silent`` phases; with ``final_setpoint`` the held
+    current (``current_a``) once one more set-point was taken (a stall of more than
+    setpoint_timeout_s legitimately drops it, so the run's last one may be gone)."""
+    from shoulder_ros.nodes.common import PUB_QOS, LoopDriver, RateLoop, make_executor, rate_loops
 
     pub = probe.create_publisher(JointState, "hw/current_setpoint", PUB_QOS)
     msg = JointState(name=["motor_right", "motor_left"], effort=[0.1, -0.1])
     ex = make_executor([plant, probe], context=plant.context)
     drv = LoopDriver(ex, rate_loops([plant]))
+    deadlines = []  # deadlines served by each loop tick, in order
+    on_tick = plant.stepper.on_tick
+
+    def counting_on_tick(now, n=1):
+        deadlines.append(n)
+        return on_tick(now, n)
+
+    plant.stepper.on_tick = counting_on_tick
+
+    def counters():
+        st = plant.stepper
+        return {"ticks": len(deadlines), **{k: getattr(st, k) for k in COUNTERS}}
+
+    def delta(after, before):
+        return {k: after[k] - before[k] for k in before}
+
+    def caught_up():
+        """Spin until the loop's passed deadlines have all run; the instant by which they had."""
+        t_end = time.monotonic() + 5.0
+        while (now := time.monotonic()) < t_end:
+            if plant.loop.next_deadline > now:
+                return now
+            drv.spin_once(0.0)
+        raise AssertionError("plant_sim's loop did not catch up")
+
     try:
         t_wait = time.monotonic() + 5.0
         while not pub.get_subscription_count() and time.monotonic() < t_wait:
             drv.spin_once(0.01)
         period = plant.dt_s / writes_per_period
-        t0 = nxt = time.monotonic()
+        t0 = nxt = caught_up()
+        start = counters()
+        stop = None
         end = t0 + seconds
-        periods0 = plant.stepper.periods
         while (now := time.monotonic()) < end:
-            if now >= nxt and (stop_after_s is None or now - t0 < stop_after_s):
+            writing = stop_after_s is None or now - t0 < stop_after_s
+            if not writing and stop is None:
+                stop = counters()
+            if writing and now >= nxt:
                 pub.publish(msg)
                 nxt += period
                 if now - nxt > 5 * period:  # the process stalled: restart the grid
                     nxt = now + period
             drv.spin_once(timeout_sec=max(0.0, min(nxt - time.monotonic(), 0.01)))
-        return time.monotonic() - t0, plant.stepper.periods - periods0
+        t_end = caught_up()
+        last = counters()
+        out = {"wall": t_end - t0, "run": delta(last, start),
+               "resyncs": sum(n > RateLoop.RESYNC_PERIODS for n in deadlines[start["ticks"]:])}
+        if stop is not None:
+            out["writing"], out["silent"] = delta(stop, start), delta(last, stop)
+        if final_setpoint:
+            pub.publish(msg)
+            t_wait = time.monotonic() + 5.0
+            while plant.current_a.tolist() != [0.1, -0.1] and time.monotonic() < t_wait:
+                drv.spin_once(0.01)
+            out["current_a"] = plant.current_a.tolist()
+        return out
     finally:
+        del plant.stepper.on_tick
         drv.close()
         ex.shutdown()
 
 
-def check_accounting(plant, wall_s, periods):
+def check_accounting(plant, out):
     st = plant.stepper
     assert st.steps + st.dropped + st.credit == st.periods
     assert -1 <= st.credit <= 1
     assert st.steps == plant.steps and plant.sim_time_s == pytest.approx(plant.steps * plant.dt_s)
-    # the loop's periods are wall time (a grid restart after a long stall loses less than one)
-    assert wall_s / plant.dt_s - 60 <= periods <= wall_s / plant.dt_s + 2, (wall_s, periods)
+    # the loop's periods are wall time: every deadline of the run was served (within one at either
+    # end), and a grid restart after a stall of more than RESYNC_PERIODS loses less than one
+    wall_periods = out["wall"] / plant.dt_s
+    periods = out["run"]["periods"]
+    assert wall_periods - 2 - out["resyncs"] <= periods <= wall_periods + 2, (out["wall"], periods, out["resyncs"])
+    assert out["run"]["ticks"] >= 100  # the loop ran (1 kHz; at most 6 ticks per period catching up)
 
 
 @pytest.mark.parametrize("writes_per_period", [1, 2])
@@ -59,13 +116,13 @@ def test_setpoints_slave_the_steps_and_keep_simulated_time(ros_context, writes_p
     probe = Probe(ros_context)
     try:
         assert plant.sync_mode == "command"
-        wall, periods = drive(plant, probe, 3.0, writes_per_period)
-        st = plant.stepper
-        check_accounting(plant, wall, periods)
-        assert st.command_steps > 0.5 * st.steps  # most steps ran on a set-point (load permitting)
+        out = drive(plant, probe, 3.0, writes_per_period, final_setpoint=True)
+        check_accounting(plant, out)
+        run = out["run"]
+        assert run["command_steps"] > 0.5 * run["steps"]  # most steps ran on a set-point (load permitting)
         if writes_per_period == 2:
-            assert st.latched > 0.3 * st.steps  # the second write of a period only latched
-        assert plant.current_a.tolist() == [0.1, -0.1]
+            assert run["latched"] > 0.3 * run["steps"]  # the second write of a period only latched
+        assert out["current_a"] == [0.1, -0.1]  # the set-point's currents, by joint name
     finally:
         plant.destroy_node()
         probe.destroy_node()
@@ -77,10 +134,16 @@ def test_free_motion_continues_when_the_setpoints_stop(ros_context):
     plant = PlantSim(context=ros_context, parameter_overrides={"model": "nominal"})
     probe = Probe(ros_context)
     try:
-        wall, periods = drive(plant, probe, 2.0, 1, stop_after_s=1.0)
-        st = plant.stepper
-        check_accounting(plant, wall, periods)
-        assert st.command_steps > 0.3 * st.steps and st.free_steps > 0.3 * st.steps
+        out = drive(plant, probe, 2.0, 1, stop_after_s=1.0)
+        check_accounting(plant, out)
+        writing, silent = out["writing"], out["silent"]
+        assert writing["command_steps"] > 0.5 * writing["steps"]  # while set-points come, they run most steps
+        # once they stop, the loop steps by itself: no set-point steps (but the at most one in flight
+        # and a spare), and every tick steps but a few: those within 1.5 periods of the last
+        # set-point leave the step to it (2 on time; up to 1 + loop_max_catch_up when it was taken
+        # during a catch-up burst), and one after its step ran a period ahead
+        assert silent["command_steps"] <= 2 and silent["free_steps"] >= silent["steps"] - 2, silent
+        assert silent["ticks"] >= 20 and silent["steps"] >= silent["ticks"] - 8, silent
     finally:
         plant.destroy_node()
         probe.destroy_node()
