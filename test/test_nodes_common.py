@@ -132,11 +132,13 @@ def test_run_if_due_catches_up_a_bounded_backlog_and_skips_the_rest(ros_context)
         assert drain(t0 + 16.5 * T) == 4 and seen == [7, 1, 1, 1]
         assert loop.missed == 6 and loop.next_deadline == pytest.approx(t0 + 17 * T)
         assert loop.ticks + loop.missed == 17  # every period elapsed is served or counted
-        # a stall longer than RESYNC_PERIODS: one tick reports all of them, the grid restarts
+        # a stall longer than RESYNC_PERIODS: one tick reports all of them, no catch-up, and the grid
+        # keeps its phase (deadline 17 + 61 = 78, not now + T: loops of one driver stay staggered)
         seen.clear()
         now = t0 + (17 + RateLoop.RESYNC_PERIODS + 10.5) * T
         assert drain(now) == 1 and seen == [RateLoop.RESYNC_PERIODS + 11]
-        assert loop.next_deadline == pytest.approx(now + T)
+        assert loop.next_deadline == pytest.approx(t0 + (17 + RateLoop.RESYNC_PERIODS + 11) * T)
+        assert loop.ticks + loop.missed == 17 + RateLoop.RESYNC_PERIODS + 11  # still every period
         # max_catch_up = 0: the previous behaviour, a late tick skips every passed deadline
         skip.attach(0.0)
         s0 = skip.next_deadline
@@ -227,7 +229,7 @@ def test_loop_driver_ticks_on_absolute_deadlines_and_catches_up_late_ones(ros_co
     """Real time first (deadline grid, accounting), then, on an injected clock that
     stands still while the driver runs, a tick exactly 1.5 periods late and a stall of exactly 10
     periods (real sleeps overshot them on the loaded CI VM, and a stall beyond RESYNC_PERIODS
-    restarts the grid instead of catching up)."""
+    is served by one tick instead of being caught up)."""
     import time
 
     from rclpy.parameter import Parameter
@@ -267,7 +269,7 @@ def test_loop_driver_ticks_on_absolute_deadlines_and_catches_up_late_ones(ros_co
             driver.spin_once(0.05)
         t_real = catch_up()
         k = len(seen["a"])
-        accounting = (a.loop.ticks, a.loop.missed, sum(n > RateLoop.RESYNC_PERIODS for _, n in seen["a"]))
+        accounting = (a.loop.ticks, a.loop.missed)
         # a tick 1.5 periods late
         late_by = a.loop.next_deadline
         m0, c0 = a.loop.missed, a.loop.caught_up
@@ -290,12 +292,12 @@ def test_loop_driver_ticks_on_absolute_deadlines_and_catches_up_late_ones(ros_co
         for n in (a, b, sim):
             n.destroy_node()
     ticks = seen["a"]
-    # real time: every deadline that passed was served, run or counted as missed, none twice (a grid
-    # restart after a stall beyond RESYNC_PERIODS loses less than a period)
-    ticks_run, missed, resyncs = accounting
+    # real time: every deadline that passed was served, run or counted as missed, none twice (a stall
+    # beyond RESYNC_PERIODS included: the grid keeps its phase)
+    ticks_run, missed = accounting
     assert ticks_run == k >= 200 and sum(n for _, n in ticks[:k]) == ticks_run + missed
     elapsed = int((t_real - t_first) / T) + 1
-    assert elapsed - resyncs <= ticks_run + missed <= elapsed, (elapsed, ticks_run, missed, resyncs)
+    assert ticks_run + missed == elapsed, (elapsed, ticks_run, missed)
     # 1.5 periods late: the late tick and the next passed deadline both run (one period each), back
     # to back, and nothing is skipped; the grid is kept
     assert [n for _, n in ticks[k:k2]] == [1, 1], ticks[k:]
@@ -304,14 +306,12 @@ def test_loop_driver_ticks_on_absolute_deadlines_and_catches_up_late_ones(ros_co
     assert [n for _, n in ticks[k2:]] == [7, 1, 1, 1], ticks[k2:]
     assert after_stall[0] == 6 and after_stall[1] == pytest.approx(10 * T)
     # at every tick the loop has served every elapsed period but at most max_catch_up (+1 for the
-    # deadline that may pass while the tick starts, + 1 per grid restart), and never runs ahead of
-    # the grid
-    served = restarts = 0
+    # deadline that may pass while the tick starts), and never runs ahead of the grid
+    served = 0
     for t, n in ticks:
         served += n
-        restarts += n > RateLoop.RESYNC_PERIODS
         elapsed = int((t - t_first) / T) + 1
-        assert elapsed - 4 - restarts <= served <= elapsed, (t - t_first, served, elapsed, restarts)
+        assert elapsed - 4 <= served <= elapsed, (t - t_first, served, elapsed)
     assert 4.5 <= st["period_p50_ms"] <= 5.5 and st["lateness_p50_ms"] >= 0.0
     # staggered: b's deadlines lie half a period after a's (2 loops driven; its ticks:
     # test_loop_driver_staggers_the_loops_it_drives)
@@ -322,9 +322,8 @@ def test_loop_driver_staggers_the_loops_it_drives(ros_context, monkeypatch):
     """Loop i of n starts i/n of a period late and the driver waits for the earliest deadline, so
     two loops tick in turn half a period apart: exactly, on an injected clock; and in real time, in
     the median phase of their ticks (one late wake-up on a loaded machine must not decide it: a
-    single pair of ticks did, and failed in CI by 0.3 ms). A stall beyond RESYNC_PERIODS restarts
-    both grids at the same instant, ending the staggering (the CI VM stalls for up to 0.8 s), so the
-    real ticks are taken up to a restart, the loops then attached again by a new driver."""
+    single pair of ticks did, and failed in CI by 0.3 ms). A stall beyond RESYNC_PERIODS keeps both
+    grids' phases (the CI VM stalls for up to 0.8 s; the grids once restarted together there)."""
     import time
 
     from shoulder_ros.nodes import common
@@ -348,8 +347,6 @@ def test_loop_driver_staggers_the_loops_it_drives(ros_context, monkeypatch):
     T = a.loop.period_s
     ex = make_executor(ros_context, a, b)
     driver = LoopDriver(_RecordingExecutor(ex, log), [a.loop, b.loop])
-    phases = {"a": [], "b": []}  # of the real ticks before any restart, from a's first deadline
-    attempts = 0
     try:
         assert (a.loop.next_deadline, b.loop.next_deadline) == (1000.0, pytest.approx(1000.0 + T / 2))
         for _ in range(10):  # the clock moves to the driver's next wake-up each time
@@ -360,22 +357,24 @@ def test_loop_driver_staggers_the_loops_it_drives(ros_context, monkeypatch):
         assert ticks == ["a", "b"] * 5 and waits == pytest.approx([T / 2] * 10), log
         assert a.loop.next_deadline == pytest.approx(1000.0 + 5 * T)
         assert b.loop.next_deadline == pytest.approx(1000.0 + 5.5 * T)
+        # a stall of 60 periods (beyond RESYNC_PERIODS): one tick each, both grids keep their phase
+        log.clear()
+        clock.now = 1000.0 + 65.2 * T
+        driver.spin_once(0.0)
+        driver.spin_once(0.0)
+        assert [e[1:] for e in log if e[0] == "tick"] == [("a", 61), ("b", 60)], log
+        assert a.loop.next_deadline == pytest.approx(1000.0 + 66 * T)
+        assert b.loop.next_deadline == pytest.approx(1000.0 + 65.5 * T)
         driver.close()
         clock.now = None  # real time from here on
+        seen["a"].clear()
+        seen["b"].clear()
+        driver = LoopDriver(ex, [a.loop, b.loop])
+        t_first = a.loop.next_deadline
         end = time.monotonic() + 30.0
-        while min(len(phases["a"]), len(phases["b"])) < 100 and time.monotonic() < end:
-            attempts += 1
-            seen["a"].clear()
-            seen["b"].clear()
-            driver = LoopDriver(ex, [a.loop, b.loop])
-            t_first = a.loop.next_deadline
-            stop = time.monotonic() + 0.6
-            while time.monotonic() < stop and not any(n > RateLoop.RESYNC_PERIODS for k in "ab" for _, n in seen[k]):
-                driver.spin_once(0.05)
-            driver.close()
-            restart = min([t for k in "ab" for t, n in seen[k] if n > RateLoop.RESYNC_PERIODS], default=math.inf)
-            for k in "ab":
-                phases[k] += [(t - t_first) % T for t, _ in seen[k] if t < restart]
+        while min(len(seen["a"]), len(seen["b"])) < 120 and time.monotonic() < end:
+            driver.spin_once(0.05)
+        phases = {k: [(t - t_first) % T for t, _ in seen[k]] for k in "ab"}
     finally:
         driver.close()
         a.loop.stop()
@@ -383,9 +382,9 @@ def test_loop_driver_staggers_the_loops_it_drives(ros_context, monkeypatch):
         ex.shutdown()
         a.destroy_node()
         b.destroy_node()
-    assert min(len(phases["a"]), len(phases["b"])) >= 100, (attempts, len(phases["a"]), len(phases["b"]))
+    assert min(len(phases["a"]), len(phases["b"])) >= 100, (len(phases["a"]), len(phases["b"]))
     phase_a, phase_b = np.median(phases["a"]), np.median(phases["b"])
-    assert 0.0015 <= phase_b - phase_a <= 0.0035, (phase_a, phase_b, attempts)
+    assert 0.0015 <= phase_b - phase_a <= 0.0035, (phase_a, phase_b)
 
 
 @pytest.mark.parametrize("max_catch_up", [5, 0])

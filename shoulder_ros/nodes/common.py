@@ -215,7 +215,7 @@ class RateLoop:
       (node parameter ``loop_max_catch_up``) periods is cut: the oldest excess deadlines are
       skipped and served by one tick (``deadlines_passed`` = 1 + skipped, counted in
       :attr:`missed`), the last ``max_catch_up`` run back to back; a stall longer than
-      :attr:`RESYNC_PERIODS` restarts the grid at the tick. ``max_catch_up`` = 0 skips every passed
+      :attr:`RESYNC_PERIODS` is served by one tick (no catch-up), the grid keeping its phase. ``max_catch_up`` = 0 skips every passed
       deadline (no catch-up). The price: under sustained overload (ticks slower than the rate) the
       loop runs up to ``max_catch_up`` periods behind its grid, back to back, where the skipping
       loop ran at most one period late; the tick still gets the current ``now_s``. Under any other spinning (a test's own ``spin_once`` loop) a fallback
@@ -229,7 +229,7 @@ class RateLoop:
     """
 
     RING = 1 << 17  # 131 s of history at 1 kHz
-    RESYNC_PERIODS = 50  # a stall longer than this many periods restarts the deadline grid
+    RESYNC_PERIODS = 50  # a stall longer than this many periods is served by one tick, not caught up
     MAX_CATCH_UP = 5  # default backlog (periods) run late back to back in deadline mode
 
     def __init__(self, node: Node, rate_hz: float, tick: Callable[[float, int], None], mode: str = "deadline",
@@ -250,6 +250,7 @@ class RateLoop:
         self.caught_up = 0  # deadline mode: ticks run late, back to back with the next passed deadline
         self.max_period_s = 0.0
         self._last_tick: float | None = None
+        self._timer_next: float | None = None
         self._ring_t = np.zeros(self.RING)  # monotonic tick times (s)
         self._ring_cpu = np.zeros(self.RING)  # thread CPU time spent in each tick (s)
         self._ring_late = np.zeros(self.RING)  # driven ticks: start time minus the deadline (s)
@@ -287,14 +288,15 @@ class RateLoop:
         :attr:`max_catch_up` periods behind serves one deadline and keeps the grid (the next call
         runs the next passed deadline at once); a larger backlog is cut to :attr:`max_catch_up`
         by skipping the oldest deadlines (this tick serves them too: ``deadlines_passed`` > 1,
-        counted in :attr:`missed`); beyond :attr:`RESYNC_PERIODS` the grid restarts from ``now``."""
+        counted in :attr:`missed`); beyond :attr:`RESYNC_PERIODS` this tick serves the whole backlog
+        and the next deadline is the grid's next one after ``now``."""
         nxt = self._next
         if nxt is None or now < nxt:
             return False
         backlog = 1 + int((now - nxt) / self.period_s)  # deadlines passed and not yet served
-        if backlog > self.RESYNC_PERIODS:  # a long stall: restart the grid rather than keep a backlog
-            n = backlog
-            self._next = now + self.period_s
+        if backlog > self.RESYNC_PERIODS:  # a long stall: this tick serves the whole backlog, no catch-up;
+            n = backlog                      # the grid keeps its phase (loops of one driver stay staggered)
+            self._next = nxt + n * self.period_s
         else:
             n = max(1, backlog - self.max_catch_up)  # deadlines this tick serves (skips n - 1 of them)
             self._next = nxt + n * self.period_s
@@ -308,10 +310,15 @@ class RateLoop:
     # --- fallback / timer mode ---------------------------------------------------------------
     def _on_timer(self) -> None:
         now = now_s(self.node)
+        # rcl already moved the timer to its next grid point: count the periods on that grid (a tick
+        # more than half a period late, counted against the previous tick, counted one period twice)
+        until_ns = self._timer.time_until_next_call()
+        nxt = None if until_ns is None else now + until_ns * 1e-9
         n = 1
-        if self._last_tick is not None:
-            n = max(1, int(round((now - self._last_tick) / self.period_s)))
+        if self._last_tick is not None and self._timer_next is not None and nxt is not None:
+            n = max(1, int(round((nxt - self._timer_next) / self.period_s)))
             self.missed += n - 1
+        self._timer_next = nxt
         self._record(now)
         self._run_tick(now, n, math.nan)
 

@@ -13,8 +13,8 @@ hardware-level topics of ``msg_config/contract.yaml``.
   destabilised the loop. In deadline mode the loop itself runs a late tick at once and a backlog of
   up to ``loop_max_catch_up`` periods back to back (one step each, with the set-points that
   arrived in between); only older skipped periods reach a tick as ``deadlines_passed`` > 1. So
-  ``steps + dropped_steps`` is the number of loop periods elapsed in either case (a grid restart
-  after a stall of more than ``RateLoop.RESYNC_PERIODS`` loses a fraction of one). Every step
+  ``steps + dropped_steps`` is the number of loop periods elapsed in either case (a stall of more
+  than ``RateLoop.RESYNC_PERIODS`` included: one tick reports it whole). Every step
   event (a tick, or a set-point in ``command`` mode) then samples the sensor model and publishes ``hw/encoders`` (JointState: names motor_right, motor_left [, shoulder_pitch,
   shoulder_yaw]; position = raw counts; effort = measured current (A) for the motors, NaN for link
   encoders; velocity NaN; header stamp = sample time on the simulated device's clock, start time +
