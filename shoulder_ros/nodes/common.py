@@ -274,6 +274,7 @@ class RateLoop:
         """Back to the fallback timer (the driver stopped)."""
         if self.driven and self._timer is not None:
             self._timer.reset()
+        self._timer_next = None  # the timer's grid starts again: nothing to count against
         self.driven = False
 
     @property
