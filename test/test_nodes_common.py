@@ -96,9 +96,52 @@ def test_rate_loop_ticks_and_window_stats(ros_context, mode):
         RateLoop(node, 100.0, lambda now, n: None, "bogus")
 
 
+def test_timer_mode_counts_periods_on_the_timer_grid(ros_context):
+    """Timer mode on ROS time (use_sim_time), /clock published by hand in steps of 2.5 periods: rcl
+    runs the timer once per step and moves it to its next grid point, so the ticks report 2 and 3
+    periods in turn and, summed, exactly the periods elapsed (counting each tick against the
+    previous one, round(2.5) = 2, lost one period in two; a tick more than half a period late then
+    counted one twice on a wall clock)."""
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from node_helpers import spin_until
+    from shoulder_ros.nodes.common import RateLoop, s_to_stamp
+
+    node = Node("timer_grid", context=ros_context, parameter_overrides=[Parameter("use_sim_time", value=True)])
+    src = Node("timer_grid_clock", context=ros_context)
+    pub = src.create_publisher(Clock, "/clock", 10)
+    seen = []
+    loop = RateLoop(node, 200.0, lambda now, n: seen.append((now, n)), "timer")
+    ex = make_executor(ros_context, node, src)
+
+    def publish(t_s: float) -> None:
+        k = len(seen)
+        pub.publish(Clock(clock=s_to_stamp(t_s)))
+        assert spin_until(ex, lambda: len(seen) > k, 10.0), t_s
+
+    try:
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0, 10.0)
+        T = loop.period_s
+        t0 = 100.0 + T / 10  # off the grid, as a clock mostly is
+        for i in range(21):
+            publish(t0 + i * 2.5 * T)
+        ns = [n for _, n in seen]
+        served = loop.ticks + loop.missed
+    finally:
+        loop.stop()
+        ex.shutdown()
+        node.destroy_node()
+        src.destroy_node()
+    assert [now for now, _ in seen[:2]] == pytest.approx([t0, t0 + 2.5 * T])  # the ticks ran on /clock
+    assert ns[0] == 1 and set(ns[1:]) == {2, 3} and sum(ns) == served
+    assert served == 1 + 50  # the first tick, then 20 steps of 2.5 periods
+
+
 def test_run_if_due_catches_up_a_bounded_backlog_and_skips_the_rest(ros_context):
     """The deadline grid logic on synthetic times: small lateness caught up (one tick per deadline,
-    back to back, grid kept), a backlog above max_catch_up cut and counted, a long stall resyncs."""
+    back to back, grid kept), a backlog above max_catch_up cut and counted, a long stall served by
+    one tick with the grid's phase kept."""
     from shoulder_ros.nodes.common import RateLoop
 
     node = Node("grid", context=ros_context)
@@ -315,7 +358,7 @@ def test_loop_driver_ticks_on_absolute_deadlines_and_catches_up_late_ones(ros_co
     assert 4.5 <= st["period_p50_ms"] <= 5.5 and st["lateness_p50_ms"] >= 0.0
     # staggered: b's deadlines lie half a period after a's (2 loops driven; its ticks:
     # test_loop_driver_staggers_the_loops_it_drives)
-    assert abs(grid_offset_s - T / 2) < 2e-4, grid_offset_s
+    assert grid_offset_s == pytest.approx(T / 2, abs=1e-9)  # one origin for both (LoopDriver)
 
 
 def test_loop_driver_staggers_the_loops_it_drives(ros_context, monkeypatch):

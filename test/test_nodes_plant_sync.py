@@ -21,29 +21,19 @@ def drive(plant, probe, seconds, writes_per_period, stop_after_s=None, final_set
 
     The run starts and ends with every passed deadline of the plant's loop served, so its periods
     are the wall time between (a stall just before the end otherwise left them behind). Returns a
-    dict: ``wall`` (s), ``resyncs`` (ticks that restarted the loop's grid after a stall of more than
-    RESYNC_PERIODS), the stepper counters of the run (``run``, plus ``ticks``: loop ticks) and, with
+    dict: ``wall`` (s), the stepper counters of the run (``run``, plus ``ticks``: loop ticks) and, with
     ``stop_after_s``, of the ``writing`` and ``silent`` phases; with ``final_setpoint`` the held
     current (``current_a``) once one more set-point was taken (a stall of more than
     setpoint_timeout_s legitimately drops it, so the run's last one may be gone)."""
-    from shoulder_ros.nodes.common import PUB_QOS, LoopDriver, RateLoop, make_executor, rate_loops
+    from shoulder_ros.nodes.common import PUB_QOS, LoopDriver, make_executor, rate_loops
 
     pub = probe.create_publisher(JointState, "hw/current_setpoint", PUB_QOS)
     msg = JointState(name=["motor_right", "motor_left"], effort=[0.1, -0.1])
     ex = make_executor([plant, probe], context=plant.context)
     drv = LoopDriver(ex, rate_loops([plant]))
-    deadlines = []  # deadlines served by each loop tick, in order
-    on_tick = plant.stepper.on_tick
-
-    def counting_on_tick(now, n=1):
-        deadlines.append(n)
-        return on_tick(now, n)
-
-    plant.stepper.on_tick = counting_on_tick
-
     def counters():
         st = plant.stepper
-        return {"ticks": len(deadlines), **{k: getattr(st, k) for k in COUNTERS}}
+        return {"ticks": plant.loop.ticks, **{k: getattr(st, k) for k in COUNTERS}}
 
     def delta(after, before):
         return {k: after[k] - before[k] for k in before}
@@ -78,8 +68,7 @@ def drive(plant, probe, seconds, writes_per_period, stop_after_s=None, final_set
             drv.spin_once(timeout_sec=max(0.0, min(nxt - time.monotonic(), 0.01)))
         t_end = caught_up()
         last = counters()
-        out = {"wall": t_end - t0, "run": delta(last, start),
-               "resyncs": sum(n > RateLoop.RESYNC_PERIODS for n in deadlines[start["ticks"]:])}
+        out = {"wall": t_end - t0, "run": delta(last, start)}
         if stop is not None:
             out["writing"], out["silent"] = delta(stop, start), delta(last, stop)
         if final_setpoint:
@@ -90,7 +79,6 @@ def drive(plant, probe, seconds, writes_per_period, stop_after_s=None, final_set
             out["current_a"] = plant.current_a.tolist()
         return out
     finally:
-        del plant.stepper.on_tick
         drv.close()
         ex.shutdown()
 
@@ -101,10 +89,10 @@ def check_accounting(plant, out):
     assert -1 <= st.credit <= 1
     assert st.steps == plant.steps and plant.sim_time_s == pytest.approx(plant.steps * plant.dt_s)
     # the loop's periods are wall time: every deadline of the run was served (within one at either
-    # end), and a grid restart after a stall of more than RESYNC_PERIODS loses less than one
+    # end; a stall of more than RESYNC_PERIODS included: one tick reports it, the grid keeps its phase)
     wall_periods = out["wall"] / plant.dt_s
     periods = out["run"]["periods"]
-    assert wall_periods - 2 - out["resyncs"] <= periods <= wall_periods + 2, (out["wall"], periods, out["resyncs"])
+    assert wall_periods - 2 <= periods <= wall_periods + 2, (out["wall"], periods)
     assert out["run"]["ticks"] >= 100  # the loop ran (1 kHz; at most 6 ticks per period catching up)
 
 

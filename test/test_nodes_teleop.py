@@ -43,9 +43,9 @@ def test_keys_to_twist_jog_and_zero_on_exit(ros_context):
         assert spin_until(ex, lambda: len(probe.msgs["joint_command"]) == 2, 10.0)
         assert list(probe.last("joint_command").position) == pytest.approx([0.1 + 2 * math.radians(2), -0.2])
         queue.append("x")
-        assert spin_until(ex, lambda: tel.state.quit, 10.0) or True
-    except KeyboardInterrupt:
-        pass  # the quit key leaves spin like Ctrl-C
+        with pytest.raises(KeyboardInterrupt):  # the quit key leaves spin like Ctrl-C
+            spin_until(ex, lambda: False, 10.0)
+        assert tel.state.quit
     finally:
         n = len(probe.msgs["teleop/twist"])
         tel.destroy_node()  # publishes the zero twist

@@ -115,7 +115,8 @@ def test_recorder_in_process(ros_context, tmp_path, storage):
     np.testing.assert_array_equal(recording.channels["motor_driver/applied/motor_left/effort"], -0.25 * np.arange(n))
     assert recording.meta["time_base"]["joint_states"]["header_stamp"] == n
     assert recording.meta["counts"] == {"joint_states": n, "motor_driver/applied": n}
-    # achieved (receive-time) rates are the bag's (formula tested in test_bag_io), not wall-clock luck
+    # achieved (receive-time) rates: plumbing only, the bag's value passed on (formula tested in
+    # test_bag_io); the receive times themselves are bracketed by send and count times above
     assert recording.meta["rates_hz"] == {t: bag[t].rate_hz() for t in ("joint_states", "motor_driver/applied")}
     assert all(r > 0 for r in recording.meta["rates_hz"].values())
 

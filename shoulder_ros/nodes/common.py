@@ -260,21 +260,24 @@ class RateLoop:
         self._timer = node.create_timer(self.period_s, self._on_timer)
 
     # --- driven deadline mode (LoopDriver) -------------------------------------------------------
-    def attach(self, phase_s: float = 0.0) -> None:
+    def attach(self, phase_s: float = 0.0, start_s: float | None = None) -> None:
         """Hand the loop to a :class:`LoopDriver`: the fallback timer stops, deadlines start
-        ``phase_s`` from now."""
+        ``phase_s`` after ``start_s`` (monotonic s; default now)."""
         if self.mode != "deadline":
             raise ValueError("only a deadline-mode RateLoop can be driven")
         if self._timer is not None:
             self._timer.cancel()
         self.driven = True
-        self._next = time.monotonic() + phase_s
+        self._last_tick = None  # driven ticks are timed on the monotonic clock, timer ticks on the node's
+        self._next = (time.monotonic() if start_s is None else start_s) + phase_s
 
     def detach(self) -> None:
         """Back to the fallback timer (the driver stopped)."""
-        if self.driven and self._timer is not None:
-            self._timer.reset()
-        self._timer_next = None  # the timer's grid starts again: nothing to count against
+        if self.driven:
+            if self._timer is not None:
+                self._timer.reset()
+            self._timer_next = None  # the timer's grid starts again: nothing to count against
+            self._last_tick = None
         self.driven = False
 
     @property
@@ -432,8 +435,9 @@ class LoopDriver:
         # a node following /clock (use_sim_time) keeps its fallback timer on ROS time
         self.loops = [lp for lp in loops if lp.mode == "deadline"
                       and not getattr(lp.node.get_clock(), "ros_time_is_active", False)]
+        t0 = time.monotonic()  # one origin: the stagger is exact whatever happens between the attaches
         for i, lp in enumerate(self.loops):
-            lp.attach(lp.period_s * i / len(self.loops) if stagger else 0.0)
+            lp.attach(lp.period_s * i / len(self.loops) if stagger else 0.0, t0)
 
     def spin_once(self, timeout_sec: float = 0.1) -> None:
         now = time.monotonic()

@@ -176,6 +176,14 @@ class JointController(Node):
         if self._first_state_t is None:
             self._first_state_t = self._state_t
 
+    @property
+    def excitation_start_s(self) -> float | None:
+        """When the built-in excitation starts (s, node clock): the first joint_states plus
+        ``excitation_delay_s``; None before the first joint_states or without an excitation."""
+        if self.excitation is None or self._first_state_t is None:
+            return None
+        return self._first_state_t + self.params["excitation_delay_s"]
+
     def _on_command(self, msg: JointState) -> None:
         try:
             cmd = parse_joint_command(msg)

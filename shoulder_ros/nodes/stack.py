@@ -84,7 +84,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - report, stop cleanly, non-zero exit
         # SIGINT shuts the context down first; a callback then failing to publish is the shutdown
         shutting_down = stack.context is not None and not stack.context.ok()
-        if type(exc).__name__ != "ExternalShutdownException" and not shutting_down:
+        if shutting_down and type(exc).__name__ != "ExternalShutdownException":
+            print(f"shoulder-stack: during shutdown: {type(exc).__name__}: {exc}", file=sys.stderr)
+        elif type(exc).__name__ != "ExternalShutdownException":
             print(f"shoulder-stack: error: {exc}", file=sys.stderr)
             rc = 1
     finally:
