@@ -490,3 +490,27 @@ def test_callback_cpu_counts_thread_cpu_of_nested_calls_once():
     before = cc.seconds
     inner()
     assert cc.seconds - before >= 0.02  # counted again at depth 1 after the exception
+
+
+def test_context_outlives_tells_an_error_from_the_shutdown_it_coincides_with(ros_env):
+    """spin_executor re-raises an error only if the context outlives it: a context shut down while
+    it waits (SIGINT's shutdown lands just after the callback failed) is the shutdown."""
+    import threading
+    import time
+
+    import rclpy
+    from rclpy.context import Context
+
+    from shoulder_ros.nodes.common import context_outlives
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))
+    try:
+        t0 = time.monotonic()
+        assert context_outlives(ctx, 0.05) and time.monotonic() - t0 >= 0.05
+        threading.Timer(0.05, lambda: rclpy.shutdown(context=ctx)).start()
+        t0 = time.monotonic()
+        assert not context_outlives(ctx, 10.0) and time.monotonic() - t0 < 5.0
+        assert not context_outlives(ctx, 10.0)  # already down: at once
+    finally:
+        rclpy.try_shutdown(context=ctx)

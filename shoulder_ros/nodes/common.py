@@ -60,7 +60,7 @@ __all__ = [
     "PUB_QOS", "LOOP_SUB_QOS", "CMD_SUB_QOS", "LATEST_SUB_QOS", "contract", "topic", "hw_topic", "JOINT_STATE_NAMES",
     "LINK_JOINTS", "MOTOR_JOINTS", "normalize_overrides", "declare_parameters", "params_file",
     "make_status", "DiagnosticsPublisher", "RateLoop", "ThrottledLog", "stamp_to_s", "s_to_stamp", "run_node",
-    "make_executor", "spin_executor", "named", "clock_s", "now_s", "now_ns", "set_stamp_ns", "NameIndex",
+    "make_executor", "spin_executor", "context_outlives", "named", "clock_s", "now_s", "now_ns", "set_stamp_ns", "NameIndex",
     "LoopDriver", "rate_loops", "CallbackCpu", "configure_realtime", "release_realtime", "realtime_values",
     "make_timing_trace", "save_timing_trace",
 ]
@@ -595,6 +595,16 @@ def make_executor(nodes: Sequence[Node], context=None):
     return ex
 
 
+def context_outlives(ctx, wait_s: float) -> bool:
+    """True if ``ctx`` is still ok ``wait_s`` seconds from now (polled; False once it shuts down)."""
+    end = time.monotonic() + wait_s
+    while ctx.ok():
+        if time.monotonic() >= end:
+            return True
+        time.sleep(0.01)
+    return False
+
+
 def spin_executor(executor, context=None, nodes: Sequence[Node] = ()) -> None:
     """Spin until shutdown with a ``spin_once`` loop (``EventsExecutor.spin()`` ignores signals here).
     The deadline-mode :class:`RateLoop` s of ``nodes`` are driven by a :class:`LoopDriver`."""
@@ -607,9 +617,11 @@ def spin_executor(executor, context=None, nodes: Sequence[Node] = ()) -> None:
             try:
                 driver.spin_once(timeout_sec=0.1)
             except Exception:
-                # SIGINT shuts the context down first; a callback already dispatched by the
-                # EventsExecutor then fails to publish. That is the shutdown, not an error.
-                if ctx.ok():
+                # SIGINT shuts the context down; a callback already dispatched by the EventsExecutor
+                # then fails to publish, or its message fails to convert ("Unable to convert call
+                # argument '0'"), sometimes just before ctx.ok() turns false. That is the shutdown,
+                # not an error: an error is one the context outlives.
+                if context_outlives(ctx, 1.0):
                     raise
                 break
     finally:

@@ -17,6 +17,7 @@ import time
 from typing import Any
 
 from shoulder_ros.model.yamlio import safe_load
+from shoulder_ros.nodes.common import context_outlives
 from shoulder_ros.nodes.harness import NODE_REGISTRY, NodeSpec, Stack, StackError
 
 __all__ = ["main", "parse_overrides"]
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         print("shoulder-stack: interrupted, stopping", file=sys.stderr)
     except Exception as exc:  # noqa: BLE001 - report, stop cleanly, non-zero exit
         # SIGINT shuts the context down first; a callback then failing to publish is the shutdown
-        shutting_down = stack.context is not None and not stack.context.ok()
+        shutting_down = stack.context is not None and not context_outlives(stack.context, 1.0)
         if shutting_down and type(exc).__name__ != "ExternalShutdownException":
             print(f"shoulder-stack: during shutdown: {type(exc).__name__}: {exc}", file=sys.stderr)
         elif type(exc).__name__ != "ExternalShutdownException":
