@@ -348,13 +348,14 @@ def test_loop_driver_ticks_on_absolute_deadlines_and_catches_up_late_ones(ros_co
     # the 10-period stall: the backlog is cut to max_catch_up = 3, the rest is served by the late tick
     assert [n for _, n in ticks[k2:]] == [7, 1, 1, 1], ticks[k2:]
     assert after_stall[0] == 6 and after_stall[1] == pytest.approx(10 * T)
-    # at every tick the loop has served every elapsed period but at most max_catch_up (+1 for the
-    # deadline that may pass while the tick starts), and never runs ahead of the grid
+    # at every tick the loop never runs ahead of the grid (how far behind a tick may be is the
+    # catch-up rule, tested on synthetic times above: the tick's own clock reading here comes after
+    # the driver's, and the process may be stopped in between)
     served = 0
     for t, n in ticks:
         served += n
         elapsed = int((t - t_first) / T) + 1
-        assert elapsed - 4 <= served <= elapsed, (t - t_first, served, elapsed)
+        assert served <= elapsed, (t - t_first, served, elapsed)
     assert 4.5 <= st["period_p50_ms"] <= 5.5 and st["lateness_p50_ms"] >= 0.0
     # staggered: b's deadlines lie half a period after a's (2 loops driven; its ticks:
     # test_loop_driver_staggers_the_loops_it_drives)

@@ -78,7 +78,7 @@ def test_plant_sim_publishes_clock_faster_than_real_time(ros_context):
     # with two CPU hogs on this 2-core machine, 0.99x there at 1 kHz x 2)
     sim_dt = (c1.sec - c0.sec) + 1e-9 * (c1.nanosec - c0.nanosec)
     ratio = sim_dt / (w1 - w0)
-    assert 1.5 < ratio <= 3.2, ratio
+    assert 1.1 < ratio <= 3.2, ratio  # 1.35 with the test process stopped 40 % of the time
     assert plant.loop.period_s == pytest.approx(1.0 / 600.0)  # the loop's grid: 3 x 200 Hz of wall time
     # every period the loop served (its grid runs at 600 Hz of wall time, 1200 in the 2 s) was integrated as one 5 ms
     # step of simulated time or dropped and counted: nothing else moves the simulated clock
