@@ -47,6 +47,18 @@ def spin_for(ex, seconds: float) -> None:
     spin_until(ex, lambda: False, seconds)
 
 
+def catch_up(driver, timeout: float, now: Callable[[], float] = time.monotonic) -> float:
+    """Spin ``driver`` (a LoopDriver) until every passed deadline of its loops has run; returns the
+    instant (``now()``, the loops' clock) by which they had. AssertionError after ``timeout`` s."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        t = now()
+        if min(lp.next_deadline for lp in driver.loops) > t:
+            return t
+        driver.spin_once(0.0)
+    raise AssertionError(f"the loops did not catch up within {timeout} s")
+
+
 def shutdown(ex, *nodes) -> None:
     ex.shutdown()
     for n in nodes:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from rclpy.node import Node
 
-from node_helpers import make_executor, spin_for
+from node_helpers import catch_up, make_executor, spin_for
 
 pytestmark = pytest.mark.ros
 ROS_DOMAIN_ID = 147
@@ -295,36 +295,30 @@ def test_loop_driver_ticks_on_absolute_deadlines_and_catches_up_late_ones(ros_co
     t_first = a.loop.next_deadline  # a's first deadline (phase 0)
     grid_offset_s = b.loop.next_deadline - t_first  # nothing has ticked yet
 
-    def catch_up():
-        """Spin until every passed deadline of a and b has run; the instant by which they had."""
-        end = time.monotonic() + 10.0
-        while time.monotonic() < end:
-            now = clock.monotonic()
-            if min(a.loop.next_deadline, b.loop.next_deadline) > now:
-                return now
-            driver.spin_once(0.0)
-        raise AssertionError("the loops did not catch up")
+    def caught_up():
+        """Every passed deadline of a and b run; the instant (injected clock) by which they had."""
+        return catch_up(driver, 10.0, clock.monotonic)
 
     try:
         assert [lp.driven for lp in (a.loop, b.loop, sim.loop)] == [True, True, False]  # sim time: its timer
         end = time.monotonic() + 10.0
         while a.loop.ticks < 200 and time.monotonic() < end:  # about 1 s at 200 Hz
             driver.spin_once(0.05)
-        t_real = catch_up()
+        t_real = caught_up()
         k = len(seen["a"])
         accounting = (a.loop.ticks, a.loop.missed)
         # a tick 1.5 periods late
         late_by = a.loop.next_deadline
         m0, c0 = a.loop.missed, a.loop.caught_up
         clock.now = late_by + 1.5 * T
-        catch_up()
+        caught_up()
         after_late = (a.loop.missed - m0, a.loop.caught_up - c0, a.loop.next_deadline - late_by)
         # a stall of 10 periods
         k2 = len(seen["a"])
         stall_from = a.loop.next_deadline
         m1 = a.loop.missed
         clock.now = stall_from + 9.5 * T
-        catch_up()
+        caught_up()
         after_stall = (a.loop.missed - m1, a.loop.next_deadline - stall_from)
         st = a.loop.window_stats(10.0)
     finally:

@@ -6,7 +6,7 @@ import time
 import pytest
 from sensor_msgs.msg import JointState
 
-from node_helpers import Probe
+from node_helpers import Probe, catch_up
 
 pytestmark = pytest.mark.ros
 ROS_DOMAIN_ID = 152
@@ -39,13 +39,8 @@ def drive(plant, probe, seconds, writes_per_period, stop_after_s=None, final_set
         return {k: after[k] - before[k] for k in before}
 
     def caught_up():
-        """Spin until the loop's passed deadlines have all run; the instant by which they had."""
-        t_end = time.monotonic() + 5.0
-        while (now := time.monotonic()) < t_end:
-            if plant.loop.next_deadline > now:
-                return now
-            drv.spin_once(0.0)
-        raise AssertionError("plant_sim's loop did not catch up")
+        """Every passed deadline of plant_sim's loop run; the instant by which they had."""
+        return catch_up(drv, 5.0)
 
     try:
         t_wait = time.monotonic() + 5.0

@@ -319,7 +319,7 @@ class RateLoop:
         until_ns = self._timer.time_until_next_call()
         nxt = None if until_ns is None else now + until_ns * 1e-9
         n = 1
-        if self._last_tick is not None and self._timer_next is not None and nxt is not None:
+        if self._timer_next is not None and nxt is not None:  # not the first timer tick since (re)start
             n = max(1, int(round((nxt - self._timer_next) / self.period_s)))
             self.missed += n - 1
         self._timer_next = nxt
@@ -595,8 +595,10 @@ def make_executor(nodes: Sequence[Node], context=None):
     return ex
 
 
-def context_outlives(ctx, wait_s: float) -> bool:
-    """True if ``ctx`` is still ok ``wait_s`` seconds from now (polled; False once it shuts down)."""
+def context_outlives(ctx, wait_s: float = 1.0) -> bool:
+    """True if ``ctx`` is still ok ``wait_s`` seconds from now (polled; False once it shuts down).
+    An exception the context does not outlive is taken as part of the shutdown (SIGINT), not an
+    error (:func:`spin_executor`, the shoulder-stack CLI)."""
     end = time.monotonic() + wait_s
     while ctx.ok():
         if time.monotonic() >= end:
@@ -621,7 +623,7 @@ def spin_executor(executor, context=None, nodes: Sequence[Node] = ()) -> None:
                 # then fails to publish, or its message fails to convert ("Unable to convert call
                 # argument '0'"), sometimes just before ctx.ok() turns false. That is the shutdown,
                 # not an error: an error is one the context outlives.
-                if context_outlives(ctx, 1.0):
+                if context_outlives(ctx):
                     raise
                 break
     finally:

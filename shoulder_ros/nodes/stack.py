@@ -83,11 +83,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("shoulder-stack: interrupted, stopping", file=sys.stderr)
     except Exception as exc:  # noqa: BLE001 - report, stop cleanly, non-zero exit
-        # SIGINT shuts the context down first; a callback then failing to publish is the shutdown
-        shutting_down = stack.context is not None and not context_outlives(stack.context, 1.0)
-        if shutting_down and type(exc).__name__ != "ExternalShutdownException":
+        if type(exc).__name__ == "ExternalShutdownException":
+            pass
+        elif stack.context is not None and not context_outlives(stack.context):
+            # SIGINT shuts the context down; a callback then failing is the shutdown, not an error
             print(f"shoulder-stack: during shutdown: {type(exc).__name__}: {exc}", file=sys.stderr)
-        elif type(exc).__name__ != "ExternalShutdownException":
+        else:
             print(f"shoulder-stack: error: {exc}", file=sys.stderr)
             rc = 1
     finally:
