@@ -4,7 +4,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 import pytest
@@ -12,6 +11,8 @@ import pytest
 from shoulder_ros.model import ConfigError, Plant, load_model
 from shoulder_ros.model.effects import EFFECT_NAMES
 from shoulder_ros.model.parameters import ParameterError, default_robot_yaml, load_robot_parameters
+
+from effect_helpers import write_pitch_brake
 
 
 def test_shipped_models_load_and_full_lists_every_effect():
@@ -69,21 +70,7 @@ def test_bad_model_yaml_is_refused(tmp_path, body, message):
 
 
 def test_user_effect_outside_the_package_takes_part(tmp_path):
-    (tmp_path / "cogging.py").write_text(textwrap.dedent('''
-        import math
-        from shoulder_ros.model.effects import Effect, ParamSpec
-
-        class PitchBrake(Effect):
-            name = "pitch_brake"
-            signature = "pitch velocity"
-            has_torque = True
-
-            def param_specs(self, robot):
-                return (ParamSpec("damping_nm_s", 2.0, 0.0, 100.0, "N m s/rad"),)
-
-            def generalized_torque(self, t_s, signals, values):
-                return (-values["damping_nm_s"] * signals["shoulder_pitch/velocity"], 0.0, 0.0, 0.0)
-    '''))
+    write_pitch_brake(tmp_path / "cogging.py", '(-values["damping_nm_s"] * signals["shoulder_pitch/velocity"], 0.0, 0.0, 0.0)')
     (tmp_path / "m.yaml").write_text("user_effects: [cogging.py]\neffects:\n  rotor_inertia: {}\n  pitch_brake: {damping_nm_s: 5.0}\n")
     cfg = load_model(str(tmp_path / "m.yaml"))
     assert "pitch_brake" in cfg.library and cfg.effects["pitch_brake"] == {"damping_nm_s": 5.0}

@@ -6,7 +6,6 @@ through ``PlantSim._advance`` itself."""
 from __future__ import annotations
 
 import math
-import textwrap
 
 import numpy as np
 import pytest
@@ -14,6 +13,8 @@ import pytest
 from shoulder_ros.model import Plant, SensorModel, load_model
 from shoulder_ros.model import layout as L
 from shoulder_ros.model.plant import PlantStream
+
+from effect_helpers import write_pitch_brake
 
 DT = 1e-3
 N = 300
@@ -166,22 +167,8 @@ def test_sensor_delay_through_the_stream(delay_s):
 
 def test_stream_with_a_user_torque_effect(tmp_path):
     """A user effect's generalised torque (time and signal dependent) enters as in Plant.step."""
-    (tmp_path / "brake.py").write_text(textwrap.dedent('''
-        import math
-        from shoulder_ros.model.effects import Effect, ParamSpec
-
-        class PitchBrake(Effect):
-            name = "pitch_brake"
-            signature = "pitch velocity"
-            has_torque = True
-
-            def param_specs(self, robot):
-                return (ParamSpec("damping_nm_s", 2.0, 0.0, 100.0, "N m s/rad"),)
-
-            def generalized_torque(self, t_s, signals, values):
-                return (-values["damping_nm_s"] * signals["shoulder_pitch/velocity"],
-                        0.05 * math.sin(40.0 * t_s), 0.01 * signals["motor_right/effort"], 0.0)
-    '''))
+    write_pitch_brake(tmp_path / "brake.py", '(-values["damping_nm_s"] * signals["shoulder_pitch/velocity"], '
+                      '0.05 * math.sin(40.0 * t_s), 0.01 * signals["motor_right/effort"], 0.0)')
     (tmp_path / "m.yaml").write_text("user_effects: [brake.py]\neffects:\n  rotor_inertia: {}\n"
                                      "  joint_limits: {}\n  pitch_brake: {damping_nm_s: 5.0}\n")
     cfg = load_model(str(tmp_path / "m.yaml"))
