@@ -40,7 +40,7 @@ def stage_ros(out_dir: str, domain_id: int) -> str:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from .analysis.bag_io import recording_from_bag
+    from .io.bag_io import recording_from_bag
     from .nodes.harness import NodeSpec, Stack
 
     _stage("2/3 ROS: closed loop in simulation, step + teleop twist, recorded to a bag")

@@ -49,11 +49,11 @@ def load_recording(path: str | Path, remap: dict[str, str] | None = None) -> Rec
 
         return load_emps(p)
     if p.suffix.lower() == ".csv":
-        from shoulder_ros.analysis.bag_io import read_csv
+        from shoulder_ros.io.bag_io import read_csv
 
         return read_csv(p)
     if p.is_dir():
-        from shoulder_ros.analysis.bag_io import recording_from_bag
+        from shoulder_ros.io.bag_io import recording_from_bag
 
         return recording_from_bag(p, remap=remap or None)
     raise SystemExit(f"{p}: not a bag directory, .csv or .mat file")
@@ -248,7 +248,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from shoulder_ros.analysis.bag_io import export_bag_csv
+    from shoulder_ros.io.bag_io import export_bag_csv
 
     rec = export_bag_csv(args.data, args.out, remap=parse_remap(args.remap) or None, rate_hz=args.rate)
     print(f"{args.out}: {len(rec)} samples, {len(rec.channels)} channels")

@@ -19,6 +19,7 @@ from typing import Any, Mapping, Protocol
 
 import numpy as np
 
+from ..io.recording import Recording  # one container for io and analysis
 from ..model.effects.base import ParamSpec  # one definition for model and analysis
 
 __all__ = ["ParamSpec", "EffectInfo", "Recording", "ModelFamily", "MODES", "EffectValues"]
@@ -44,38 +45,6 @@ class EffectInfo:
 
     def fit_params(self) -> tuple[ParamSpec, ...]:
         return tuple(p for p in self.params if p.fit)
-
-
-@dataclass
-class Recording:
-    """Measured data on a uniform time grid.
-
-    ``channels`` maps ``<topic>/<joint>/<field>`` (e.g. ``joint_states/motor_right/position``,
-    ``motor_driver/applied/motor_right/effort``) to arrays of the same length as ``t`` (s).
-    """
-
-    t: np.ndarray
-    channels: dict[str, np.ndarray]
-    source: str = ""
-    meta: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def dt(self) -> float:
-        """Median sample period (s), cached per time array (it is asked for on every prediction)."""
-        key = (id(self.t), len(self.t))
-        hit = self.__dict__.get("_dt_cache")
-        if hit is not None and hit[0] == key:
-            return hit[1]
-        dt = float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
-        self.__dict__["_dt_cache"] = (key, dt)
-        return dt
-
-    def __len__(self) -> int:
-        return len(self.t)
-
-    def slice(self, start: int, stop: int) -> "Recording":
-        return Recording(self.t[start:stop], {k: v[start:stop] for k, v in self.channels.items()},
-                         self.source, dict(self.meta))
 
 
 class ModelFamily(Protocol):

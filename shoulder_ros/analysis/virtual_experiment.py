@@ -207,7 +207,7 @@ def write_bag(data: ExperimentData, out: str | Path, storage: str = "sqlite3", t
               progress: Callable[[str], None] | None = None) -> Path:
     """Write ``joint_states``, ``motor_driver/applied``, ``motor_commands`` and ``joint_command``
     (header stamps = receive times = t0 + t) as a rosbag2 directory."""
-    from shoulder_ros.analysis.bag_io import BagWriter
+    from shoulder_ros.io.bag_io import BagWriter
 
     out = Path(out)
     if out.exists():

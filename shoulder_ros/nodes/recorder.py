@@ -25,7 +25,7 @@ from typing import Any
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 
-from shoulder_ros.analysis.bag_io import BagWriter
+from shoulder_ros.io.bag_io import BagWriter
 from shoulder_ros.model.yamlio import safe_load_file
 from shoulder_ros.nodes.common import run_node
 

@@ -28,7 +28,7 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from shoulder_ros.analysis.family import Recording
+from shoulder_ros.io.recording import Recording
 from shoulder_ros.model.yamlio import safe_load_file
 
 __all__ = [
