@@ -24,6 +24,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
+        ("share/" + PACKAGE + "/urdf", glob("urdf/*.urdf")),  # robot_state_publisher / RViz
         *_config_files(),
     ],
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "rosbags", "numba", "matplotlib"],

@@ -38,7 +38,7 @@ def installed(tmp_path_factory) -> Path:
     for f in ("package.xml", "setup.py", "setup.cfg"):
         shutil.copy2(ROOT / f, pkg / f)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    for d in ("resource", "shoulder_ros", "msg_config"):
+    for d in ("resource", "shoulder_ros", "msg_config", "urdf"):
         shutil.copytree(ROOT / d, pkg / d, ignore=ignore)
     env = dict(os.environ)
     env["PATH"] = os.pathsep.join([str(COLCON.parent), env.get("PATH", "")])
@@ -63,6 +63,7 @@ def test_share_files_installed(installed):
     assert (share / "shoulder_ros" / "package.xml").is_file()
     assert (share / "shoulder_ros" / "msg_config" / "robot.yaml").is_file()
     assert (share / "shoulder_ros" / "msg_config" / "contract.yaml").is_file()
+    assert (share / "shoulder_ros" / "urdf" / "shoulder.urdf").is_file()
     assert (share / "ament_index" / "resource_index" / "packages" / "shoulder_ros").is_file()
 
 
