@@ -1,0 +1,852 @@
+"""Check a recording before any verdict: refuse what no analysis can use, cut what is safe to cut,
+and report the physics (standstills, saturation) the engine must know about.
+
+:func:`check_recording` (pure numpy, no fitting) returns a :class:`CheckResult` of
+:class:`Finding` s, each with a severity, the column (channel; ``t`` for the time column,
+``meta:<key>`` for recording metadata), the first row and its time, and a one-line message.
+:func:`clean_recording` applies the fixes the check offers and returns lines saying what it did;
+nothing is cut or resampled silently.
+
+Severities:
+
+- ``error``: no verdict possible as the data stands. ``fix`` says whether :func:`clean_recording`
+  can repair it (``cut``, ``resample``, ``drop``); without a fix, or with ``--no-clean``, the CLI
+  refuses (exit 2).
+- ``handled``: an error that :func:`clean_recording` repaired (``done`` says how).
+- ``warning``: a verdict is possible but the data limits it (saturated input, mixed time bases).
+- ``info``: physics, not a data fault (standstill segments).
+
+Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
+
+- **Too short**: N < 3, or what a cut would keep is under ``MIN_KEEP_SAMPLES``.
+- **Time**: non-finite time, or dt_k <= 0 (time going backwards: a time reset, two runs joined;
+  or a duplicate stamp): a break (cut). 1/T outside [``MIN_RATE_HZ``, ``MAX_RATE_HZ``] = [20 Hz,
+  100 kHz] is an implausible unit (refused, not guessed): a servo recording resolves the
+  dynamics the models filter at 20 Hz (``id_filter_hz``), so it is sampled well above 20 Hz; a
+  time column in ms gives 1 kHz data a "1 Hz" rate and a "duration" 1000x too long, in us or ns
+  far worse. The message names the unit that would give a plausible rate.
+- **Gaps**: dt_k > ``GAP_PERIODS`` T = 3 T (two or more samples missing): a break (cut).
+  1.5 T < dt_k <= 3 T (one or two samples missing) and jitter |dt_k / T - 1| > ``JITTER_TOL``
+  = 1 % (the models step on a uniform grid; 1 % of a period is below any effect they resolve, and
+  above the rounding of stamps stored in us at 1 kHz, 0.1 %) are repaired by resampling onto the
+  uniform grid t_0 + k T (measurements linearly, model inputs ``motor_driver/applied``,
+  ``motor_commands`` held, as :func:`shoulder_ros.io.bag_io.recording_from_bag` aligns bags).
+  Linear interpolation over at most 3 T errs by a T_gap^2 / 8: 1e-4 rad at 1 kHz and 1.8e-3 rad at
+  250 Hz for 100 rad/s^2, below one count of a 1000 counts/rev encoder (6.3e-3 rad).
+- **NaN/inf** in a channel the model uses (its inputs and outputs; every channel without a
+  model): those rows are cut; a channel with no finite value at all is dropped when the model does
+  not need it (an empty link-torque field), refused when it does.
+- **Seams** (two runs joined): position is continuous and velocity bounded, so a step must agree
+  with its neighbours: r_k = dq_k - (dq_{k-1} + dq_{k+1}) / 2 is a jump's size at a position jump
+  and half the velocity change x T at a velocity jump, and of order a T^2 (plus quantisation and
+  noise) otherwise. A seam is an isolated |r_k| above ``SEAM_RATIO`` = 10 x the largest |r| within
+  ``SEAM_WINDOW_S`` = 10 ms (at least 5 samples) on either side (k +- 1 excluded, they carry the
+  jump's own echo), above 10 x the channel's 99th percentile of |r|, and above the floor
+  3 q + 8 s_r (q the encoder quantum: a noise-free quantised smooth motion never gives |r| > 1.5
+  q; s_r the robust spread of r). A torque step changes the acceleration, not the velocity, and
+  an impact is spread over the end stop's 30 Hz contact, so neither is isolated. A break (cut).
+- **Units of angles** (shoulder model, or channels named as the shoulder contract): link
+  angles are limited to +-65 deg = 1.134 rad (DESIGN, robot.yaml); beyond 1.6 rad the end stop
+  (5000 N m/rad) would carry 2300 N m, 50x what both motors can apply at the link (2 x 9 x 20 A x
+  0.123 N m/A = 44 N m), so |q_link| > ``LINK_ANGLE_MAX_RAD`` = 1.6 rad is not a link angle in rad
+  (degrees if it fits +-72). Motors turn 9 (pitch +- yaw), a range of at most 9 x 4 x 1.134 = 40.8
+  rad; a range above ``MOTOR_RANGE_FACTOR`` = 1.2 x that is refused. Small motions in degrees pass
+  those bounds, so two scale tests follow: the encoder quantum found in the data against 2 pi /
+  counts and 360 / counts (robot.yaml counts per rev), and the regression of the measured link
+  angle on the one computed from the motors (Eqs. 1-6), slope 1 (compliance moves it by < 5 %;
+  57.3 or 1/57.3 = degrees). A single axis of unknown kind (metres or radians) gets no unit test.
+- **Saturated input**: a model input held at its extreme value (within 1e-9 relative) for a run
+  of at least max(10 samples, 10 x the channel's median hold length): a clamp (torque or current
+  limit). A step excitation's level is held about as long as its other levels, so it does not
+  qualify. The mask is ``CheckResult.saturated``. ``info`` on ``motor_driver/applied`` (by the
+  contract the torque after the limits, so still the right model input), a ``warning`` on any
+  other input (``motor_commands``: a command before the limit over-states the input there). A
+  noisy measured current at its limit is not exactly constant and is not detected.
+- **Standstill** (physics, reported as ``info``): a position channel whose range over a window of
+  ``STANDSTILL_S`` = 0.1 s stays within one encoder quantum q (noise-free quantised channel) or 6
+  sigma of its noise (unquantised; sigma robust from second differences): |v| < q / 0.1 s, motion
+  the encoder cannot tell from rest over the window. 0.1 s = 2 / 20 Hz, the time the 20 Hz
+  identification low-pass needs to settle, so a shorter stop is smeared by the filter anyway. The
+  mask (any scored position channel at rest) is ``CheckResult.standstill``; inverse dynamics must
+  not score those samples against a sign(v) friction law.
+- **Metadata** (bag recordings; keys filled by ``recording_from_bag`` or the recorder):
+  ``bad_spans`` = [(t0, t1, reason), ...] in recording time (s): cut. ``dropped_steps`` (plant
+  diagnostics): the plant skipped periods, so input and output are misaligned by up to that many
+  periods; without ``bad_spans`` locating them it is refused. ``topic_time_ranges`` =
+  {topic: (first, last)} (s): the recorder stops every topic together, so last stamps more than
+  ``CLOCK_TOL_PERIODS`` = 5 periods (and 10 ms) apart, with first stamps offset by the same
+  amount (within 5 periods), mean topics on different clocks; ranges that do not overlap, the
+  same: refused. ``time_base`` mixing header stamps and receive times across topics: a warning.
+
+A cut keeps the longest clean segment, and is applied only when it keeps at least
+``MIN_KEEP_FRACTION`` = 80 % of the samples (typically a bad start or end): a shorter remainder is
+a different experiment (other excitation) and the user chooses; the message names the longest
+clean span so they can.
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from shoulder_ros.io.recording import Recording
+
+__all__ = ["Finding", "CheckResult", "RecordingError", "InputError", "check_recording", "clean_recording",
+           "check_and_clean", "standstill_mask", "encoder_quantum", "MIN_KEEP_FRACTION"]
+
+MIN_RATE_HZ = 20.0
+MAX_RATE_HZ = 1.0e5
+GAP_PERIODS = 3.0
+MISSING_PERIODS = 1.5
+JITTER_TOL = 0.01
+SEAM_RATIO = 10.0
+SEAM_WINDOW_S = 0.01
+STANDSTILL_S = 0.1
+LINK_LIMIT_RAD = math.radians(65.0)
+LINK_ANGLE_MAX_RAD = 1.6
+MOTOR_TO_LINK = 9.0  # shoulder_ros.model.kinematics.MOTOR_TO_PULLEY (two 3:1 stages)
+MOTOR_RANGE_FACTOR = 1.2
+SATURATION_MIN_RUN = 10
+CLOCK_TOL_PERIODS = 5.0
+MIN_KEEP_FRACTION = 0.8
+MIN_KEEP_SAMPLES = 100
+INPUT_TOPICS = ("motor_driver/applied", "motor_commands")
+SHOULDER_LINKS = ("shoulder_pitch", "shoulder_yaw")
+SHOULDER_MOTORS = ("motor_right", "motor_left")
+
+
+class InputError(ValueError):
+    """Bad user input (a recording or a model file): the CLI prints ``lines`` and exits 2."""
+
+    def __init__(self, message: str, lines: Sequence[str] | None = None):
+        super().__init__(message)
+        self.lines = list(lines) if lines else [message]
+
+
+class RecordingError(InputError):
+    """A recording that cannot be read or analysed (one line per reason in ``lines``)."""
+
+
+@dataclass
+class Finding:
+    """One result of the check (see the module docstring for codes and severities)."""
+
+    code: str
+    severity: str  # "error" | "handled" | "warning" | "info"
+    channel: str  # column name, "t", or "meta:<key>"
+    message: str
+    row: int | None = None
+    time_s: float | None = None
+    fix: str | None = None  # "cut" | "resample" | "drop" | None
+    done: str = ""
+    count: int = 0
+    file_line: int | None = None  # line in the source file (CSV) holding ``row``
+
+    def line(self, file: str = "") -> str:
+        """``<file>: <column> row <k> (t=<s> s): <message>`` (one line)."""
+        where = self.channel
+        if self.row is not None:
+            where += f" row {self.row}"
+            paren = [f"line {self.file_line}"] if self.file_line is not None else []
+            if self.time_s is not None and math.isfinite(self.time_s):
+                paren.append(f"t={self.time_s:.6g} s")
+            if paren:
+                where += f" ({', '.join(paren)})"
+        head = f"{file}: " if file else ""
+        tail = f"; {self.done}" if self.done else ""
+        return f"{head}{where}: {self.message}{tail}"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"code": self.code, "severity": self.severity, "channel": self.channel, "row": self.row,
+                "t_s": self.time_s, "message": self.message, "fix": self.fix, "done": self.done,
+                "count": self.count, "file_line": self.file_line}
+
+
+@dataclass
+class CheckResult:
+    """Findings and masks of :func:`check_recording` for one recording."""
+
+    source: str
+    n: int
+    period_s: float
+    findings: list[Finding]
+    standstill: np.ndarray  # bool (n,): any scored position channel at rest
+    standstill_by_channel: dict[str, np.ndarray]
+    saturated: np.ndarray  # bool (n,): a model input held at its extreme (clamp)
+    keep: tuple[int, int]  # [i0, i1): the longest clean segment (the cut clean_recording makes)
+    cut_rows: np.ndarray  # bool (n,): rows that cannot be used (NaN, bad spans)
+    breaks: np.ndarray  # int: row indices where a new segment starts (gaps, seams, time resets)
+    resample: bool
+    drop_channels: list[str]
+    quanta: dict[str, float]
+    thresholds: dict[str, Any] = field(default_factory=dict)
+    elapsed_s: float = 0.0
+
+    def blocking(self, clean: bool = True) -> list[Finding]:
+        """Errors that refuse the recording: no fix, or any error when ``clean`` is False."""
+        return [f for f in self.findings if f.severity == "error" and (not clean or f.fix is None)]
+
+    def ok(self, clean: bool = True) -> bool:
+        return not self.blocking(clean)
+
+    @property
+    def needs_cleaning(self) -> bool:
+        return any(f.severity == "error" and f.fix for f in self.findings)
+
+    def by_severity(self, *sev: str) -> list[Finding]:
+        return [f for f in self.findings if f.severity in sev]
+
+    def standstill_segments(self) -> list[tuple[int, int]]:
+        return _runs(self.standstill)
+
+    def as_dict(self, t: np.ndarray | None = None) -> dict[str, Any]:
+        """JSON-able summary (index spans [i0, i1); times when ``t`` is given)."""
+        def spans(mask: np.ndarray) -> dict[str, Any]:
+            r = _runs(mask)
+            out: dict[str, Any] = {"count": len(r), "samples": int(mask.sum()),
+                                   "total_s": float(mask.sum() * self.period_s), "spans": [list(s) for s in r]}
+            if t is not None and len(t) == self.n:
+                out["spans_s"] = [[float(t[a]), float(t[b - 1])] for a, b in r]
+            return out
+
+        return {"ok": self.ok(True), "ok_without_cleaning": self.ok(False), "source": self.source,
+                "samples": self.n, "period_s": self.period_s, "findings": [f.as_dict() for f in self.findings],
+                "standstill": spans(self.standstill),
+                "standstill_by_channel": {k: spans(v) for k, v in self.standstill_by_channel.items()},
+                "saturated": spans(self.saturated), "keep": list(self.keep), "resample": self.resample,
+                "drop_channels": list(self.drop_channels), "quanta": dict(self.quanta),
+                "thresholds": dict(self.thresholds), "elapsed_s": self.elapsed_s}
+
+
+# ----------------------------------------------------------------------------------------- helpers
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) index runs where ``mask`` is True."""
+    m = np.asarray(mask, dtype=bool)
+    if not m.any():
+        return []
+    d = np.diff(np.concatenate(([0], m.view(np.int8), [0])))
+    starts, stops = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    return [(int(a), int(b)) for a, b in zip(starts, stops)]
+
+
+def _rolling_max(x: np.ndarray, w: int) -> np.ndarray:
+    """max(x[i:i+w]) for i = 0..len(x)-w (van Herk / Gil-Werman: two block scans, O(n)); NaN
+    propagates (a window holding NaN gives NaN)."""
+    n = len(x)
+    nb = -(-n // w)
+    pad = np.full(nb * w, -np.inf)
+    pad[:n] = x
+    blocks = pad.reshape(nb, w)
+    pre = np.maximum.accumulate(blocks, axis=1).ravel()
+    suf = np.maximum.accumulate(blocks[:, ::-1], axis=1)[:, ::-1].ravel()
+    m = n - w + 1
+    return np.maximum(suf[:m], pre[w - 1: w - 1 + m])
+
+
+def _robust_std(x: np.ndarray, at_most: int = 20000) -> float:
+    """1.4826 x the median absolute deviation (the std of a normal core), from at most
+    ``at_most`` evenly strided finite samples (enough for the 1-2 significant digits used)."""
+    x = x[:: max(1, len(x) // at_most)]
+    x = x[np.isfinite(x)]
+    if len(x) == 0:
+        return 0.0
+    return 1.4826 * float(np.median(np.abs(x - np.median(x))))
+
+
+def encoder_quantum(x: np.ndarray) -> float:
+    """The quantum of a quantised position channel (one encoder count in the channel's unit), or 0.
+
+    The smallest steps between samples (those within 1.5x the 1st percentile of the nonzero
+    steps) give the candidate; the channel counts as quantised when at least 98 % of its nonzero
+    steps are integer multiples of it within 2 %.
+    """
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    if len(x) < 20:
+        return 0.0
+    d = np.abs(np.diff(x))
+    scale = float(np.max(np.abs(x)))
+    d = d[d > 1e-12 * max(scale, 1e-300)]
+    if len(d) < 20:
+        return 0.0
+    k = len(d) // 100
+    q0 = float(np.partition(d, k)[k])
+    q = float(np.median(d[d <= 1.5 * q0]))
+    if not q > 0:
+        return 0.0
+    r = d[:: max(1, len(d) // 20000)] / q  # 20,000 steps decide it
+    if np.mean(np.abs(r - np.rint(r)) < 0.02) < 0.98:
+        return 0.0
+    return q
+
+
+def _is_input(channel: str) -> bool:
+    return channel.startswith(INPUT_TOPICS)
+
+
+def _joint(channel: str) -> str:
+    parts = channel.split("/")
+    return parts[-2] if len(parts) >= 2 else channel
+
+
+def _used_channels(rec: Recording, family: Any) -> tuple[list[str], set[str]]:
+    """(channels the model reads, the ones it cannot do without). Without a model: every channel."""
+    if family is None:
+        return list(rec.channels), set()
+    used: list[str] = []
+    required: set[str] = set()
+    try:
+        ins = list(family.input_channels(rec))
+        required |= set(ins)
+        used += ins
+        for m in getattr(family, "modes", lambda: ())():
+            outs = family.output_channels(rec, m)
+            if getattr(family, "kind", "") == "single_axis":
+                required |= set(outs)
+            used += outs
+        if getattr(family, "kind", "") == "shoulder":
+            required |= {f"joint_states/{m}/position" for m in SHOULDER_MOTORS}
+            used += [f"joint_states/{m}/position" for m in SHOULDER_MOTORS]
+    except Exception:  # noqa: BLE001 - a family that cannot name its channels: check everything
+        return list(rec.channels), set()
+    seen: list[str] = []
+    for c in used:
+        if c in rec.channels and c not in seen:
+            seen.append(c)
+    return seen, required
+
+
+def _shoulder_sensors(family: Any) -> tuple[float, float]:
+    """(motor, link) encoder counts per revolution: from the family's robot, else robot.yaml."""
+    cfg = getattr(family, "cfg", None)
+    if cfg is None:
+        from shoulder_ros.model import load_model
+
+        cfg = load_model("nominal")
+    s = cfg.robot.sensors
+    return float(s.motor_counts_per_rev), float(s.link_counts_per_rev)
+
+
+# ------------------------------------------------------------------------------------------ checks
+class _Checker:
+    def __init__(self, rec: Recording, family: Any):
+        self.rec = rec
+        self.family = family
+        self.t = np.asarray(rec.t, dtype=float)
+        self.n = len(self.t)
+        self.findings: list[Finding] = []
+        self.cut_rows = np.zeros(self.n, dtype=bool)
+        self.breaks: set[int] = set()
+        self.resample = False
+        self.drop: list[str] = []
+        self.quanta: dict[str, float] = {}
+        self.thresholds: dict[str, Any] = {}
+        self.T = 0.0
+        self.used, self.required = _used_channels(rec, family)
+
+    def add(self, code: str, severity: str, channel: str, message: str, row: int | None = None,
+            fix: str | None = None, count: int = 0) -> Finding:
+        ts = float(self.t[row]) if row is not None and 0 <= row < self.n else None
+        first = (self.rec.meta or {}).get("csv_first_data_line")
+        line = int(first) + row if isinstance(first, int) and row is not None and 0 <= row < self.n else None
+        f = Finding(code, severity, channel, message, row, ts, fix, count=count, file_line=line)
+        self.findings.append(f)
+        return f
+
+    # time ------------------------------------------------------------------------------------
+    def time(self) -> bool:
+        t = self.t
+        if self.n < 3:
+            self.add("too_short", "error", "t", f"{self.n} samples: nothing to analyse")
+            return False
+        bad = ~np.isfinite(t)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            self.add("time_nonfinite", "error", "t", f"non-finite time ({int(bad.sum())} rows)", k, "cut",
+                     int(bad.sum()))
+            self.cut_rows |= bad
+            self.breaks.update(int(i) for i in np.flatnonzero(bad))
+        tf = np.where(bad, np.nan, t)
+        dt = np.diff(tf)
+        ok = np.isfinite(dt) & (dt > 0)
+        if ok.sum() < 2:
+            self.add("time_unit", "error", "t", "time does not increase: no sample period")
+            return False
+        T = float(np.median(dt[ok]))
+        self.T = T
+        rate = 1.0 / T
+        self.thresholds.update({"period_s": T, "gap_s": GAP_PERIODS * T, "jitter_tol": JITTER_TOL})
+        if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+            guess = ""
+            for unit, f in (("ms", 1e-3), ("us", 1e-6), ("ns", 1e-9), ("min", 60.0), ("h", 3600.0)):
+                if MIN_RATE_HZ <= 1.0 / (T * f) <= MAX_RATE_HZ:
+                    guess = (f"; if t is in {unit}, the rate is {1.0 / (T * f):.4g} Hz and the duration "
+                             f"{(t[-1] - t[0]) * f:.4g} s: convert t to seconds")
+                    break
+            self.add("time_unit", "error", "t",
+                     f"median period {T:.4g} 's' = {rate:.4g} Hz over {t[-1] - t[0]:.4g} 's', outside the "
+                     f"{MIN_RATE_HZ:g} Hz - {MAX_RATE_HZ:g} Hz of a servo recording{guess}", 0)
+            return False
+        back = np.flatnonzero(np.isfinite(dt) & (dt <= 0))
+        if len(back):
+            k = int(back[0])
+            what = ("duplicate time stamp" if dt[k] == 0 else
+                    f"time goes back by {-dt[k]:.6g} s (a time reset: two runs joined?)")
+            self.add("time_backwards", "error", "t",
+                     f"{what}; {len(back)} such rows" if len(back) > 1 else what, k + 1, "cut", len(back))
+            self.breaks.update(int(i) + 1 for i in back)
+        gaps = np.flatnonzero(ok & (dt > GAP_PERIODS * T))
+        if len(gaps):
+            k = int(gaps[np.argmax(dt[gaps])])
+            self.add("gap", "error", "t",
+                     f"{len(gaps)} gap(s) longer than {GAP_PERIODS:g} periods ({GAP_PERIODS * T:.4g} s); "
+                     f"the largest {dt[k]:.4g} s, about {dt[k] / T - 1:.0f} samples missing", k + 1, "cut",
+                     len(gaps))
+            self.breaks.update(int(i) + 1 for i in gaps)
+        rel = dt / T - 1.0
+        small = ok & (dt <= GAP_PERIODS * T)
+        jit = small & (np.abs(rel) > JITTER_TOL)
+        if jit.any():
+            k = int(np.flatnonzero(jit)[np.argmax(np.abs(rel[jit]))])
+            miss = int((small & (dt > MISSING_PERIODS * T)).sum())
+            lo, hi = np.percentile(dt[small], [1, 99])
+            self.add("non_uniform", "error", "t",
+                     f"non-uniform stamps: {int(jit.sum())} periods off the median {T:.6g} s by more than "
+                     f"{100 * JITTER_TOL:g} % (1-99 % range {lo:.6g}..{hi:.6g} s, {miss} with 1-2 samples "
+                     f"missing; worst {dt[k]:.6g} s)", k + 1, "resample", int(jit.sum()))
+            self.resample = True
+        return True
+
+    # values ----------------------------------------------------------------------------------
+    def values(self) -> None:
+        for c in self.rec.channels:
+            x = np.asarray(self.rec.channels[c], dtype=float)
+            if x.shape != self.t.shape:
+                self.add("shape", "error", c, f"{x.size} values for {self.n} time stamps")
+                continue
+            bad = ~np.isfinite(x)
+            if not bad.any():
+                continue
+            used = c in self.used
+            if bad.all():
+                if c in self.required:
+                    self.add("empty_channel", "error", c, "no finite value, and the model needs this channel", 0)
+                elif used:
+                    self.add("empty_channel", "error", c, "no finite value", 0, "drop")
+                    self.drop.append(c)
+                else:
+                    self.add("empty_channel", "info", c, "no finite value; not used by the model", 0)
+                continue
+            k = int(np.flatnonzero(bad)[0])
+            runs = _runs(bad)
+            kinds = sorted({"NaN" if math.isnan(v) else ("+inf" if v > 0 else "-inf") for v in x[bad][:1000]})
+            msg = (f"{int(bad.sum())} non-finite value(s) ({'/'.join(kinds)}) in {len(runs)} run(s), "
+                   f"the first {runs[0][1] - runs[0][0]} row(s) long")
+            if used:
+                self.add("nonfinite", "error", c, msg, k, "cut", int(bad.sum()))
+                self.cut_rows |= bad
+            else:
+                self.add("nonfinite", "info", c, msg + "; not used by the model", k, None, int(bad.sum()))
+
+    # position channels -------------------------------------------------------------------------
+    def _positions(self) -> list[str]:
+        return [c for c in self.used if c.endswith("/position") and not _is_input(c) and c not in self.drop]
+
+    def positions(self) -> None:
+        n = self.n
+        win = max(5, int(round(SEAM_WINDOW_S / self.T)))
+        self.standstill_by_channel: dict[str, np.ndarray] = {}
+        nw = max(3, int(round(STANDSTILL_S / self.T)))
+        self.thresholds.update({"seam_window_samples": win, "standstill_window_samples": nw,
+                                "standstill_s": nw * self.T})
+        for c in self._positions():
+            x = np.asarray(self.rec.channels[c], dtype=float)
+            q = encoder_quantum(x)
+            self.quanta[c] = q
+            d1 = np.diff(x)
+            # seams ------------------------------------------------------------------------
+            if len(d1) >= 2 * win + 3:
+                r = np.full(len(d1), np.nan)
+                r[1:-1] = d1[1:-1] - 0.5 * (d1[:-2] + d1[2:])
+                a = np.abs(r)
+                fin = np.isfinite(a)
+                sub = a[:: max(1, len(a) // 20000)]
+                sub = sub[np.isfinite(sub)]
+                p99 = float(np.percentile(sub, 99)) if len(sub) > 100 else 0.0
+                floor = max(3.0 * q + 8.0 * _robust_std(r), SEAM_RATIO * p99,
+                            1e-12 * max(float(np.nanmax(np.abs(x))), 1e-300))
+                cand = np.flatnonzero(fin & (a > floor))
+                seams: list[int] = []
+                for k in cand:
+                    lo = a[max(0, k - win): max(0, k - 1)]
+                    hi = a[k + 2: k + win + 1]
+                    nb = np.concatenate((lo, hi))
+                    nb = nb[np.isfinite(nb)]
+                    m = float(nb.max()) if len(nb) else 0.0
+                    if a[k] > SEAM_RATIO * m and not (seams and k - seams[-1] <= 2):
+                        seams.append(int(k))
+                if seams:
+                    k0 = seams[0]
+                    self.add("seam", "error", c,
+                             f"{len(seams)} seam(s): a step of {d1[k0]:.4g} where the neighbouring steps "
+                             f"({d1[k0 - 1]:.4g}, {d1[k0 + 1]:.4g}) allow {floor:.3g} at most (two runs joined?)",
+                             k0 + 1, "cut", len(seams))
+                    self.breaks.update(k + 1 for k in seams)
+            # standstill --------------------------------------------------------------------
+            if q > 0:
+                band = q * (1.0 + 1e-6)
+            else:
+                band = max(6.0 * _robust_std(np.diff(d1)) / math.sqrt(6.0), 1e-9 * max(float(np.nanmax(np.abs(x))), 1e-300))
+            mask = np.zeros(n, dtype=bool)
+            if n >= nw:
+                rng = _rolling_max(x, nw) + _rolling_max(-x, nw)
+                still = rng <= band  # windows holding NaN give NaN: False
+                cs = np.concatenate(([0], np.cumsum(still)))
+                idx = np.arange(n)
+                # sample i is at rest if a resting window starts in [i - nw + 1, i]
+                mask = (cs[np.minimum(idx + 1, len(still))] - cs[np.clip(idx - nw + 1, 0, len(still))]) > 0
+            self.standstill_by_channel[c] = mask
+            self.thresholds.setdefault("standstill_band", {})[c] = band
+
+    def standstill(self) -> np.ndarray:
+        masks = list(self.standstill_by_channel.values())
+        out = np.zeros(self.n, dtype=bool)
+        for m in masks:
+            out |= m
+        segs = _runs(out)
+        if segs:
+            tot = out.sum() * self.T
+            where = ", ".join(f"{self.t[a]:.3g}-{self.t[b - 1]:.3g} s" for a, b in segs[:4])
+            more = f" and {len(segs) - 4} more" if len(segs) > 4 else ""
+            chans = sorted(_joint(c) for c, m in self.standstill_by_channel.items() if m.any())
+            self.add("standstill", "info", "position",
+                     f"{len(segs)} standstill segment(s), {tot:.3g} s in all ({100 * out.mean():.1f} %): {where}"
+                     f"{more} ({', '.join(chans)}; |v| below one encoder count per {STANDSTILL_S:g} s): physics, "
+                     "not error; samples at rest are not scored against sign(v) friction", segs[0][0],
+                     count=len(segs))
+        return out
+
+    # units of angles (shoulder) -----------------------------------------------------------------
+    def angle_units(self) -> None:
+        kind = getattr(self.family, "kind", None)
+        ch = self.rec.channels
+        names = {_joint(c) for c in ch}
+        if kind not in (None, "shoulder") or not (set(SHOULDER_MOTORS) <= names or set(SHOULDER_LINKS) <= names):
+            return
+        pos = {j: np.asarray(ch[f"joint_states/{j}/position"], float) for j in (*SHOULDER_LINKS, *SHOULDER_MOTORS)
+               if f"joint_states/{j}/position" in ch and f"joint_states/{j}/position" not in self.drop}
+        try:
+            cpr_m, cpr_l = _shoulder_sensors(self.family)
+        except Exception:  # noqa: BLE001 - robot.yaml unavailable: skip the quantum test
+            cpr_m = cpr_l = 0.0
+        bad: set[str] = set()
+        for j, x in pos.items():
+            c = f"joint_states/{j}/position"
+            fin = np.isfinite(x)
+            if not fin.any():
+                continue
+            link = j in SHOULDER_LINKS
+            k = int(np.nanargmax(np.abs(x)))
+            if link and abs(x[k]) > LINK_ANGLE_MAX_RAD:
+                deg = abs(x[k]) <= math.degrees(LINK_LIMIT_RAD) * 1.1
+                self.add("angle_unit", "error", c,
+                         f"link angle {x[k]:.4g} beyond {LINK_ANGLE_MAX_RAD:g} rad (limits +-65 deg = "
+                         f"{LINK_LIMIT_RAD:.3f} rad): " + ("looks like degrees; convert to rad" if deg else
+                                                           "not a link angle in rad"), k)
+                bad.add(j)
+                continue
+            span = float(np.nanmax(x) - np.nanmin(x))
+            lim = MOTOR_RANGE_FACTOR * MOTOR_TO_LINK * 4.0 * LINK_LIMIT_RAD
+            if not link and span > lim:
+                self.add("angle_unit", "error", c,
+                         f"motor range {span:.4g} above the {lim:.3g} rad the link limits allow "
+                         f"({MOTOR_TO_LINK:g} x (pitch +- yaw)): degrees, or not this robot", k)
+                bad.add(j)
+                continue
+            cpr = cpr_l if link else cpr_m
+            qd = self.quanta.get(c) or encoder_quantum(x)
+            if cpr > 0 and qd > 0:
+                q_rad, q_deg = 2 * math.pi / cpr, 360.0 / cpr
+                if abs(qd / q_deg - 1.0) < 0.02:
+                    self.add("angle_unit", "error", c,
+                             f"encoder quantum {qd:.5g} = 360/{cpr:g} (degrees), not 2 pi/{cpr:g} = {q_rad:.5g} rad: "
+                             "convert to rad", k)
+                    bad.add(j)
+        # scale of link angles against the motors (Eqs. 1-6)
+        if all(m in pos for m in SHOULDER_MOTORS) and not bad:
+            mr, ml = pos["motor_right"], pos["motor_left"]
+            est = {"shoulder_pitch": (mr + ml) / (2 * MOTOR_TO_LINK), "shoulder_yaw": (mr - ml) / (2 * MOTOR_TO_LINK)}
+            q_link_from_motor = 2 * math.pi / cpr_m / (2 * MOTOR_TO_LINK) if cpr_m else 0.0
+            for j in SHOULDER_LINKS:
+                if j not in pos:
+                    continue
+                y, xm = pos[j], est[j]
+                ok = np.isfinite(y) & np.isfinite(xm)
+                if ok.sum() < 10:
+                    continue
+                xm0 = xm[ok] - xm[ok].mean()
+                y0 = y[ok] - y[ok].mean()
+                span = float(xm0.max() - xm0.min())
+                if span < max(50 * q_link_from_motor, 1e-3):
+                    continue
+                slope = float(np.sum(xm0 * y0) / np.sum(xm0 * xm0))  # no BLAS call (thread start-up)
+                if not 0.8 <= abs(slope) <= 1.25:
+                    c = f"joint_states/{j}/position"
+                    deg = 180 / math.pi
+                    why = ("the link looks like degrees" if abs(abs(slope) / deg - 1) < 0.15 else
+                           "the motors look like degrees" if abs(abs(slope) * deg - 1) < 0.15 else
+                           "wrong units, transmission ratio or encoder counts")
+                    self.add("angle_unit", "error", c,
+                             f"link angle = {slope:.4g} x the angle the motors give (Eqs. 1-6: 1): {why}", 0)
+
+    # saturated input ---------------------------------------------------------------------------
+    def saturation(self) -> np.ndarray:
+        out = np.zeros(self.n, dtype=bool)
+        for c in self.used:
+            if not _is_input(c) or c in self.drop:
+                continue
+            u = np.asarray(self.rec.channels[c], dtype=float)
+            fin = np.isfinite(u)
+            if fin.sum() < SATURATION_MIN_RUN:
+                continue
+            hi, lo = float(np.max(u[fin])), float(np.min(u[fin]))
+            scale = max(abs(hi), abs(lo))
+            if scale == 0 or hi == lo:
+                continue
+            tol = 1e-9 * scale
+            change = np.flatnonzero(np.abs(np.diff(u)) > tol) + 1
+            starts = np.concatenate(([0], change))
+            stops = np.concatenate((change, [self.n]))
+            lens = stops - starts
+            med = float(np.median(lens))
+            need = max(SATURATION_MIN_RUN, 10.0 * med)
+            vals = u[starts]
+            ext = (np.abs(vals - hi) <= tol) | (np.abs(vals - lo) <= tol)
+            sat = np.flatnonzero(ext & (lens >= need) & (np.abs(vals) > 0.5 * scale))
+            if not len(sat):
+                continue
+            m = np.zeros(self.n, dtype=bool)
+            for i in sat:
+                m[starts[i]:stops[i]] = True
+            out |= m
+            i0 = int(sat[0])
+            applied = c.startswith("motor_driver/applied")
+            self.add("saturated", "info" if applied else "warning", c,
+                     f"held at its extreme {vals[i0]:.6g} for {len(sat)} run(s), {m.sum() * self.T:.3g} s in all "
+                     f"(runs >= {need:.0f} samples; a torque or current limit): "
+                     + ("the torque after the limit (the contract's motor_driver/applied), so still the right model "
+                        "input" if applied else "a command recorded before the limit over-states the input there"),
+                     int(starts[i0]), count=len(sat))
+        return out
+
+    # metadata ------------------------------------------------------------------------------------
+    def metadata(self) -> None:
+        meta = self.rec.meta or {}
+        t = self.t
+        spans = meta.get("bad_spans") or []
+        for sp in spans:
+            try:
+                t0, t1 = float(sp[0]), float(sp[1])
+                reason = str(sp[2]) if len(sp) > 2 else "marked bad"
+            except (TypeError, ValueError, IndexError):
+                self.add("meta", "warning", "meta:bad_spans", f"unreadable span {sp!r}")
+                continue
+            m = (t >= t0) & (t <= t1)
+            k = int(np.flatnonzero(m)[0]) if m.any() else int(np.searchsorted(t, t0))
+            self.add("bad_span", "error", "meta:bad_spans", f"{reason}: {t0:.6g}..{t1:.6g} s ({int(m.sum())} rows)",
+                     min(k, self.n - 1), "cut", int(m.sum()))
+            self.cut_rows |= m
+            if not m.any() and 0 < k < self.n:
+                self.breaks.add(k)
+        dropped = meta.get("dropped_steps")
+        if isinstance(dropped, dict):
+            dropped = sum(int(v) for v in dropped.values())
+        if dropped:
+            if spans:
+                self.add("dropped_steps", "info", "meta:dropped_steps",
+                         f"the plant dropped {int(dropped)} step(s); located by bad_spans (cut there)")
+            else:
+                T = self.T or float(meta.get("grid_period_s", 0.0) or 0.0)
+                self.add("dropped_steps", "error", "meta:dropped_steps",
+                         f"the plant dropped {int(dropped)} step(s) (input and output misaligned by up to "
+                         f"{int(dropped) * T:.4g} s) at unknown times: no bad_spans locate them")
+        ranges = meta.get("topic_time_ranges") or {}
+        if len(ranges) >= 2:
+            T = self.T
+            tol = max(CLOCK_TOL_PERIODS * T, 0.01)
+            items = [(k, float(v[0]), float(v[1])) for k, v in ranges.items()]
+            ref = items[0]
+            for name, a, b in items[1:]:
+                ds, de = a - ref[1], b - ref[2]
+                if a > ref[2] or ref[1] > b:
+                    self.add("clock", "error", f"meta:topic_time_ranges",
+                             f"{name} ({a:.6g}..{b:.6g} s) and {ref[0]} ({ref[1]:.6g}..{ref[2]:.6g} s) do not "
+                             "overlap: different clocks")
+                elif abs(de) > tol and abs(ds - de) <= CLOCK_TOL_PERIODS * T:
+                    self.add("clock", "error", "meta:topic_time_ranges",
+                             f"{name} is offset from {ref[0]} by {de:.4g} s at both ends (stops {de:.4g} s, starts "
+                             f"{ds:.4g} s apart): different clocks")
+        tb = meta.get("time_base") or {}
+        if len(tb) >= 2:
+            kinds = {k: ("header" if v.get("header_stamp", 0) and not v.get("receive_time", 0) else
+                         "receive" if v.get("receive_time", 0) and not v.get("header_stamp", 0) else "mixed")
+                     for k, v in tb.items() if isinstance(v, dict)}
+            if len(set(kinds.values())) > 1:
+                self.add("time_base", "warning", "meta:time_base",
+                         "topics time-stamped differently (" + ", ".join(f"{k}: {v}" for k, v in kinds.items())
+                         + "): header stamps and receive times may be on different clocks")
+
+    # the cut ---------------------------------------------------------------------------------------
+    def keep(self) -> tuple[int, int]:
+        n = self.n
+        good = ~self.cut_rows
+        cut = np.zeros(n, dtype=bool)
+        cut[0] = True
+        cut[1:] = good[1:] != good[:-1]
+        for b in self.breaks:
+            if 0 < b < n:
+                cut[b] = True
+        seg = np.cumsum(cut) - 1
+        counts = np.bincount(seg[good], minlength=int(seg[-1]) + 1) if good.any() else np.zeros(1, int)
+        if not good.any():
+            return (0, 0)
+        best = int(np.argmax(counts))
+        idx = np.flatnonzero(seg == best)
+        return (int(idx[0]), int(idx[-1]) + 1)
+
+    def finish_cut(self, keep: tuple[int, int]) -> None:
+        cuts = [f for f in self.findings if f.severity == "error" and f.fix == "cut"]
+        if not cuts:
+            return
+        i0, i1 = keep
+        share = (i1 - i0) / self.n
+        t = self.t
+        span = f"rows {i0}..{i1 - 1}" + (f" (t={t[i0]:.6g}..{t[i1 - 1]:.6g} s)" if i1 > i0 else "")
+        if share < MIN_KEEP_FRACTION or (i1 - i0) < MIN_KEEP_SAMPLES:
+            for f in cuts:
+                f.fix = None
+                f.message += (f"; the longest clean span is {span}, {100 * share:.0f} % of the data (under the "
+                              f"{100 * MIN_KEEP_FRACTION:.0f} % a safe cut keeps): cut it yourself or fix the file")
+        else:
+            for f in cuts:
+                f.message += f"; cutting keeps {span}, {100 * share:.1f} %"
+
+
+def check_recording(rec: Recording, family: Any = None) -> CheckResult:
+    """Check ``rec`` (for the model ``family`` if given: only the channels it uses count, and its
+    robot's encoder counts) against the rules of the module docstring. Pure numpy, no fitting."""
+    t0 = _time.perf_counter()
+    ck = _Checker(rec, family)
+    n = ck.n
+    empty = np.zeros(n, dtype=bool)
+    ck.standstill_by_channel = {}
+    standstill, saturated = empty, empty.copy()
+    if ck.time():
+        ck.values()
+        ck.metadata()
+        ck.positions()
+        ck.angle_units()
+        standstill = ck.standstill()
+        saturated = ck.saturation()
+    keep = ck.keep() if n else (0, 0)
+    ck.finish_cut(keep)
+    res = CheckResult(rec.source, n, ck.T, ck.findings, standstill, ck.standstill_by_channel, saturated, keep,
+                      ck.cut_rows, np.array(sorted(ck.breaks), dtype=int), ck.resample, ck.drop, ck.quanta,
+                      ck.thresholds)
+    res.elapsed_s = _time.perf_counter() - t0
+    return res
+
+
+# ------------------------------------------------------------------------------------------ cleaning
+def _resample(rec: Recording, T: float) -> Recording:
+    t = np.asarray(rec.t, dtype=float)
+    n = int(math.floor((t[-1] - t[0]) / T + 1e-9)) + 1
+    grid = t[0] + np.arange(n) * T
+    ch: dict[str, np.ndarray] = {}
+    for c, x in rec.channels.items():
+        x = np.asarray(x, dtype=float)
+        if _is_input(c):
+            idx = np.clip(np.searchsorted(t, grid + 1e-9 * T, side="right") - 1, 0, len(t) - 1)
+            ch[c] = x[idx]
+        else:
+            ch[c] = np.interp(grid, t, x)
+    return Recording(grid, ch, rec.source, dict(rec.meta))
+
+
+def clean_recording(rec: Recording, result: CheckResult) -> tuple[Recording, list[str]]:
+    """Apply the fixes ``result`` offers (drop empty channels, cut to the longest clean segment,
+    resample onto the uniform grid); returns the cleaned recording and one line per action.
+    Findings it repairs become ``handled`` with ``done`` set. Errors without a fix are left as they
+    are (the caller refuses them)."""
+    lines: list[str] = []
+    fixed = [f for f in result.findings if f.severity == "error" and f.fix]
+    if not fixed:
+        return rec, lines
+    out = rec
+    drop = [c for c in result.drop_channels if c in rec.channels]
+    if drop:
+        out = Recording(out.t, {k: v for k, v in out.channels.items() if k not in drop}, out.source, dict(out.meta))
+        lines.append(f"dropped {len(drop)} channel(s) with no finite value: {', '.join(drop)}")
+    i0, i1 = result.keep
+    if any(f.fix == "cut" for f in fixed) and (i0, i1) != (0, result.n):
+        t = np.asarray(rec.t, dtype=float)
+        out = out.slice(i0, i1)
+        lines.append(f"cut to rows {i0}..{i1 - 1} (t={t[i0]:.6g}..{t[i1 - 1]:.6g} s, {i1 - i0} of {result.n} "
+                     f"samples, {100 * (i1 - i0) / result.n:.1f} %), the longest span without "
+                     + ", ".join(sorted({f.code.replace('_', ' ') for f in fixed if f.fix == 'cut'})))
+    if any(f.fix == "resample" for f in fixed):
+        m = len(out)
+        out = _resample(out, result.period_s)
+        lines.append(f"resampled {m} samples onto a uniform {result.period_s:.6g} s grid ({len(out)} samples; "
+                     "measurements linear, inputs held)")
+    for f in fixed:
+        f.severity = "handled"
+        f.done = {"cut": "cut", "resample": "resampled onto the uniform grid", "drop": "channel dropped"}[f.fix]
+    out.meta = dict(out.meta)
+    out.meta["cleaning"] = list(lines)
+    return out, lines
+
+
+def check_and_clean(rec: Recording, family: Any = None, clean: bool = True,
+                    file: str = "") -> tuple[Recording, CheckResult, list[str]]:
+    """Check, clean when allowed, re-check; raise :class:`RecordingError` (one line per blocking
+    finding) when the recording cannot be analysed. Returns (recording to use, its check result,
+    note lines). The result is attached as ``meta["check"]`` (JSON-able; handled findings of the
+    first pass and the cleaning lines included)."""
+    file = file or rec.source
+    first = check_recording(rec, family)
+    block = first.blocking(clean)
+    if block:
+        raise RecordingError(block[0].line(file), [f.line(file) for f in block])
+    out, res, lines = rec, first, []
+    if first.needs_cleaning:
+        out, lines = clean_recording(rec, first)
+        res = check_recording(out, family)
+        block = res.blocking(False)
+        if block:
+            raise RecordingError(block[0].line(file), [f.line(file) + " (after cleaning)" for f in block])
+    handled = [f for f in first.findings if f.severity == "handled"]
+    notes = [f"{'warning' if f.severity == 'warning' else 'note'}: {f.line(file)}"
+             for f in handled + res.by_severity("warning", "info")]
+    notes += [f"note: {file}: {ln}" for ln in lines]
+    d = res.as_dict(np.asarray(out.t))
+    d["handled"] = [f.as_dict() for f in handled]
+    d["cleaning"] = list(lines)
+    out.meta = dict(out.meta)
+    out.meta["check"] = d
+    return out, res, notes
+
+
+def standstill_mask(rec: Recording) -> np.ndarray:
+    """Boolean mask (len(rec)) of samples at rest: from ``rec.meta["check"]`` when it matches the
+    recording, else from a fresh :func:`check_recording`."""
+    chk = (rec.meta or {}).get("check")
+    if isinstance(chk, dict) and chk.get("samples") == len(rec):
+        m = np.zeros(len(rec), dtype=bool)
+        for a, b in chk.get("standstill", {}).get("spans", []):
+            m[int(a):int(b)] = True
+        return m
+    return check_recording(rec).standstill
