@@ -39,6 +39,10 @@ def load_emps(path: str | Path, axis: str = "axis") -> Recording:
     for key in ("kp", "kv"):
         if key in d:
             meta[key] = float(np.ravel(d[key])[0])
-    # The file's time stamps jitter at the 1e-8 s level; use the uniform grid they sample.
-    t_uniform = t[0] + np.arange(len(t)) * float(np.median(np.diff(t)))
-    return Recording(t_uniform, ch, source=str(path), meta=meta)
+    # The file's time stamps jitter at the 1e-8 s level; use the uniform grid they sample. Stamps
+    # further off (gaps, a time reset) are kept as they are, for the recording check to report.
+    dt = np.diff(t)
+    period = float(np.median(dt)) if len(dt) else 0.0
+    if len(dt) and period > 0 and np.all(np.abs(dt / period - 1.0) < 1e-3):
+        t = t[0] + np.arange(len(t)) * period
+    return Recording(t, ch, source=str(path), meta=meta)

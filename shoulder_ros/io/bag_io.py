@@ -522,13 +522,22 @@ def write_csv(recording: Recording, path: str | Path) -> Path:
 def read_csv(path: str | Path) -> Recording:
     """Read a CSV written by :func:`write_csv` (or by hand): header ``t,<topic>/<joint>/<field>,...``.
 
+    Cells parse as floats (``nan``/``inf`` are values, for :mod:`shoulder_ros.analysis.data_check`
+    to judge). Errors are one line naming the file, its line, the column and the data row (0-based,
+    as in the Recording) with its time when known.
+
     Raises:
         CsvFormatError: no ``t`` column, duplicate columns, wrong number of cells, a non-numeric
-            cell (line and column named) or time not strictly increasing.
+            or empty cell, or time not finite or not strictly increasing.
     """
     path = Path(path)
-    with path.open(newline="") as fh:
-        rows = [(i + 1, r) for i, r in enumerate(csv.reader(fh))]
+    try:
+        with path.open(newline="") as fh:
+            rows = [(i + 1, r) for i, r in enumerate(csv.reader(fh))]
+    except UnicodeDecodeError as exc:
+        raise CsvFormatError(f"{path}: not a text CSV file ({exc.reason} at byte {exc.start})") from None
+    except csv.Error as exc:
+        raise CsvFormatError(f"{path}: malformed CSV: {exc}") from None
     rows = [(ln, r) for ln, r in rows if r and not (len(r) == 1 and not r[0].strip()) and not r[0].startswith("#")]
     if not rows:
         raise CsvFormatError(f"{path}: empty file (no header line)")
@@ -539,27 +548,46 @@ def read_csv(path: str | Path) -> Recording:
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise CsvFormatError(f"{path}:{hdr_line}: duplicate columns {dup}")
-    data = np.empty((len(rows) - 1, len(header)))
-    for r, (ln, row) in enumerate(rows[1:]):
-        if len(row) != len(header):
-            raise CsvFormatError(f"{path}:{ln}: {len(row)} cells, header has {len(header)}")
-        for c, cell in enumerate(row):
-            try:
-                data[r, c] = float(cell)
-            except ValueError:
-                raise CsvFormatError(f"{path}:{ln}: column {header[c]!r}: non-numeric cell {cell!r}") from None
     ti = header.index("t")
+    body = rows[1:]
+
+    def at(r: int) -> str:  # "row r, t=... s" for a data row whose time cell parses
+        try:
+            return f"row {r}, t={float(body[r][1][ti]):.6g} s"
+        except (ValueError, IndexError):
+            return f"row {r}"
+
+    for r, (ln, row) in enumerate(body):
+        if len(row) != len(header):
+            raise CsvFormatError(f"{path}:{ln}: {len(row)} cells, header has {len(header)} ({at(r)})")
+    try:  # fast path: numpy parses every cell at once
+        data = np.array([row for _ln, row in body], dtype=float).reshape(len(body), len(header))
+    except ValueError:
+        data = None
+    if data is None:  # find the first bad cell, in file order
+        data = np.empty((len(body), len(header)))
+        for r, (ln, row) in enumerate(body):
+            for c, cell in enumerate(row):
+                try:
+                    data[r, c] = float(cell)
+                except ValueError:
+                    what = "empty cell" if not cell.strip() else f"non-numeric cell {cell!r}"
+                    raise CsvFormatError(f"{path}:{ln}: column {header[c]!r}: {what} ({at(r)})") from None
     t = data[:, ti]
     if not np.isfinite(t).all():
         bad = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise CsvFormatError(f"{path}:{rows[bad + 1][0]}: column 't': non-finite time {t[bad]}")
+        raise CsvFormatError(f"{path}:{body[bad][0]}: column 't': non-finite time {t[bad]} (row {bad})")
     d = np.diff(t)
     if (d <= 0).any():
         bad = int(np.flatnonzero(d <= 0)[0]) + 1
-        raise CsvFormatError(f"{path}:{rows[bad + 1][0]}: column 't': time not strictly increasing "
-                             f"({t[bad - 1]!r} then {t[bad]!r})")
+        what = "repeated" if d[bad - 1] == 0 else "goes back (a time reset: two runs joined?)"
+        raise CsvFormatError(f"{path}:{body[bad][0]}: column 't': time not strictly increasing "
+                             f"({t[bad - 1]!r} then {t[bad]!r}: {what}; row {bad})")
     channels = {h: data[:, c].copy() for c, h in enumerate(header) if c != ti}
-    return Recording(t.copy(), channels, source=str(path), meta={"csv_path": str(path.resolve())})
+    meta: dict[str, Any] = {"csv_path": str(path.resolve())}
+    if body and body[-1][0] - body[0][0] == len(body) - 1:
+        meta["csv_first_data_line"] = int(body[0][0])  # line of row k = this + k
+    return Recording(t.copy(), channels, source=str(path), meta=meta)
 
 
 # --------------------------------------------------------------------------------------------
