@@ -491,7 +491,7 @@ def pd_servo(truth: ForceLaw, duration_s: float = 20.0, fs_hz: float = 1000.0, k
              counts_per_unit: float = 2.0e7, rotary: bool = False, force_noise_std: float = 1.0,
              delay_s: float = 0.0, record: str = "applied", drive_gain: float | None = None,
              drive_lag_s: float = 0.0, bandwidth_hz: float = 15.0, zeta: float = 0.7,
-             velocity_filter_hz: float = 200.0, stroke: float = 0.2, final_hold_s: float = 3.0,
+             velocity_filter_hz: float = 200.0, stroke: float = 0.2, final_hold_s: float | None = None,
              internal_hz: float = 10000.0, axis: str = "axis") -> Recording:
     """PD position servo of a rigid axis (EMPS-like), sampled at ``fs_hz``.
 
@@ -501,7 +501,8 @@ def pd_servo(truth: ForceLaw, duration_s: float = 20.0, fs_hz: float = 1000.0, k
     filter at ``velocity_filter_hz``. Default gains from ``mass``: kp = M (2 pi bandwidth)^2,
     kv = 2 zeta M 2 pi bandwidth (N/m, N s/m or N m/rad, N m s/rad). ``reference``: array on the
     sample grid, callable of t, or None (seeded :func:`point_to_point` moves at 0.1-1 Hz over
-    ``stroke``, holds between, the last ``final_hold_s`` a standstill held by stiction).
+    ``stroke``, holds between, the last ``final_hold_s`` (default min(3 s, 15 % of the run)) a
+    standstill held by stiction).
 
     Recorded force (``record``): ``applied`` = acting force / drive gain + white current-sensor
     noise (``force_noise_std``, N or N m); ``commanded`` = the controller output u, while the
@@ -519,6 +520,8 @@ def pd_servo(truth: ForceLaw, duration_s: float = 20.0, fs_hz: float = 1000.0, k
     kv = 2 * zeta * m * w if kv is None else float(kv)
     n = int(round(duration_s * fs_hz))
     t = np.arange(n) / fs_hz
+    if final_hold_s is None:
+        final_hold_s = min(3.0, 0.15 * duration_s)
     if reference is None:
         ref, _ = point_to_point(t, seed, stroke, center=0.0, final_hold_s=final_hold_s)
     elif callable(reference):
