@@ -273,8 +273,8 @@ def point_to_point(t: np.ndarray, seed: int, stroke: float, center: float = 0.0,
     tc += hold_first
     move_end = t_end - final_hold_s
     while tc < move_end:
-        T = 0.5 / float(rng.uniform(*move_hz))
-        if tc + T > move_end:
+        T = min(0.5 / float(rng.uniform(*move_hz)), move_end - tc)  # the last move fits the run
+        if T < 0.5 / move_hz[1]:
             break
         nxt = center + float(rng.uniform(-0.5, 0.5)) * stroke
         if abs(nxt - cur) < 0.1 * stroke:
@@ -492,6 +492,7 @@ def pd_servo(truth: ForceLaw, duration_s: float = 20.0, fs_hz: float = 1000.0, k
              delay_s: float = 0.0, record: str = "applied", drive_gain: float | None = None,
              drive_lag_s: float = 0.0, bandwidth_hz: float = 15.0, zeta: float = 0.7,
              velocity_filter_hz: float = 200.0, stroke: float = 0.2, final_hold_s: float | None = None,
+             move_hz: tuple[float, float] = (0.1, 1.0), hold_s: tuple[float, float] = (0.3, 1.5),
              internal_hz: float = 10000.0, axis: str = "axis") -> Recording:
     """PD position servo of a rigid axis (EMPS-like), sampled at ``fs_hz``.
 
@@ -500,8 +501,8 @@ def pd_servo(truth: ForceLaw, duration_s: float = 20.0, fs_hz: float = 1000.0, k
     position: u = kp (r - q_m) - kv v_m, v_m the backward difference of q_m through a first-order
     filter at ``velocity_filter_hz``. Default gains from ``mass``: kp = M (2 pi bandwidth)^2,
     kv = 2 zeta M 2 pi bandwidth (N/m, N s/m or N m/rad, N m s/rad). ``reference``: array on the
-    sample grid, callable of t, or None (seeded :func:`point_to_point` moves at 0.1-1 Hz over
-    ``stroke``, holds between, the last ``final_hold_s`` (default min(3 s, 15 % of the run)) a
+    sample grid, callable of t, or None (seeded :func:`point_to_point` moves at ``move_hz``
+    (0.1-1 Hz) over ``stroke``, holds of ``hold_s`` between, the last ``final_hold_s`` (default min(3 s, 15 % of the run)) a
     standstill held by stiction).
 
     Recorded force (``record``): ``applied`` = acting force / drive gain + white current-sensor
@@ -523,7 +524,8 @@ def pd_servo(truth: ForceLaw, duration_s: float = 20.0, fs_hz: float = 1000.0, k
     if final_hold_s is None:
         final_hold_s = min(3.0, 0.15 * duration_s)
     if reference is None:
-        ref, _ = point_to_point(t, seed, stroke, center=0.0, final_hold_s=final_hold_s)
+        ref, _ = point_to_point(t, seed, stroke, center=0.0, move_hz=move_hz, hold_s=hold_s,
+                                final_hold_s=final_hold_s)
     elif callable(reference):
         ref = np.asarray(reference(t), dtype=float)
     else:
@@ -750,8 +752,8 @@ def _shoulder_moves(t: np.ndarray, seed: int, amplitude_rad: tuple[float, float]
     amp = np.asarray(amplitude_rad, dtype=float)
     first, i_move = int(rng.integers(0, 3)), 0
     while True:
-        T = 0.5 / float(rng.uniform(*move_hz))
-        if tc + T > t_end:
+        T = min(0.5 / float(rng.uniform(*move_hz)), t_end - tc)
+        if T < 0.5 / move_hz[1]:
             break
         which = (first + i_move) % 3  # 0 pitch, 1 yaw, 2 both, in turn
         i_move += 1
@@ -796,8 +798,12 @@ def shoulder_pd_moves(model: Any = "nominal", user_effect_files: Sequence[str | 
 
     Channels: ``joint_states/<joint>/position`` (rad, from counts), ``/velocity`` (rad/s, the
     filtered difference), ``joint_states/motor_*/effort`` (K_t x measured current, N m) and
-    ``motor_driver/applied/motor_*/effort``: the applied torque (``record='applied'``) or the
-    controller's command before the limit (``'commanded'``), N m. Output-side user effects
+    ``motor_driver/applied/motor_*/effort``: the applied torque (``record='applied'``: the
+    driver's clipped command, the stack's contract), the controller's command before the limit
+    (``'commanded'``) or the measured torque K_t x measured current (``'measured'``: noisy, and
+    lagging with ``motor_electrical``), N m. With ``fs_hz`` 250 and the default 1 kHz loop the log
+    keeps every 4th tick, so the recorded torque misses its changes between logged samples (what a
+    250 Hz logger of a 1 kHz loop gives); ``control_hz=250`` runs the loop at the log rate. Output-side user effects
     (``transform_outputs``) are applied to the true signals of the whole run before a second pass
     of the sensor model (same seed); the controller fed back the untransformed encoders
     (``meta["truth"]["output_transforms_in_loop"]`` False). ``meta["truth"]``: the truth model dict,
@@ -807,6 +813,8 @@ def shoulder_pd_moves(model: Any = "nominal", user_effect_files: Sequence[str | 
     from shoulder_ros.model import Plant, SensorModel
     from shoulder_ros.model import layout as L
 
+    if record not in ("applied", "commanded", "measured"):
+        raise ValueError(f"record must be 'applied', 'commanded' or 'measured', got {record!r}")
     cfg = _truth_config(model, user_effect_files, user_effect_values)
     dec = control_hz / fs_hz
     if abs(dec - round(dec)) > 1e-9 or dec < 1:
@@ -884,9 +892,9 @@ def shoulder_pd_moves(model: Any = "nominal", user_effect_files: Sequence[str | 
         vel = np.zeros_like(pos)
         for k in range(1, n):
             vel[k] = vel[k - 1] + alpha * ((pos[k] - pos[k - 1]) / dt - vel[k - 1])
-    if record not in ("applied", "commanded"):
-        raise ValueError(f"record must be 'applied' or 'commanded', got {record!r}")
-    rec_tau = app if record == "applied" else cmd
+    if record not in ("applied", "commanded", "measured"):
+        raise ValueError(f"record must be 'applied', 'commanded' or 'measured', got {record!r}")
+    rec_tau = {"applied": app, "commanded": cmd, "measured": eff[:, 2:4]}[record]
     sl = slice(None, None, dec)
     ch: dict[str, np.ndarray] = {}
     for j, jn in enumerate(SHOULDER_JOINTS):

@@ -125,6 +125,29 @@ def test_rotary_encoder_quantum_is_two_pi_over_counts():
     assert len(np.unique(np.rint(c))) > 50
 
 
+def test_measurement_delay_and_commanded_versus_applied_force():
+    """Delay 3 ms at 1 kHz: the recorded position is the quantised true position 3 samples earlier.
+    ``record='commanded'``: the channel holds the controller output u while the acting force is
+    g x a first-order lag of u, which the recursion F_k+1 = g u_k + (F_k - g u_k) exp(-dt/tau)
+    reproduces from the record alone. ``record='applied'``: acting force / g + sensor noise."""
+    law = R.truth_law(mass=20.0, viscous=60.0, coulomb=4.0)
+    rec = R.pd_servo(law, 3.0, seed=9, delay_s=3e-3, record="commanded", drive_gain=0.9, drive_lag_s=2e-3,
+                     final_hold_s=0.5, stroke=0.05)
+    ts = rec.meta["true_signals"]
+    qu = rec.meta["truth"]["quantum"]
+    assert np.array_equal(rec.channels[Q_CH][3:], qu * np.rint(ts["position"][:-3] / qu))
+    u = rec.channels[F_CH]
+    assert np.array_equal(u, ts["command"])
+    F = np.zeros(len(u))
+    for k in range(len(u) - 1):
+        F[k + 1] = 0.9 * u[k] + (F[k] - 0.9 * u[k]) * math.exp(-1e-3 / 2e-3)
+    assert np.max(np.abs(F - ts["force"])) < 1e-9 * np.max(np.abs(F))
+    app = R.pd_servo(law, 3.0, seed=9, record="applied", drive_gain=0.9, force_noise_std=0.3, final_hold_s=0.5,
+                     stroke=0.05)
+    noise = app.channels[F_CH] - app.meta["true_signals"]["force"] / 0.9
+    assert np.std(noise) == pytest.approx(0.3, rel=0.05) and abs(np.mean(noise)) < 0.03
+
+
 # ------------------------------------------------------------------------ energy ---------------
 def _work_and_energy(rec, law, mass):
     ts = rec.meta["true_signals"]
@@ -219,6 +242,9 @@ def test_shoulder_pd_moves_track_and_sample_exactly():
     tgt = np.degrees(rec.meta["target"])
     assert np.ptp(tgt[:, 0]) > 10 and np.ptp(tgt[:, 1]) > 10  # both joints move
     assert np.all(_shoulder_err_deg(rec) < 3.0)
+    cmd = R.shoulder_pd_moves("nominal", (), 2.0, 250.0, seed=2, record="measured")
+    assert np.array_equal(cmd.channels["motor_driver/applied/motor_left/effort"],
+                          cmd.channels["joint_states/motor_left/effort"])
     # the controller saw 1000 counts/rev motor encoders: recorded motor angles on that grid
     c = rec.channels["joint_states/motor_right/position"] / (2 * math.pi / 1000)
     assert np.max(np.abs(c - np.rint(c))) < 1e-9
