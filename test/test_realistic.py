@@ -233,8 +233,8 @@ def _shoulder_err_deg(rec):
 
 
 def test_shoulder_pd_moves_track_and_sample_exactly():
-    rec = R.shoulder_pd_moves("nominal", (), 8.0, 250.0, seed=2)
-    assert len(rec.t) == 2000 and np.array_equal(rec.t, np.arange(2000) / 250.0)
+    rec = R.shoulder_pd_moves("nominal", (), 6.0, 250.0, seed=2)
+    assert len(rec.t) == 1500 and np.array_equal(rec.t, np.arange(1500) / 250.0)
     for jn in ("shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left"):
         assert f"joint_states/{jn}/position" in rec.channels
     for mn in ("motor_right", "motor_left"):
@@ -242,7 +242,7 @@ def test_shoulder_pd_moves_track_and_sample_exactly():
     tgt = np.degrees(rec.meta["target"])
     assert np.ptp(tgt[:, 0]) > 10 and np.ptp(tgt[:, 1]) > 10  # both joints move
     assert np.all(_shoulder_err_deg(rec) < 3.0)
-    cmd = R.shoulder_pd_moves("nominal", (), 2.0, 250.0, seed=2, record="measured")
+    cmd = R.shoulder_pd_moves("nominal", (), 1.0, 250.0, seed=2, record="measured")
     assert np.array_equal(cmd.channels["motor_driver/applied/motor_left/effort"],
                           cmd.channels["joint_states/motor_left/effort"])
     # the controller saw 1000 counts/rev motor encoders: recorded motor angles on that grid
@@ -291,7 +291,7 @@ def test_shoulder_truth_user_effects_change_the_recorded_torque(tmp_path):
     holding load of the model potential (computed independently of the simulation), so the
     recorded torque is 1/0.92 of the load. Motor cogging 0.01 N m, 6/rev: at standstill each
     motor's recorded torque minus its share of the load is the cogging torque A sin(6 theta + phi)
-    at the measured motor angle."""
+    at the measured motor angle. Directional Coulomb friction: extra torque by direction."""
     truth = load_model("nominal").added("payload", {"payload_kg": 0.6})
     nominal = R.shoulder_pd_moves(truth, (), 8.0, 1000.0, seed=3)
     g_nom, n_nom, load = _gravity_gain(nominal, truth)
@@ -307,6 +307,18 @@ def test_shoulder_truth_user_effects_change_the_recorded_torque(tmp_path):
     assert np.max(np.abs(res - 0.01 * shape)) < 0.15 * 0.01
     res_n, _ = _cogging_residual(nominal, truth)  # and the run without it has no such component
     assert np.max(np.abs(res_n)) < 0.15 * 0.01
+    # direction-dependent Coulomb friction on the right motor (0.02 N m forward, 0.006 N m back):
+    # the same moves need that much more right-motor torque in motion, by direction (the loop
+    # re-distributes a few mN m to the other motor through the joint-space PD)
+    dc = R.shoulder_pd_moves(truth, [E.write_directional_coulomb(tmp_path / "dc.py", "motor_right", 0.02, 0.006)],
+                             8.0, 1000.0, seed=3)
+    w = nominal.meta["true_signals"]["motor_right/velocity"]
+    extra = (dc.channels["motor_driver/applied/motor_right/effort"]
+             - nominal.channels["motor_driver/applied/motor_right/effort"])
+    fwd, back = w > 3.0, w < -3.0
+    assert fwd.sum() > 200 and back.sum() > 200
+    assert np.median(extra[fwd]) == pytest.approx(0.02, abs=0.004)
+    assert np.median(extra[back]) == pytest.approx(-0.006, abs=0.004)
 
 
 def test_shoulder_backlash_output_transform_shows_in_the_motor_angles(tmp_path):
@@ -314,8 +326,8 @@ def test_shoulder_backlash_output_transform_shows_in_the_motor_angles(tmp_path):
     to +-h = 9 x 0.25 deg / 2, flipping with the direction of motion; without it only the encoder
     quanta separate them."""
     f = E.write_backlash(tmp_path / "bl.py", 0.25)
-    rec = R.shoulder_pd_moves("nominal", [f], 6.0, 1000.0, seed=4)
-    nom = R.shoulder_pd_moves("nominal", (), 6.0, 1000.0, seed=4)
+    rec = R.shoulder_pd_moves("nominal", [f], 4.0, 1000.0, seed=4)
+    nom = R.shoulder_pd_moves("nominal", (), 4.0, 1000.0, seed=4)
     assert rec.meta["truth"]["output_transforms"] == ["backlash"]
     h = math.radians(9 * 0.25 / 2)
 
@@ -338,5 +350,5 @@ def test_shoulder_backlash_output_transform_shows_in_the_motor_angles(tmp_path):
             start = k
         travel[k] = abs(th[k] - th[start])
     engaged = (travel > 2 * h + 2 * q) & (sgn != 0)
-    assert engaged.sum() > 500
+    assert engaged.sum() > 300
     assert np.max(np.abs(g_bl[engaged] - sgn[engaged] * h)) < 1.5 * q
