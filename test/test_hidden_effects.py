@@ -74,7 +74,7 @@ def _check_case(effect: str, duration_s: float, seed: int = 1):
     assert after <= 0.5 * before or floor_ok, (before, after)
     print(f"{effect}: rank 1 of {len(d.candidates)}, {principal} {est:.4g} (truth {values[principal]:.4g}), "
           f"rss {before:.4g} -> {after:.4g} ({after / before:.3g}), explained {top.explained_fraction:.3f}, "
-          f"delta BIC {top.delta_bic:.0f}, block t {top.block_t:.2f} p {top.block_p:.2g}; runner-up "
+          f"delta BIC {top.delta_bic:.0f}, held-out gain {top.heldout_gain:.3f} folds {top.cv.get('improved_folds')}/{top.cv.get('informative_folds')}; runner-up "
           f"{d.candidates[1].effect} {d.candidates[1].explained_fraction:.3f}")
     return d
 
@@ -150,5 +150,5 @@ def test_transmission_loss_identifiability_at_default_magnitude():
     assert abs(est.value - 1.0) <= 0.25, est
     assert tl.identifiable and tl.explained_fraction > 0.2
     print(f"transmission_loss: loss_scale {est.value:.4g} (95 % CI {est.ci_low:.3g}-{est.ci_high:.3g}), explained "
-          f"{tl.explained_fraction:.3f}, delta BIC {tl.delta_bic:.0f}, block t {tl.block_t:.2f} p {tl.block_p:.2g}; "
+          f"{tl.explained_fraction:.3f}, delta BIC {tl.delta_bic:.0f}, held-out gain {tl.heldout_gain:.3f}; "
           f"runner-up {d.candidates[1].effect} {d.candidates[1].explained_fraction:.3f}")

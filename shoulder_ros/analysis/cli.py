@@ -27,7 +27,7 @@ import numpy as np
 
 from shoulder_ros.analysis.family import ModelFamily, Recording
 
-__all__ = ["main", "load_recording", "parse_remap"]
+__all__ = ["main", "load_recording", "parse_remap", "cmd_check"]
 
 
 def parse_remap(items: Sequence[str] | None) -> dict[str, str]:
@@ -41,22 +41,58 @@ def parse_remap(items: Sequence[str] | None) -> dict[str, str]:
     return out
 
 
-def load_recording(path: str | Path, remap: dict[str, str] | None = None) -> Recording:
-    """A Recording from a bag directory, a CSV file or an EMPS .mat file."""
+def load_recording(path: str | Path, remap: dict[str, str] | None = None, family: ModelFamily | None = None,
+                   *, check: bool = True, clean: bool = True, quiet: bool = False) -> Recording:
+    """A Recording from a bag directory, a CSV file or an EMPS .mat file, checked before use.
+
+    With ``check`` (default) :func:`shoulder_ros.analysis.data_check.check_and_clean` runs (for
+    ``family``'s channels when given, else every channel): what it cuts or resamples is printed as
+    ``note:`` lines on stderr (unless ``quiet``) and the result is in ``rec.meta["check"]``.
+
+    Raises:
+        RecordingError: the file cannot be read (any reader error, one line) or the check refuses it
+            (``lines`` = one line per reason: file, column, row, time); ``clean=False`` refuses
+            instead of cutting.
+    """
+    from shoulder_ros.analysis.data_check import RecordingError, check_and_clean
+    from shoulder_ros.io.bag_io import BagReadError, CsvFormatError
+
     p = Path(path)
-    if p.suffix.lower() == ".mat":
-        from shoulder_ros.analysis.emps import load_emps
+    try:
+        if p.suffix.lower() == ".mat":
+            from shoulder_ros.analysis.emps import load_emps
 
-        return load_emps(p)
-    if p.suffix.lower() == ".csv":
-        from shoulder_ros.io.bag_io import read_csv
+            rec = load_emps(p)
+        elif p.suffix.lower() == ".csv":
+            from shoulder_ros.io.bag_io import read_csv
 
-        return read_csv(p)
-    if p.is_dir():
-        from shoulder_ros.io.bag_io import recording_from_bag
+            rec = read_csv(p)
+        elif p.is_dir():
+            from shoulder_ros.io.bag_io import recording_from_bag
 
-        return recording_from_bag(p, remap=remap or None)
-    raise SystemExit(f"{p}: not a bag directory, .csv or .mat file")
+            rec = recording_from_bag(p, remap=remap or None)
+        elif not p.exists():
+            raise RecordingError(f"{p}: no such file or directory")
+        else:
+            raise RecordingError(f"{p}: not a bag directory, .csv or .mat file")
+    except RecordingError:
+        raise
+    except (CsvFormatError, BagReadError) as exc:
+        raise RecordingError(_one_line(exc)) from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:  # unreadable / malformed input file
+        raise RecordingError(f"{p}: cannot read: {type(exc).__name__}: {_one_line(exc)}") from None
+    if not check:
+        return rec
+    rec, _res, notes = check_and_clean(rec, family, clean=clean, file=str(p))
+    if not quiet:
+        for n in notes:
+            print(n, file=sys.stderr)
+    return rec
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text if len(text) <= 400 else text[:397] + "..."
 
 
 def _jsonable(x: Any) -> Any:
@@ -87,11 +123,16 @@ def _progress(args) -> Any:
 
 
 def _setup(args) -> tuple[ModelFamily, Recording, str]:
+    """Model, checked (and, unless ``--no-clean``, cleaned) recording, and residual mode."""
     from shoulder_ros.analysis.compare import default_mode
+    from shoulder_ros.analysis.data_check import InputError
     from shoulder_ros.analysis.families import load_family
 
-    fam = load_family(args.model, extra_effects=args.effect or [])
-    rec = load_recording(args.data, parse_remap(args.remap))
+    try:
+        fam = load_family(args.model, extra_effects=args.effect or [])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"{args.model}: cannot load the model: {_one_line(exc)}") from None
+    rec = load_recording(args.data, parse_remap(args.remap), fam, clean=not getattr(args, "no_clean", False))
     mode = args.mode or default_mode(fam, rec)
     return fam, rec, mode
 
@@ -122,14 +163,21 @@ def _print_metrics(label: str, cmp: dict) -> None:
 
 
 def cmd_compare(args) -> int:
-    from shoulder_ros.analysis.compare import compare
+    from shoulder_ros.analysis.compare import compare, skipped_modes
 
     fam, rec, mode = _setup(args)
     modes = [args.mode] if args.mode else None
-    before = compare(fam, rec, modes, args.horizon)
+    try:
+        before = compare(fam, rec, modes, args.horizon)
+    except ValueError as exc:  # a mode the model does not support: one line, no traceback
+        print(f"shoulder-analyze compare: {exc}", file=sys.stderr)
+        return 2
     fitted, params = _fit_base(fam, rec, mode, args)
     after = compare(fitted, rec, modes, args.horizon) if args.fit else before
     _print_metrics("model", before)
+    if not modes:
+        for m, why in skipped_modes(fam, rec).items():
+            print(f"note: {m} not scored: {why}")
     if args.fit:
         print("fitted parameters:")
         _print_params(params)
@@ -137,10 +185,10 @@ def cmd_compare(args) -> int:
     out = {"modes": {m: c.summary() for m, c in after.items()},
            "metrics": {"before": {"mode": mode, "channels": before[mode].metrics, "nrmse": before[mode].overall_nrmse},
                        "after": {"mode": mode, "channels": after[mode].metrics, "nrmse": after[mode].overall_nrmse}},
-           "params": params, "model": fitted.to_config()}
+           "skipped_modes": skipped_modes(fitted, rec), "params": params, "model": fitted.to_config()}
     if args.validate:
         val = load_recording(args.validate, parse_remap(args.remap))
-        vc = compare(fitted, val, modes, args.horizon)
+        vc = compare(fitted, val, list(after), args.horizon)
         _print_metrics("valid.", vc)
         out["validation"] = {m: c.summary() for m, c in vc.items()}
     _write_json(args.json, out)
@@ -149,23 +197,31 @@ def cmd_compare(args) -> int:
 
 def _diag_kwargs(args) -> dict:
     return {"horizon_s": args.horizon, "stride": args.stride, "max_nfev": args.max_nfev,
-            "bic_threshold": args.bic_threshold, "min_fraction": args.min_fraction, "progress": _progress(args)}
+            "min_fraction": args.min_fraction, "progress": _progress(args)}
 
 
 def _print_diagnosis(d) -> None:
     print(f"verdict: {d.verdict}")
-    print(f"  mode {d.mode}, {d.base.n} scored samples, effective sample size {d.base.n_eff:.0f}")
+    print(f"  mode {d.mode}, {d.base.n} scored samples; residual / noise floor: "
+          + ", ".join(f"{c.rsplit('/', 2)[-2]}/{c.rsplit('/', 1)[-1]} {r:.3g}x" for c, r in d.floor_ratio.items()))
     for c in d.candidates:
         if c.status != "fitted":
             print(f"  {c.effect:24s} {c.status}: {c.note}")
             continue
-        flag = "SIGNIFICANT" if c.significant else ("not identifiable" if not c.identifiable else "")
-        print(f"  {c.effect:24s} explained {100 * c.explained_fraction:7.2f} %  dBIC {c.delta_bic:10.1f}  {flag}")
+        flag = "FOUND" if c.found else ("significant, flagged" if c.significant else
+                                        ("not identifiable" if not c.identifiable else ""))
+        print(f"  {c.effect:24s} held-out gain {100 * c.heldout_gain:7.2f} %  in-sample {100 * c.explained_fraction:7.2f} %"
+              f"  folds {c.cv.get('improved_folds', 0)}/{c.cv.get('informative_folds', 0)}  {flag}")
         _print_params([p.as_dict() for p in c.params], indent="      ")
         if c.note:
             print(f"      note: {c.note}")
+    for f in d.flags:
+        print(f"  flag: {f}")
+    if d.held:
+        print("  held fixed: " + "; ".join(f"{h['effect']}.{h['name']} = {h['value']:.4g} {h['unit']} ({h['why']})"
+                                          for h in d.held))
     for n in d.notes:
-        if "noise floor" in n:
+        if "noise floor" in n or "not scored" in n:
             print(f"  {n}")
 
 
@@ -203,7 +259,7 @@ def _improve(args):
 
 
 def cmd_improve(args) -> int:
-    from shoulder_ros.analysis.families import save_config
+    from shoulder_ros.analysis.families import describe_improvement, save_config
 
     _fam, _rec, _mode, res, out = _improve(args)
     for s in res.steps:
@@ -216,8 +272,9 @@ def cmd_improve(args) -> int:
         for ch, m in out["validation"]["metrics"]["channels"].items():
             print(f"validation ({args.validate}): {ch}: nrmse {m['nrmse']:.4f} rel.err {100 * m['relative_error']:.2f} %")
     if args.out_model:
-        save_config(res.family, args.out_model)
-        print(f"improved model written to {args.out_model}")
+        name, desc = describe_improvement(args.model, res.steps, args.data, fitted_base=bool(args.fit))
+        save_config(res.family, args.out_model, name=name, description=desc)
+        print(f"improved model written to {args.out_model} ({name})")
     _write_json(args.json, out)
     if args.report:
         _report(args, _fam, _rec, res, out)
@@ -225,23 +282,33 @@ def cmd_improve(args) -> int:
 
 
 def _report(args, fam, rec, res, out) -> Path:
-    from shoulder_ros.analysis.compare import compare
+    """Compare the starting and the final model in every mode each supports, locate the
+    diagnosis mode's residuals, and write the one-file HTML report (``args.report``)."""
+    from shoulder_ros.analysis.compare import compare, skipped_modes
     from shoulder_ros.analysis.locate import locate
     from shoulder_ros.analysis.report import write_report
 
     start = res.diagnoses[0].base_family
+    final = res.family
+    mode = out.get("mode") or res.diagnoses[-1].mode
     before = compare(start, rec, None, args.horizon)
-    after = compare(res.family, rec, None, args.horizon)
-    located = {m: locate(start, rec, c.residual) for m, c in before.items()}
-    extra = {k: out[k] for k in ("verdict", "metrics", "model", "validation") if k in out}
-    path = write_report(args.report, rec, before, after, res.diagnoses[0], res.steps, located, extra=extra)
-    print(f"report written to {path}")
+    after = compare(final, rec, None, args.horizon)
+    located = {mode: locate(start, rec, before[mode].residual)} if mode in before else {}
+    located_after = {mode: locate(final, rec, after[mode].residual)} if mode in after else {}
+    skipped = {"starting model": skipped_modes(start, rec), "final model": skipped_modes(final, rec)}
+    path = write_report(args.report, rec, before, after, result=_jsonable(out), located=located,
+                        located_after=located_after, family=final, skipped=skipped,
+                        final_notes=list(getattr(res.diagnoses[-1], "notes", []) or []),
+                        title=f"shoulder-analyze: {Path(str(args.data)).name} against {args.model}",
+                        model_labels=("starting model", "final model"))
+    print(f"report written to {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return path
 
 
 def cmd_report(args) -> int:
     args.report = args.out
     fam, rec, _mode, res, out = _improve(args)
+    print(f"final verdict: {out['verdict']}")
     _report(args, fam, rec, res, out)
     _write_json(args.json, out)
     return 0
@@ -271,11 +338,11 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--horizon", type=float, default=0.2, help="short-horizon reset period (s)")
         sp.add_argument("--stride", type=int, default=1, help="score every n-th sample (speed)")
         sp.add_argument("--max-nfev", type=int, default=12, help="max function evaluations per fit iteration budget")
-        sp.add_argument("--bic-threshold", type=float, default=10.0)
         sp.add_argument("--min-fraction", type=float, default=0.05, help="practical explained-fraction threshold")
         sp.add_argument("--json", help="write results as JSON")
         sp.add_argument("--validate", help="second recording scored with the final model, no refit")
         sp.add_argument("--quiet", action="store_true", help="no progress output")
+        sp.add_argument("--no-clean", action="store_true", help="refuse a recording the check would cut or resample")
 
     sp = sub.add_parser("compare", help="replay the recording through the model and score it")
     common(sp)
@@ -291,9 +358,16 @@ def _parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_improve)
     sp = sub.add_parser("report", help="improve and write a self-contained HTML report")
     common(sp)
-    sp.add_argument("--out", required=True, help="HTML file (PNGs go in <stem>_files/ beside it)")
+    sp.add_argument("--out", required=True, help="HTML file (one self-contained page, images embedded)")
     sp.add_argument("--max-steps", type=int, default=6)
     sp.set_defaults(func=cmd_report)
+    sp = sub.add_parser("check", help="check the recording (NaN, gaps, units, seams, standstills...); exit 2 if refused")
+    common(sp, model=False)
+    sp.add_argument("--model", help="model configuration YAML (only its channels count)")
+    sp.add_argument("--effect", action="append", metavar="PATH.py", help="load a user effect file")
+    sp.add_argument("--no-clean", action="store_true", help="refuse what cleaning would cut or resample")
+    sp.add_argument("--json", help="write the findings as JSON")
+    sp.set_defaults(func=cmd_check)
     sp = sub.add_parser("export", help="bag -> CSV")
     common(sp, model=False)
     sp.add_argument("--out", required=True, help="CSV file")
@@ -302,9 +376,58 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def cmd_check(args) -> int:
+    """Print every finding of the recording check (and what cleaning would do); 2 if refused."""
+    from shoulder_ros.analysis.data_check import RecordingError, check_recording, clean_recording
+
+    fam = None
+    if args.model:
+        from shoulder_ros.analysis.data_check import InputError
+        from shoulder_ros.analysis.families import load_family
+
+        try:
+            fam = load_family(args.model, extra_effects=args.effect or [])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise InputError(f"{args.model}: cannot load the model: {_one_line(exc)}") from None
+    rec = load_recording(args.data, parse_remap(args.remap), check=False)
+    res = check_recording(rec, fam)
+    file = str(args.data)
+    print(f"{file}: {res.n} samples, period {res.period_s:.6g} s, check {1e3 * res.elapsed_s:.0f} ms")
+    for f in res.findings:
+        print(f"  {f.severity:8s} {f.line()}" + (f"  [fix: {f.fix}]" if f.fix and f.severity == "error" else ""))
+    out = {"check": res.as_dict(np.asarray(rec.t))}
+    block = res.blocking(clean=not args.no_clean)
+    if not block and res.needs_cleaning:
+        cleaned, lines = clean_recording(rec, res)
+        for ln in lines:
+            print(f"  clean    {ln}")
+        after = check_recording(cleaned, fam)
+        out["after_cleaning"] = after.as_dict(np.asarray(cleaned.t))
+        block = after.blocking(clean=False)
+    _write_json(args.json, out)
+    if block:
+        for f in block:
+            print(f"shoulder-analyze: {f.line(file)}", file=sys.stderr)
+        return 2
+    print("verdicts possible" + (" after cleaning" if res.needs_cleaning else ""))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one subcommand. Input errors (unreadable or refused recording, bad model file) print
+    one ``shoulder-analyze: ...`` line per reason on stderr and return 2, without a traceback."""
+    from shoulder_ros.analysis.data_check import InputError
+    from shoulder_ros.io.bag_io import BagReadError, CsvFormatError
+
     args = _parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        for line in exc.lines:
+            print(f"shoulder-analyze: {line}", file=sys.stderr)
+    except (CsvFormatError, BagReadError, FileNotFoundError) as exc:
+        print(f"shoulder-analyze: {_one_line(exc)}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":

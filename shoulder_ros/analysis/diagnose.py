@@ -1,46 +1,46 @@
-"""Diagnosis (DESIGN.md section 5, steps 4-5): fit every candidate effect not in the model, rank
-them, give a verdict, and the improve loop (add the best effect with its fitted values, repeat).
+"""Diagnosis (DESIGN.md section 5, steps 4-5): fit every candidate effect not in the model jointly
+with the model's free parameters, decide on held-out data whether it is really there, give one of
+three verdicts, and the improve loop (add the effect found, refit everything, repeat).
 
-A candidate is *significant* when it passes three tests:
+Verdicts:
 
-- information: delta BIC = N_eff ln(RSS_c / RSS_0) + k_c ln(N_eff) < -``bic_threshold``, with N_eff
-  the effective sample size of the base residual (so 60 000 correlated samples count as the few
-  thousand independent ones they are worth);
-- practical: it explains at least ``min_fraction`` of the base residual's sum of squares;
-- consistency over the ``horizon_s`` blocks (the re-set windows; ``Scorer.block_consistency``):
-  the per-block reduction of the sum of squares is positive by a cluster-robust t test (t above
-  the t quantile 1 - ``block_alpha`` / 2, n_blocks - 1 dof) or by a one-sided Wilcoxon
-  signed-rank test (p < ``block_alpha`` / 2): one-sided level ``block_alpha`` in all (Bonferroni).
-  BIC with N_eff trusts the sum of squares; a few badly re-set windows (a biased rate estimate
-  in a fast move, a quasi-unstable yaw) can carry most of it, and a spurious parameter that
-  shrinks only those windows (8 s of nominal data: a 6 us sensor delay 'explaining' 69 %, a
-  0.6 g payload 63 %) makes most windows worse: it improves 5-25 % of the blocks and fails
-  both tests, while a real effect improves 60-100 % of them (a 12 V bus that saturates only in
-  the fast moves: t 1.1, rank test p 4e-6).
+- ``no significant missing effect``: only when every scored channel's residual RMS is within
+  ``floor_factor`` (1.5) x its noise floor (``ModelFamily.noise_floor``): the model explains the
+  data as well as the sensors allow;
+- ``missing: <effect>``: a candidate passes the significance rule below and every check;
+  ``ambiguous: <a> or <b>`` when a second passing candidate leaves a held-out error within
+  ``AMBIGUITY_RATIO`` of the first (the report names the excitations that would separate them;
+  ``improve`` adds the first and says so);
+- ``unexplained residual``: no candidate passes and a channel's residual is at or above
+  ``UNEXPLAINED_FACTOR`` (3) x its floor. The per-channel residual-to-floor ratios say how far from
+  the floor the model is. Between 1.5x and 3x with nothing passing the verdict stays "no significant
+  missing effect", with the ratios: a perfect model's residual measured on simulated data with the
+  reference sensors is 0.9-2.0x the sensor floor at 500 Hz-1 kHz (the re-set state estimates add
+  to the quantisation), so "near the floor" cannot be told from "at the floor" below 3x.
+
+Significance (``significance.py``): blocked cross-validation over ``N_FOLDS`` (8) contiguous time
+folds with guard bands of one horizon; a candidate must lower the held-out error by at least
+``min_fraction`` (5 %) of the base model's held-out error, in nearly every informative fold (sign
+test, p <= ``alpha`` = 0.05: 7 of 8), where the base model is refitted on the same folds. The base
+and every candidate have the same free parameters but the candidate's: the effects already added
+(joint refit) and, under ``--fit``, the starting model's parameters.
+
+Checks before an effect is called found (each gives a note and a flag): its parameters are
+identifiable (the Jacobian block of its parameters after projecting out the others is not
+rank-deficient, and the principal parameter's 95 % interval is narrower than its value); no
+fitted value lies at a bound of the fit or outside its plausible range (``plausibility.py``);
+no scored channel gets clearly worse (its sum of squares up by more than ``WORSE_CHANNEL``, 10 %).
 
 Search: every candidate's principal (first free) parameter is first *screened* on a grid over its
-bounds (``identify.SCREEN_GRID_U``, dense near the lower bound) and at multiples of its typical
-magnitude (``identify.SCREEN_FACTORS``), a global look that keeps the local fit out of local minima
-and saturated regions; the ``refine_top`` best-screened candidates, and any whose screened value
-already explains ``min_fraction / 2``, are refined: a 1-D minimisation inside the best grid
-point's bracket (``identify.refine_screened``), then the bounded local fit (``max_nfev``); the
-others only get the Jacobian at their screened value (confidence intervals) and the note
-"screened only". Cost: about (grid + 2) predictions per candidate plus a few 1-D refinements and
-local fits, independent of the recording length beyond the family's scored-window cap.
+bounds (``identify.SCREEN_GRID_U``) and at multiples of its typical magnitude
+(``identify.SCREEN_FACTORS``), on both sides of a neutral value inside the bounds; the
+``refine_top`` best-screened candidates, and any whose screened value already explains
+``min_fraction / 2``, are refined (1-D minimisation in the best bracket, then the joint bounded
+local fit); the others keep their screened value and the note "screened only".
 
-It is *not identifiable* from the recording when its own parameters' Jacobian block, after
-projecting out every other free parameter's columns, is rank-deficient (condition > 1e6;
-``FitResult.condition_of``), or when it would be significant but its principal parameter's 95 %
-CI half-width exceeds the value; the note then names the excitation that would reveal it
-(``EffectInfo.reveal``). A poorly determined *secondary* parameter only adds a note. A significant
-candidate whose principal parameter has no influence around its fit (a plateau of the screened
-RSS: a bus voltage the recording never saturates) is present but its value is not determined: it
-stays identifiable as an effect, and the parameter's interval is the plateau, with a note. Identifiable
-candidates rank before unidentifiable ones (by explained fraction within each group). A candidate
-whose ``requires`` are not in the model is skipped with a note. The verdict is "no significant
-missing effect" when every scored channel's residual RMS is within ``floor_factor`` x
-``ModelFamily.noise_floor`` or no candidate is significant and identifiable; otherwise
-"missing: <effect>" for the candidate explaining the most.
+A significant candidate whose principal parameter has no influence around its fit (a plateau of
+the screened RSS: a bus voltage the recording never saturates) is present but its value is not
+determined: the parameter's interval is the plateau, with a note.
 """
 from __future__ import annotations
 
@@ -50,17 +50,40 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy.stats import t as t_dist
 
 from shoulder_ros.analysis.compare import compare_mode, default_mode
 from shoulder_ros.analysis.family import ModelFamily, Recording
+from shoulder_ros.analysis.identify import (FitResult, ParamEstimate, Scorer, fit_effects, fit_overrides,
+                                            free_parameters, held_fixed, refine_screened, screen_parameter)
+from shoulder_ros.analysis.plausibility import flag_params, plausible_ranges
+from shoulder_ros.analysis.significance import N_FOLDS, MIN_INFORMATIVE, CvResult, blocked_cv, compare_cv, fold_ids
 
-from shoulder_ros.analysis.identify import (FitResult, ParamEstimate, Scorer, fit_effects, free_parameters,
-                                            refine_screened, screen_parameter)
-
-__all__ = ["Candidate", "Diagnosis", "diagnose", "improve", "ImproveResult", "metrics_summary", "NO_MISSING"]
+__all__ = ["Candidate", "Diagnosis", "diagnose", "improve", "ImproveResult", "metrics_summary", "NO_MISSING",
+           "UNEXPLAINED", "significance_rule"]
 
 NO_MISSING = "no significant missing effect"
+UNEXPLAINED = "unexplained residual"
+AMBIGUITY_RATIO = 1.25  # a runner-up leaving a held-out error within this factor of the best is a rival
+SCREEN_PARAMS = 3  # the first free parameters of a candidate screened on their grids
+UNEXPLAINED_FACTOR = 3.0  # residual RMS / noise floor beyond which "nothing passes" means "unexplained"
+WORSE_CHANNEL = 0.10  # a channel whose sum of squares rises by more than this share makes the effect suspect
+
+
+def significance_rule(min_fraction: float, alpha: float, floor_factor: float,
+                      unexplained_factor: float = 3.0) -> dict:
+    """The decision rule and its numbers, as stated in the JSON and the README."""
+    return {"method": "blocked cross-validation over contiguous time folds (approximate leave-one-fold-out, "
+                      "one Gauss-Newton step from the joint fit, guard band of one horizon each side)",
+            "folds": N_FOLDS, "min_heldout_gain": min_fraction, "sign_test_alpha": alpha,
+            "min_informative_folds": MIN_INFORMATIVE, "ambiguity_ratio": AMBIGUITY_RATIO,
+            "worse_channel_limit": WORSE_CHANNEL, "floor_factor": floor_factor,
+            "unexplained_factor": unexplained_factor,
+            "verdicts": {NO_MISSING: f"every channel's residual RMS <= {floor_factor:g} x its noise floor, or no "
+                                     f"candidate passes and every channel is below {unexplained_factor:g} x",
+                         "missing: <effect>": "held-out gain >= min_heldout_gain, sign test p <= alpha, "
+                                              "identifiable, plausible, no channel worse",
+                         UNEXPLAINED: f"no candidate passes and a channel is at or above {unexplained_factor:g} x "
+                                      f"its noise floor"}}
 
 
 @dataclass
@@ -70,22 +93,28 @@ class Candidate:
     effect: str
     status: str  # "fitted", "skipped", "failed"
     note: str = ""
-    explained_fraction: float = float("nan")
-    delta_bic: float = float("nan")
+    explained_fraction: float = float("nan")  # in-sample share of the base RSS removed
+    heldout_gain: float = float("nan")  # held-out share (blocked cross-validation)
+    cv: dict = field(default_factory=dict)
+    delta_bic: float = float("nan")  # information only (N_eff from the candidate's own residual)
     params: list[ParamEstimate] = field(default_factory=list)
     identifiable: bool = True
-    significant: bool = False
-    block_t: float = float("nan")  # consistency over the re-set blocks (see diagnose)
-    block_p: float = float("nan")
+    significant: bool = False  # passes the held-out rule
+    found: bool = False  # significant and every check passed
+    flags: list[str] = field(default_factory=list)
+    channel_change: dict[str, float] = field(default_factory=dict)  # relative change of each channel's RSS
+    refined: bool = False
+    cv_result: CvResult | None = field(default=None, repr=False)
     fit: FitResult | None = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
         def num(x: float):
             return float(x) if x is not None and math.isfinite(x) else None
         return {"effect": self.effect, "status": self.status, "explained_fraction": num(self.explained_fraction),
-                "delta_bic": num(self.delta_bic), "block_t": num(self.block_t),
-                "block_p": num(self.block_p), "significant": self.significant,
-                "identifiable": self.identifiable, "note": self.note,
+                "heldout_gain": num(self.heldout_gain), "cv": self.cv, "delta_bic": num(self.delta_bic),
+                "significant": self.significant, "found": self.found, "identifiable": self.identifiable,
+                "refined": self.refined, "flags": list(self.flags), "note": self.note,
+                "channel_change": {c: num(v) for c, v in self.channel_change.items()},
                 "params": [p.as_dict() for p in self.params],
                 "evaluations": self.fit.nfev if self.fit else 0,
                 "seconds": self.fit.seconds if self.fit else 0.0}
@@ -104,6 +133,10 @@ class Diagnosis:
     noise: dict[str, dict[str, float]]
     notes: list[str]
     seconds: float
+    held: list[dict] = field(default_factory=list)
+    rule: dict = field(default_factory=dict)
+    rival: Candidate | None = None
+    flags: list[str] = field(default_factory=list)
 
     @property
     def base_family(self) -> ModelFamily:
@@ -113,12 +146,20 @@ class Diagnosis:
     def improved_family(self) -> ModelFamily:
         return self.best.fit.family if self.best is not None and self.best.fit is not None else self.base.family
 
+    @property
+    def floor_ratio(self) -> dict[str, float]:
+        """Residual RMS / noise floor per scored channel (NaN where the floor is unknown)."""
+        return {c: (v["residual_rms"] / v["noise_floor"] if v["noise_floor"] > 0 else math.nan)
+                for c, v in self.noise.items()}
+
     def as_dict(self, rec: Recording | None = None, horizon_s: float = 0.2) -> dict:
         out = {"verdict": self.verdict, "mode": self.mode,
                "ranking": [c.as_dict() for c in self.candidates],
                "base_params": [p.as_dict() for p in self.base.params],
-               "noise_floor": self.noise, "at_noise_floor": self.at_noise_floor, "notes": self.notes,
-               "n_samples": self.base.n, "n_eff": self.base.n_eff, "seconds": self.seconds}
+               "held_fixed": self.held, "significance": self.rule, "flags": list(self.flags),
+               "noise_floor": self.noise, "floor_ratio": self.floor_ratio, "at_noise_floor": self.at_noise_floor,
+               "notes": self.notes, "n_samples": self.base.n, "seconds": self.seconds,
+               "ambiguous_with": self.rival.effect if self.rival is not None else None}
         if rec is not None:
             out["metrics"] = {"before": metrics_summary(self.base_family, rec, self.mode, horizon_s),
                               "after": metrics_summary(self.improved_family, rec, self.mode, horizon_s)}
@@ -136,41 +177,85 @@ def _noise_check(family: ModelFamily, scorer: Scorer, base: FitResult, factor: f
     info, ok_all = {}, True
     for c, e in series.items():
         rms = float(np.sqrt(np.nanmean(e ** 2)))
+        if not math.isfinite(rms):
+            raise ValueError(f"residual of {c} is not finite: no verdict over undefined metrics "
+                             f"(check the recording: shoulder-analyze check)")
         try:
             floor = float(family.noise_floor(scorer.rec, c))
         except Exception:  # a family may not know a floor for some channel
             floor = float("nan")
         info[c] = {"residual_rms": rms, "noise_floor": floor}
-        ok_all = ok_all and math.isfinite(floor) and rms <= factor * floor
+        ok_all = ok_all and math.isfinite(floor) and floor > 0 and rms <= factor * floor
     return ok_all, info
 
 
-def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fit_base: bool = False,
-             candidates: Sequence[str] | None = None, horizon_s: float = 0.2, stride: int = 1,
-             max_nfev: int = 12, bic_threshold: float = 10.0, min_fraction: float = 0.05,
-             floor_factor: float = 1.5, screen: bool = True, refine_top: int = 3, block_alpha: float = 0.05,
-             progress: Callable[[str], None] | None = None) -> Diagnosis:
-    """Rank the candidate effects (default: every library effect not in the model).
+class _Folds:
+    """The blocked cross-validation's folds for one scorer (shared by the base and every candidate)."""
 
-    ``fit_base``: fit the model's own parameters first, and refit them jointly with each candidate's
-    (otherwise only the candidate's parameters are free). ``stride`` scores every stride-th sample.
+    def __init__(self, scorer: Scorer) -> None:
+        windowed = scorer.mode == "short_horizon"
+        self.ids = fold_ids(scorer.sample_index, scorer.blocks if windowed else None, N_FOLDS)
+        self.order = scorer.sample_index
+        self.guard = scorer.horizon_samples
+
+    def cv(self, fit: FitResult) -> CvResult:
+        return blocked_cv(fit.residual, fit.jacobian_u, fit.u_hat, self.ids, self.order, self.guard)
+
+
+def _neutral(lib, name: str) -> dict[str, float]:
+    """"effect.param" -> the value at which the effect does nothing, where the bounds hold it: the
+    lower bound of an additive effect's magnitude (0); a scale's 1 and a signed amplitude's 0 when
+    inside the bounds (declared by the effect as ``neutral`` on its info, else guessed)."""
+    info = lib[name]
+    declared = dict(getattr(info, "neutral", {}) or {})
+    out = {}
+    for s in info.params:
+        key = f"{name}.{s.name}"
+        if s.name in declared:
+            out[key] = float(declared[s.name])
+        elif s.lower == 0.0:
+            out[key] = 0.0
+    return out
+
+
+def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fit_base: bool = False,
+             refit: Sequence[str] = (), candidates: Sequence[str] | None = None, horizon_s: float = 0.2,
+             stride: int = 1, max_nfev: int = 12, min_fraction: float = 0.05, alpha: float = 0.05,
+             floor_factor: float = 1.5, unexplained_factor: float = UNEXPLAINED_FACTOR, screen: bool = True,
+             refine_top: int = 3,
+             progress: Callable[[str], None] | None = None, **_ignored) -> Diagnosis:
+    """Rank the candidate effects (default: every library effect not in the model) and decide.
+
+    ``fit_base``: the starting model's own parameters are free (in the base fit and jointly with
+    each candidate). ``refit``: effects whose parameters are free together with every candidate
+    (``improve`` passes the effects it added). ``stride`` scores every stride-th sample.
     """
     t0 = time.perf_counter()
     mode = mode or default_mode(family, rec)
     scorer = Scorer(family, rec, mode, horizon_s, stride)
     say = progress or (lambda _m: None)
     say(f"diagnose: mode {mode}, {scorer.n} scored samples, channels {scorer.channels}")
-    base = fit_effects(family, rec, mode, None if fit_base else [], scorer=scorer, max_nfev=max_nfev,
-                       progress=progress, label="base model")
-    at_floor, noise = _noise_check(family, scorer, base, floor_factor)
-    n_eff = base.n_eff
+    scoring_notes = getattr(family, "scoring_notes", None)
+    pre_notes = list(scoring_notes(rec, mode)) if scoring_notes is not None else []
     lib = family.library()
+    over = fit_overrides(family)
+    present = family.effects()
+    joint = [e for e in refit if e in present]
+    base_free = free_parameters(present, lib, only=None if fit_base else joint, overrides=over)
+    base = fit_effects(family, rec, mode, base_free, scorer=scorer, max_nfev=max_nfev, progress=progress,
+                       label="base model (joint refit)" if base_free else "base model")
+    held = held_fixed(base.family.effects(), lib, base_free, over, fit_base, joint)
+    at_floor, noise = _noise_check(family, scorer, base, floor_factor)
+    folds = _Folds(scorer)
+    base_cv = folds.cv(base)
+    base_ch = scorer.channel_rss(base.residual)
+    ranges = plausible_ranges(family)
     present = base.family.effects()
     names = [n for n in (candidates if candidates is not None else lib) if n not in present]
     out: list[Candidate] = []
-    notes: list[str] = []
+    notes: list[str] = list(pre_notes)
     # 1. screen: each candidate's principal parameter on a grid over its bounds (cheap, global)
-    screened: list[tuple[str, ModelFamily, list, float]] = []
+    screened: list[tuple[str, ModelFamily, list, float, list]] = []
     for name in names:
         if name not in lib:
             out.append(Candidate(name, "skipped", note="not in the effect library"))
@@ -185,19 +270,17 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         except ValueError as exc:
             out.append(Candidate(name, "skipped", note=str(exc)))
             continue
-        eff = trial.effects()
-        free = free_parameters(eff, lib, only=None if fit_base else [name])
-        own_specs = [s for e, s in free if e == name]
+        own_specs = free_parameters({name: {}}, lib, overrides=over)
         rss_s, table = math.inf, []
         if own_specs and screen:
-            try:
-                trial, rss_s, table = screen_parameter(trial, name, own_specs[0], scorer, refine_steps=0)
+            try:  # each own parameter in turn (a sin/cos pair, a scale and an offset), the principal last
+                for _e, spec in own_specs[1:SCREEN_PARAMS][::-1] + own_specs[:1]:
+                    trial, rss_s, table = screen_parameter(trial, name, spec, scorer, refine_steps=0)
             except Exception as exc:  # a user effect may fail; report it, keep going
                 out.append(Candidate(name, "failed", note=f"evaluation failed: {exc!r}"))
                 continue
-        screened.append((name, trial, free, rss_s, table))
-    # 2. refine: a local fit of the most promising candidates; the others get a Jacobian at their
-    # screened value (confidence intervals) only
+        screened.append((name, trial, base_free + own_specs, rss_s, table))
+    # 2. refine: the joint fit of the most promising candidates; the others keep their screened value
     order = sorted(range(len(screened)), key=lambda i: screened[i][3])
     refine_set = set(order[:max(0, int(refine_top))]) if screen else set(order)
     for i in order:
@@ -206,81 +289,134 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
             refine_set.add(i)
     for i, (name, trial, free, rss_s, table) in enumerate(screened):
         info = lib[name]
-        if i in refine_set and table:  # 1-D refinement of the screened value (the others stay on the grid)
-            spec0 = next(sp for e, sp in free if e == name)
+        refined = i in refine_set
+        own_free = [(e, sp) for e, sp in free if e == name]
+        if refined and table:  # 1-D refinement of the screened value
             try:
-                trial, rss_s, table = refine_screened(trial, name, spec0, scorer, table)
+                trial, rss_s, table = refine_screened(trial, name, own_free[0][1], scorer, table)
             except Exception as exc:  # a user effect may fail; report it, keep going
                 out.append(Candidate(name, "failed", note=f"evaluation failed: {exc!r}"))
                 continue
         try:
-            fit = fit_effects(trial, rec, mode, free, scorer=scorer, n_eff=n_eff, progress=progress, label=name,
-                              max_nfev=max_nfev if i in refine_set else 1)
+            fit = fit_effects(trial, rec, mode, free if refined else own_free, scorer=scorer, progress=progress,
+                              label=name, max_nfev=max_nfev if refined else 1)
         except Exception as exc:  # a user effect may fail; report it, keep going
             out.append(Candidate(name, "failed", note=f"fit failed: {exc!r}"))
             continue
-        frac = 1.0 - fit.rss / base.rss if base.rss > 0 else 0.0
-        k_c = len([1 for e, _ in free if e == name])
-        dbic = n_eff * math.log(max(fit.rss, 1e-300) / max(base.rss, 1e-300)) + k_c * math.log(max(n_eff, 1.0))
-        own = [p for p in fit.params if p.effect == name]
-        bt, bp, nb = scorer.block_consistency(base.residual, fit.residual)
-        consistent = bt >= t_dist.ppf(1.0 - block_alpha / 2, max(nb - 1, 1)) or bp < block_alpha / 2
-        passes = dbic < -bic_threshold and frac >= min_fraction and consistent
-        cand = Candidate(name, "fitted", explained_fraction=frac, delta_bic=dbic, params=own, fit=fit,
-                         block_t=bt, block_p=bp)
-        cond_own = fit.condition_of(name)
-        principal = own[0] if own else None
-        if i not in refine_set:
-            cand.note = "screened only (explains little on the parameter grid); not refined"
-        if dbic < -bic_threshold and frac >= min_fraction and not consistent:
-            cand.note = (f"improvement not consistent over the {nb} re-set blocks (t {bt:.2f}, rank-test p "
-                         f"{bp:.2g}): it comes from a few windows, not from an effect acting throughout")
-        plateau = _plateau(table, fit.rss) if principal is not None and passes and \
-            f"{name}.{principal.name}" in fit.dead else None
-        if plateau is not None:
-            # the effect is present (nested test: off is the base model) but its principal parameter
-            # has no influence around the fit: every value of the plateau fits equally (a saturation
-            # limit the recording never reaches); report the plateau as its interval
-            spec = next(sp for e, sp in free if e == name)
-            lo_p, hi_p = plateau
-            principal.ci_low, principal.ci_high = lo_p, (spec.upper if hi_p >= spec.upper else hi_p)
-            cand.note = (f"{principal.name} not determined by this recording: values in "
-                         f"[{principal.ci_low:.4g}, {principal.ci_high:.4g}] fit equally (no influence there); "
-                         f"the effect itself is significant; excitation that would reveal the value: "
-                         f"{info.reveal or 'unknown'}")
-        elif not passes and any(d.startswith(name + ".") for d in fit.dead):
-            cand.note = (f"no detectable contribution at the fitted values ({', '.join(fit.dead)} "
-                         f"without influence)")
-        elif cond_own > 1e6 or principal is None:
-            cand.identifiable = False
-            cand.note = (f"cannot be identified from this recording (its parameters' Jacobian is rank-deficient "
-                         f"or collinear with the model's, condition {cond_own:.3g}); excitation that would "
-                         f"reveal it: {info.reveal or 'unknown'}")
-        elif passes and not principal.relative_ci <= 1.0:
-            cand.identifiable = False
-            cand.note = (f"cannot be identified from this recording (95 % CI of {principal.name} wider than "
-                         f"the estimate); excitation that would reveal it: {info.reveal or 'unknown'}")
-        elif passes:
-            wide = [p.name for p in own[1:] if p.relative_ci > 1.0]
-            if wide:
-                cand.note = f"secondary parameter(s) {', '.join(wide)} poorly determined (95 % CI wider than the value)"
-        cand.significant = bool(passes and cand.identifiable)
+        cand = _score(name, info, fit, base, base_cv, base_ch, scorer, folds, table, refined, ranges, lib,
+                      min_fraction, alpha)
         out.append(cand)
-    # identifiable candidates first (an unidentifiable fit's explained fraction is not evidence)
-    fitted = sorted([c for c in out if c.status == "fitted"], key=lambda c: (not c.identifiable, -c.explained_fraction))
+    # 3. rank by held-out gain (identifiable first); the best candidate that passes every check
+    fitted = sorted([c for c in out if c.status == "fitted"],
+                    key=lambda c: (not c.identifiable, -(c.heldout_gain if math.isfinite(c.heldout_gain) else -1e300)))
     ranking = fitted + [c for c in out if c.status != "fitted"]
-    best = next((c for c in fitted if c.significant), None)
+    passing = [c for c in fitted if c.found]
+    best = passing[0] if passing else None
+    rival = None
+    if best is not None and len(passing) > 1 and best.cv_result is not None and passing[1].cv_result is not None:
+        if passing[1].cv_result.rss <= AMBIGUITY_RATIO * best.cv_result.rss:
+            rival = passing[1]
+    flags: list[str] = []
     if at_floor:
         notes.append("the model explains the data to the noise floor")
-        best_out = None
+        verdict, best, rival = NO_MISSING, None, None
+    elif best is None:
+        ratios = {c: (v["residual_rms"] / v["noise_floor"] if v["noise_floor"] > 0 else math.inf)
+                  for c, v in noise.items()}
+        text = ", ".join(f"{c} {r:.3g}x" if math.isfinite(r) else f"{c} (floor unknown)" for c, r in ratios.items())
+        if max(ratios.values()) >= unexplained_factor:
+            verdict = UNEXPLAINED
+            notes.append(f"the residual stays well above the noise floor ({text}) and no candidate of the library "
+                         f"passes: the missing physics is not in the library (see the clues)")
+        else:
+            verdict = NO_MISSING
+            notes.append(f"residual near the noise floor ({text}; below {unexplained_factor:g}x, the accuracy of "
+                         f"the state estimates a perfect model's residual also carries) and no candidate passes")
+    elif rival is not None:
+        verdict = f"ambiguous: {best.effect} or {rival.effect}"
+        flags.append(f"{best.effect} and {rival.effect} explain nearly the same (held-out error "
+                     f"{best.cv_result.rss:.4g} vs {rival.cv_result.rss:.4g}); to separate them: "
+                     f"{lib[best.effect].reveal or 'unknown'} ({best.effect}) / "
+                     f"{lib[rival.effect].reveal or 'unknown'} ({rival.effect})")
     else:
-        best_out = best
+        verdict = f"missing: {best.effect}"
+    if best is not None:
+        flags.extend(best.flags)
     for c in ranking:
         if c.note:
             notes.append(f"{c.effect}: {c.note}")
-    verdict = f"missing: {best_out.effect}" if best_out is not None else NO_MISSING
     say(f"diagnose: {verdict} ({time.perf_counter() - t0:.2f} s)")
-    return Diagnosis(mode, base, ranking, verdict, best_out, at_floor, noise, notes, time.perf_counter() - t0)
+    return Diagnosis(mode, base, ranking, verdict, best, at_floor, noise, notes, time.perf_counter() - t0,
+                     held, significance_rule(min_fraction, alpha, floor_factor, unexplained_factor), rival, flags)
+
+
+def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_ch: dict, scorer: Scorer,
+           folds: _Folds, table, refined: bool, ranges, lib, min_fraction: float, alpha: float) -> Candidate:
+    """Scores, checks and notes of one fitted candidate."""
+    frac = 1.0 - fit.rss / base.rss if base.rss > 0 else 0.0
+    k_c = len([1 for e, _ in fit.free if e == name])
+    n_eff = fit.n_eff
+    dbic = n_eff * math.log(max(fit.rss, 1e-300) / max(base.rss, 1e-300)) + k_c * math.log(max(n_eff, 1.0))
+    own = [p for p in fit.params if p.effect == name]
+    cand = Candidate(name, "fitted", explained_fraction=frac, delta_bic=dbic, params=own, fit=fit, refined=refined)
+    cvr = folds.cv(fit)
+    cv = compare_cv(base_cv, cvr)
+    cand.cv, cand.cv_result, cand.heldout_gain = cv, cvr, cv["gain"]
+    ch = scorer.channel_rss(fit.residual)
+    cand.channel_change = {c: (ch[c] / base_ch[c] - 1.0) if base_ch[c] > 0 else 0.0 for c in ch}
+    passes = (cv["gain"] >= min_fraction and cv["sign_p"] <= alpha and cv["informative_folds"] >= MIN_INFORMATIVE)
+    cand.significant = bool(passes)
+    notes = []
+    if not refined:
+        notes.append("screened only (explains little on the parameter grid); not refined")
+    elif cv["gain"] >= min_fraction and not passes:
+        notes.append(f"held-out gain {100 * cv['gain']:.1f} % but not consistent over the time folds "
+                     f"({cv['improved_folds']} of {cv['informative_folds']} informative folds improve, sign test "
+                     f"p {cv['sign_p']:.2g}): it comes from part of the recording, not from an effect acting throughout")
+    elif frac >= min_fraction and cv["gain"] < min_fraction:
+        notes.append(f"explains {100 * frac:.1f} % in sample but only {100 * cv['gain']:.1f} % on held-out folds: "
+                     f"it fits the noise or one stretch of the recording")
+    principal = own[0] if own else None
+    cond_own = fit.condition_of(name)
+    plateau = _plateau(table, fit.rss) if principal is not None and passes and \
+        f"{name}.{principal.name}" in fit.dead else None
+    if plateau is not None:
+        spec = next(sp for e, sp in fit.free if e == name)
+        lo_p, hi_p = plateau
+        principal.ci_low, principal.ci_high = lo_p, (spec.upper if hi_p >= spec.upper else hi_p)
+        notes.append(f"{principal.name} not determined by this recording: values in "
+                     f"[{principal.ci_low:.4g}, {principal.ci_high:.4g}] fit equally (no influence there); "
+                     f"the effect itself is significant; excitation that would reveal the value: "
+                     f"{info.reveal or 'unknown'}")
+    elif not passes and any(d.startswith(name + ".") for d in fit.dead):
+        notes.append(f"no detectable contribution at the fitted values ({', '.join(fit.dead)} without influence)")
+    elif cond_own > 1e6 or principal is None:
+        cand.identifiable = False
+        notes.append(f"cannot be identified from this recording (its parameters' Jacobian is rank-deficient "
+                     f"or collinear with the model's, condition {cond_own:.3g}); excitation that would "
+                     f"reveal it: {info.reveal or 'unknown'}")
+    elif passes and not principal.relative_ci <= 1.0:
+        cand.identifiable = False
+        notes.append(f"cannot be identified from this recording (95 % CI of {principal.name} wider than "
+                     f"the estimate); excitation that would reveal it: {info.reveal or 'unknown'}")
+    elif passes:
+        wide = [p.name for p in own[1:] if p.relative_ci > 1.0]
+        if wide:
+            notes.append(f"secondary parameter(s) {', '.join(wide)} poorly determined (95 % CI wider than the value)")
+    neutral: dict[str, float] = {}
+    for e in {e for e, _ in fit.free}:
+        neutral.update(_neutral(lib, e))
+    flags = flag_params(fit.params, ranges, neutral) if passes else []
+    worse = {c: v for c, v in cand.channel_change.items() if v > WORSE_CHANNEL}
+    if passes and worse:
+        flags.append("makes " + ", ".join(f"{c} worse by {100 * v:.0f} %" for c, v in worse.items())
+                     + ": it trades one channel against another, so it is not the missing physics")
+    cand.flags = flags
+    cand.found = bool(passes and cand.identifiable and not flags)
+    if passes and flags:
+        notes.append("significant, but not called found: " + "; ".join(flags))
+    cand.note = "; ".join(notes)
+    return cand
 
 
 def _plateau(table: Sequence[tuple[float, float]], rss: float, rtol: float = 1e-6) -> tuple[float, float] | None:
@@ -303,6 +439,7 @@ def _plateau(table: Sequence[tuple[float, float]], rss: float, rtol: float = 1e-
     return pts[max(k - 1, 0)][0], pts[min(j + 1, len(pts) - 1)][0]
 
 
+
 @dataclass
 class ImproveResult:
     """Outcome of :func:`improve`: the steps, the diagnoses and the final model."""
@@ -311,30 +448,48 @@ class ImproveResult:
     steps: list[dict]
     diagnoses: list[Diagnosis]
 
+    @property
+    def verdict(self) -> str:
+        """The final verdict (the last diagnosis)."""
+        return self.diagnoses[-1].verdict if self.diagnoses else ""
+
 
 def improve(family: ModelFamily, rec: Recording, mode: str | None = None, *, fit_base: bool = False,
             max_steps: int = 6, horizon_s: float = 0.2, progress: Callable[[str], None] | None = None,
             **kw) -> ImproveResult:
-    """Diagnose, add the best effect with its fitted values, repeat until the verdict is
-    "no significant missing effect" (or ``max_steps``). ``steps[0]`` is the starting (fitted) model."""
+    """Diagnose, add the effect found with its fitted values, refit every added effect (and the
+    starting model's parameters under ``fit_base``) jointly with the next candidate, repeat until
+    the verdict is not "missing"/"ambiguous" (or ``max_steps``). ``steps[0]`` is the starting
+    (fitted) model; each step lists its parameters, the parameters held fixed and the flags."""
     mode = mode or default_mode(family, rec)
     diags: list[Diagnosis] = []
     steps: list[dict] = []
     current = family
+    added: list[str] = []
     for i in range(max_steps + 1):
-        d = diagnose(current, rec, mode, fit_base=fit_base if i == 0 else fit_base, horizon_s=horizon_s,
+        d = diagnose(current, rec, mode, fit_base=fit_base, refit=added, horizon_s=horizon_s,
                      progress=progress, **kw)
         diags.append(d)
         if i == 0:
             steps.append({"step": 0, "effect": None, "params": [p.as_dict() for p in d.base.params],
-                          "metrics": metrics_summary(d.base_family, rec, mode, horizon_s)})
+                          "held_fixed": d.held, "verdict": d.verdict,
+                          "metrics": metrics_summary(d.base_family, rec, mode, horizon_s),
+                          "floor_ratio": d.floor_ratio})
+        else:  # this diagnosis's base is the previous step's model, refitted
+            steps[-1]["verdict_after"] = d.verdict
+            steps[-1]["floor_ratio"] = d.floor_ratio
         if d.best is None or i == max_steps:
             current = d.base_family
             break
         current = d.improved_family
-        steps.append({"step": i + 1, "effect": d.best.effect,
-                      "params": [p.as_dict() for p in d.best.fit.params],
-                      "explained_fraction": d.best.explained_fraction, "delta_bic": d.best.delta_bic,
+        added.append(d.best.effect)
+        fit = d.best.fit
+        held = held_fixed(current.effects(), current.library(), fit.free, fit_overrides(current), fit_base, added)
+        steps.append({"step": i + 1, "effect": d.best.effect, "verdict": d.verdict,
+                      "params": [p.as_dict() for p in fit.params], "held_fixed": held,
+                      "explained_fraction": d.best.explained_fraction, "heldout_gain": d.best.heldout_gain,
+                      "cv": d.best.cv, "flags": list(d.flags),
+                      "ambiguous_with": d.rival.effect if d.rival is not None else None,
                       "metrics": metrics_summary(current, rec, mode, horizon_s)})
         if progress:
             progress(f"improve: step {i + 1} added {d.best.effect}: nrmse {steps[-1]['metrics']['nrmse']:.4f}")

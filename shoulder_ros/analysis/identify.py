@@ -27,7 +27,8 @@ from scipy.stats import t as t_dist, wilcoxon
 from shoulder_ros.analysis.family import EffectValues, ModelFamily, ParamSpec, Recording
 from shoulder_ros.analysis.metrics import effective_sample_size
 
-__all__ = ["Scorer", "ParamEstimate", "FitResult", "fit_effects", "free_parameters", "bic", "screen_parameter",
+__all__ = ["Scorer", "ParamEstimate", "FitResult", "fit_effects", "free_parameters", "held_fixed", "fit_overrides",
+           "bic", "screen_parameter",
            "refine_screened", "SCREEN_GRID_U", "SCREEN_FACTORS"]
 
 Z95 = 1.959963984540054
@@ -66,9 +67,22 @@ class Scorer:
         # the prediction windows (re-set every horizon_s from sample 0), elsewhere contiguous time
         # blocks; the unit of the block-consistency test
         h = max(1, int(round(horizon_s / rec.dt))) if rec.dt > 0 else max(1, n)
+        self.horizon_samples = h
         sample_block = np.arange(n) // h
         self.blocks = np.concatenate([sample_block[self.masks[c]] for c in self.channels])
+        # sample index (time order) of every element of the residual vector, and each channel's
+        # slice of it (for the blocked cross-validation and the per-channel checks)
+        self.sample_index = np.concatenate([np.nonzero(self.masks[c])[0] for c in self.channels])
+        bounds = np.cumsum([0] + [int(self.masks[c].sum()) for c in self.channels])
+        self.slices = {c: slice(int(a), int(b)) for c, a, b in zip(self.channels, bounds[:-1], bounds[1:])}
+        if self.n == 0:
+            raise ValueError(f"no finite sample to score in mode {mode!r} of {rec.source or 'the recording'} "
+                             f"(channels {', '.join(self.channels)})")
         self.evaluations = 0
+
+    def channel_rss(self, r: np.ndarray) -> dict[str, float]:
+        """Sum of squares of a residual vector per scored channel."""
+        return {c: float(r[s] @ r[s]) for c, s in self.slices.items()}
 
     def block_consistency(self, r_base: np.ndarray, r_new: np.ndarray) -> tuple[float, float, int]:
         """Is the improvement r_base -> r_new consistent over the blocks? Per block, the reduction
@@ -167,6 +181,7 @@ class FitResult:
     dead: list[str] = field(default_factory=list)  # "effect.param" with no influence at the fit
     jacobian_u: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))  # d r / d u at the fit
     free: list[tuple[str, ParamSpec]] = field(default_factory=list)
+    u_hat: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))  # the fit in bound-mapped units
 
     def values(self) -> EffectValues:
         return self.family.effects()
@@ -281,14 +296,59 @@ def refine_screened(family: ModelFamily, effect: str, spec: ParamSpec, scorer: "
     return family, scores[us[i]], table  # the screened best (``family`` is at it)
 
 
-def free_parameters(effects: EffectValues, library, only: Sequence[str] | None = None) -> list[tuple[str, ParamSpec]]:
-    """(effect, ParamSpec) of every parameter with ``fit=True`` of the effects (or of ``only``)."""
+def fit_overrides(family: ModelFamily) -> tuple[set[str], set[str]]:
+    """("effect.param" freed, "effect.param" fixed) by the model YAML's ``options: {free: [...],
+    fixed: [...]}``."""
+    opts = getattr(family, "options", {}) or {}
+    return {str(x) for x in opts.get("free") or ()}, {str(x) for x in opts.get("fixed") or ()}
+
+
+def free_parameters(effects: EffectValues, library, only: Sequence[str] | None = None,
+                    overrides: tuple[set[str], set[str]] = (set(), set())) -> list[tuple[str, ParamSpec]]:
+    """(effect, ParamSpec) of every parameter with ``fit=True`` of the effects (or of ``only``),
+    with the user's ``overrides`` (freed, fixed "effect.param" names) applied."""
+    freed, fixed = overrides
     out = []
     for name in effects:
         if only is not None and name not in only:
             continue
-        for spec in library[name].fit_params():
+        for spec in library[name].params:
+            key = f"{name}.{spec.name}"
+            if key in fixed or not (spec.fit or key in freed):
+                continue
             out.append((name, spec))
+    return out
+
+
+def held_fixed(effects: EffectValues, library, free: Sequence[tuple[str, ParamSpec]],
+               overrides: tuple[set[str], set[str]] = (set(), set()), fit_base: bool = True,
+               joint: Sequence[str] = ()) -> list[dict]:
+    """Every parameter of ``effects`` not in ``free``, with its value and why it is held.
+
+    Reasons: the user fixed it (``options.fixed``); the effect (or the family) defines it as not
+    fitted; it belongs to the starting model and ``--fit`` was not given. Each entry says how to
+    free it (``options.free`` in the model YAML)."""
+    freed, fixed = overrides
+    free_keys = {f"{e}.{s.name}" for e, s in free}
+    out = []
+    for name, vals in effects.items():
+        if name not in library:
+            continue
+        for spec in library[name].params:
+            key = f"{name}.{spec.name}"
+            if key in free_keys:
+                continue
+            if key in fixed:
+                why = "fixed by options.fixed in the model YAML"
+            elif not spec.fit and key not in freed:
+                why = "held fixed by the effect's definition (not separable from the other parameters by typical excitation)"
+            elif not fit_base and name not in joint:
+                why = "parameter of the starting model, held because --fit was not given"
+            else:
+                why = "not free in this fit"
+            out.append({"effect": name, "name": spec.name, "value": float(vals.get(spec.name, spec.default)),
+                        "unit": spec.unit, "why": why,
+                        "free_it": f"options: {{free: [{key}]}} in the model YAML" if key not in freed else ""})
     return out
 
 
@@ -328,7 +388,7 @@ def fit_effects(family: ModelFamily, rec: Recording, mode: str,
     lib = family.library()
     base = family.effects()
     if free is None:
-        free = free_parameters(base, lib)
+        free = free_parameters(base, lib, overrides=fit_overrides(family))
     free = list(free)
     scorer = scorer or Scorer(family, rec, mode, horizon_s, stride)
     ev0 = scorer.evaluations
@@ -376,7 +436,8 @@ def fit_effects(family: ModelFamily, rec: Recording, mode: str,
             params.append(ParamEstimate(name, spec.name, float(xi), float(xi - half), float(xi + half), spec.unit,
                                         bool(ui <= 1e-6 or ui >= 1 - 1e-6)))
     result = FitResult(fitted, params, rss, n, ne, k, bic(rss, n, ne, k), rank_def, cond,
-                       scorer.evaluations - ev0, time.perf_counter() - t0, r, dead, ju, free)
+                       scorer.evaluations - ev0, time.perf_counter() - t0, r, dead, ju, free,
+                       np.asarray(u_hat, dtype=float))
     if progress is not None:
         progress(f"  fit {label or '+'.join(sorted({e for e, _ in free})) or 'model'}: k={k} "
                  f"evals={result.nfev} rss={rss:.4g} ({result.seconds:.2f} s)")

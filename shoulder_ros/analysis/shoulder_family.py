@@ -11,7 +11,7 @@ Modes:
 
 - ``short_horizon`` (default): the state is re-set from the measurements every ``horizon_s``
   (link angles and rates; rates from a Savitzky-Golay first derivative of the measured positions,
-  ``SG_WINDOW`` samples, polynomial order 5; a flexible model gets
+  ``SG_WINDOW_S`` (41 ms) of samples, polynomial order 5; a flexible model gets
   :meth:`Plant.state_from_bodies` with the measured motor angles; a drive model gets the measured,
   smoothed current and the PI integrator that holds it). All windows run in ONE
   ``Plant.simulate`` call with ``reset_index``/``reset_states``. The rates are then re-estimated
@@ -62,7 +62,15 @@ __all__ = ["ShoulderFamily", "CANDIDATE_DEFAULTS", "CANDIDATE_FIXED", "benchmark
 
 JOINTS = ("shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left")
 MOTORS = ("motor_right", "motor_left")
-SG_WINDOW = 41
+SG_WINDOW_S = 0.041  # Savitzky-Golay rate window (s): 41 samples at 1 kHz
+
+
+def sg_window(dt: float, n: int) -> int:
+    """Odd Savitzky-Golay window of about ``SG_WINDOW_S`` at sample period ``dt`` (at least 7
+    samples for the order-5 fit, at most the record)."""
+    w = max(7, int(round(SG_WINDOW_S / dt)) if dt > 0 else 7)
+    w = min(w, n - (1 - n % 2))
+    return w if w % 2 else w - 1
 
 # starting values of candidates (inside the bounds, non-degenerate, not the DESIGN "truth")
 CANDIDATE_DEFAULTS: dict[str, dict[str, float]] = {
@@ -182,6 +190,11 @@ class ShoulderFamily:
         return ShoulderFamily(cfg, self.options, self._cache)
 
     def modes(self) -> tuple[str, ...]:
+        """Residual modes this model supports: inverse dynamics only for a rigid model with an ideal
+        drive and no user torque effect (the condition ``_inverse_dynamics`` enforces)."""
+        if (self.cfg.flexible or self.cfg.electrical
+                or any(self.cfg.library[e].has_torque for e in self.cfg.effects)):
+            return tuple(m for m in MODES if m != "inverse_dynamics")
         return MODES
 
     def input_channels(self, rec: Recording) -> list[str]:
@@ -211,8 +224,7 @@ class ShoulderFamily:
             y = np.asarray(ch[position_channel("shoulder_yaw")], float)
         else:
             p, y = (mr + ml) / 18.0, (mr - ml) / 18.0
-        w = min(SG_WINDOW, len(p) - (1 - len(p) % 2))
-        w = w if w % 2 else w - 1
+        w = sg_window(dt, len(p))
         dp = savgol_filter(p, w, 5, deriv=1, delta=dt)
         dy = savgol_filter(y, w, 5, deriv=1, delta=dt)
         kt = self.cfg.robot.motor.torque_constant_nm_per_a
@@ -287,7 +299,7 @@ class ShoulderFamily:
             if c.endswith("/effort") and mode == "inverse_dynamics":
                 v = self._lowpass(rec, v, float(self.options["id_filter_hz"]))
             elif c.endswith("/effort"):  # applied + low-passed (measured - applied)
-                ua = np.asarray(rec.channels[input_channel(c.split("/")[1])], float)
+                ua = self._sensed_setpoint(rec)[:, MOTORS.index(c.split("/")[1])]
                 v = ua + self._lowpass(rec, v - ua, float(self.options["effort_filter_hz"]))
             out[c] = v
         return self._cache.put(rec, key, out)
@@ -321,8 +333,12 @@ class ShoulderFamily:
             joint = c.split("/")[1]
             if c.endswith("/position"):
                 full[idx] = sig[f"{joint}/position"]
+            elif self.cfg.electrical:
+                full[idx] = kt * sig[f"{joint}/current"]  # a state: sampled before the new set-point acts
             else:
-                full[idx] = kt * sig[f"{joint}/current"]
+                # ideal current-mode drive: the current follows the set-point within the period, so the
+                # current sensed at t_k is the one of the set-point held over [t_k-1, t_k)
+                full[idx] = self._sensed_setpoint(rec)[idx, MOTORS.index(joint)]
             out[c] = full
         if mode == "short_horizon":
             self._correct_initial_rates(rec, m, out, idx, starts)
@@ -335,7 +351,7 @@ class ShoulderFamily:
             c = effort_channel(mo)
             if c not in out:
                 continue
-            ua = m["u"][idx, j]
+            ua = self._sensed_setpoint(rec)[idx, j]
             dev = out[c][idx] - ua
             filt = dev.copy()
             for ln in np.unique(lens[lens > 30]):  # windows of one length filtered in one call
@@ -480,6 +496,31 @@ class ShoulderFamily:
                 "pitch_transmitted_torque": s["shoulder_pitch/effort"],
                 "yaw_transmitted_torque": s["shoulder_yaw/effort"]}
 
+    def effort_lag(self, rec: Recording) -> int:
+        """0 or 1: whether the sensed motor current at t_k follows the set-point of sample k or of
+        sample k-1 (a drive that samples its current before the new set-point acts). Decided from
+        the data: the alignment whose (measured - set-point) has the smaller second-difference
+        spread; the other one carries the set-point's own differences."""
+        hit = self._cache.get(rec, ("effort_lag",))
+        if hit is not None:
+            return hit
+        score = [0.0, 0.0]
+        for mo in MOTORS:
+            c = effort_channel(mo)
+            if c not in rec.channels:
+                continue
+            meas = np.asarray(rec.channels[c], float)
+            ua = np.asarray(rec.channels[input_channel(mo)], float)
+            for lag, e in enumerate((meas - ua, meas[1:] - ua[:-1])):
+                d2 = np.diff(e[np.isfinite(e)], 2)
+                score[lag] += float(np.median(np.abs(d2 - np.median(d2)))) if len(d2) else 0.0
+        return self._cache.put(rec, ("effort_lag",), int(score[1] < score[0]))
+
+    def _sensed_setpoint(self, rec: Recording) -> np.ndarray:
+        """(N, 2) the set-point torque the sensed current follows at each sample (see effort_lag)."""
+        u = self._meas(rec)["u"]
+        return np.concatenate([u[:1], u[:-1]]) if self.effort_lag(rec) else u
+
     def current_noise_nm(self, rec: Recording) -> float:
         """Current-sensor noise (1 sigma) in N m, from the data: robust second difference of the
         measured effort minus the applied torque (white noise: var(diff2) = 6 sigma^2)."""
@@ -488,7 +529,7 @@ class ShoulderFamily:
             c = effort_channel(mo)
             if c not in rec.channels:
                 continue
-            e = np.asarray(rec.channels[c], float) - np.asarray(rec.channels[input_channel(mo)], float)
+            e = np.asarray(rec.channels[c], float) - self._sensed_setpoint(rec)[:, MOTORS.index(mo)]
             d2 = np.diff(e[np.isfinite(e)], 2)
             if len(d2):
                 vals.append(1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0))
@@ -523,7 +564,7 @@ class ShoulderFamily:
             quad = bool(self.options.get("rate_fit_quadratic", True))
             sig_v = sig_l * math.sqrt(s4 / (s2 * s4 - s3 * s3) if quad else 1.0 / s2)
         else:
-            w = SG_WINDOW if len(rec) > SG_WINDOW else max(5, (len(rec) // 2) * 2 - 1)
+            w = sg_window(dt, len(rec))
             sig_v = sig_l * float(np.linalg.norm(savgol_coeffs(w, 5, deriv=1, delta=dt)))
         h = horizon_s
         reset = math.sqrt(sig_l**2 + (sig_v * h) ** 2 / 3.0)

@@ -203,6 +203,40 @@ _DEFAULT_OPTIONS = {"id_filter_hz": 20.0, "filter_order": 4, "gravity_form": "ro
                     "input_hold": "zoh"}
 
 
+LIGHT_FACTOR = 4.0  # cut-off of the light kinematics filter, in units of options.id_filter_hz
+STANDSTILL_WINDOW_S = 0.025  # half-width of the window in which a standstill moves at most STANDSTILL_COUNTS
+STANDSTILL_COUNTS = 2.0
+
+
+def standstill_mask(q: np.ndarray, dt: float) -> np.ndarray:
+    """Samples where the axis stands still: the raw position moves by at most ``STANDSTILL_COUNTS``
+    encoder quanta (or 4 sigma of the position noise, whichever is larger) within
+    +-``STANDSTILL_WINDOW_S``. The quantum is the smallest non-zero step of the recorded position
+    (one count of a quantised encoder); the noise sigma comes from the second difference (white
+    noise: var = 6 sigma^2, median absolute deviation). A velocity reversal of a real move sweeps
+    much more than that in 50 ms; a creep slower than 2 counts per 50 ms is treated as standing."""
+    q = np.asarray(q, dtype=float)
+    n = len(q)
+    w = max(2, int(round(STANDSTILL_WINDOW_S / dt))) if dt > 0 else 2
+    if n < 2 * w + 1:
+        return np.zeros(n, dtype=bool)
+    d = np.abs(np.diff(q))
+    nz = d[d > 0]
+    quantum = float(np.min(nz)) if len(nz) else 0.0
+    d2 = np.diff(q, 2)
+    sigma = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / np.sqrt(6.0) if len(d2) else 0.0
+    tol = max(STANDSTILL_COUNTS * quantum, 4.0 * sigma)
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    win = sliding_window_view(q, 2 * w + 1)
+    rng = win.max(axis=1) - win.min(axis=1)
+    centre = np.zeros(n, dtype=bool)
+    centre[w:n - w] = rng <= tol
+    # every sample of a still window is still (the window, not only its centre)
+    out = np.convolve(centre.astype(float), np.ones(2 * w + 1), mode="same") > 0
+    return out
+
+
 class _Cache:
     """Per-recording cache of the filtered kinematics (shared by copies of a family)."""
 
@@ -296,9 +330,9 @@ class SingleAxisFamily:
         ch = input_channel(self.axis) if mode == "inverse_dynamics" else output_channel(self.axis)
         return [ch] if ch in rec.channels else []
 
-    def _filter(self, rec: Recording):
+    def _filter(self, rec: Recording, factor: float = 1.0):
         fs = 1.0 / rec.dt
-        wn = min(float(self.options["id_filter_hz"]) / (0.5 * fs), 0.99)
+        wn = min(factor * float(self.options["id_filter_hz"]) / (0.5 * fs), 0.9 if factor > 1 else 0.99)
         return butter(int(self.options["filter_order"]), wn)
 
     def kinematics(self, rec: Recording) -> dict[str, np.ndarray]:
@@ -313,7 +347,13 @@ class SingleAxisFamily:
         qf = filtfilt(b, a, q)
         v = np.gradient(qf, dt)
         acc = np.gradient(v, dt)
-        out = {"q": qf, "v": v, "a": acc, "q_raw": q}
+        # lightly filtered kinematics (LIGHT_FACTOR x the band): the force law is evaluated on them
+        # and its sum filtered by the band filter, like the measured force (see predict)
+        bl, al = self._filter(rec, LIGHT_FACTOR)
+        ql = filtfilt(bl, al, q)
+        vl = np.gradient(ql, dt)
+        out = {"q": qf, "v": v, "a": acc, "q_raw": q, "stuck": standstill_mask(q, dt),
+               "q_l": ql, "v_l": vl, "a_l": np.gradient(vl, dt)}
         fch = input_channel(self.axis)
         if fch in rec.channels:
             f = np.asarray(rec.channels[fch], dtype=float)
@@ -353,11 +393,18 @@ class SingleAxisFamily:
         m, d = self._total()
         edge = int(round(float(self.options["edge_s"]) / rec.dt))
         if mode == "inverse_dynamics":
-            q, v, a = kin["q"], kin["v"], kin["a"]
+            # parallel filtering of a nonlinear law: the measured force is band-filtered (targets),
+            # so the predicted force is the law evaluated on lightly filtered kinematics and then
+            # band-filtered by the same filter. Filtering only the kinematics would compare a sharp
+            # sign(v) step with the measured, smoothed one at every reversal.
+            q, v, a = kin["q_l"], kin["v_l"], kin["a_l"]
             if d > 0:
                 ts = t + d
                 q, v, a = (np.interp(ts, t, x) for x in (q, v, a))
-            f = m * a + self._forces(q, v)
+            b, a_f = self._filter(rec)
+            f = filtfilt(b, a_f, m * a + self._forces(q, v))
+            if not self.options.get("score_standstill", False):
+                f[kin["stuck"]] = np.nan  # held by static friction: the force there is undetermined
             if edge > 0:
                 f[:edge] = np.nan
                 f[-edge:] = np.nan
@@ -388,6 +435,18 @@ class SingleAxisFamily:
             vs[ok] = vs[ok] + acc * dt
             qs[ok] = qs[ok] + vs[ok] * dt
         return {output_channel(self.axis): out}
+
+    def scoring_notes(self, rec: Recording, mode: str) -> list[str]:
+        """What the scoring leaves out and why (standstill samples in inverse dynamics)."""
+        if mode != "inverse_dynamics" or self.options.get("score_standstill", False):
+            return []
+        stuck = self.kinematics(rec)["stuck"]
+        if not stuck.any():
+            return []
+        runs = int(np.count_nonzero(np.diff(stuck.astype(int)) == 1) + int(stuck[0]))
+        return [f"{stuck.sum() * rec.dt:.2f} s of standstill in {runs} span(s) not scored: the axis is held by "
+                f"static friction there, so the force is not determined by any friction law of the velocity "
+                f"(options.score_standstill: true scores them)"]
 
     def correlate_signal(self, rec: Recording, effect: str) -> np.ndarray:
         kin = self.kinematics(rec)

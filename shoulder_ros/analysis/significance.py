@@ -1,0 +1,132 @@
+"""Is a candidate effect really there? Blocked cross-validation over time segments.
+
+A fit always lowers the in-sample error; whether the effect is present is decided by what survives
+on data the fit did not see. Real recordings are autocorrelated and narrow-band, so neither a
+sample count nor an effective sample size computed from one residual can be trusted to make an
+information criterion honest (a smooth missing effect drives N_eff of the base residual to a few,
+an alternating residual drives it to N). Cross-validation over contiguous time blocks needs
+neither.
+
+Rule (:func:`blocked_cv`, used by :mod:`shoulder_ros.analysis.diagnose`):
+
+- the scored samples are cut into ``K`` (default 8) contiguous folds in time (for re-set windows,
+  whole windows per fold);
+- for fold f the free parameters of a fitted model are re-estimated on the other folds, leaving
+  out a guard band of ``guard`` samples on each side of f (the residual's correlation across the
+  fold edge must not leak into the estimate), and the error is measured on f. The re-estimate is
+  one Gauss-Newton step from the joint fit on all data, with the Jacobian of that fit
+  (approximate leave-block-out; no extra predictions), kept inside the parameter bounds;
+- the same is done for the base model (the current model with its own free parameters): a
+  candidate is compared with the base model refitted on the same folds;
+- held-out gain G = 1 - RSS_cv(candidate) / RSS_cv(base); the candidate improves fold f when its
+  held-out RSS on f is lower. A fold is informative when the two differ by more than
+  ``INFORMATIVE`` of the mean fold RSS. One-sided sign test over the informative folds: p = P(X >=
+  improved | n_informative, 1/2).
+
+A candidate is significant when G >= ``min_gain`` (practical: it explains a worthwhile share of
+the held-out error), p <= ``alpha`` (with K = 8 at least 7 of 8 informative folds must improve)
+and at least ``MIN_INFORMATIVE`` folds are informative. A spurious parameter that fits the noise or
+a few badly re-set windows helps only the folds it was fitted on and fails; a real effect helps
+wherever it is excited.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import binom
+
+__all__ = ["CvResult", "blocked_cv", "compare_cv", "fold_ids", "sign_test_p", "INFORMATIVE", "MIN_INFORMATIVE", "N_FOLDS"]
+
+N_FOLDS = 8
+INFORMATIVE = 1e-3  # a fold whose held-out RSS changes by less than this share of the mean fold RSS is a tie
+MIN_INFORMATIVE = 5  # fewer informative folds than this: no decision possible (not significant)
+
+
+@dataclass(frozen=True)
+class CvResult:
+    """Held-out residual sum of squares per fold of one fitted model."""
+
+    fold_rss: np.ndarray  # (K,) held-out RSS of each fold
+    in_sample_rss: float
+
+    @property
+    def rss(self) -> float:
+        return float(np.sum(self.fold_rss))
+
+
+def fold_ids(order_key: np.ndarray, block: np.ndarray | None, n_folds: int = N_FOLDS) -> np.ndarray:
+    """Fold index (0..K-1) of every element of a residual vector.
+
+    ``order_key``: the sample index (time order) of each element; ``block``: optional block id
+    (re-set window) of each element, so that a window is never split between folds. Folds hold
+    about equal numbers of elements and are contiguous in time."""
+    order_key = np.asarray(order_key)
+    unit = np.asarray(block) if block is not None else order_key
+    units, inv = np.unique(unit, return_inverse=True)
+    counts = np.bincount(inv, minlength=len(units)).astype(float)
+    cum = np.cumsum(counts) - 0.5 * counts
+    k = max(1, int(n_folds))
+    unit_fold = np.minimum((cum / max(cum[-1] + 0.5 * counts[-1], 1.0) * k).astype(int), k - 1)
+    return unit_fold[inv]
+
+
+def blocked_cv(residual: np.ndarray, jacobian_u: np.ndarray, u_hat: np.ndarray, folds: np.ndarray,
+               order_key: np.ndarray, guard: int, ridge: float = 1e-9) -> CvResult:
+    """Approximate leave-one-fold-out residuals of a fitted model (see the module docstring).
+
+    ``residual``: the normalised residual vector at the fit (length n); ``jacobian_u``: d residual /
+    d u (n x k) at the fit, u the bound-mapped parameters in [0, 1]; ``u_hat`` (k,) the fit;
+    ``folds``: fold id of each element; ``order_key``: sample index of each element (time);
+    ``guard``: samples left out of the training set on each side of the held-out fold."""
+    r = np.asarray(residual, dtype=float)
+    j = np.asarray(jacobian_u, dtype=float).reshape(len(r), -1)
+    k = j.shape[1]
+    nf = int(folds.max()) + 1 if len(folds) else 0
+    out = np.zeros(nf)
+    if k == 0:
+        np.add.at(out, folds, r ** 2)
+        return CvResult(out, float(r @ r))
+    order_key = np.asarray(order_key)
+    scale = np.linalg.norm(j, axis=0)
+    scale[scale == 0] = 1.0
+    js = j / scale
+    for f in range(nf):
+        test = folds == f
+        if not test.any():
+            continue
+        lo, hi = order_key[test].min() - guard, order_key[test].max() + guard
+        train = ~test & ((order_key < lo) | (order_key > hi))
+        jt, rt = js[train], r[train]
+        a = jt.T @ jt
+        a[np.diag_indices_from(a)] += ridge * max(float(np.trace(a)) / k, 1e-300)
+        try:
+            step = -np.linalg.solve(a, jt.T @ rt)
+        except np.linalg.LinAlgError:
+            step = -np.linalg.lstsq(a, jt.T @ rt, rcond=None)[0]
+        du = step / scale
+        du = np.clip(u_hat + du, 0.0, 1.0) - u_hat  # stay inside the bounds
+        e = r[test] + j[test] @ du
+        out[f] = float(e @ e)
+    return CvResult(out, float(r @ r))
+
+
+def sign_test_p(improved: int, n: int) -> float:
+    """One-sided sign test: P(X >= improved) for X ~ Binomial(n, 1/2) (1.0 for n = 0)."""
+    if n <= 0:
+        return 1.0
+    return float(binom.sf(improved - 1, n, 0.5))
+
+
+def compare_cv(base: CvResult, cand: CvResult) -> dict:
+    """Held-out gain, fold counts and the sign test of ``cand`` against ``base``."""
+    d = base.fold_rss - cand.fold_rss
+    mean_fold = float(np.mean(base.fold_rss)) if len(base.fold_rss) else 0.0
+    informative = np.abs(d) > INFORMATIVE * max(mean_fold, 1e-300)
+    n_inf = int(informative.sum())
+    improved = int((d[informative] > 0).sum())
+    gain = 1.0 - cand.rss / base.rss if base.rss > 0 else 0.0
+    return {"gain": float(gain) if math.isfinite(gain) else -math.inf, "folds": int(len(d)),
+            "informative_folds": n_inf, "improved_folds": improved, "sign_p": sign_test_p(improved, n_inf),
+            "fold_gain": [float(1.0 - c / b) if b > 0 else 0.0 for b, c in zip(base.fold_rss, cand.fold_rss)]}
