@@ -47,7 +47,7 @@ import numpy as np
 
 from shoulder_ros.io.recording import Recording
 
-__all__ = ["TruthLaw", "truth_law", "random_truth_law", "pd_servo", "robot_axis_250hz", "open_loop_steps",
+__all__ = ["TruthLaw", "truth_law", "random_truth_law", "ALL_TERMS", "pd_servo", "robot_axis_250hz", "open_loop_steps",
            "joined_runs", "point_to_point", "trapezoid_moves", "shoulder_pd_moves", "axis_channels"]
 
 ForceLaw = Callable[[Any, Any], Any]
@@ -502,8 +502,8 @@ def pd_servo(truth: ForceLaw, duration_s: float = 20.0, fs_hz: float = 1000.0, k
     filter at ``velocity_filter_hz``. Default gains from ``mass``: kp = M (2 pi bandwidth)^2,
     kv = 2 zeta M 2 pi bandwidth (N/m, N s/m or N m/rad, N m s/rad). ``reference``: array on the
     sample grid, callable of t, or None (seeded :func:`point_to_point` moves at ``move_hz``
-    (0.1-1 Hz) over ``stroke``, holds of ``hold_s`` between, the last ``final_hold_s`` (default min(3 s, 15 % of the run)) a
-    standstill held by stiction).
+    (0.1-1 Hz) over ``stroke``, holds of ``hold_s`` between, the last ``final_hold_s``
+    (default min(3 s, 15 % of the run)) a standstill held by stiction).
 
     Recorded force (``record``): ``applied`` = acting force / drive gain + white current-sensor
     noise (``force_noise_std``, N or N m); ``commanded`` = the controller output u, while the
@@ -555,7 +555,8 @@ def pd_servo(truth: ForceLaw, duration_s: float = 20.0, fs_hz: float = 1000.0, k
                   "force_noise_std": force_noise_std if record == "applied" else 0.0, "fs_hz": fs_hz,
                   "internal_hz": fs_hz * max(1, math.ceil(internal_hz / fs_hz - 1e-9)), "seed": seed,
                   "final_hold_s": final_hold_s if reference is None else None}
-    return Recording(tt, {fch: f, qch: q, f"reference/{axis}/position": ref.copy()}, source=f"realistic:pd_servo:{seed}",
+    return Recording(tt, {fch: f, qch: q, f"reference/{axis}/position": ref.copy()},
+                     source=f"realistic:pd_servo:{seed}",
                      meta={"truth": truth_meta, "true_signals": _true_signals(sim)})
 
 
@@ -630,7 +631,8 @@ def robot_axis_250hz(truth: ForceLaw | None = None, duration_s: float = 30.0, fs
 
 def open_loop_steps(truth: ForceLaw, duration_s: float = 10.0, fs_hz: float = 1000.0, *, mass: float | None = None,
                     seed: int = 0, levels: Sequence[float] | None = None, step_s: tuple[float, float] = (0.4, 1.5),
-                    initial_hold_s: float = 0.5, direction: float = 1.0, f_static: float | tuple[float, float] | None = None,
+                    initial_hold_s: float = 0.5, direction: float = 1.0,
+                    f_static: float | tuple[float, float] | None = None,
                     counts_per_unit: float = 2.0e7, rotary: bool = False, force_noise_std: float = 0.5,
                     record: str = "applied", drive_gain: float | None = None, drive_lag_s: float = 0.0,
                     internal_hz: float = 10000.0, axis: str = "axis") -> Recording:

@@ -228,7 +228,8 @@ def _standstill(rec, settle_s=0.5, min_s=0.15):
 
 
 def _shoulder_err_deg(rec):
-    pos = np.c_[rec.channels["joint_states/shoulder_pitch/position"], rec.channels["joint_states/shoulder_yaw/position"]]
+    pos = np.c_[rec.channels["joint_states/shoulder_pitch/position"],
+                rec.channels["joint_states/shoulder_yaw/position"]]
     return np.degrees(np.max(np.abs(pos - rec.meta["target"]), axis=0))
 
 
@@ -332,7 +333,8 @@ def test_shoulder_backlash_output_transform_shows_in_the_motor_angles(tmp_path):
     h = math.radians(9 * 0.25 / 2)
 
     def gap(r):
-        link = 9 * (r.channels["joint_states/shoulder_pitch/position"] + r.channels["joint_states/shoulder_yaw/position"])
+        link = 9 * (r.channels["joint_states/shoulder_pitch/position"]
+                    + r.channels["joint_states/shoulder_yaw/position"])
         return r.channels["joint_states/motor_right/position"] - link
 
     q = 2 * math.pi / 1000
