@@ -140,7 +140,7 @@ def test_multi_process_stop_escalates(ros_domain_id, tmp_path, monkeypatch):
 def test_shoulder_stack_cli(ros_env, tmp_path):
     out = tmp_path / "cli_bag"
     res = subprocess.run([sys.executable, "-m", "shoulder_ros.nodes.stack", "--domain", ros_env["ROS_DOMAIN_ID"],
-                          "--duration", "4", "-p", f"recorder.output:={out}", "-p", "recorder.storage:=mcap",
+                          "--duration", "4", "--graph-json", "-p", f"recorder.output:={out}", "-p", "recorder.storage:=mcap",
                           "recorder"], env=ros_env, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stderr[res.stderr.index("\n{\n") + 1:])
