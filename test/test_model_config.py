@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from shoulder_ros.model import ConfigError, Plant, load_model
-from shoulder_ros.model.effects import EFFECT_NAMES
+from shoulder_ros.model.effects import DESIGN_EFFECT_NAMES
 from shoulder_ros.model.parameters import ParameterError, default_robot_yaml, load_robot_parameters
 
 from effect_helpers import write_pitch_brake
@@ -17,7 +17,7 @@ from effect_helpers import write_pitch_brake
 
 def test_shipped_models_load_and_full_lists_every_effect():
     nominal, full = load_model("nominal"), load_model("full")
-    assert set(full.effects) == set(EFFECT_NAMES)
+    assert set(full.effects) == set(DESIGN_EFFECT_NAMES)  # the real-drive imperfections are off
     assert not nominal.flexible and full.flexible and full.electrical
     assert "spring_initial_tension" not in nominal.effects  # ideal counterbalance
 

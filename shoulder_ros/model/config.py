@@ -178,6 +178,9 @@ def parameter_vector(cfg: ModelConfig) -> tuple[np.ndarray, np.ndarray]:
         "BD_W": b.winch2_shaft_m, "BD_P": b.pulley_shaft_m, "BD_L": b.link_shaft_m, "BCOEF": b.coefficient,
         "TL_SCALE": 1.0, "KSTOP": e.stiffness_nm_per_rad, "CSTOP": e.damping_nm_s_per_rad,
         "TAB_DP": 1.0, "TAB_DY": 1.0,
+        # real-drive imperfections off: unit drive gains, zero amplitudes (scales that are never
+        # divided by zero even when their effect is off)
+        "GAIN_R": 1.0, "GAIN_L": 1.0, "STR_V": 1.0, "COG_N": 6.0, "BL_FLANK": 1.0e-3,
     }
     for k, v in vals.items():
         P[L.P_INDEX[k]] = v

@@ -9,7 +9,11 @@ Two structures share the same building blocks:
   a 2x2 mass matrix in (pitch, yaw).
 
 Both carry the drive (ideal current-mode or the PI current loop with bus saturation, Fig. 5),
-motor friction, bearing friction (Eq. 18), transmission loss (Eq. 17), the compound-joint
+motor friction, bearing friction (Eq. 18), transmission loss (Eq. 17), the real-drive
+imperfections (Stribeck excess, direction-dependent Coulomb friction, cogging, drive gain error,
+viscous motor friction, link viscous damping, backlash: :func:`motor_imperfections`,
+:func:`dead_band`; one flag ``F_REAL`` gates their block so that a model without them pays one
+test per evaluation), the compound-joint
 Euler-Lagrange dynamics with gravity, payload and the spring counterbalance, end stops, external
 generalised torques (user effects), and two quadrature states: input work and dissipated energy
 (J), so that energy balances can be checked exactly.
@@ -24,7 +28,9 @@ import numpy as np
 from numba import njit
 
 from .layout import (
-    BCOEF, BD_L, BD_P, BD_W, BETA_D, BETA_S, BVISC, CSTOP, EA, F_BEAR, F_COMPL, F_ELEC, F_LIMITS,
+    BCOEF, BD_L, BD_P, BD_W, BETA_D, BETA_S, BL_FLANK, BL_HALF, BVISC, COG_CL, COG_CR, COG_N, COG_SL,
+    COG_SR, CSTOP, DIR_NL, DIR_NR, DIR_PL, DIR_PR, EA, F_BACKLASH, F_BEAR, F_COG, F_COMPL, F_DIRFR,
+    F_ELEC, F_LIMITS, F_REAL, F_STRIB, GAIN_L, GAIN_R, LVISC_P, LVISC_Y, MVISC, STR_EXC, STR_V,
     F_MFRIC, F_NONLIN, F_ROTOR, F_SLACK, F_TLOSS, G, IA, IMAX, IND, IXX, IYY, IZZ, JM, JPL, JW, KE,
     KII, KPI, KSTOP, KT, LC, LIMIT, LS1, LS2, LSD, LTIP, ML, MPAY, NX_FLEX, NX_RIGID, NY, OMS, R1A,
     R1B, R2A, R2B, RD, RES, SPA, SPB, SPFI, SPK, T0, TAB_DP, TAB_DY, TAUC, TL_SCALE, VBUS,
@@ -33,7 +39,7 @@ from .layout import (
     Y_S2L, Y_S2R, Y_TML, Y_TMR, Y_TPITCH, Y_TYAW, Y_VL, Y_VR, Y_WDISS, Y_WIN, Y_WL, Y_WR, Y_YAW,
 )
 
-__all__ = ["rhs_flexible", "rhs_rigid", "shaft_losses", "loss_coefficients"]
+__all__ = ["rhs_flexible", "rhs_rigid", "shaft_losses", "loss_coefficients", "motor_imperfections", "dead_band"]
 
 
 # ------------------------------------------------------------------ building blocks -----------
@@ -85,6 +91,47 @@ def motor_friction(omega, on, tau_c, b_visc, omega_s):
     if on < 0.5:
         return 0.0
     return -(tau_c * smooth_sign(omega, omega_s) + b_visc * omega)
+
+
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
+def motor_imperfections(theta, omega, omega_s, strib_on, strib_excess, strib_v, dir_on, f_pos, f_neg,
+                        cog_on, cog_sin, cog_cos, cog_n, b_visc):
+    """Real-drive torques on a motor shaft at angle ``theta`` (rad), rate ``omega`` (rad/s):
+    (dissipative friction N m, conservative cogging N m).
+
+    Friction (opposing omega; sigma = tanh(omega/omega_s), the smoothed sign of ``motor_friction``):
+    Stribeck excess (Fs - Fc) exp(-(omega/v_st)^2) sigma; direction-dependent Coulomb F+ sigma for
+    sigma > 0, F- sigma otherwise; viscous b omega. Cogging: a_s sin(n theta) + a_c cos(n theta),
+    the force of the potential (a_s cos(n theta) - a_c sin(n theta))/n, so it is neither input
+    work nor dissipation.
+    """
+    fric = -b_visc * omega
+    if strib_on > 0.5 or dir_on > 0.5:
+        sg = smooth_sign(omega, omega_s)
+        if strib_on > 0.5:
+            r = omega / strib_v
+            fric -= strib_excess * math.exp(-r * r) * sg
+        if dir_on > 0.5:
+            fric -= (f_pos if sg > 0.0 else f_neg) * sg
+    cog = 0.0
+    if cog_on > 0.5:
+        a = cog_n * theta
+        cog = cog_sin * math.sin(a) + cog_cos * math.cos(a)
+    return fric, cog
+
+
+@njit(cache=True, fastmath=True, error_model="numpy", inline="always")
+def dead_band(stretch, rate, half_width):
+    """Backlash of a cable stage: (effective stretch, effective rate) of a loop with lost motion.
+
+    Inside |stretch| < half_width the loop is not in contact and carries nothing (stretch and rate
+    0); outside, the contact stretch is stretch -+ half_width and its rate the stretch rate.
+    """
+    if stretch > half_width:
+        return stretch - half_width, rate
+    if stretch < -half_width:
+        return stretch + half_width, rate
+    return 0.0, 0.0
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
@@ -216,20 +263,43 @@ def rhs_flexible(x, u, P, tab, dx, y):
     """
     en = u[U_ENABLED]
     wmr, wml, wwr, wwl, w1, w2, vp, vy = x[8], x[9], x[10], x[11], x[12], x[13], x[14], x[15]
-    tmr, volt_r, di_r, dz_r = drive(x[16], x[18], u[U_CMD_R], en, wmr,
-                                    P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
-    tml, volt_l, di_l, dz_l = drive(x[17], x[19], u[U_CMD_L], en, wml,
-                                    P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
+    # a torque-constant error scales the back-EMF constant too (K_e = K_t in SI): energy balance
+    tmr0, volt_r, di_r, dz_r = drive(x[16], x[18], u[U_CMD_R], en, wmr,
+                                     P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE] * P[GAIN_R],
+                                     P[IND])
+    tml0, volt_l, di_l, dz_l = drive(x[17], x[19], u[U_CMD_L], en, wml,
+                                     P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE] * P[GAIN_L],
+                                     P[IND])
     fr_r = motor_friction(wmr, P[F_MFRIC], P[TAUC], P[BVISC], P[OMS])
     fr_l = motor_friction(wml, P[F_MFRIC], P[TAUC], P[BVISC], P[OMS])
+    tmr = tmr0
+    tml = tml0
+    xf_r = xf_l = cg_r = cg_l = lv_p = lv_y = 0.0
+    if P[F_REAL] > 0.5:
+        tmr = P[GAIN_R] * tmr0
+        tml = P[GAIN_L] * tml0
+        xf_r, cg_r = motor_imperfections(x[0], wmr, P[OMS], P[F_STRIB], P[STR_EXC], P[STR_V], P[F_DIRFR],
+                                         P[DIR_PR], P[DIR_NR], P[F_COG], P[COG_SR], P[COG_CR], P[COG_N], P[MVISC])
+        xf_l, cg_l = motor_imperfections(x[1], wml, P[OMS], P[F_STRIB], P[STR_EXC], P[STR_V], P[F_DIRFR],
+                                         P[DIR_PL], P[DIR_NL], P[F_COG], P[COG_SL], P[COG_CL], P[COG_N], P[MVISC])
+        lv_p = -P[LVISC_P] * vp
+        lv_y = -P[LVISC_Y] * vy
     slack = P[F_SLACK]
     t0 = P[T0]
     ea = P[EA]
     # stage 1: winch#1 drum r = R1A on the motor, R1B on winch#2
     k1 = ea / P[LS1]
     c1 = P[BETA_S] * k1
-    s1r, d1r = span_pair(P[R1A] * x[0] - P[R1B] * x[2], P[R1A] * wmr - P[R1B] * wwr, k1, c1, slack, t0)
-    s1l, d1l = span_pair(P[R1A] * x[1] - P[R1B] * x[3], P[R1A] * wml - P[R1B] * wwl, k1, c1, slack, t0)
+    st_r = P[R1A] * x[0] - P[R1B] * x[2]
+    rt_r = P[R1A] * wmr - P[R1B] * wwr
+    st_l = P[R1A] * x[1] - P[R1B] * x[3]
+    rt_l = P[R1A] * wml - P[R1B] * wwl
+    if P[F_BACKLASH] > 0.5:  # lost motion in stage 1 (transmission_backlash)
+        hw = P[R1A] * P[BL_HALF]  # the motor's half play (rad) as cable stretch (m)
+        st_r, rt_r = dead_band(st_r, rt_r, hw)
+        st_l, rt_l = dead_band(st_l, rt_l, hw)
+    s1r, d1r = span_pair(st_r, rt_r, k1, c1, slack, t0)
+    s1l, d1l = span_pair(st_l, rt_l, k1, c1, slack, t0)
     # stage 2: winch#2 small drum R2A, pulley drum R2B
     k2 = ea / P[LS2]
     c2 = P[BETA_S] * k2
@@ -280,14 +350,14 @@ def rhs_flexible(x, u, P, tab, dx, y):
     ext_ml = u[U_EXT_ML]
     for i in range(8):
         dx[i] = x[8 + i]
-    dx[8] = (tmr + fr_r + ext_mr - P[R1A] * s1r) / P[JM]
-    dx[9] = (tml + fr_l + ext_ml - P[R1A] * s1l) / P[JM]
+    dx[8] = (tmr + fr_r + xf_r + cg_r + ext_mr - P[R1A] * s1r) / P[JM]
+    dx[9] = (tml + fr_l + xf_l + cg_l + ext_ml - P[R1A] * s1l) / P[JM]
     dx[10] = (m1r - P[R2A] * s2r + lw_r) / P[JW]
     dx[11] = (m1l - P[R2A] * s2l + lw_l) / P[JW]
     dx[12] = (m2r - t1 + lp_1) / P[JPL]
     dx[13] = (m2l - t2 + lp_2) / P[JPL]
-    qf_p, qf_y, diss_stop, m11, m22 = link_dynamics(x[6], x[7], vp, vy, tau_p + ll_p + u[U_EXT_PITCH],
-                                                    tau_y + ll_y + u[U_EXT_YAW],
+    qf_p, qf_y, diss_stop, m11, m22 = link_dynamics(x[6], x[7], vp, vy, tau_p + ll_p + lv_p + u[U_EXT_PITCH],
+                                                    tau_y + ll_y + lv_y + u[U_EXT_YAW],
                                                     P[IA], P[IXX], P[IYY], P[IZZ], P[ML], P[LC], P[MPAY], P[LTIP], P[G],
                                                     P[SPA], P[SPB], P[SPK], P[SPFI], P[F_LIMITS], P[LIMIT], P[KSTOP], P[CSTOP])
     dx[14] = qf_p / m11
@@ -305,7 +375,7 @@ def rhs_flexible(x, u, P, tab, dx, y):
         diss_el = 0.0
     dx[20] = p_in + ext_power
     dx[21] = (diss_el + d1r + d1l + d2r + d2l + diss_d + diss_stop
-              - fr_r * wmr - fr_l * wml
+              - (fr_r + xf_r) * wmr - (fr_l + xf_l) * wml - lv_p * vp - lv_y * vy
               - lw_r * wwr - lw_l * wwl - lp_1 * w1 - lp_2 * w2 - ll_p * vp - ll_y * vy)
     if y.shape[0] == NY:
         y[Y_PITCH] = x[6]
@@ -320,8 +390,8 @@ def rhs_flexible(x, u, P, tab, dx, y):
         y[Y_ML] = x[1]
         y[Y_DML] = wml
         y[Y_TML] = tml
-        y[Y_IR] = x[16] if P[F_ELEC] > 0.5 else tmr / P[KT]
-        y[Y_IL] = x[17] if P[F_ELEC] > 0.5 else tml / P[KT]
+        y[Y_IR] = x[16] if P[F_ELEC] > 0.5 else tmr0 / P[KT]
+        y[Y_IL] = x[17] if P[F_ELEC] > 0.5 else tml0 / P[KT]
         y[Y_VR] = volt_r
         y[Y_VL] = volt_l
         y[Y_WR] = x[2]
@@ -354,18 +424,34 @@ def rhs_rigid(x, u, P, tab, dx, y):
     w2 = vp - vy
     wmr = nn * w1
     wml = nn * w2
-    tmr, volt_r, di_r, dz_r = drive(x[4], x[6], u[U_CMD_R], en, wmr,
-                                    P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
-    tml, volt_l, di_l, dz_l = drive(x[5], x[7], u[U_CMD_L], en, wml,
-                                    P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE], P[IND])
+    tmr0, volt_r, di_r, dz_r = drive(x[4], x[6], u[U_CMD_R], en, wmr,
+                                     P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE] * P[GAIN_R],
+                                     P[IND])
+    tml0, volt_l, di_l, dz_l = drive(x[5], x[7], u[U_CMD_L], en, wml,
+                                     P[F_ELEC], P[KT], P[IMAX], P[KPI], P[KII], P[VBUS], P[RES], P[KE] * P[GAIN_L],
+                                     P[IND])
     fr_r = motor_friction(wmr, P[F_MFRIC], P[TAUC], P[BVISC], P[OMS])
     fr_l = motor_friction(wml, P[F_MFRIC], P[TAUC], P[BVISC], P[OMS])
+    tmr = tmr0
+    tml = tml0
+    lv_p = lv_y = cg_r = cg_l = 0.0
+    if P[F_REAL] > 0.5:
+        tmr = P[GAIN_R] * tmr0
+        tml = P[GAIN_L] * tml0
+        xf_r, cg_r = motor_imperfections(nn * (qp + qy), wmr, P[OMS], P[F_STRIB], P[STR_EXC], P[STR_V], P[F_DIRFR],
+                                         P[DIR_PR], P[DIR_NR], P[F_COG], P[COG_SR], P[COG_CR], P[COG_N], P[MVISC])
+        xf_l, cg_l = motor_imperfections(nn * (qp - qy), wml, P[OMS], P[F_STRIB], P[STR_EXC], P[STR_V], P[F_DIRFR],
+                                         P[DIR_PL], P[DIR_NL], P[F_COG], P[COG_SL], P[COG_CL], P[COG_N], P[MVISC])
+        fr_r += xf_r  # every motor-side friction, dissipative
+        fr_l += xf_l
+        lv_p = -P[LVISC_P] * vp
+        lv_y = -P[LVISC_Y] * vy
     jm = P[JM] if P[F_ROTOR] > 0.5 else 0.0
     jd = 2.0 * (nn * nn * jm + n2 * n2 * P[JW] + P[JPL])
-    net_r = tmr + fr_r + u[U_EXT_MR]
-    net_l = tml + fr_l + u[U_EXT_ML]
-    qd_p = nn * (net_r + net_l) + u[U_EXT_PITCH]
-    qd_y = nn * (net_r - net_l) + u[U_EXT_YAW]
+    net_r = tmr + fr_r + cg_r + u[U_EXT_MR]
+    net_l = tml + fr_l + cg_l + u[U_EXT_ML]
+    qd_p = nn * (net_r + net_l) + u[U_EXT_PITCH] + lv_p
+    qd_y = nn * (net_r - net_l) + u[U_EXT_YAW] + lv_y
     # loss-free pass: the link sees tau = drive torque minus the reflected drive inertia; the link's
     # generalised forces at zero drive torque, then superposed (the dynamics are affine in tau) and
     # divided by M + J_d (diagonal)
@@ -422,7 +508,7 @@ def rhs_rigid(x, u, P, tab, dx, y):
         p_in = tmr * wmr + tml * wml
         diss_el = 0.0
     dx[8] = p_in + ext_power
-    dx[9] = (diss_el + diss_stop - fr_r * wmr - fr_l * wml - q_loss_p * vp - q_loss_y * vy)
+    dx[9] = (diss_el + diss_stop - fr_r * wmr - fr_l * wml - q_loss_p * vp - q_loss_y * vy - lv_p * vp - lv_y * vy)
     if y.shape[0] == NY:
         # transmitted link torques of the final pass
         a1 = ap + ay
@@ -437,14 +523,20 @@ def rhs_rigid(x, u, P, tab, dx, y):
         y[Y_YAW] = qy
         y[Y_DYAW] = vy
         y[Y_TYAW] = (m2r - P[JPL] * a1) - (m2l - P[JPL] * a2)
-        y[Y_MR] = nn * (qp + qy)
+        off_r = off_l = 0.0
+        if P[F_BACKLASH] > 0.5:
+            # lost motion (transmission_backlash): the motor leads the rigid angle by the half play
+            # on the flank its stage-1 cable torque m1 / n1 pushes (smoothed over BL_FLANK N m)
+            off_r = P[BL_HALF] * smooth_sign(m1r / n1, P[BL_FLANK])
+            off_l = P[BL_HALF] * smooth_sign(m1l / n1, P[BL_FLANK])
+        y[Y_MR] = nn * (qp + qy) + off_r
         y[Y_DMR] = wmr
         y[Y_TMR] = tmr
-        y[Y_ML] = nn * (qp - qy)
+        y[Y_ML] = nn * (qp - qy) + off_l
         y[Y_DML] = wml
         y[Y_TML] = tml
-        y[Y_IR] = x[4] if P[F_ELEC] > 0.5 else tmr / P[KT]
-        y[Y_IL] = x[5] if P[F_ELEC] > 0.5 else tml / P[KT]
+        y[Y_IR] = x[4] if P[F_ELEC] > 0.5 else tmr0 / P[KT]
+        y[Y_IL] = x[5] if P[F_ELEC] > 0.5 else tml0 / P[KT]
         y[Y_VR] = volt_r
         y[Y_VL] = volt_l
         y[Y_WR] = n2 * (qp + qy)

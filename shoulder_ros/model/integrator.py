@@ -23,7 +23,8 @@ import numpy as np
 from numba import njit
 
 from .dynamics import rhs_flexible, rhs_rigid
-from .layout import (EA, IA, IMAX, IND, IYY, IZZ, JM, JPL, JW, KII, KPI, KT, LS1, LS2, LSD, NY, R1A, R1B, R2A, R2B,
+from .layout import (EA, GAIN_R, IA, IMAX, IND, IYY, IZZ, JM, JPL, JW, KII, KPI, KT, LS1, LS2, LSD, NY, R1A, R1B,
+                     R2A, R2B,
                      RD, RES, KE, VBUS,
                      U_ENABLED, X_I_FLEX, X_I_RIGID, X_Z_FLEX, X_Z_RIGID)
 
@@ -84,18 +85,20 @@ def _elec_mode(x, u, P, ii, iz, m, omega, xs):
 
     The Lawson step integrates y = x - x* exactly, x* the fixed point of the current loop for the
     held set-point and the back-EMF at the sub-step's start: linear: i* = i_ref,
-    z* = (R i_ref + K_e omega)/K_ii; saturated: i* = (+-V_bus - K_e omega)/R (z held). Shifting by
-    x* keeps the large constant forcing out of the explicit remainder.
+    z* = (R i_ref + K_e omega)/K_ii; saturated: i* = (+-V_bus - K_e omega)/R (z held), K_e scaled
+    by the motor's drive gain (``drive_gain_error``, 1 otherwise) as in the right-hand side.
+    Shifting by x* keeps the large constant forcing out of the explicit remainder.
     """
+    ke = P[KE] * P[GAIN_R + m]
     i_ref = min(max(u[m] / P[KT], -P[IMAX]), P[IMAX])
     u_free = P[KPI] * (i_ref - x[ii + m]) + P[KII] * x[iz + m]
     if abs(u_free) > P[VBUS]:
         v = P[VBUS] if u_free > 0 else -P[VBUS]
-        xs[ii + m] = (v - P[KE] * omega) / P[RES]
+        xs[ii + m] = (v - ke * omega) / P[RES]
         xs[iz + m] = x[iz + m]
         return 1
     xs[ii + m] = i_ref
-    xs[iz + m] = (P[RES] * i_ref + P[KE] * omega) / P[KII] if P[KII] > 0 else x[iz + m]
+    xs[iz + m] = (P[RES] * i_ref + ke * omega) / P[KII] if P[KII] > 0 else x[iz + m]
     return 0
 
 

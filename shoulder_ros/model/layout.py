@@ -25,8 +25,18 @@ _P_NAMES = (
     "KSTOP", "CSTOP",
     # nonlinear stiffness table spacing (rad per table step) for pitch and yaw moments
     "TAB_DP", "TAB_DY",
+    # real-drive imperfections (effects/motor_stribeck_friction.py ... transmission_backlash.py):
+    # Stribeck excess (N m) and velocity (rad/s) at the motors; direction-dependent Coulomb levels
+    # (N m) right +/-, left +/-; cogging sin/cos amplitudes (N m) right, left and periods per
+    # revolution; drive gains right, left (adjacent: GAIN_L = GAIN_R + 1); motor viscous friction
+    # (N m s/rad); link viscous damping pitch, yaw (N m s/rad); backlash half play at the motor
+    # (rad) and its flank-change torque (N m, rigid structure)
+    "STR_EXC", "STR_V", "DIR_PR", "DIR_NR", "DIR_PL", "DIR_NL", "COG_SR", "COG_CR", "COG_SL", "COG_CL",
+    "COG_N", "GAIN_R", "GAIN_L", "MVISC", "LVISC_P", "LVISC_Y", "BL_HALF", "BL_FLANK",
     # effect switches (1.0 on, 0.0 off)
     "F_ROTOR", "F_COMPL", "F_NONLIN", "F_SLACK", "F_TLOSS", "F_BEAR", "F_MFRIC", "F_ELEC", "F_LIMITS",
+    # F_REAL: any real-drive imperfection on (gates their whole block in the right-hand sides)
+    "F_REAL", "F_STRIB", "F_DIRFR", "F_COG", "F_BACKLASH",
 )
 for _i, _n in enumerate(_P_NAMES):
     globals()[_n] = _i

@@ -36,6 +36,9 @@ class ParamSpec:
     unit: str
     fit: bool = True
     log_scale: bool = False  # fit in log space (positive parameters spanning decades)
+    # the value at which the parameter has no effect ("off": a scale 1, a signed amplitude 0, a
+    # friction level 0), inside [lower, upper]; None: not declared
+    neutral: float | None = None
 
 
 class Effect:
