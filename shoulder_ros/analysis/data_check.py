@@ -25,8 +25,9 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   dynamics the models filter at 20 Hz (``id_filter_hz``), so it is sampled well above 20 Hz; a
   time column in ms gives 1 kHz data a "1 Hz" rate and a "duration" 1000x too long, in us or ns
   far worse. The message names the unit that would give a plausible rate.
-- **Gaps**: dt_k > ``GAP_PERIODS`` T = 3 T (two or more samples missing): a break (cut).
-  1.5 T < dt_k <= 3 T (one or two samples missing) and jitter |dt_k / T - 1| > ``JITTER_TOL``
+- **Gaps**: dt_k > ``GAP_PERIODS`` T = 3.5 T (three or more samples missing; half a period of
+  margin for jitter): a break (cut).
+  1.5 T < dt_k <= 3.5 T (one or two samples missing) and jitter |dt_k / T - 1| > ``JITTER_TOL``
   = 1 % (the models step on a uniform grid; 1 % of a period is below any effect they resolve, and
   above the rounding of stamps stored in us at 1 kHz, 0.1 %) are repaired by resampling onto the
   uniform grid t_0 + k T (measurements linearly, model inputs ``motor_driver/applied``,
@@ -45,6 +46,9 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   3 q + 8 s_r (q the encoder quantum: a noise-free quantised smooth motion never gives |r| > 1.5
   q; s_r the robust spread of r). A torque step changes the acceleration, not the velocity, and
   an impact is spread over the end stop's 30 Hz contact, so neither is isolated. A break (cut).
+  The limit is physical: a velocity jump dv alone is seen only when dv T / 2 clears that floor
+  (several encoder counts per sample: a fine encoder or a fast axis); joined runs almost always
+  also jump in position, which is seen from a few counts.
 - **Units of angles** (shoulder model, or channels named as the shoulder contract): link
   angles are limited to +-65 deg = 1.134 rad (DESIGN, robot.yaml); beyond 1.6 rad the end stop
   (5000 N m/rad) would carry 2300 N m, 50x what both motors can apply at the link (2 x 9 x 20 A x
@@ -99,7 +103,7 @@ __all__ = ["Finding", "CheckResult", "RecordingError", "InputError", "check_reco
 
 MIN_RATE_HZ = 20.0
 MAX_RATE_HZ = 1.0e5
-GAP_PERIODS = 3.0
+GAP_PERIODS = 3.5
 MISSING_PERIODS = 1.5
 JITTER_TOL = 0.01
 SEAM_RATIO = 10.0
@@ -443,8 +447,9 @@ class _Checker:
             k = int(np.flatnonzero(bad)[0])
             runs = _runs(bad)
             kinds = sorted({"NaN" if math.isnan(v) else ("+inf" if v > 0 else "-inf") for v in x[bad][:1000]})
-            msg = (f"{int(bad.sum())} non-finite value(s) ({'/'.join(kinds)}) in {len(runs)} run(s), "
-                   f"the first {runs[0][1] - runs[0][0]} row(s) long")
+            longest = max(b - a for a, b in runs)
+            msg = (f"{int(bad.sum())} non-finite value(s) ({'/'.join(kinds)}) in {len(runs)} run(s) "
+                   f"(longest {longest} row(s))")
             if used:
                 self.add("nonfinite", "error", c, msg, k, "cut", int(bad.sum()))
                 self.cut_rows |= bad
@@ -761,6 +766,10 @@ def check_recording(rec: Recording, family: Any = None) -> CheckResult:
 
 
 # ------------------------------------------------------------------------------------------ cleaning
+_WHAT = {"nonfinite": "non-finite values", "time_nonfinite": "non-finite time", "time_backwards": "time resets",
+         "gap": "gaps", "seam": "seams", "bad_span": "bad spans"}
+
+
 def _resample(rec: Recording, T: float) -> Recording:
     t = np.asarray(rec.t, dtype=float)
     n = int(math.floor((t[-1] - t[0]) / T + 1e-9)) + 1
@@ -794,12 +803,15 @@ def clean_recording(rec: Recording, result: CheckResult) -> tuple[Recording, lis
     if any(f.fix == "cut" for f in fixed) and (i0, i1) != (0, result.n):
         t = np.asarray(rec.t, dtype=float)
         out = out.slice(i0, i1)
+        if isinstance(out.meta.get("csv_first_data_line"), int):
+            out.meta["csv_first_data_line"] += i0
         lines.append(f"cut to rows {i0}..{i1 - 1} (t={t[i0]:.6g}..{t[i1 - 1]:.6g} s, {i1 - i0} of {result.n} "
                      f"samples, {100 * (i1 - i0) / result.n:.1f} %), the longest span without "
-                     + ", ".join(sorted({f.code.replace('_', ' ') for f in fixed if f.fix == 'cut'})))
+                     + ", ".join(sorted({_WHAT.get(f.code, f.code) for f in fixed if f.fix == 'cut'})))
     if any(f.fix == "resample" for f in fixed):
         m = len(out)
         out = _resample(out, result.period_s)
+        out.meta.pop("csv_first_data_line", None)  # rows no longer match file lines
         lines.append(f"resampled {m} samples onto a uniform {result.period_s:.6g} s grid ({len(out)} samples; "
                      "measurements linear, inputs held)")
     for f in fixed:
@@ -820,7 +832,8 @@ def check_and_clean(rec: Recording, family: Any = None, clean: bool = True,
     first = check_recording(rec, family)
     block = first.blocking(clean)
     if block:
-        raise RecordingError(block[0].line(file), [f.line(file) for f in block])
+        lines = [f.line(file) + (" (refused: --no-clean)" if f.fix else "") for f in block]
+        raise RecordingError(lines[0], lines)
     out, res, lines = rec, first, []
     if first.needs_cleaning:
         out, lines = clean_recording(rec, first)
@@ -829,8 +842,9 @@ def check_and_clean(rec: Recording, family: Any = None, clean: bool = True,
         if block:
             raise RecordingError(block[0].line(file), [f.line(file) + " (after cleaning)" for f in block])
     handled = [f for f in first.findings if f.severity == "handled"]
-    notes = [f"{'warning' if f.severity == 'warning' else 'note'}: {f.line(file)}"
-             for f in handled + res.by_severity("warning", "info")]
+    # lines name rows of the file as read (first pass); the attached result is the cleaned one's
+    later = first.by_severity("warning", "info") if out is not rec else res.by_severity("warning", "info")
+    notes = [f"{'warning' if f.severity == 'warning' else 'note'}: {f.line(file)}" for f in handled + later]
     notes += [f"note: {file}: {ln}" for ln in lines]
     d = res.as_dict(np.asarray(out.t))
     d["handled"] = [f.as_dict() for f in handled]
