@@ -413,43 +413,6 @@ def cmd_check(args) -> int:
     return 0
 
 
-def cmd_check(args) -> int:
-    """Print every finding of the recording check (and what cleaning would do); 2 if refused."""
-    from shoulder_ros.analysis.data_check import RecordingError, check_recording, clean_recording
-
-    fam = None
-    if args.model:
-        from shoulder_ros.analysis.data_check import InputError
-        from shoulder_ros.analysis.families import load_family
-
-        try:
-            fam = load_family(args.model, extra_effects=args.effect or [])
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise InputError(f"{args.model}: cannot load the model: {_one_line(exc)}") from None
-    rec = load_recording(args.data, parse_remap(args.remap), check=False)
-    res = check_recording(rec, fam)
-    file = str(args.data)
-    print(f"{file}: {res.n} samples, period {res.period_s:.6g} s, check {1e3 * res.elapsed_s:.0f} ms")
-    for f in res.findings:
-        print(f"  {f.severity:8s} {f.line()}" + (f"  [fix: {f.fix}]" if f.fix and f.severity == "error" else ""))
-    out = {"check": res.as_dict(np.asarray(rec.t))}
-    block = res.blocking(clean=not args.no_clean)
-    if not block and res.needs_cleaning:
-        cleaned, lines = clean_recording(rec, res)
-        for ln in lines:
-            print(f"  clean    {ln}")
-        after = check_recording(cleaned, fam)
-        out["after_cleaning"] = after.as_dict(np.asarray(cleaned.t))
-        block = after.blocking(clean=False)
-    _write_json(args.json, out)
-    if block:
-        for f in block:
-            print(f"shoulder-analyze: {f.line(file)}", file=sys.stderr)
-        return 2
-    print("verdicts possible" + (" after cleaning" if res.needs_cleaning else ""))
-    return 0
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one subcommand. Input errors (unreadable or refused recording, bad model file) print
     one ``shoulder-analyze: ...`` line per reason on stderr and return 2, without a traceback."""
