@@ -11,7 +11,15 @@ from shoulder_ros.analysis.family import MODES, ModelFamily, Recording
 from shoulder_ros.analysis.identify import targets_of
 from shoulder_ros.analysis.metrics import channel_metrics, cross_correlation, whiteness
 
-__all__ = ["ModeComparison", "compare_mode", "compare", "supported_modes", "input_channels_of", "default_mode"]
+__all__ = ["ModeComparison", "compare_mode", "compare", "supported_modes", "skipped_modes", "input_channels_of",
+           "default_mode"]
+
+# why a model may not offer a mode (the family's ``modes()`` leaves it out)
+_WHY_NOT = {
+    "inverse_dynamics": ("inverse dynamics needs a rigid model with an ideal drive and no user torque effect "
+                         "(with cable compliance, a drive model or a user torque effect the motor torque depends "
+                         "on states that are not measured); short-horizon prediction and free run score this model"),
+}
 
 
 def supported_modes(family: ModelFamily, rec: Recording) -> list[str]:
@@ -19,6 +27,19 @@ def supported_modes(family: ModelFamily, rec: Recording) -> list[str]:
     fn = getattr(family, "modes", None)
     modes = list(fn()) if fn is not None else list(MODES)
     return [m for m in modes if family.output_channels(rec, m)]
+
+
+def skipped_modes(family: ModelFamily, rec: Recording) -> dict[str, str]:
+    """Modes of :data:`MODES` that are not scored for ``family`` on ``rec``, each with a one-line reason."""
+    fn = getattr(family, "modes", None)
+    offered = list(fn()) if fn is not None else list(MODES)
+    out = {}
+    for m in MODES:
+        if m not in offered:
+            out[m] = _WHY_NOT.get(m, "the model does not offer this mode")
+        elif not family.output_channels(rec, m):
+            out[m] = "the recording has none of the channels this mode scores"
+    return out
 
 
 def default_mode(family: ModelFamily, rec: Recording) -> str:
@@ -80,7 +101,7 @@ def compare_mode(family: ModelFamily, rec: Recording, mode: str, horizon_s: floa
         e = np.where(np.isfinite(y) & np.isfinite(p), y - p, np.nan)
         res[c] = e
         met[c] = channel_metrics(y, p)
-        if tests:
+        if tests and int(np.isfinite(e).sum()) > 2 * max_lag + 2:  # the tests need more samples than lags
             w = whiteness(e, max_lag)
             wh[c] = {"lags": w.lags, "rho": w.rho, "band": w.band, "fraction_inside": w.fraction_inside}
             for u in inputs:
@@ -91,6 +112,13 @@ def compare_mode(family: ModelFamily, rec: Recording, mode: str, horizon_s: floa
 
 def compare(family: ModelFamily, rec: Recording, modes: Sequence[str] | None = None,
             horizon_s: float = 0.2, max_lag: int = 50) -> dict[str, ModeComparison]:
-    """:func:`compare_mode` for every supported mode (or the given ones)."""
-    modes = list(modes) if modes else supported_modes(family, rec)
+    """:func:`compare_mode` for every supported mode (or the given ones; ValueError with the reason
+    when a given mode is not supported by the model: see :func:`skipped_modes`)."""
+    if modes:
+        modes = list(modes)
+        bad = {m: why for m, why in skipped_modes(family, rec).items() if m in modes}
+        if bad:
+            raise ValueError("; ".join(f"{m} not available: {why}" for m, why in bad.items()))
+    else:
+        modes = supported_modes(family, rec)
     return {m: compare_mode(family, rec, m, horizon_s, max_lag) for m in modes}

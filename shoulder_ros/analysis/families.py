@@ -1,5 +1,9 @@
 """Building a :class:`ModelFamily` from a model configuration (YAML file or dict).
 
+``--model`` is a YAML path or the name of a shipped model (``nominal``, ``full``, ``emps_initial``
+...: ``msg_config/models/<name>.yaml`` in the source tree or the installed share directory,
+:func:`shipped_models`).
+
 ``model: single_axis`` -> :class:`shoulder_ros.analysis.single_axis.SingleAxisFamily`;
 ``model: shoulder`` (or no ``model:`` key) -> ``shoulder_ros.analysis.shoulder_family.ShoulderFamily.from_config``
 (imported lazily). ``user_effects: [path.py, ...]`` (relative to the YAML's folder) and the CLI's
@@ -18,14 +22,42 @@ from typing import Any, Mapping, Sequence
 from shoulder_ros.analysis.family import ModelFamily
 from shoulder_ros.model.yamlio import safe_load_file
 
-__all__ = ["load_family", "load_config", "load_user_modules", "load_user_effects", "save_config"]
+__all__ = ["load_family", "load_config", "load_user_modules", "load_user_effects", "save_config",
+           "shipped_models", "resolve_model_path", "describe_improvement"]
+
+
+def _models_dir() -> Path:
+    from shoulder_ros.model.parameters import config_dir  # source tree or share/shoulder_ros/msg_config
+
+    return Path(config_dir()) / "models"
+
+
+def shipped_models() -> list[str]:
+    """Names of the model configurations shipped in ``msg_config/models``."""
+    d = _models_dir()
+    return sorted(p.stem for p in d.glob("*.yaml")) if d.is_dir() else []
+
+
+def resolve_model_path(name_or_path: str | Path) -> Path:
+    """A YAML path as given if it exists, else the shipped model of that name
+    (``msg_config/models/<name>.yaml``); FileNotFoundError naming the shipped models otherwise."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    if p.suffix.lower() not in (".yaml", ".yml") and len(p.parts) == 1:
+        cand = _models_dir() / f"{p.name}.yaml"
+        if cand.is_file():
+            return cand
+    raise FileNotFoundError(f"model {str(name_or_path)!r} not found: not a file, and not a shipped model "
+                            f"(shipped: {', '.join(shipped_models()) or 'none found'})")
 
 
 def load_config(path_or_dict: str | Path | Mapping[str, Any]) -> tuple[dict[str, Any], Path]:
-    """(config dict, base folder for relative paths)."""
+    """(config dict, base folder for relative paths). A string is a YAML path or a shipped model's
+    name (:func:`resolve_model_path`)."""
     if isinstance(path_or_dict, Mapping):
         return dict(path_or_dict), Path.cwd()
-    p = Path(path_or_dict)
+    p = resolve_model_path(path_or_dict)
     cfg = safe_load_file(str(p)) or {}
     if not isinstance(cfg, dict):
         raise ValueError(f"{p}: a model configuration must be a mapping")
@@ -87,8 +119,51 @@ def load_family(path_or_dict: str | Path | Mapping[str, Any], extra_effects: Seq
     raise ValueError(f"unknown model family {kind!r} (expected 'single_axis' or 'shoulder')")
 
 
-def save_config(family: ModelFamily, path: str | Path) -> None:
-    """Write ``family.to_config()`` as YAML."""
+def save_config(family: ModelFamily, path: str | Path, name: str | None = None,
+                description: str | None = None) -> None:
+    """Write ``family.to_config()`` as YAML, with ``name:`` and ``description:`` first when given
+    (both families accept the two keys on reload: the shoulder model keeps them, the single-axis
+    family ignores them)."""
     import yaml
 
-    Path(path).write_text(yaml.safe_dump(family.to_config(), sort_keys=False), encoding="utf-8")
+    cfg = family.to_config()
+    head: dict[str, Any] = {}
+    if "model" in cfg:
+        head["model"] = cfg.pop("model")
+    if name is not None:
+        cfg.pop("name", None)
+        head["name"] = str(name)
+    if description is not None:
+        cfg.pop("description", None)
+        head["description"] = str(description)
+    Path(path).write_text(yaml.safe_dump({**head, **cfg}, sort_keys=False, width=100), encoding="utf-8")
+
+
+def describe_improvement(start: str | Path, steps: Sequence[Mapping[str, Any]], data: str | Path,
+                         when: str | None = None, fitted_base: bool = False) -> tuple[str, str]:
+    """(name, description) of an improved model: what was added, with the fitted values, e.g.
+    ``("nominal + payload + motor_friction", "nominal + payload (payload_kg 0.7 kg) + motor_friction
+    (...), fitted by shoulder-analyze improve on data.csv 2026-12-17")``. ``start``: the starting
+    model's name or path; ``steps``: the improve steps (``effect``, ``params``: dicts with ``effect``,
+    ``name``, ``value``, ``unit``); ``when``: the date (default today, ISO)."""
+    import datetime
+
+    base = Path(str(start)).stem or str(start)
+    latest: dict[tuple[str, str], Mapping[str, Any]] = {}
+    for s in steps:
+        for p in s.get("params") or []:
+            latest[(str(p.get("effect")), str(p.get("name")))] = p
+    added = [str(s["effect"]) for s in steps if s.get("effect")]
+    pieces = []
+    for eff in added:
+        vals = [f"{p['name']} {float(p['value']):.4g} {p.get('unit', '')}".strip()
+                for (e, _n), p in latest.items() if e == eff and p.get("value") is not None]
+        pieces.append(f"{eff} ({', '.join(vals)})" if vals else eff)
+    name = " + ".join([base] + added) if added else f"{base} (refitted)" if fitted_base else base
+    when = when or datetime.date.today().isoformat()
+    what = " + ".join([base] + pieces)
+    if fitted_base:
+        what += "; the starting model's parameters refitted"
+    if not added:
+        what += "; no effect added"
+    return name, f"{what}, fitted by shoulder-analyze improve on {Path(str(data)).name} {when}"

@@ -1,19 +1,38 @@
-"""Self-contained HTML report of a comparison / diagnosis / improve run (matplotlib Agg).
+"""One self-contained HTML report of an improve run (matplotlib Agg, PNGs embedded as base64).
 
-Every figure is written as a PNG in ``<report stem>_files/`` beside the HTML and embedded in the
-HTML as base64, so the page is readable alone and the PNGs are reusable. Panels: measured vs
-predicted overlays and residuals per mode (before and after), where it fails (worst windows,
-residual binned against velocity / force / position, residual spectrum), residual whiteness and
-residual-input cross-correlation, the candidate ranking (bar chart) and the error versus step.
+Layout, top to bottom:
+
+1. the FINAL verdict (the last diagnosis of the improve loop; the first one beside it when it
+   differs), warnings (``flags``), the fitted values with their 95 % intervals and units, the
+   parameters held fixed (``held_fixed``), the error per step (step, effect added, per-channel
+   NRMSE / relative error, overall) and notes (modes skipped for the model, the free-run note);
+2. every further key of the engine's result dict (``significance``, ``check``, ``clues`` and any
+   other) rendered generically: a heading and a table or list, or a JSON dump when the shape is
+   unknown;
+3. plots: per residual mode, measured vs predicted per channel before / after with the residual vs
+   time, a zoom on the worst second; for the diagnosis mode the residual binned against the locate
+   signals (plus its spectrum); whiteness / cross-correlation; the candidate ranking; error vs step;
+4. the ranking table, the validation set, the final model configuration.
+
+Every axis label carries a unit derived from the channel name's field (position: rad, or m for a
+prismatic single axis; effort: N m, or N; velocity: rad/s or m/s): :func:`channel_unit`,
+:func:`signal_unit`. Figures are at most ``FIG_WIDTH_IN`` wide at ``DPI`` (fits a 1400 px page);
+plotted series are min/max-decimated to ``MAX_POINTS`` per line so a 20 s, 1 kHz shoulder recording
+gives a page well under 1.5 MB. :func:`build_report` returns the HTML text together with every
+figure's axis labels (tests check the units on those strings); :func:`write_report` writes it.
 """
 from __future__ import annotations
 
 import base64
 import html
+import io
 import json
 import math
+import re
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 import matplotlib
 
@@ -22,188 +41,798 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from shoulder_ros.analysis.compare import ModeComparison  # noqa: E402
-from shoulder_ros.analysis.diagnose import Diagnosis  # noqa: E402
 from shoulder_ros.analysis.family import Recording  # noqa: E402
 
-__all__ = ["write_report"]
+__all__ = ["build_report", "write_report", "Report", "channel_unit", "signal_unit", "axis_units",
+           "decimate_minmax", "free_run_note", "render_generic", "FIG_WIDTH_IN", "DPI", "MAX_POINTS"]
+
+FIG_WIDTH_IN = 13.0  # <= 14 in at 100 dpi: fits a 1400 px page
+DPI = 100
+MAX_POINTS = 2400  # plotted points per line after min/max decimation
+MAX_BINNED = 3  # channels with binned-residual figures (the largest starting-model NRMSE first)
+
+MODE_TITLE = {"free_run": "free run", "short_horizon": "short-horizon prediction",
+              "inverse_dynamics": "inverse dynamics"}
+# result keys the report lays out itself; every other key is rendered generically
+_KNOWN_KEYS = {"verdict", "mode", "ranking", "first_ranking", "steps", "model", "validation", "notes",
+               "metrics", "base_params", "noise_floor", "at_noise_floor", "n_samples", "n_eff", "seconds",
+               "flags", "held_fixed"}
+# generic sections placed near the top (in this order); the rest follow the step table
+_TOP_KEYS = ("significance", "check", "clues")
+
+
+# -- units -------------------------------------------------------------------------------------------
+def axis_units(family: Any = None) -> tuple[str, str]:
+    """(position unit, effort unit) of the family's axes.
+
+    Optional family attributes ``position_unit`` / ``effort_unit`` win. The shoulder is rotary
+    (rad, N m). A single axis is prismatic (m, N) when ``options.gravity_form`` is ``prismatic``,
+    rotary (rad, N m) when it has ``mgl sin(q)`` gravity; otherwise the unit is not known from the
+    model ("rad or m", "N m or N")."""
+    if family is None:
+        return "rad or m", "N m or N"
+    pu, eu = getattr(family, "position_unit", None), getattr(family, "effort_unit", None)
+    if isinstance(pu, str) and isinstance(eu, str):
+        return pu, eu
+    kind = getattr(family, "kind", "")
+    if kind == "shoulder":
+        return "rad", "N m"
+    if kind == "single_axis":
+        opts = getattr(family, "options", {}) or {}
+        form = str(opts.get("gravity_form", ""))
+        if form == "prismatic":
+            return "m", "N"
+        try:
+            has_gravity = "gravity" in family.effects()
+        except Exception:  # noqa: BLE001 - unit guess only
+            has_gravity = False
+        if form == "rotary" and has_gravity:
+            return "rad", "N m"
+    return "rad or m", "N m or N"
+
+
+def _rate(pos_unit: str) -> str:
+    return " or ".join(f"{u}/s" for u in pos_unit.split(" or "))
+
+
+def channel_unit(channel: str, family: Any = None, rec: Recording | None = None) -> str:
+    """Unit of a recorded channel ``<topic>/<joint>/<field>`` from its field (a recording's
+    ``meta['units'][channel]`` wins): position -> rad / m, velocity -> rad/s / m/s, effort -> N m / N."""
+    units = (rec.meta.get("units") if rec is not None and isinstance(rec.meta, dict) else None) or {}
+    if isinstance(units, Mapping) and channel in units:
+        return str(units[channel])
+    pu, eu = axis_units(family)
+    fld = channel.rsplit("/", 1)[-1]
+    if fld == "position":
+        return pu
+    if fld == "velocity":
+        return _rate(pu)
+    if fld in ("effort", "force", "torque"):
+        return eu
+    return "channel units"
+
+
+def signal_unit(name: str, family: Any = None) -> str:
+    """Unit of a locate signal (``pitch``, ``yaw_velocity``, ``pitch_transmitted_torque``,
+    ``velocity``, ``force``, ``position``, a channel name ...)."""
+    if "/" in name:
+        return channel_unit(name, family)
+    pu, eu = axis_units(family)
+    n = name.lower()
+    if "velocity" in n or n.endswith("rate"):
+        return _rate(pu)
+    if any(k in n for k in ("torque", "effort", "force")):
+        return eu
+    if any(k in n for k in ("position", "pitch", "yaw", "angle")):
+        return pu
+    return "signal units"
 
 
 def _short(ch: str) -> str:
-    return ch.replace("motor_driver/applied/", "applied/").replace("joint_states/", "js/")
+    return (ch.replace("motor_driver/applied/", "applied ").replace("joint_states/", "")
+            .replace("/position", " position").replace("/effort", " effort"))
 
 
-def _fig_overlay(rec: Recording, before: ModeComparison, after: ModeComparison | None, win: list[dict]):
-    chans = list(before.targets)
-    fig, axes = plt.subplots(2 * len(chans), 1, figsize=(11, 3.2 * 2 * len(chans)), sharex=True, squeeze=False)
-    for i, c in enumerate(chans):
-        ax, ar = axes[2 * i, 0], axes[2 * i + 1, 0]
-        ax.plot(rec.t, before.targets[c], "k", lw=0.8, label="measured")
-        ax.plot(rec.t, before.predicted[c], "C0", lw=0.7, label="model (before)")
-        ar.plot(rec.t, before.residual[c], "C0", lw=0.6, label=f"residual before, nrmse {before.metrics[c]['nrmse']:.3f}")
-        if after is not None:
-            ax.plot(rec.t, after.predicted[c], "C3", lw=0.7, label="model (after)")
-            ar.plot(rec.t, after.residual[c], "C3", lw=0.6, label=f"residual after, nrmse {after.metrics[c]['nrmse']:.3f}")
-        for w in win[:3]:
-            ar.axvspan(w["start_s"], w["stop_s"], color="orange", alpha=0.25)
-        ax.set_ylabel(_short(c))
-        ar.set_ylabel("residual")
-        ax.legend(loc="upper right", fontsize=8)
-        ar.legend(loc="upper right", fontsize=8)
-    axes[-1, 0].set_xlabel("t (s)")
-    fig.suptitle(f"{before.mode}: measured vs predicted (orange: worst windows)")
-    fig.tight_layout()
-    return fig
+# -- decimation --------------------------------------------------------------------------------------
+def decimate_minmax(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """At most about ``max_points`` points that keep each bucket's minimum and maximum in time order
+    (the envelope a plot at page resolution shows); NaN buckets stay gaps."""
+    t = np.asarray(t, float)
+    y = np.asarray(y, float)
+    n = len(t)
+    if n <= max_points or max_points < 4:
+        return t, y
+    k = int(math.ceil(n / (max_points // 2)))
+    m = (n // k) * k
+    tb, yb = t[:m].reshape(-1, k), y[:m].reshape(-1, k)
+    finite = np.isfinite(yb)
+    imin = np.argmin(np.where(finite, yb, np.inf), axis=1)
+    imax = np.argmax(np.where(finite, yb, -np.inf), axis=1)
+    rows = np.arange(len(yb))
+    first = np.minimum(imin, imax)
+    second = np.maximum(imin, imax)
+    any_ok = finite.any(axis=1)
+    tt = np.column_stack([tb[rows, first], tb[rows, second]]).ravel()
+    yy = np.column_stack([np.where(any_ok, yb[rows, first], np.nan),
+                          np.where(any_ok, yb[rows, second], np.nan)]).ravel()
+    return np.concatenate([tt, t[m:]]), np.concatenate([yy, y[m:]])
 
 
-def _fig_where(loc: dict, chan: str):
-    bins = loc["binned"]
-    n = len(bins) + 1
-    fig, axes = plt.subplots(1, n, figsize=(4 * n, 3.4), squeeze=False)
-    for ax, (name, b) in zip(axes[0], bins.items()):
-        ax.plot(b["centers"], b["mean"], "o-", ms=3, label="mean")
-        ax.plot(b["centers"], b["rms"], "s--", ms=3, label="rms")
-        ax.axhline(0, color="k", lw=0.5)
-        ax.set_xlabel(name)
-        ax.set_ylabel("residual")
-        ax.legend(fontsize=7)
-    sp = loc["spectrum"]
-    ax = axes[0, -1]
-    ax.semilogy(sp["freq_hz"], np.maximum(sp["psd"], 1e-30))
-    for f in sp["peaks_hz"]:
-        ax.axvline(f, color="C3", lw=0.6, ls=":")
-    ax.set_xlabel("frequency (Hz)")
-    ax.set_ylabel("residual PSD")
-    fig.suptitle(f"where it fails: {_short(chan)}")
-    fig.tight_layout()
-    return fig
-
-
-def _fig_white(cmp: ModeComparison):
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.2))
-    for c, w in cmp.whiteness.items():
-        axes[0].stem(w["lags"], w["rho"], basefmt=" ", markerfmt=".", label=_short(c))
-        axes[0].axhspan(-w["band"], w["band"], color="grey", alpha=0.3)
-    axes[0].set_title("residual autocorrelation (band: 95 % white)")
-    axes[0].set_xlabel("lag (samples)")
-    for name, x in cmp.cross.items():
-        axes[1].plot(x["lags"], x["r"], label=_short(name))
-        axes[1].axhspan(-x["band"], x["band"], color="grey", alpha=0.3)
-    axes[1].set_title("residual-input cross-correlation")
-    axes[1].set_xlabel("lag (samples)")
-    axes[1].legend(fontsize=7)
-    fig.tight_layout()
-    return fig
-
-
-def _fig_ranking(diag: Diagnosis):
-    cands = [c for c in diag.candidates if c.status == "fitted"]
-    fig, ax = plt.subplots(figsize=(8, 0.5 + 0.45 * max(len(cands), 1)))
-    names = [c.effect for c in cands][::-1]
-    vals = [max(c.explained_fraction, 0.0) for c in cands][::-1]
-    cols = ["C2" if c.significant else ("C1" if not c.identifiable else "C7") for c in cands][::-1]
-    ax.barh(names, vals, color=cols)
-    for i, c in enumerate(cands[::-1]):
-        ax.text(vals[i], i, f"  dBIC {c.delta_bic:.3g}", va="center", fontsize=8)
-    ax.set_xlabel("explained fraction of the residual (green: significant, orange: not identifiable)")
-    ax.set_xlim(0, 1.15)
-    ax.set_title(f"candidate ranking: {diag.verdict}")
-    fig.tight_layout()
-    return fig
-
-
-def _fig_steps(steps: Sequence[dict]):
-    fig, ax = plt.subplots(figsize=(7, 3.4))
-    x = [s["step"] for s in steps]
-    y = [s["metrics"]["nrmse"] for s in steps]
-    ax.plot(x, y, "o-")
-    for xi, yi, s in zip(x, y, steps):
-        ax.annotate(s["effect"] or "start", (xi, yi), textcoords="offset points", xytext=(4, 6), fontsize=8)
-    ax.set_xticks(x)
-    ax.set_xlabel("step")
-    ax.set_ylabel("overall NRMSE")
-    ax.set_yscale("log")
-    ax.set_title("error versus step")
-    fig.tight_layout()
-    return fig
-
-
-def _table(rows: list[list], head: list[str]) -> str:
-    h = "".join(f"<th>{html.escape(str(x))}</th>" for x in head)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(x))}</td>" for x in r) + "</tr>" for r in rows)
-    return f"<table><tr>{h}</tr>{body}</table>"
-
-
-def _fmt(x) -> str:
+# -- formatting --------------------------------------------------------------------------------------
+def _fmt(x: Any, digits: int = 4) -> str:
     if x is None:
         return "-"
-    if isinstance(x, float):
-        return f"{x:.4g}" if math.isfinite(x) else str(x)
+    if isinstance(x, (bool, np.bool_)):
+        return "yes" if x else "no"
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    if isinstance(x, (float, np.floating)):
+        x = float(x)
+        return f"{x:.{digits}g}" if math.isfinite(x) else ("-" if math.isnan(x) else str(x))
     return str(x)
 
 
-def write_report(path: str | Path, rec: Recording, before: dict[str, ModeComparison],
-                 after: dict[str, ModeComparison] | None = None, diagnosis: Diagnosis | None = None,
-                 steps: Sequence[dict] | None = None, located: dict | None = None,
-                 title: str = "shoulder_ros model analysis", extra: dict | None = None) -> Path:
-    """Write the HTML report (and its PNGs) and return the HTML path."""
-    path = Path(path)
-    files = path.with_name(path.stem + "_files")
-    files.mkdir(parents=True, exist_ok=True)
-    parts = [f"<h1>{html.escape(title)}</h1><p>recording: {html.escape(rec.source)}; {len(rec)} samples, "
-             f"{rec.t[-1] - rec.t[0]:.2f} s at {1 / rec.dt:.0f} Hz</p>"]
+def _pct(x: Any) -> str:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return "-"
+    return f"{100 * v:.2f} %" if math.isfinite(v) else "-"
 
-    def add(fig, name: str, caption: str) -> None:
-        png = files / f"{name}.png"
-        fig.savefig(png, dpi=90)
-        plt.close(fig)
-        b64 = base64.b64encode(png.read_bytes()).decode()
-        parts.append(f"<figure><img src='data:image/png;base64,{b64}' alt='{name}'/>"
-                     f"<figcaption>{html.escape(caption)} ({files.name}/{png.name})</figcaption></figure>")
 
-    if diagnosis is not None:
-        parts.append(f"<h2>Verdict: {html.escape(diagnosis.verdict)}</h2>")
-        for n in diagnosis.notes:
-            parts.append(f"<p class='note'>{html.escape(n)}</p>")
+def _esc(x: Any) -> str:
+    return html.escape(_fmt(x))
+
+
+def _table(rows: Sequence[Sequence[Any]], head: Sequence[str], raw: bool = False, cls: str = "") -> str:
+    h = "".join(f"<th>{html.escape(str(x))}</th>" for x in head)
+    cell = (lambda x: str(x)) if raw else _esc
+    body = "".join("<tr>" + "".join(f"<td>{cell(x)}</td>" for x in r) + "</tr>" for r in rows)
+    c = f" class='{cls}'" if cls else ""
+    return f"<table{c}><thead><tr>{h}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return str(x)
+
+
+def _pre(obj: Any) -> str:
+    try:
+        text = json.dumps(obj, indent=1, default=_json_default)
+    except Exception:  # noqa: BLE001 - last resort
+        text = repr(obj)
+    return f"<pre>{html.escape(text)}</pre>"
+
+
+def _is_scalar(x: Any) -> bool:
+    return x is None or isinstance(x, (str, bool, int, float, np.floating, np.integer, np.bool_))
+
+
+def _title(key: str) -> str:
+    return key.replace("_", " ").strip().capitalize()
+
+
+def render_generic(key: str, value: Any, depth: int = 0) -> str:
+    """HTML of one result entry of any shape: a list of strings -> list; a list of flat dicts ->
+    table; a flat dict -> two-column table; a dict of flat dicts -> table, one row per key;
+    other nesting -> nested tables down to depth 2, then a JSON dump. Never raises."""
+    try:
+        return _render(value, depth)
+    except Exception:  # noqa: BLE001 - unknown shapes fall back to the dump
+        return _pre(value)
+
+
+def _render(v: Any, depth: int) -> str:
+    if _is_scalar(v):
+        return f"<p>{_esc(v)}</p>"
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    if isinstance(v, (list, tuple)):
+        if not v:
+            return "<p>(none)</p>"
+        if all(_is_scalar(x) for x in v):
+            return "<ul>" + "".join(f"<li>{_esc(x)}</li>" for x in v) + "</ul>"
+        if all(isinstance(x, Mapping) for x in v):
+            cols: list[str] = []
+            for x in v:
+                cols += [str(k) for k in x if str(k) not in cols]
+            rows = [[_cell(x.get(c), depth) for c in cols] for x in v]
+            return _table(rows, cols, raw=True)
+        if depth < 2:
+            return "<ul>" + "".join(f"<li>{_cell(x, depth)}</li>" for x in v) + "</ul>"
+        return _pre(v)
+    if isinstance(v, Mapping):
+        if not v:
+            return "<p>(none)</p>"
+        vals = list(v.values())
+        if all(isinstance(x, Mapping) and x and all(_is_scalar(y) for y in x.values()) for x in vals):
+            cols = []
+            for x in vals:
+                cols += [str(k) for k in x if str(k) not in cols]
+            rows = [[html.escape(str(k))] + [_esc(x.get(c)) for c in cols] for k, x in v.items()]
+            return _table(rows, [""] + cols, raw=True)
+        rows = [[html.escape(str(k)), _cell(x, depth)] for k, x in v.items()]
+        return _table(rows, ["", ""], raw=True, cls="kv")
+    return _pre(v)
+
+
+def _cell(x: Any, depth: int) -> str:
+    if _is_scalar(x):
+        return _esc(x)
+    if depth >= 2:
+        return _pre(x)
+    return _render(x, depth + 1)
+
+
+# -- notes -------------------------------------------------------------------------------------------
+def free_run_note(kind: str, nrmse: Mapping[str, float]) -> str | None:
+    """Why the free-run error is large by nature (``nrmse``: overall NRMSE per mode shown), or None
+    when free run is not shown (or, for an unknown family, not clearly worse than short horizon)."""
+    if "free_run" not in nrmse:
+        return None
+    fr = nrmse.get("free_run", float("nan"))
+    sh = nrmse.get("short_horizon", float("nan"))
+    nums = f" (here: free-run NRMSE {_fmt(fr, 3)}" + (f", short-horizon {_fmt(sh, 3)})" if math.isfinite(sh) else ")")
+    tail = (" Short-horizon prediction and inverse dynamics are the meaningful modes here; the free run "
+            "shows how far the model drifts, not how wrong it is.")
+    if kind == "shoulder":
+        return ("Free-run error is large by nature on this plant: the shoulder has an unstable real pole "
+                "near +2.7 1/s (yaw falls away from zero once the link is pitched up, the counterbalance acts "
+                "on pitch only; DESIGN.md section 3), so any small torque or initial-state error grows about "
+                "15-fold per second and the free run drifts away from the measurement whatever the model"
+                + nums + "." + tail)
+    if kind == "single_axis":
+        return ("Free-run error is large by nature on a single axis under closed-loop control: without a "
+                "restoring force the axis integrates every force error twice into a position drift (an "
+                "integrating plant), so the free run wanders off the measurement whatever the model"
+                + nums + "." + tail)
+    if math.isfinite(fr) and math.isfinite(sh) and fr > 2 * sh:
+        return ("Free-run error is much larger than the short-horizon error: an unstable or integrating plant "
+                "drifts in free run" + nums + "." + tail)
+    return None
+
+
+# -- figures -----------------------------------------------------------------------------------------
+def _new_fig(nrows: int, ncols: int, row_h: float, width: float = FIG_WIDTH_IN, **kw):
+    fig, axes = plt.subplots(nrows, ncols, figsize=(width, 0.6 + row_h * nrows), squeeze=False, **kw)
+    return fig, axes
+
+
+def _finish(fig, top_in: float = 0.45, bottom_in: float = 0.55, hspace: float = 0.55, wspace: float = 0.28,
+            left: float = 0.075, right: float = 0.985) -> None:
+    h = fig.get_figheight()
+    fig.subplots_adjust(left=left, right=right, top=1 - top_in / h, bottom=bottom_in / h,
+                        hspace=hspace, wspace=wspace)
+
+
+def _style(ax, locators: bool = True) -> None:
+    from matplotlib.ticker import MaxNLocator
+
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.tick_params(labelsize=8)
+    if locators:
+        if ax.get_yscale() == "linear":
+            ax.yaxis.set_major_locator(MaxNLocator(5))
+        if ax.get_xscale() == "linear":
+            ax.xaxis.set_major_locator(MaxNLocator(8))
+
+
+def _plot(ax, t, y, *args, **kw) -> None:
+    tt, yy = decimate_minmax(t, y)
+    ax.plot(tt, yy, *args, **kw)
+
+
+def _fig_overlay(rec: Recording, mode: str, before: ModeComparison | None, after: ModeComparison | None,
+                 family: Any, labels: tuple[str, str], floor: Mapping[str, float] | None = None,
+                 span: tuple[float, float] | None = None):
+    """Rows = channels; left: measured vs predicted before/after; right: residual vs time."""
+    ref = before if before is not None else after
+    chans = list(ref.targets)
+    fig, axes = _new_fig(len(chans), 2, 1.75, sharex=True)
+    t = rec.t
+    sel = slice(None)
+    if span is not None:
+        sel = np.nonzero((t >= span[0]) & (t <= span[1]))[0]
+        sel = slice(int(sel[0]), int(sel[-1]) + 1) if len(sel) else slice(None)
+    for i, c in enumerate(chans):
+        ax, ar = axes[i, 0], axes[i, 1]
+        unit = channel_unit(c, family, rec)
+        fld = c.rsplit("/", 1)[-1]
+        _plot(ax, t[sel], ref.targets[c][sel], color="k", lw=1.0, label="measured")
+        errs = []
+        for cmp, col, lab in ((before, "C0", labels[0]), (after, "C3", labels[1])):
+            if cmp is None or c not in cmp.predicted:
+                continue
+            met = cmp.metrics.get(c, {})
+            _plot(ax, t[sel], cmp.predicted[c][sel], color=col, lw=0.8, alpha=0.9, label=f"{lab}: predicted")
+            _plot(ar, t[sel], cmp.residual[c][sel], color=col, lw=0.7, alpha=0.85, label=f"{lab}: residual")
+            errs.append(f"{lab.split()[0]} {_fmt(met.get('nrmse'), 3)} ({_pct(met.get('relative_error'))})")
+        if floor and c in floor and floor[c] and math.isfinite(floor[c]):
+            ar.axhspan(-floor[c], floor[c], color="0.6", alpha=0.3, lw=0, label="+- noise floor (RMS)")
+        ar.axhline(0.0, color="k", lw=0.4)
+        ax.set_ylabel(f"{fld} ({unit})", fontsize=8)
+        ar.set_ylabel(f"residual ({unit})", fontsize=8)
+        ax.set_title(_short(c), fontsize=9, loc="left", fontweight="bold")
+        ar.set_title("residual = measured - predicted;  NRMSE (rel. err): " + ", ".join(errs), fontsize=8, loc="left")
+        for a in (ax, ar):
+            _style(a)
+    for a in axes[-1]:
+        a.set_xlabel("time t (s)", fontsize=8)
+    for a in axes[:-1].ravel():
+        a.set_xlabel("time t (s)", fontsize=8)
+        a.xaxis.label.set_visible(False)  # shared axis: the bottom row shows it
+    handles, labs = axes[0, 0].get_legend_handles_labels()
+    h2, l2 = axes[-1, 1].get_legend_handles_labels()
+    handles += [h for h, lab in zip(h2, l2) if "noise floor" in lab]
+    labs += [lab for lab in l2 if "noise floor" in lab]
+    fig.legend(handles, labs, loc="upper right", fontsize=8, ncol=len(labs), framealpha=0.8)
+    what = "zoom on the worst second" if span is not None else "measured vs predicted"
+    fig.suptitle(f"{MODE_TITLE.get(mode, mode)}: {what}", fontsize=11, x=0.01, ha="left")
+    _finish(fig, top_in=0.75, wspace=0.2)
+    return fig
+
+
+def _fig_zoom(rec: Recording, mode: str, before: ModeComparison | None, after: ModeComparison | None,
+              family: Any, labels: tuple[str, str], span: tuple[float, float]):
+    """Measured vs predicted over ``span`` (s), two channels per row."""
+    ref = before if before is not None else after
+    chans = list(ref.targets)
+    ncols = 2 if len(chans) > 1 else 1
+    nrows = int(math.ceil(len(chans) / ncols))
+    fig, axes = _new_fig(nrows, ncols, 1.9, sharex=True)
+    t = rec.t
+    idx = np.nonzero((t >= span[0]) & (t <= span[1]))[0]
+    sel = slice(int(idx[0]), int(idx[-1]) + 1)
+    flat = axes.ravel()
+    for ax, c in zip(flat, chans):
+        unit = channel_unit(c, family, rec)
+        ax.plot(t[sel], ref.targets[c][sel], color="k", lw=1.0, label="measured")
+        for cmp, col, lab in ((before, "C0", labels[0]), (after, "C3", labels[1])):
+            if cmp is not None and c in cmp.predicted:
+                ax.plot(t[sel], cmp.predicted[c][sel], color=col, lw=0.9, alpha=0.9, label=f"{lab}: predicted")
+        ax.set_title(_short(c), fontsize=9, loc="left", fontweight="bold")
+        ax.set_ylabel(f"{c.rsplit('/', 1)[-1]} ({unit})", fontsize=8)
+        ax.set_xlabel("time t (s)", fontsize=8)
+        _style(ax)
+    for a in flat[:len(chans)][:-ncols]:
+        a.xaxis.label.set_visible(False)
+    for a in flat[len(chans):]:
+        a.set_visible(False)
+    handles, labs = flat[0].get_legend_handles_labels()
+    fig.legend(handles, labs, loc="upper right", fontsize=8, ncol=len(labs), framealpha=0.8)
+    fig.suptitle(f"{MODE_TITLE.get(mode, mode)}: zoom on the second with the largest residual "
+                 f"({span[0]:.2f}-{span[1]:.2f} s)", fontsize=11, x=0.01, ha="left")
+    _finish(fig, top_in=0.75, wspace=0.2)
+    return fig
+
+
+def _worst_span(rec: Recording, cmp: ModeComparison, width_s: float = 1.0) -> tuple[float, float] | None:
+    """The ``width_s`` window where the summed normalised squared residual is largest."""
+    n = len(rec)
+    w = max(2, int(round(width_s / rec.dt)))
+    if n < 2 * w:
+        return None
+    tot = np.zeros(n)
+    for c, e in cmp.residual.items():
+        sd = np.nanstd(cmp.targets[c])
+        if sd > 0 and np.isfinite(sd):
+            tot += np.nan_to_num((e / sd) ** 2)
+    cs = np.concatenate([[0.0], np.cumsum(tot)])
+    s = cs[w:] - cs[:-w]
+    k = int(np.argmax(s))
+    return float(rec.t[k]), float(rec.t[min(k + w - 1, n - 1)])
+
+
+def _fig_binned(ch: str, loc_before: Mapping | None, loc_after: Mapping | None, family: Any,
+                labels: tuple[str, str], rec: Recording):
+    """Residual mean per bin of each locate signal (before/after) and the residual spectrum."""
+    ref = loc_before or loc_after
+    names = list(ref.get("binned", {}))
+    npan = len(names) + 1
+    ncols = min(4, npan) if npan <= 4 else min((4, 3), key=lambda k: (-npan % k, -k))
+    nrows = int(math.ceil(npan / ncols))
+    fig, axes = _new_fig(nrows, ncols, 2.3)
+    unit = channel_unit(ch, family, rec)
+    flat = axes.ravel()
+    for ax, name in zip(flat, names):
+        for loc, col, lab, mk in ((loc_before, "C0", labels[0], "o-"), (loc_after, "C3", labels[1], "s-")):
+            b = (loc or {}).get("binned", {}).get(name)
+            if not b or not len(b.get("centers", [])):
+                continue
+            ax.plot(b["centers"], b["mean"], mk, ms=2.5, lw=0.9, color=col, label=f"{lab}: mean")
+            ax.plot(b["centers"], b["rms"], ":", lw=0.8, color=col, label=f"{lab}: RMS")
+        ax.axhline(0.0, color="k", lw=0.4)
+        ax.set_xlabel(f"{name.replace('_', ' ')} ({signal_unit(name, family)})", fontsize=8)
+        ax.set_ylabel(f"residual ({unit})", fontsize=8)
+        _style(ax)
+    ax = flat[len(names)]
+    for loc, col, lab in ((loc_before, "C0", labels[0]), (loc_after, "C3", labels[1])):
+        sp = (loc or {}).get("spectrum")
+        if not sp or not len(sp.get("freq_hz", [])):
+            continue
+        f, p = decimate_minmax(np.asarray(sp["freq_hz"], float), np.maximum(np.asarray(sp["psd"], float), 1e-30), 800)
+        ax.semilogy(f, p, color=col, lw=0.8, label=lab)
+        for fp in sp.get("peaks_hz", [])[:3]:
+            ax.axvline(fp, color=col, lw=0.6, ls=":")
+    ax.set_xlabel("frequency (Hz)", fontsize=8)
+    sq = f"({unit})^2" if " " in unit else f"{unit}^2"
+    ax.set_ylabel(f"residual PSD ({sq}/Hz)", fontsize=8)
+    ax.set_title("residual spectrum (dotted: peaks)", fontsize=9, loc="left")
+    _style(ax)
+    for a in flat[len(names) + 1:]:
+        a.set_visible(False)
+    handles, labs = flat[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labs, loc="upper right", fontsize=7, ncol=4, framealpha=0.7)
+    fig.suptitle(f"where it fails: {_short(ch)} residual binned against the state", fontsize=11, x=0.01, ha="left")
+    _finish(fig, top_in=0.7, hspace=0.6, wspace=0.32)
+    return fig
+
+
+def _pair_label(name: str) -> str:
+    """Compact 'residual channel x input channel' label."""
+    def one(c: str) -> str:
+        c = c.strip()
+        fld = c.rsplit("/", 1)[-1]
+        joint = c.split("/")[-2] if c.count("/") >= 2 else c
+        joint = joint.replace("shoulder_", "")
+        if c.startswith("motor_driver/applied/"):
+            return f"input {joint}"
+        return f"{joint} {fld}"
+    return " x ".join(one(p) for p in name.split(" x "))
+
+
+def _fig_white(cmp: ModeComparison, label: str, dt_s: float):
+    fig, axes = _new_fig(1, 2, 0.4 + max(2.2, 0.17 * len(cmp.cross)))
+    ax = axes[0, 0]
+    band = None
+    for c, w in cmp.whiteness.items():
+        ax.plot(w["lags"], w["rho"], ".-", ms=2, lw=0.6, label=_short(c))
+        band = w["band"]
+    if band is not None:
+        ax.axhspan(-band, band, color="0.6", alpha=0.3, lw=0, label="95 % band of white noise")
+    ax.set_xlabel(f"lag (samples of {1e3 * dt_s:.3g} ms)", fontsize=8)
+    ax.set_ylabel("autocorrelation (-)", fontsize=8)
+    ax.set_title(f"residual autocorrelation ({label})", fontsize=9, loc="left")
+    ax.legend(fontsize=6, ncol=2)
+    ax = axes[0, 1]
+    names = list(cmp.cross)
+    if names:
+        peak = [float(np.nanmax(np.abs(cmp.cross[n]["r"]))) if len(cmp.cross[n]["r"]) else 0.0 for n in names]
+        band = cmp.cross[names[0]]["band"]
+        ypos = np.arange(len(names))[::-1]
+        ax.barh(ypos, peak, color=["C3" if p > band else "C7" for p in peak])
+        ax.set_yticks(ypos, [_pair_label(n) for n in names], fontsize=7)
+        ax.axvline(band, color="k", lw=0.8, ls="--", label="95 % band of white noise")
+        ax.legend(fontsize=7, loc="lower right")
+    lags = np.asarray(cmp.cross[names[0]]["lags"]) if names else np.zeros(1)
+    ax.set_xlabel(f"largest |cross-correlation| over lags {int(lags.min())}..{int(lags.max())} samples (-)", fontsize=8)
+    ax.set_ylabel("residual x input", fontsize=8)
+    ax.set_title("residual-input cross-correlation (red: outside the white-noise band)", fontsize=9, loc="left")
+    _style(axes[0, 0])
+    _style(ax, locators=False)
+    _finish(fig, hspace=0.3, wspace=0.4, left=0.06)
+    return fig
+
+
+def _fig_ranking(rankings: Sequence[tuple[str, Sequence[Mapping]]]):
+    rankings = [(t, [c for c in r if c.get("status", "fitted") == "fitted"]) for t, r in rankings]
+    rankings = [(t, r) for t, r in rankings if r]
+    if not rankings:
+        return None
+    nmax = max(len(r) for _, r in rankings)
+    fig, axes = _new_fig(1, len(rankings), 0.3 + 0.28 * nmax)
+    for ax, (title, cands) in zip(axes[0], rankings):
+        held = all(c.get("heldout_gain") is not None for c in cands)
+        key = "heldout_gain" if held else "explained_fraction"
+        names = [str(c.get("effect")) for c in cands][::-1]
+        vals = [max(float(c.get(key) or 0.0), 0.0) for c in cands][::-1]
+        cols = ["C2" if c.get("found", c.get("significant")) else ("C1" if not c.get("identifiable", True) else "C7")
+                for c in cands][::-1]
+        ax.barh(np.arange(len(names)), vals, color=cols)
+        ax.set_yticks(np.arange(len(names)), names)
+        for i, c in enumerate(cands[::-1]):
+            db = c.get("delta_bic")
+            ax.text(min(vals[i], 1.0), i, f"  {100 * vals[i]:.1f} %" + (f", dBIC {db:.3g}" if db is not None else ""),
+                    va="center", fontsize=7)
+        ax.set_xlim(0, 1.35)
+        what = "held-out gain" if held else "explained fraction of the residual"
+        ax.set_xlabel(f"{what} (-)", fontsize=8)
+        ax.set_ylabel("candidate effect", fontsize=8)
+        ax.set_title(title, fontsize=9, loc="left")
+        _style(ax, locators=False)
+    fig.text(0.01, 0.01, "green: found (significant), orange: not identifiable, grey: not significant", fontsize=7)
+    _finish(fig, left=0.16, wspace=0.55, bottom_in=0.6)
+    return fig
+
+
+def _fig_steps(steps: Sequence[Mapping]):
+    x = [int(s.get("step", i)) for i, s in enumerate(steps)]
+    y = [float((s.get("metrics") or {}).get("nrmse", float("nan"))) for s in steps]
+    if not any(math.isfinite(v) and v > 0 for v in y):
+        return None
+    fig, axes = _new_fig(1, 1, 2.4, width=7.0)
+    ax = axes[0, 0]
+    ax.plot(x, y, "o-")
+    for xi, yi, s in zip(x, y, steps):
+        ax.annotate(str(s.get("effect") or "start"), (xi, yi), textcoords="offset points", xytext=(4, 6), fontsize=8)
+    ax.set_xticks(x)
+    ax.set_xlabel("improve step (-)", fontsize=8)
+    ax.set_ylabel("overall NRMSE (-)", fontsize=8)
+    ax.set_yscale("log")
+    ax.set_title("error versus step", fontsize=9, loc="left")
+    _style(ax)
+    _finish(fig, left=0.12)
+    return fig
+
+
+def _png_bytes(fig, colors: int = 96) -> bytes:
+    """The figure rendered at ``DPI`` as a palette PNG (line plots need few colours: about 3x
+    smaller than RGBA); the plain matplotlib PNG if Pillow cannot quantise."""
+    fig.set_dpi(DPI)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            from PIL import Image
+
+            fig.canvas.draw()
+            w, h = fig.canvas.get_width_height(physical=True)
+            img = Image.frombuffer("RGBA", (w, h), bytes(fig.canvas.buffer_rgba()), "raw", "RGBA", 0, 1)
+            out = io.BytesIO()
+            img.convert("RGB").quantize(colors=colors, method=Image.Quantize.FASTOCTREE).save(
+                out, format="PNG", compress_level=6)
+            return out.getvalue()
+        except Exception:  # noqa: BLE001 - fall back to matplotlib's own PNG
+            out = io.BytesIO()
+            fig.savefig(out, format="png", dpi=DPI)
+            return out.getvalue()
+
+
+# -- the page ----------------------------------------------------------------------------------------
+@dataclass
+class Report:
+    """The HTML text and, per embedded figure, its name and the (x, y) labels of every visible axis."""
+
+    html: str
+    figures: list[str] = field(default_factory=list)
+    axis_labels: dict[str, list[tuple[str, str]]] = field(default_factory=dict)
+
+
+def _final_params(steps: Sequence[Mapping]) -> list[tuple[int, Mapping]]:
+    """Latest estimate of every (effect, parameter) over the steps, with the step that gave it."""
+    latest: dict[tuple[str, str], tuple[int, Mapping]] = {}
+    for s in steps:
+        for p in s.get("params") or []:
+            if isinstance(p, Mapping):
+                latest[(str(p.get("effect")), str(p.get("name")))] = (int(s.get("step", 0)), p)
+    return list(latest.values())
+
+
+def _param_rows(steps: Sequence[Mapping]) -> list[list[Any]]:
     rows = []
-    for m, c in before.items():
-        for ch, met in c.metrics.items():
-            a = after[m].metrics[ch] if after and m in after else {}
-            rows.append([m, ch, _fmt(met["nrmse"]), _fmt(met["fit_percent"]), _fmt(met["relative_error"]),
-                         _fmt(a.get("nrmse")), _fmt(a.get("fit_percent")), _fmt(a.get("relative_error"))])
-    parts.append("<h2>Errors</h2>" + _table(rows, ["mode", "channel", "nrmse before", "fit % before", "rel. err before",
-                                                   "nrmse after", "fit % after", "rel. err after"]))
-    for m, c in before.items():
-        loc = (located or {}).get(m, {})
-        win = next(iter(loc.values()), {}).get("worst_windows", []) if loc else []
-        add(_fig_overlay(rec, c, after.get(m) if after else None, win), f"overlay_{m}", f"{m}: measured vs predicted")
-        if c.whiteness:
-            add(_fig_white(after[m] if after and m in after else c), f"whiteness_{m}",
-                f"{m}: residual whiteness and cross-correlation ({'after' if after else 'model'})")
-        for ch, lc in loc.items():
-            add(_fig_where(lc, ch), f"where_{m}_{ch.replace('/', '_')}", f"{m}: where it fails, {ch}")
-            wrows = [[_fmt(w["start_s"]), _fmt(w["stop_s"]), _fmt(w["rms"]), _fmt(w["ratio_to_overall"])]
-                     for w in lc["worst_windows"]]
-            parts.append(f"<p>worst windows ({html.escape(ch)}), spectrum peaks (Hz): "
-                         f"{', '.join(f'{f:.2f}' for f in lc['spectrum']['peaks_hz'])}</p>"
-                         + _table(wrows, ["start s", "stop s", "rms", "x overall"]))
-    if diagnosis is not None:
-        add(_fig_ranking(diagnosis), "ranking", "candidates ranked by explained fraction")
-        rows = []
-        for c in diagnosis.candidates:
-            ps = "; ".join(f"{p.name}={p.value:.4g} [{p.ci_low:.4g}, {p.ci_high:.4g}] {p.unit}" for p in c.params)
-            rows.append([c.effect, c.status, _fmt(c.explained_fraction), _fmt(c.delta_bic), c.significant,
-                         c.identifiable, ps, c.note])
-        parts.append("<h2>Ranking</h2>" + _table(rows, ["effect", "status", "explained", "dBIC", "significant",
-                                                        "identifiable", "params (95 % CI)", "note"]))
+    for step, p in _final_params(steps):
+        ci = p.get("ci95") or [None, None]
+        lo, hi = (ci + [None, None])[:2] if isinstance(ci, list) else (None, None)
+        flag = "at bound" if p.get("at_bound") else ""
+        rows.append([p.get("effect"), p.get("name"), p.get("value"), lo, hi, p.get("unit", ""), step, flag])
+    return rows
+
+
+def _step_table(steps: Sequence[Mapping], validation: Mapping | None) -> str:
+    chans: list[str] = []
+    for s in steps:
+        for c in ((s.get("metrics") or {}).get("channels") or {}):
+            if c not in chans:
+                chans.append(c)
+    head = ["step", "effect added", "explained"] + [f"{_short(c)}: NRMSE / rel. err" for c in chans] + ["overall NRMSE"]
+    rows = []
+
+    def cells(met: Mapping) -> list[str]:
+        ch = met.get("channels") or {}
+        out = []
+        for c in chans:
+            m = ch.get(c)
+            out.append(f"{_fmt(m.get('nrmse'), 3)} / {_pct(m.get('relative_error'))}" if m else "-")
+        return out
+
+    for s in steps:
+        met = s.get("metrics") or {}
+        ef = s.get("explained_fraction")
+        rows.append([_esc(s.get("step")), _esc(s.get("effect") or "start"),
+                     _pct(ef) if ef is not None else "-"] + [html.escape(x) for x in cells(met)]
+                    + [_esc(met.get("nrmse"))])
+    if validation and isinstance(validation.get("metrics"), Mapping):
+        met = validation["metrics"]
+        rows.append([f"validation<br><small>{html.escape(Path(str(validation.get('source', ''))).name)}</small>",
+                     "final model, no refit", "-"] + [html.escape(x) for x in cells(met)] + [_esc(met.get("nrmse"))])
+    return _table(rows, head, raw=True, cls="steps")
+
+
+def build_report(rec: Recording, before: Mapping[str, ModeComparison],
+                 after: Mapping[str, ModeComparison] | None = None, *, result: Mapping[str, Any] | None = None,
+                 located: Mapping[str, Mapping] | None = None, located_after: Mapping[str, Mapping] | None = None,
+                 family: Any = None, skipped: Mapping[str, Mapping[str, str]] | None = None,
+                 final_notes: Sequence[str] = (), title: str = "shoulder_ros model analysis",
+                 model_labels: tuple[str, str] = ("model before", "model after")) -> Report:
+    """The report page (see the module docstring).
+
+    ``before`` / ``after``: mode -> comparison of the starting and the final model; ``result``: the
+    improve result dict (``verdict``, ``steps``, ``ranking``, ``first_ranking``, ``model``,
+    ``validation``, ``mode``; any other key is rendered generically); ``located`` /
+    ``located_after``: mode -> channel -> :func:`shoulder_ros.analysis.locate.locate` output;
+    ``family``: the final model family (units); ``skipped``: model label -> {mode: reason} for modes
+    a model does not support; ``final_notes``: the last diagnosis's notes."""
+    result = dict(result or {})
+    after = dict(after or {})
+    rep = Report("")
+    parts: list[str] = []
+    dur = float(rec.t[-1] - rec.t[0]) if len(rec) > 1 else 0.0
+    rate = 1.0 / rec.dt if rec.dt > 0 else float("nan")
+    parts.append(f"<h1>{html.escape(title)}</h1><p class='sub'>recording <code>{html.escape(str(rec.source))}</code>: "
+                 f"{len(rec)} samples, {dur:.2f} s at {rate:.0f} Hz; diagnosis mode "
+                 f"<b>{html.escape(MODE_TITLE.get(str(result.get('mode')), str(result.get('mode', '-'))))}</b></p>")
+
+    def add_fig(fig, name: str, caption: str) -> None:
+        if fig is None:
+            return
+        rep.axis_labels[name] = [(a.get_xlabel(), a.get_ylabel()) for a in fig.axes if a.get_visible()]
+        png = _png_bytes(fig)
+        plt.close(fig)
+        rep.figures.append(name)
+        b64 = base64.b64encode(png).decode()
+        parts.append(f"<figure id='{html.escape(name)}'><img src='data:image/png;base64,{b64}' alt='{html.escape(caption)}'/>"
+                     f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+
+    # 1. verdict, flags, fitted values, held fixed, error per step, notes
+    steps = list(result.get("steps") or [])
+    verdict = str(result.get("verdict", "no diagnosis"))
+    added = [str(s.get("effect")) for s in steps if s.get("effect")]
+    parts.append(f"<div class='verdict'><div class='vlabel'>Final verdict</div><div class='vtext'>{html.escape(verdict)}</div>")
+    if added:
+        parts.append(f"<div>effects added by the improve loop: <b>{html.escape(', '.join(added))}</b></div>")
+    first = result.get("first_ranking")
+    if isinstance(first, list) and steps and len(steps) > 1 and steps[1].get("effect"):
+        parts.append(f"<div class='small'>first diagnosis: missing: {html.escape(str(steps[1]['effect']))}</div>")
+    parts.append("</div>")
+    if result.get("flags"):
+        parts.append("<h2 class='warn'>Warnings</h2>" + render_generic("flags", result["flags"]))
+    prow = _param_rows(steps)
+    if prow:
+        parts.append("<h2>Fitted values (final model)</h2>"
+                     + _table(prow, ["effect", "parameter", "value", "95 % CI low", "95 % CI high", "unit",
+                                     "fitted at step", ""]))
+    else:
+        parts.append("<h2>Fitted values</h2><p>no parameter was fitted.</p>")
+    if "held_fixed" in result:
+        parts.append("<h2>Held fixed</h2>" + render_generic("held_fixed", result["held_fixed"]))
     if steps:
-        add(_fig_steps(steps), "steps", "error versus step")
-        rows = [[s["step"], s["effect"] or "start", _fmt(s["metrics"]["nrmse"]),
-                 "; ".join(f"{p['effect']}.{p['name']}={p['value']:.4g}" for p in s["params"])] for s in steps]
-        parts.append("<h2>Steps</h2>" + _table(rows, ["step", "effect added", "nrmse", "fitted parameters"]))
-    if extra:
-        parts.append("<h2>Details</h2><pre>" + html.escape(json.dumps(extra, indent=1, default=str)) + "</pre>")
-    style = ("body{font-family:sans-serif;max-width:1200px;margin:auto}table{border-collapse:collapse;font-size:12px}"
-             "td,th{border:1px solid #bbb;padding:2px 6px}img{max-width:100%}.note{color:#845}")
-    path.write_text(f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-                    f"<style>{style}</style></head><body>{''.join(parts)}</body></html>", encoding="utf-8")
+        mode = str(result.get("mode", ""))
+        parts.append(f"<h2>Error per step ({html.escape(MODE_TITLE.get(mode, mode))})</h2>"
+                     + _step_table(steps, result.get("validation") if isinstance(result.get("validation"), Mapping) else None))
+    notes: list[str] = [str(n) for n in final_notes]
+    for label, sk in (skipped or {}).items():
+        for m, why in (sk or {}).items():
+            notes.append(f"{MODE_TITLE.get(m, m)} not scored for the {label}: {why}")
+    nr = {m: c.overall_nrmse for m, c in {**before, **after}.items()}
+    frn = free_run_note(getattr(family, "kind", ""), {m: (after.get(m) or before.get(m)).overall_nrmse for m in nr})
+    if frn:
+        notes.append(frn)
+    if notes:
+        parts.append("<h2>Notes</h2><ul class='notes'>" + "".join(f"<li>{html.escape(n)}</li>" for n in dict.fromkeys(notes)) + "</ul>")
+    # 2. generic sections
+    for key in _TOP_KEYS:
+        if key in result:
+            parts.append(f"<h2>{html.escape(_title(key))}</h2>" + render_generic(key, result[key]))
+    for key, val in result.items():
+        if key in _KNOWN_KEYS or key in _TOP_KEYS:
+            continue
+        parts.append(f"<h2>{html.escape(_title(str(key)))}</h2>" + render_generic(str(key), val))
+
+    # 3. plots
+    floors = {}
+    for c, v in (result.get("noise_floor") or {}).items():
+        if isinstance(v, Mapping) and v.get("noise_floor") is not None:
+            floors[c] = float(v["noise_floor"])
+    diag_mode = str(result.get("mode", ""))
+    modes = list(dict.fromkeys([m for m in (diag_mode,) if m in before or m in after] + list(before) + list(after)))
+    parts.append("<h2>Measured versus predicted</h2>")
+    for m in modes:
+        b, a = before.get(m), after.get(m)
+        parts.append(f"<h3>{html.escape(MODE_TITLE.get(m, m))}</h3>")
+        if m == "free_run" and frn:
+            parts.append(f"<p class='note'>{html.escape(frn)}</p>")
+        fl = floors if m == diag_mode else None
+        add_fig(_fig_overlay(rec, m, b, a, family, model_labels, fl), f"overlay_{m}",
+                f"{MODE_TITLE.get(m, m)}: measured (black), {model_labels[0]} (blue), {model_labels[1]} (red); "
+                "right: residual = measured - predicted")
+        if m == diag_mode:
+            span = _worst_span(rec, b or a)
+            if span is not None:
+                add_fig(_fig_zoom(rec, m, b, a, family, model_labels, span), f"zoom_{m}",
+                        f"{MODE_TITLE.get(m, m)}: the second with the largest residual "
+                        f"({span[0]:.2f}-{span[1]:.2f} s)")
+    lb, la = (located or {}).get(diag_mode), (located_after or {}).get(diag_mode)
+    if lb or la:
+        parts.append(f"<h2>Where it fails ({html.escape(MODE_TITLE.get(diag_mode, diag_mode))})</h2>")
+        chans = list(dict.fromkeys(list(lb or {}) + list(la or {})))
+        ref = before.get(diag_mode) or after.get(diag_mode)
+        err = {c: (ref.metrics.get(c, {}).get("nrmse") if ref is not None else None) for c in chans}
+        chans.sort(key=lambda c: -(err[c] if err[c] is not None and math.isfinite(err[c]) else -1.0))
+        if len(chans) > MAX_BINNED:
+            parts.append(f"<p class='small'>shown for the {MAX_BINNED} channels with the largest starting-model "
+                         f"error; not shown: {html.escape(', '.join(_short(c) for c in chans[MAX_BINNED:]))}</p>")
+        for ch in chans[:MAX_BINNED]:
+            cb, ca = (lb or {}).get(ch), (la or {}).get(ch)
+            add_fig(_fig_binned(ch, cb, ca, family, model_labels, rec), f"binned_{diag_mode}_{re.sub(r'[^A-Za-z0-9]+', '_', ch)}",
+                    f"{_short(ch)}: residual mean (solid) and RMS (dotted) per bin of each state signal; "
+                    "a step at zero velocity is the mark of friction")
+            ww = (cb or ca or {}).get("worst_windows") or []
+            if ww:
+                parts.append("<details><summary>worst windows</summary>" + _table(
+                    [[w.get("start_s"), w.get("stop_s"), w.get("rms"), w.get("ratio_to_overall")] for w in ww],
+                    ["start (s)", "stop (s)", f"residual RMS ({channel_unit(ch, family, rec)})", "x overall RMS"])
+                    + "</details>")
+    parts.append("<h2>Residual tests</h2>")
+    for m in modes:
+        c = after.get(m) or before.get(m)
+        if c is not None and c.whiteness:
+            lab = model_labels[1] if m in after else model_labels[0]
+            add_fig(_fig_white(c, lab, rec.dt), f"whiteness_{m}", f"{MODE_TITLE.get(m, m)}: residual whiteness and "
+                    f"residual-input cross-correlation ({lab}; grey: 95 % band of white noise)")
+    ranks = []
+    if isinstance(first, list) and first:
+        ranks.append(("first diagnosis", first))
+    if isinstance(result.get("ranking"), list) and result["ranking"] and len(steps) > 1:
+        ranks.append(("final diagnosis", result["ranking"]))
+    elif isinstance(result.get("ranking"), list) and result["ranking"] and not ranks:
+        ranks.append(("diagnosis", result["ranking"]))
+    if ranks:
+        parts.append("<h2>Candidate ranking</h2>")
+        add_fig(_fig_ranking(ranks), "ranking", "candidates ranked by the fraction of the residual they explain")
+    if len(steps) > 1:
+        add_fig(_fig_steps(steps), "steps", "overall NRMSE after each improve step")
+
+    # 4. tables
+    if isinstance(result.get("ranking"), list) and result["ranking"]:
+        rows = []
+        for c in result["ranking"]:
+            ps = "; ".join(f"{p.get('name')} = {_fmt(p.get('value'))} [{_fmt((p.get('ci95') or [None])[0])}, "
+                           f"{_fmt((p.get('ci95') or [None, None])[1])}] {p.get('unit', '')}" for p in c.get("params") or [])
+            rows.append([c.get("effect"), c.get("status"), _pct(c.get("explained_fraction")), c.get("delta_bic"),
+                         c.get("significant"), c.get("identifiable"), ps, c.get("note", "")])
+        parts.append("<h2>Final diagnosis: every candidate</h2>" + _table(
+            rows, ["effect", "status", "explained", "dBIC", "significant", "identifiable", "parameters (95 % CI)", "note"]))
+    if result.get("model") is not None:
+        try:
+            import yaml
+
+            text = yaml.safe_dump(json.loads(json.dumps(result["model"], default=_json_default)), sort_keys=False)
+        except Exception:  # noqa: BLE001 - show it anyway
+            text = json.dumps(result["model"], indent=1, default=_json_default)
+        parts.append("<h2>Final model configuration</h2><pre>" + html.escape(text) + "</pre>")
+
+    style = ("body{font-family:system-ui,sans-serif;max-width:1340px;margin:auto;padding:0 20px;color:#222}"
+             "h1{font-size:22px;margin-bottom:4px}h2{font-size:17px;margin-top:26px;border-bottom:1px solid #ccc}"
+             "h3{font-size:15px}table{border-collapse:collapse;font-size:12px;margin:6px 0}"
+             "td,th{border:1px solid #bbb;padding:3px 7px;text-align:left;vertical-align:top}th{background:#f0f0f0}"
+             "img{max-width:100%;height:auto}figure{margin:10px 0}figcaption{font-size:12px;color:#555}"
+             ".verdict{border:2px solid #357;background:#eef4fa;padding:10px 14px;margin:12px 0;border-radius:6px}"
+             ".vlabel{font-size:12px;text-transform:uppercase;color:#357}.vtext{font-size:22px;font-weight:bold}"
+             ".small,.sub{font-size:13px;color:#555}.note,.notes li{color:#744;font-size:13px}.warn{color:#a40}"
+             "pre{background:#f7f7f7;padding:8px;font-size:12px;overflow-x:auto}table.kv td:first-child{font-weight:bold}")
+    rep.html = (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+                f"<style>{style}</style></head><body>{''.join(parts)}</body></html>")
+    return rep
+
+
+def write_report(path: str | Path, rec: Recording, before: Mapping[str, ModeComparison],
+                 after: Mapping[str, ModeComparison] | None = None, **kw: Any) -> Path:
+    """Write :func:`build_report` as one self-contained HTML file (no side files); return its path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(build_report(rec, before, after, **kw).html, encoding="utf-8")
     return path
