@@ -1,0 +1,9 @@
+# Parameters of recorder: contract topics -> a rosbag2 bag (wire bytes with their receive times).
+# Defaults of shoulder_ros/nodes/recorder.py (declared in Recorder.__init__); `/**` matches any node name.
+/**:
+  ros__parameters:
+    output: ""  # bag directory to create; "" = ./bags/shoulder_<YYYYmmdd_HHMMSS>
+    storage: "sqlite3"  # sqlite3 | mcap
+    topics: [joint_states, motor_driver/applied, motor_commands, joint_command, diagnostics]  # contract.yaml record
+    qos_depth: 1000
+    reliability: "reliable"  # reliable | best_effort
