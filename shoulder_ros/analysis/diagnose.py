@@ -342,6 +342,9 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         verdict = f"missing: {best.effect}"
     if best is not None:
         flags.extend(best.flags)
+    base_flags = flag_params(base.params, ranges, {})
+    if base_flags:
+        flags.extend(f"starting model: {f}" for f in base_flags)
     for c in ranking:
         if c.note:
             notes.append(f"{c.effect}: {c.note}")
@@ -406,7 +409,11 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
     neutral: dict[str, float] = {}
     for e in {e for e, _ in fit.free}:
         neutral.update(_neutral(lib, e))
-    flags = flag_params(fit.params, ranges, neutral) if passes else []
+    # a parameter of the base model already at a bound or implausible before this candidate is the
+    # base model's problem (something is still missing), not this candidate's
+    base_bad = {f"{p.effect}.{p.name}" for p in base.params if flag_params([p], ranges, neutral)}
+    flags = flag_params([p for p in fit.params if f"{p.effect}.{p.name}" not in base_bad], ranges, neutral) \
+        if passes else []
     worse = {c: v for c, v in cand.channel_change.items() if v > WORSE_CHANNEL}
     if passes and worse:
         flags.append("makes " + ", ".join(f"{c} worse by {100 * v:.0f} %" for c, v in worse.items())

@@ -215,6 +215,10 @@ SCREEN_GRID_U = (0.0, 0.01, 0.03, 0.07, 0.15, 0.3, 0.5, 0.75, 1.0)
 # decade apart: physical bounds are often decades wider than realistic values (a loss scale of 1
 # in [0, 10000] lies below the first bound-mapped grid point)
 SCREEN_FACTORS = (0.01, 0.03, 0.1, 0.3, 1.0, 3.0, 10.0)
+# and around the first-order (Gauss-Newton) optimum from the starting value, in the bound-mapped
+# coordinate: a finite-difference step of LINEAR_STEP_U, then LINEAR_FACTORS x the step
+LINEAR_STEP_U = 1e-4
+LINEAR_FACTORS = (0.3, 1.0, 3.0)
 
 
 def screen_parameter(family: ModelFamily, effect: str, spec: ParamSpec, scorer: "Scorer",
@@ -232,22 +236,42 @@ def screen_parameter(family: ModelFamily, effect: str, spec: ParamSpec, scorer: 
     """
     base = family.effects()
     x0 = float(base[effect][spec.name])
+    u0 = float(np.clip(_to_u(x0, spec), 0.0, 1.0))
+    best: tuple[float, ModelFamily | None, float] = (math.inf, None, math.nan)
+    table: list[tuple[float, float]] = []
+    done: set[float] = set()
+
+    def evaluate(u: float) -> np.ndarray:
+        nonlocal best
+        x = _from_u(u, spec)
+        fam = _with_value(family, base, effect, spec, x)
+        r = scorer.residual(fam)
+        done.add(u)
+        table.append((x, float(r @ r)))
+        if table[-1][1] < best[0]:
+            best = (table[-1][1], fam, x)
+        return r
+
+    # the first-order optimum from the starting value, on both sides of it: a neutral value
+    # inside the bounds (a scale of 1, a signed amplitude of 0) and a magnitude decades below the
+    # bounds are both found, whatever the grid
+    pts = {*(float(u) for u in grid_u)}
+    r0 = evaluate(u0)
+    du = LINEAR_STEP_U if u0 + LINEAR_STEP_U <= 1.0 else -LINEAR_STEP_U
+    j = (evaluate(u0 + du) - r0) / du
+    jj = float(j @ j)
+    if jj > 0:
+        step = -float(j @ r0) / jj
+        for f in LINEAR_FACTORS:
+            pts.add(float(np.clip(u0 + f * step, 0.0, 1.0)))
     typical = abs(spec.default) or abs(x0)
-    pts = {*(float(u) for u in grid_u), float(np.clip(_to_u(x0, spec), 0.0, 1.0))}
     if typical > 0:
         for f in factors:
             for x in (typical * f, -typical * f) if spec.lower < 0 else (typical * f,):
                 if spec.lower <= x <= spec.upper:
                     pts.add(float(np.clip(_to_u(x, spec), 0.0, 1.0)))
-    best: tuple[float, ModelFamily | None, float] = (math.inf, None, math.nan)
-    table: list[tuple[float, float]] = []
-    for u in sorted(pts):
-        x = _from_u(u, spec)
-        fam = _with_value(family, base, effect, spec, x)
-        r = scorer.residual(fam)
-        table.append((x, float(r @ r)))
-        if table[-1][1] < best[0]:
-            best = (table[-1][1], fam, x)
+    for u in sorted(pts - done):
+        evaluate(u)
     if refine_steps > 0 and best[1] is not None:
         return refine_screened(best[1], effect, spec, scorer, table, refine_steps, rtol)
     return (best[1] if best[1] is not None else family), best[0], table
