@@ -1,0 +1,87 @@
+"""The diagnosis on realistic single-axis recordings made by an independent simulator
+(test/realistic.py: exact Karnopp stick-slip, quantised encoders, sensor noise, standstills, 250 Hz
+logging of the commanded torque, one-direction runs), truth magnitudes drawn off every grid.
+
+Claims checked against the truth the generator used: the improve loop from inertia + offset finds
+the friction terms with values within 10 % and the error falls; clean data and a model already
+complete give "no significant missing effect"; a force law outside the library gives
+"unexplained residual" well above the floor; a one-direction run does not claim to separate
+Coulomb friction from an offset.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import realistic as R
+from shoulder_ros.analysis.diagnose import NO_MISSING, UNEXPLAINED, diagnose, improve
+from shoulder_ros.analysis.single_axis import SingleAxisFamily
+
+START = {"inertia": {"mass_or_inertia": 1.0}, "offset": {"offset": 0.0}}
+
+
+def _final(res, effect, name):
+    return {(p["effect"], p["name"]): p["value"] for p in res.steps[-1]["params"]}[(effect, name)]
+
+
+@pytest.mark.parametrize("seed", [2, 5])
+def test_pd_servo_with_standstill_finds_viscous_and_coulomb(seed):
+    law = R.random_truth_law(seed, ("viscous", "coulomb", "offset"))
+    rec = R.pd_servo(law, 20.0, seed=seed)
+    res = improve(SingleAxisFamily(START), rec, fit_base=True)
+    added = [s["effect"] for s in res.steps[1:]]
+    assert set(added) == {"viscous_friction", "coulomb_friction"}, (added, res.verdict)
+    truth = rec.meta["truth"]["law"]
+    assert _final(res, "coulomb_friction", "Fc") == pytest.approx(truth["coulomb"]["Fc"], rel=0.1)
+    assert _final(res, "viscous_friction", "Fv") == pytest.approx(truth["viscous"]["Fv"], rel=0.1)
+    assert _final(res, "inertia", "mass_or_inertia") == pytest.approx(truth["mass_or_inertia"], rel=0.1)
+    err = [list(s["metrics"]["channels"].values())[0]["relative_error"] for s in res.steps]
+    assert err[-1] < 0.1 * err[0]
+    assert res.verdict != UNEXPLAINED or max(res.diagnoses[-1].floor_ratio.values()) >= 3.0
+
+
+def test_clean_single_axis_data_no_false_positive():
+    for seed in (3, 4, 6):
+        law = R.random_truth_law(seed, ("viscous", "coulomb", "offset"))
+        rec = R.pd_servo(law, 15.0, seed=seed)
+        t = law.describe()
+        model = {"inertia": {"mass_or_inertia": t["mass_or_inertia"]}, "offset": {"offset": t["offset"]["offset"]},
+                 "viscous_friction": {"Fv": t["viscous"]["Fv"]}, "coulomb_friction": {"Fc": t["coulomb"]["Fc"]}}
+        d = diagnose(SingleAxisFamily(model), rec, fit_base=True)
+        assert d.verdict == NO_MISSING, (seed, d.verdict, d.floor_ratio, [(c.effect, c.heldout_gain) for c in d.candidates[:3]])
+        assert not any(c.found for c in d.candidates)
+
+
+def test_robot_axis_250hz_commanded_torque():
+    law = R.random_truth_law(2, ("viscous", "coulomb", "offset", "gravity"), kind="rotary")
+    rec = R.robot_axis_250hz(law, 30.0, seed=2)
+    res = improve(SingleAxisFamily(START, options={"input_hold": "sample", "id_filter_hz": 10.0}), rec, fit_base=True)
+    truth = rec.meta["truth"]["law"]
+    assert {s["effect"] for s in res.steps[1:]} >= {"gravity", "viscous_friction", "coulomb_friction"}
+    assert _final(res, "gravity", "mgl") == pytest.approx(truth["gravity"]["mgl"], rel=0.1)
+    assert _final(res, "coulomb_friction", "Fc") == pytest.approx(truth["coulomb"]["Fc"], rel=0.15)
+
+
+def test_force_law_outside_the_library_is_unexplained():
+    # a hardening spring k3 q^3 (no library term is odd-polynomial in position) on top of viscous
+    # and Coulomb friction, the analyst already has the friction
+    law = R.truth_law(mass=40.0, viscous=120.0, coulomb=15.0, extra=lambda q, v: 4.0e5 * np.asarray(q) ** 3)
+    rec = R.pd_servo(law, 20.0, seed=7, stroke=0.25)
+    model = {"inertia": {"mass_or_inertia": 40.0}, "viscous_friction": {"Fv": 120.0},
+             "coulomb_friction": {"Fc": 15.0}, "offset": {"offset": 0.0}}
+    d = diagnose(SingleAxisFamily(model), rec, fit_base=True)
+    ratio = max(d.floor_ratio.values())
+    assert ratio > 3.0
+    assert d.verdict == UNEXPLAINED or d.verdict.startswith("missing:"), d.verdict
+    assert d.verdict != NO_MISSING
+
+
+def test_one_direction_run_offset_and_coulomb_not_separated():
+    law = R.random_truth_law(1, ("viscous", "coulomb"))
+    rec = R.open_loop_steps(law, 10.0, seed=1)
+    res = improve(SingleAxisFamily(START), rec, fit_base=True)
+    truth = rec.meta["truth"]["law"]
+    names = [s["effect"] for s in res.steps[1:]]
+    assert "coulomb_friction" not in names  # the same regressor as the offset in one direction
+    assert _final(res, "offset", "offset") == pytest.approx(truth["coulomb"]["Fc"], rel=0.05)
+    assert res.verdict == NO_MISSING
