@@ -47,5 +47,11 @@ setup(
             "shoulder-analyze = shoulder_ros.analysis.cli:main",
             "shoulder-demo = shoulder_ros.demo:main",
         ],
+        # motor_driver backends by name (shoulder_ros.control.backend.make_backend); a third-party
+        # package adds one by declaring an entry point in this group in its own metadata
+        "shoulder_ros.backends": [
+            "sim = shoulder_ros.nodes.backends:make_sim_backend",
+            "emulator = shoulder_ros.sim.emulator:make_emulator_backend",
+        ],
     },
 )

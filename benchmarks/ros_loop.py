@@ -4,7 +4,7 @@ Layouts on an isolated domain (localhost discovery), each measured over ``--seco
 after a warm-up:
 
 - ``one_process``: the three nodes in one child process, one executor (the nodes' own
-  :func:`shoulder_ros.nodes.common.make_executor`, i.e. rclpy's EventsExecutor);
+  :func:`shoulder_ros.nodes.shutdown.make_executor`, i.e. rclpy's EventsExecutor);
 - ``multi_process``: each node its own process (``python -m shoulder_ros.nodes.<name>``);
 - ``multi_process_default_scheduling``: the same without the real-time settings, for comparison.
 
@@ -63,7 +63,7 @@ Definitions (the controller runs a small multisine excitation so commands change
   process's scheduling during the layout;
 - CPU per node: ``/proc/<pid>/stat`` time over the window for processes; in one process the
   thread CPU spent in each node's ticks plus its hot subscription callbacks (``callback_cpu_s`` in
-  diagnostics, :class:`shoulder_ros.nodes.common.CallbackCpu`; rclpy's take and deserialization and
+  diagnostics, :class:`shoulder_ros.nodes.loop.CallbackCpu`; rclpy's take and deserialization and
   the executor are only in the process total, ``process_cpu_percent``);
 - contention: the time each stack process's main thread spent runnable but waiting for a CPU
   (``/proc/<pid>/task/<pid>/schedstat``, percent of the window) and the CPU used meanwhile by every
@@ -71,9 +71,9 @@ Definitions (the controller runs a small multisine excitation so commands change
   shared with other work; a loop whose thread waits for a CPU misses deadlines whatever it does.
 
 Loops: the deadline loops catch up a backlog of up to ``loop_max_catch_up`` (default 5) periods
-(see :class:`shoulder_ros.nodes.common.RateLoop`), so jitter of a few periods costs no iteration;
+(see :class:`shoulder_ros.nodes.loop.RateLoop`), so jitter of a few periods costs no iteration;
 ``missed_deadlines_total`` counts only the skipped ones (since the node started, warm-up included).
-plant_sim steps synchronously (``sync: command``, :class:`shoulder_ros.control.device_sync.SyncStepper`):
+plant_sim steps synchronously (``sync: command``, :class:`shoulder_ros.sim.device_sync.SyncStepper`):
 a set-point runs the due plant step at once; ``--plant-sync clock`` makes it step on its own tick.
 
 Why the real-time settings (``benchmarks/results/ros_loop_ab/``: 30 s multi-process runs on the idle
@@ -182,7 +182,7 @@ def child_one_process(params: dict[str, dict]) -> None:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from shoulder_ros.nodes.common import make_executor, spin_executor
+    from shoulder_ros.nodes.shutdown import make_executor, spin_executor
 
     rclpy.init()
     nodes = []
@@ -599,7 +599,7 @@ def main(argv=None) -> int:
     ap.add_argument("--layouts", default=",".join(LAYOUTS), help=f"comma-separated, of {', '.join(LAYOUTS)}")
     ap.add_argument("--output", default=str(ROOT / "benchmarks" / "results" / "ros_loop.json"))
     ap.add_argument("--loop-mode", default=None, choices=["timer", "deadline"],
-                    help="RateLoop mode of the three nodes (default: the nodes' default; see shoulder_ros/nodes/common.py)")
+                    help="RateLoop mode of the three nodes (default: the nodes' default; see shoulder_ros/nodes/loop.py)")
     ap.add_argument("--no-write-on-command", action="store_true",
                     help="motor_driver writes only on its tick (write_on_command:=false)")
     ap.add_argument("--plant-sync", default=None, choices=["clock", "command"],

@@ -16,6 +16,7 @@
     limit_margin_deg: 3.0
     state_timeout_s: 0.05
     excitation: "none"
+    experiment: "none"
     excitation_amplitude_deg: 10.0
     excitation_duration_s: 20.0
     excitation_f_min_hz: 0.2

@@ -1,10 +1,12 @@
-# Parameters of motor_driver: hardware access (backend sim | emulator), limits, watchdog.
+# Parameters of motor_driver: hardware access (backend: a name of the shoulder_ros.backends entry
+# points, sim | emulator | a third party's), limits, watchdog.
 # Defaults of shoulder_ros/nodes/motor_driver.py DEFAULTS; `/**` matches any node name.
 /**:
   ros__parameters:
     backend: "sim"
     emulator_model: "full"
     emulator_seed: 0
+    emulator_stepping: "clock"
     robot_yaml: ""
     rate_hz: 1000.0
     loop_mode: "deadline"

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from shoulder_ros.analysis.bag_io import joint_state_table, read_bag
+from shoulder_ros.io.bag_io import joint_state_table, read_bag
 from shoulder_ros.nodes.harness import NodeSpec, Stack, StackError, format_ros_arg
 from shoulder_ros.nodes.stack import parse_overrides
 

@@ -1,5 +1,6 @@
 """motor_driver: watchdog, enable/disable, refused commands on both command topics, and
-``motor_driver/applied`` equal to what the hardware got (emulator and sim backends)."""
+``motor_driver/applied`` equal to what the hardware got (emulator and sim backends), stamped on the
+device clock."""
 import math
 import time
 
@@ -31,10 +32,25 @@ def rig(ros_context):
     pub_js = probe.create_publisher(JointState, "motor_commands", 10)
     pub_arr = probe.create_publisher(Float64MultiArray, "effort_controller/commands", 10)
     ex = make_executor(ros_context, drv, probe)
+    drv.write_log = log_writes(drv)
     assert spin_until(ex, lambda: pub_js.get_subscription_count() and pub_arr.get_subscription_count()
                       and probe.msgs["motor_driver/applied"], 10.0)
     yield drv, probe, pub_js, pub_arr, ex
     shutdown(ex, drv, probe)
+
+
+def log_writes(drv) -> list:
+    """Every hardware write of the driver's loop as (node-clock time it decided at, torque): the
+    loop's own accounting, which the watchdog and the enable state act on."""
+    log = []
+    write = drv.core.write
+
+    def logged(t_s):
+        out = write(t_s)
+        log.append((t_s, list(out.torque_nm)))
+        return out
+    drv.core.write = logged
+    return log
 
 
 def applied(probe):
@@ -42,12 +58,8 @@ def applied(probe):
 
 
 def stamp_s(msg) -> float:
-    """Header stamp (s). The driver stamps ``motor_driver/applied`` with ``now_ns(node)``, the same
-    node clock it feeds and checks the watchdog on (``_accept``/``_tick``); no use_sim_time here."""
+    """Header stamp (s)."""
     return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-
-
-EPS = 1e-6  # s: float rounding of stamps/feed times near 1.7e9 s (ulp ~0.24 us)
 
 
 def send_until(ex, probe, publish, expect, timeout=10.0):
@@ -72,33 +84,32 @@ def test_commands_limits_and_watchdog(rig):
     # once the probe has the driver's latest write (a stall may have tripped the watchdog meanwhile)
     spin_for(ex, 0.02)
     assert spin_until(ex, lambda: applied(probe) == list(drv.last_applied), 10.0)
-    assert drv.backend._current * drv.kt == pytest.approx(applied(probe), abs=1e-12)
+    assert np.array(drv.backend.device.current_a) * drv.kt == pytest.approx(applied(probe), abs=1e-12)
+    # every applied torque is stamped with the device time it starts to act at: a point of the
+    # emulated device's step grid (origin + k dt, as the joint_states samples), in order
+    dev = drv.backend.device
+    stamps = np.array([stamp_s(m) for _, m in probe.msgs["motor_driver/applied"]])
+    k = (stamps - dev.origin_s) / dev.dt_s
+    assert np.all(np.abs(k - np.rint(k)) < 1e-3) and np.all(np.diff(stamps) >= 0)
+    js = np.array([stamp_s(m) for _, m in probe.msgs["joint_states"]])
+    kj = (js - dev.origin_s) / dev.dt_s
+    assert np.all(np.abs(kj - np.rint(kj)) < 1e-3)
     # stop commanding: the watchdog zeroes the torque once the last valid command is older than the
-    # timeout. Checked on the applied stamps against the watchdog's own deadline (no wall-clock
-    # window). A write decides at its node-clock time t and stamps after that (stamp >= t), and the
-    # next write decides after the previous stamp (one thread): so every write stamped at or before
-    # the deadline holds the last command, every zero is stamped after it, and the write after one
-    # stamped past the deadline is zero. (At most one non-zero write can be stamped past it: one
-    # decided just before the deadline whose stamp a stall delayed, so no fixed slack in time.)
+    # timeout. Checked on the loop's own write log (the node-clock time each write decided at)
+    # against the watchdog's own deadline: no wall-clock window.
     assert spin_until(ex, lambda: applied(probe) == [0.0, 0.0], 10.0)
     wd = drv.supervisor.watchdog
     assert wd.trips >= 1
     deadline = wd.last_feed_s + wd.timeout_s
-    assert spin_until(ex, lambda: sum(stamp_s(m) > deadline + EPS for _, m in probe.msgs["motor_driver/applied"]) >= 5,
-                      10.0)
-    after = [(stamp_s(m), list(m.effort)) for _, m in probe.msgs["motor_driver/applied"]
-             if stamp_s(m) >= wd.last_feed_s - EPS]  # from the write of the last command on
+    log = drv.write_log
+    assert spin_until(ex, lambda: sum(t > deadline for t, _ in log) >= 5, 10.0)
+    after = [(t, e) for t, e in log if t >= wd.last_feed_s]  # from the write of the last command on
     rel = [(round(t - deadline, 4), e) for t, e in after]  # for the messages below
-    held = [e for t, e in after if t <= deadline - EPS]
-    assert held and all(e == [-0.2, 0.1] for e in held), rel  # the last command until the deadline
-    i0 = next(i for i, (_, e) in enumerate(after) if e == [0.0, 0.0])
-    assert after[i0][0] > deadline - EPS, rel  # the first zero comes after the deadline ...
-    assert all(e == [-0.2, 0.1] for _, e in after[:i0]), rel  # ... the last command before it ...
-    assert all(e == [0.0, 0.0] for _, e in after[i0:]), rel  # ... and zero from then on (nothing re-arms it)
-    j = next(i for i, (t, _) in enumerate(after) if t > deadline + EPS)
-    assert i0 <= j + 1 and len(after) > j + 1, rel  # the write after the first one stamped past the deadline is zero
+    assert after[0][1] == [-0.2, 0.1], rel  # the write on arrival of the last command
+    assert all(e == [-0.2, 0.1] for t, e in after if t <= deadline), rel  # the last command until the deadline
+    assert all(e == [0.0, 0.0] for t, e in after if t > deadline), rel  # zero after it (nothing re-arms it)
+    t_zero = min(t for t, _ in after if t > deadline)
     # reported: every diagnostics collected after the first zero write says so
-    t_zero = after[i0][0]
     def diags_after():
         return [m for _, m in probe.msgs["diagnostics"] if stamp_s(m) >= t_zero]
     assert spin_until(ex, diags_after, 10.0)
@@ -163,10 +174,10 @@ def test_enable_disable_service(rig, ros_context):
     cmd = lambda: pub_arr.publish(Float64MultiArray(data=[0.4, 0.2]))  # noqa: E731
     assert send_until(ex, probe, cmd, [0.4, 0.2])
     assert call(False).success and not drv.supervisor.enabled
-    # every write from now on (stamped after the service ran) must be zero
-    t_off = drv.get_clock().now().nanoseconds * 1e-9
+    # every write from now on (decided after the service ran, the loop's own log) must be zero
+    n_off = len(drv.write_log)
     def after_off():
-        return [list(m.effort) for _, m in probe.msgs["motor_driver/applied"] if stamp_s(m) >= t_off]
+        return [e for _, e in drv.write_log[n_off:]]
     # commands keep coming and are accepted (each written on arrival, where the watchdog has just
     # been fed, so only the disable can zero them): output stays zero
     accepted0 = drv.supervisor.accepted
@@ -176,7 +187,7 @@ def test_enable_disable_service(rig, ros_context):
         spin_for(ex, 0.01)
     assert drv.supervisor.accepted >= accepted0 + 20 and len(after_off()) >= 20
     assert all(e == [0.0, 0.0] for e in after_off()), after_off()
-    assert applied(probe) == [0.0, 0.0] and drv.backend._enabled is False
+    assert applied(probe) == [0.0, 0.0] and drv.backend.device.enabled is False and drv.backend.state == "inactive"
     assert call(True).success
     assert send_until(ex, probe, cmd, [0.4, 0.2])
 

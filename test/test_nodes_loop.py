@@ -83,7 +83,7 @@ def test_swap_emulator_backend_full_model(ros_context):
     from shoulder_ros.nodes.motor_driver import MotorDriver
 
     drv = MotorDriver(context=ros_context, parameter_overrides={"backend": "emulator", "emulator_model": "full"})
-    assert drv.backend.cfg.name == "full" and drv.backend.plant.flexible
+    assert drv.backend.cfg.name == "full" and drv.backend.device.plant.flexible
     win, _, tip, info = _run(ros_context, [drv], False, lambda: drv.backend.sim_time_s)
     info["dropped_steps"] = drv.backend.dropped_steps
     assert np.abs(win - TARGET).max() < TOL_RAD, info

@@ -25,7 +25,9 @@ def drive(plant, probe, seconds, writes_per_period, stop_after_s=None, final_set
     ``stop_after_s``, of the ``writing`` and ``silent`` phases; with ``final_setpoint`` the held
     current (``current_a``) once one more set-point was taken (a stall of more than
     setpoint_timeout_s legitimately drops it, so the run's last one may be gone)."""
-    from shoulder_ros.nodes.common import PUB_QOS, LoopDriver, make_executor, rate_loops
+    from shoulder_ros.nodes.contract import PUB_QOS
+    from shoulder_ros.nodes.loop import LoopDriver, rate_loops
+    from shoulder_ros.nodes.shutdown import make_executor
 
     pub = probe.create_publisher(JointState, "hw/current_setpoint", PUB_QOS)
     msg = JointState(name=["motor_right", "motor_left"], effort=[0.1, -0.1])

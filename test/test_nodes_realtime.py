@@ -118,7 +118,7 @@ def test_traces_of_a_running_loop_agree_with_the_nodes(ros_context, tmp_path):
     controller traced every command it published and the driver every hardware write and sample; every
     joint_states the controller traced was published by the driver (same sample stamp) before it
     arrived, and each sample was published after it arrived at the driver."""
-    from node_helpers import make_executor, shutdown, spin_for
+    from node_helpers import make_executor, shutdown, spin_until
     from shoulder_ros.nodes.joint_controller import JointController
     from shoulder_ros.nodes.motor_driver import MotorDriver
 
@@ -130,7 +130,8 @@ def test_traces_of_a_running_loop_agree_with_the_nodes(ros_context, tmp_path):
     assert drv._cpu_latency is None
     ex = make_executor(ros_context, drv, ctl)
     try:
-        spin_for(ex, 1.5)
+        # by the loops' own counts (a loaded machine runs fewer ticks in any wall-clock window)
+        assert spin_until(ex, lambda: ctl.published > 150 and ctl.states_received > 150, 120.0)
         published, writes, states = ctl.published, drv.writes, drv.states_published
     finally:
         shutdown(ex, drv, ctl)

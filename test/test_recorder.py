@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from shoulder_ros.analysis.bag_io import joint_state_table, read_bag, recording_from_bag
+from shoulder_ros.io.bag_io import joint_state_table, read_bag, recording_from_bag
 
 pytestmark = pytest.mark.ros
 
@@ -29,7 +29,7 @@ def _spin_until(executor, predicate, timeout):
 def _joint_state(names, i, stamp_ns):
     from sensor_msgs.msg import JointState
 
-    from shoulder_ros.nodes.common import set_stamp_ns
+    from shoulder_ros.nodes.contract import set_stamp_ns
 
     m = JointState()
     set_stamp_ns(m.header.stamp, stamp_ns)

@@ -1,26 +1,29 @@
-"""Virtual experiments: the joint controller, the motor driver and the plant run offline (faster
-than real time, 1 kHz) through the sensor model, and the result is written as a rosbag2 in the
-format of a real recording (DESIGN.md section 5, step 1).
+"""Virtual experiments: the closed loop of the stack - joint controller, motor driver and the
+simulated device - run offline in lockstep (faster than real time, 1 kHz, no DDS), written as a
+rosbag2 in the format of a real recording (DESIGN.md section 5, step 1).
 
-Per control tick k (period dt = 1 ms):
+Nothing here is a copy of the loop: the cycle is :class:`shoulder_ros.control.closed_loop.ClosedLoop`
+(read / update / write at device time t_k = origin + k dt) over the same objects the nodes run:
 
-1. the joint controller (:class:`shoulder_ros.control.joint_pd.JointPDController`, PD + gravity and
-   ideal-spring compensation, motor-encoder feedback) computes motor torques from the
-   ``joint_states`` published at tick k-1 (one sample of controller latency, as on the robot) and
-   the excitation target at t_k;
-2. the driver clips them to +-K_t I_max (the *applied* torque, what the plant gets, recorded on
-   ``motor_driver/applied``);
-3. the true signals at (x_k, applied_k) go through :class:`shoulder_ros.model.SensorModel`
-   (encoder counts -> rad, current noise, latency); the driver publishes ``joint_states``: positions
-   from the counts, velocities by a first-order-filtered backward difference (cut-off
-   ``VELOCITY_FILTER_HZ``), motor effort = K_t x measured current, link effort NaN;
-4. the plant steps x_k -> x_{k+1} under the held applied torque.
+1. **read**: the emulator backend's sample of the device (:class:`shoulder_ros.sim.device.SimulatedDevice`,
+   plant + :class:`shoulder_ros.model.SensorModel`) after step k-1 goes through the driver's
+   estimator (:class:`shoulder_ros.control.driver.DriverCore`: counts -> rad, link angles from the
+   link encoders when fitted, else the motor encoders through the ideal kinematics, velocities by
+   filtered differences, motor effort K_t x measured current) -> ``joint_states`` at t_k;
+2. **update**: the joint controller (:class:`shoulder_ros.control.joint_loop.JointControlLoop`,
+   PD + gravity and ideal-spring compensation, motor-encoder feedback; it knows neither the
+   spring's initial tension nor a payload) computes the motor torques for the experiment's target
+   at t_k (``motor_commands``);
+3. **write**: the driver's safety supervisor (the ``motor_driver`` node's defaults: torque limit,
+   watchdog) gives the *applied* torque (``motor_driver/applied``, stamped t_k), and the device
+   steps x_k -> x_{k+1} under it.
 
-Experiments (:data:`EXPERIMENTS`, excitations from :mod:`shoulder_ros.control.excitation`, every
-target within +-50 deg): ``multisine`` (pitch and yaw interleaved lines), ``chirp_pitch``,
-``chirp_yaw``, ``sweep_pitch`` / ``sweep_yaw`` (slow sweeps with reversals), ``high_torque`` (fast
-minimum-jerk moves), ``large_pitch`` (+-45 deg pitch excursions), and ``identification`` (default:
-all of them concatenated, each getting a fixed share of the duration).
+``shoulder-stack``'s lockstep mode (:mod:`shoulder_ros.nodes.lockstep`) runs the same cycle with the
+nodes over DDS and gives the same samples (``test_lockstep.py``).
+
+Experiments (:data:`EXPERIMENTS`, :mod:`shoulder_ros.control.experiments`, every target within
++-50 deg): ``multisine``, ``chirp_pitch``, ``chirp_yaw``, ``sweep_pitch`` / ``sweep_yaw``,
+``high_torque``, ``large_pitch``, and ``identification`` (default: all of them concatenated).
 
 Usage::
 
@@ -39,68 +42,30 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from shoulder_ros.analysis.family import Recording
-from shoulder_ros.control.excitation import Excitation, make_excitation
-from shoulder_ros.control.joint_pd import JointFeedback, JointPDController
-from shoulder_ros.model import ModelConfig, Plant, SensorModel, load_model
+from shoulder_ros.io.recording import Recording
+from shoulder_ros.control.closed_loop import ClosedLoop
+from shoulder_ros.control.driver import DriverCore, DriverSettings
+from shoulder_ros.control.experiments import EXPERIMENTS, MAX_TARGET_RAD, make_experiment
+from shoulder_ros.control.joint_loop import JointControlLoop
+from shoulder_ros.control.joint_pd import JointPDController
+from shoulder_ros.model import ModelConfig, load_model
+from shoulder_ros.sim.emulator import EmulatorBackend
 
-__all__ = ["EXPERIMENTS", "ExperimentData", "build_trajectory", "run_experiment", "to_recording",
-           "write_bag", "record_main", "main", "VELOCITY_FILTER_HZ"]
+__all__ = ["EXPERIMENTS", "ExperimentData", "build_trajectory", "make_closed_loop", "run_experiment",
+           "to_recording", "write_bag", "record_main", "main", "CONTROLLER_OPTIONS"]
 
 JOINTS = ("shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left")
 MOTORS = ("motor_right", "motor_left")
-VELOCITY_FILTER_HZ = 100.0
-MAX_TARGET_RAD = math.radians(50.0)
-D = math.radians
-
-
-def _segments(name: str, duration_s: float, seed: int) -> list[Excitation]:
-    """Excitation segments of a named experiment filling ``duration_s``."""
-    T = float(duration_s)
-    one = {
-        "multisine": lambda d: make_excitation("multisine", amplitude_rad=D(12), duration_s=d, axis="both",
-                                               f_min_hz=0.2, f_max_hz=4.0, seed=seed, fade_s=min(1.0, d / 8)),
-        "chirp_pitch": lambda d: make_excitation("chirp", amplitude_rad=D(8), duration_s=d, axis="pitch",
-                                                 f_min_hz=0.2, f_max_hz=5.0, fade_s=min(1.0, d / 8)),
-        "chirp_yaw": lambda d: make_excitation("chirp", amplitude_rad=D(8), duration_s=d, axis="yaw",
-                                               f_min_hz=0.2, f_max_hz=5.0, fade_s=min(1.0, d / 8)),
-        "sweep_pitch": lambda d: make_excitation("sweep", amplitude_rad=D(30), duration_s=d, axis="pitch",
-                                                 frequency_hz=max(0.1, 2.0 / d), sharpness=0.95,
-                                                 fade_s=min(1.0, d / 8)),
-        "sweep_yaw": lambda d: make_excitation("sweep", amplitude_rad=D(30), duration_s=d, axis="yaw",
-                                               frequency_hz=max(0.1, 2.0 / d), sharpness=0.95,
-                                               fade_s=min(1.0, d / 8)),
-        "high_torque": lambda d: make_excitation("high_torque", amplitude_rad=D(20), duration_s=d, axis="both",
-                                                 move_s=0.25, hold_s=0.3),
-        "large_pitch": lambda d: make_excitation("pitch_excursion", amplitude_rad=D(45), duration_s=d,
-                                                 axis="pitch", hold_fraction=0.25),
-    }
-    if name in one:
-        return [one[name](T)]
-    if name == "identification":
-        share = {"multisine": 0.25, "chirp_pitch": 0.1, "chirp_yaw": 0.1, "sweep_pitch": 0.1,
-                 "sweep_yaw": 0.1, "high_torque": 0.15, "large_pitch": 0.2}
-        return [one[k](T * f) for k, f in share.items()]
-    raise ValueError(f"unknown experiment {name!r}; known: {sorted(EXPERIMENTS)}")
-
-
-EXPERIMENTS = ("identification", "multisine", "chirp_pitch", "chirp_yaw", "sweep_pitch", "sweep_yaw",
-               "high_torque", "large_pitch")
+#: the controller of a virtual experiment: the node's defaults, without the spring's initial tension
+#: and the payload in its compensation (the effects an analysis has to find)
+CONTROLLER_OPTIONS = {"compensate_spring_tension": False, "compensate_payload": False}
 
 
 def build_trajectory(name: str, t: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Target (position, velocity) (N x 2, [pitch, yaw], rad, rad/s) of experiment ``name`` on ``t``."""
+    """Target (position, velocity) (N x 2, [pitch, yaw], rad, rad/s) of experiment ``name`` on ``t``
+    (about a zero centre)."""
     dur = float(t[-1] - t[0]) + (float(t[1] - t[0]) if len(t) > 1 else 0.0)
-    pos = np.zeros((len(t), 2))
-    vel = np.zeros((len(t), 2))
-    t0 = float(t[0])
-    for seg in _segments(name, dur, seed):
-        seg.check_limits(MAX_TARGET_RAD + 1e-9)
-        m = (t >= t0) & (t < t0 + seg.duration_s)
-        if m.any():
-            p, v = seg(t[m] - t0)
-            pos[m], vel[m] = p, v
-        t0 += seg.duration_s
+    pos, vel = make_experiment(name, dur, seed)(np.asarray(t, dtype=float) - float(t[0]))
     if np.max(np.abs(pos)) > MAX_TARGET_RAD + 1e-9:
         raise ValueError("experiment target beyond +-50 deg")
     return pos, vel
@@ -110,11 +75,11 @@ def build_trajectory(name: str, t: np.ndarray, seed: int = 0) -> tuple[np.ndarra
 class ExperimentData:
     """Everything one virtual experiment produced (arrays of length N, SI units)."""
 
-    t: np.ndarray
+    t: np.ndarray  # device time minus the origin (s)
     target_pos: np.ndarray  # (N, 2) pitch, yaw (rad)
     target_vel: np.ndarray
     command: np.ndarray  # (N, 2) controller motor torques (N m)
-    applied: np.ndarray  # (N, 2) after the driver's limit (N m)
+    applied: np.ndarray  # (N, 2) after the driver's supervisor (N m)
     position: np.ndarray  # (N, 4) JOINTS order (rad), from counts
     velocity: np.ndarray  # (N, 4) filtered differences (rad/s)
     effort: np.ndarray  # (N, 4) motors K_t x measured current, links NaN (N m)
@@ -122,71 +87,59 @@ class ExperimentData:
     model_name: str
     experiment: str
     seed: int
+    origin_s: float = 0.0  # device time of t = 0 (s)
+
+
+def make_closed_loop(cfg: ModelConfig | str, experiment: str, duration_s: float, seed: int = 0,
+                     rate_hz: float = 1000.0, origin_s: float = 0.0,
+                     driver: DriverSettings = DriverSettings()) -> tuple[ClosedLoop, EmulatorBackend]:
+    """The closed loop of a virtual experiment: the truth model ``cfg`` in a lockstep emulator
+    (sensor seed ``seed``, clock origin ``origin_s``), the driver with ``driver`` settings, the
+    controller (:data:`CONTROLLER_OPTIONS`) running ``experiment`` from the first sample on."""
+    cfg = load_model(cfg) if isinstance(cfg, str) else cfg
+    backend = EmulatorBackend(cfg, dt_s=1.0 / rate_hz, seed=seed, stepping="lockstep", origin_s=origin_s)
+    backend.configure()
+    core = DriverCore(cfg.robot, backend, driver)
+    pd = JointPDController(cfg.robot, **CONTROLLER_OPTIONS)
+    ctrl = JointControlLoop(pd, excitation=make_experiment(experiment, duration_s, seed), excitation_delay_s=0.0)
+    dev = backend.device
+    return ClosedLoop(ctrl, core, lambda: dev.device_time_ns), backend
 
 
 def run_experiment(cfg: ModelConfig | str, experiment: str = "identification", duration_s: float = 60.0,
                    seed: int = 0, rate_hz: float = 1000.0,
-                   progress: Callable[[str], None] | None = None) -> ExperimentData:
-    """Run controller + driver + plant + sensors in closed loop (see the module docstring)."""
+                   progress: Callable[[str], None] | None = None, origin_s: float = 0.0) -> ExperimentData:
+    """Run the closed loop for ``duration_s`` (see the module docstring)."""
     cfg = load_model(cfg) if isinstance(cfg, str) else cfg
-    dt = 1.0 / rate_hz
     n = int(round(duration_s * rate_hz))
-    t = np.arange(n) * dt
-    tgt_p, tgt_v = build_trajectory(experiment, t, seed)
-    plant = Plant(cfg)
-    sensor = SensorModel(cfg, seed)
-    robot = cfg.robot
-    ctrl = JointPDController(robot, compensate_spring_tension=False, compensate_payload=False)
-    kt = robot.motor.torque_constant_nm_per_a
-    tau_max = kt * robot.motor.current_limit_a
-    x = plant.rest_state(0.0, 0.0)
-    names = [c for c in sensor.channels]
-    count_ch = {"shoulder_pitch": "shoulder_pitch/counts", "shoulder_yaw": "shoulder_yaw/counts",
-                "motor_right": "motor_right/counts", "motor_left": "motor_left/counts"}
-    alpha = 1.0 - math.exp(-2 * math.pi * VELOCITY_FILTER_HZ * dt)
+    loop, backend = make_closed_loop(cfg, experiment, duration_s, seed, rate_hz, origin_s)
+    origin_ns = backend.device.origin_ns
+    t = np.zeros(n)
     pos = np.zeros((n, 4))
     vel = np.zeros((n, 4))
     eff = np.full((n, 4), np.nan)
-    cmd = np.zeros((n, 2))
+    cmd = np.full((n, 2), np.nan)
     app = np.zeros((n, 2))
-    prev_pos = None
-    v_f = np.zeros(4)
+    tgt_p = np.full((n, 2), np.nan)
+    tgt_v = np.full((n, 2), np.nan)
     last_report = time.perf_counter()
     for k in range(n):
-        if k == 0:
-            fb_pos = np.array([0.0, 0.0, 0.0, 0.0])
-            fb_vel = np.zeros(4)
-        else:
-            fb_pos, fb_vel = pos[k - 1], vel[k - 1]
-        fb = JointFeedback(fb_pos[2:4].copy(), fb_vel[2:4].copy(), fb_pos[0:2].copy(), fb_vel[0:2].copy())
-        out = ctrl.compute(fb, tgt_p[k], tgt_v[k])
-        cmd[k] = out.motor_torque_nm
-        app[k] = np.clip(cmd[k], -tau_max, tau_max)
-        sig = plant.signals(x, app[k], True)
-        m = sensor.sample(float(t[k]), sig)
-        p = np.empty(4)
-        for j, jn in enumerate(JOINTS):
-            ch = count_ch[jn]
-            if ch in m:
-                p[j] = float(sensor.counts_to_rad(ch, m[ch]))
-            else:  # no link encoders: ideal kinematics from the motors
-                p[j] = np.nan
-        if not np.isfinite(p[0]):
-            p[0] = (p[2] + p[3]) / 18.0
-            p[1] = (p[2] - p[3]) / 18.0
-        if prev_pos is not None:
-            v_f = v_f + alpha * ((p - prev_pos) / dt - v_f)
-        prev_pos = p
-        pos[k], vel[k] = p, v_f
-        eff[k, 2] = kt * m["motor_right/current_a"]
-        eff[k, 3] = kt * m["motor_left/current_a"]
-        x = plant.step(x, app[k], dt, True, float(t[k]))
-        if not np.all(np.isfinite(x)):
-            raise RuntimeError(f"simulation diverged at t = {t[k]:.3f} s")
+        c = loop.step()
+        e = c.estimate
+        t[k] = (c.t_ns - origin_ns) * 1e-9
+        pos[k, :2], pos[k, 2:] = e.link_position_rad, e.motor_position_rad
+        vel[k, :2], vel[k, 2:] = e.link_velocity_rad_s, e.motor_velocity_rad_s
+        eff[k, 2:] = e.motor_effort_nm
+        if c.command_nm is not None:
+            cmd[k] = c.command_nm
+            tgt_p[k] = c.target_rad
+            tgt_v[k] = 0.0 if c.target_velocity_rad_s is None else c.target_velocity_rad_s
+        app[k] = c.applied.torque_nm
         if progress is not None and time.perf_counter() - last_report > 2.0:
             last_report = time.perf_counter()
             progress(f"  simulated {t[k]:.1f} / {duration_s:g} s")
-    return ExperimentData(t, tgt_p, tgt_v, cmd, app, pos, vel, eff, cfg.to_dict(), cfg.name, experiment, seed)
+    return ExperimentData(t, tgt_p, tgt_v, cmd, app, pos, vel, eff, cfg.to_dict(), cfg.name, experiment, seed,
+                          origin_s)
 
 
 def to_recording(data: ExperimentData) -> Recording:

@@ -1,128 +1,211 @@
-"""The motor driver's hardware backend interface (pure part, no rclpy) and the device emulator.
+"""The motor driver's hardware interface (no rclpy): lifecycle, named interfaces, lookup by name.
 
-The motor driver talks to hardware only through :class:`MotorBackend`. Each loop tick it calls
-``write(t_s, current_setpoint_a, enabled)`` with the current set-points it commands (A, order
-[motor_right, motor_left], already limited) and ``read()`` for the newest raw sample
-(:class:`~shoulder_ros.control.state_estimation.EncoderReading`: encoder counts and measured currents),
-or None when nothing new arrived. A backend for a real drive protocol (CAN, EtherCAT, serial ...)
-implements these four methods; ``close()`` must leave the amplifiers disabled.
+In the spirit of ros2_control's ``hardware_interface::SystemInterface``: a backend is the one piece
+of the driver that talks to a device, and the driver's loop (:class:`shoulder_ros.control.driver.DriverCore`)
+only calls the methods of :class:`MotorBackend`:
 
-Backends here:
+- lifecycle (:attr:`MotorBackend.state`): ``unconfigured`` -> :meth:`~MotorBackend.configure` ->
+  ``inactive`` -> :meth:`~MotorBackend.activate` (amplifiers may be enabled) -> ``active`` ->
+  :meth:`~MotorBackend.deactivate` (amplifiers disabled, zero current) -> ``inactive``; any
+  failure -> :meth:`~MotorBackend.error` -> ``error`` (amplifiers disabled; ``configure`` again to
+  recover); :meth:`~MotorBackend.close` -> ``finalized``. A subclass implements the ``on_*``
+  hooks; the transitions and their checks are here, once.
+- command interfaces (:data:`COMMAND_INTERFACES`): the current set-points
+  ``motor_right/current``, ``motor_left/current`` (A), written together by
+  :meth:`~MotorBackend.write` with the amplifier enable flag; a write while not ``active`` sends
+  zero current, amplifiers disabled.
+- state interfaces (:data:`STATE_INTERFACES`): encoder counts and measured currents, read together
+  as one :class:`~shoulder_ros.control.state_estimation.EncoderReading` (:meth:`~MotorBackend.read`,
+  or pushed through :meth:`~MotorBackend.set_reading_callback`), stamped on the device clock; and
+  :meth:`~MotorBackend.device_time_ns`, the device time at which a set-point written now starts to
+  act (the driver stamps ``motor_driver/applied`` with it, so measurements and applied torques
+  share one clock).
 
-- :class:`EmulatorBackend`: an in-process device emulator that runs the plant model
-  (``shoulder_ros.model.Plant`` + ``SensorModel``) on the driver's own clock; each ``write`` advances
-  the emulated device by the elapsed time (whole ``dt_s`` steps, at least one, at most
-  ``max_steps``) under the held command. The ROS ``sim`` backend (hardware topics to the plant_sim
-  node) is in :mod:`shoulder_ros.nodes.backends` because it needs rclpy.
+Backends are found by name through the entry-point group :data:`ENTRY_POINT_GROUP`
+(``shoulder_ros.backends``): each entry point is a factory ``factory(options, node) -> MotorBackend``
+(``options``: the driver's parameters, a mapping; ``node``: the rclpy node, or None when the
+driver runs without ROS). A third-party package adds a backend by declaring one in its own
+``setup.py``/``pyproject.toml``; :func:`make_backend` finds it without any edit here. The package's
+own ``sim`` and ``emulator`` are declared the same way in ``setup.py``.
 """
 from __future__ import annotations
 
 import abc
-import math
+import importlib
+from importlib.metadata import entry_points
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from .state_estimation import EncoderReading
 
-__all__ = ["MotorBackend", "EmulatorBackend"]
+__all__ = ["MotorBackend", "BackendError", "LIFECYCLE_STATES", "COMMAND_INTERFACES", "STATE_INTERFACES",
+           "ENTRY_POINT_GROUP", "backend_names", "backend_factory", "make_backend"]
+
+LIFECYCLE_STATES = ("unconfigured", "inactive", "active", "error", "finalized")
+COMMAND_INTERFACES = ("motor_right/current", "motor_left/current")
+STATE_INTERFACES = ("motor_right/position", "motor_left/position", "shoulder_pitch/position",
+                    "shoulder_yaw/position", "motor_right/current", "motor_left/current")
+ENTRY_POINT_GROUP = "shoulder_ros.backends"
+#: the package's own backends (also declared in setup.py); used only when the installed metadata
+#: lacks the entry points (a source tree not installed)
+_BUILTIN = {"sim": "shoulder_ros.nodes.backends:make_sim_backend",
+            "emulator": "shoulder_ros.sim.emulator:make_emulator_backend"}
+
+
+class BackendError(RuntimeError):
+    """A lifecycle transition that is not allowed, or a device failure."""
 
 
 class MotorBackend(abc.ABC):
-    """Hardware access used by the motor driver."""
+    """Hardware access used by the motor driver (see the module docstring)."""
 
     #: human-readable name for diagnostics
     name: str = "abstract"
 
-    @abc.abstractmethod
-    def write(self, t_s: float, current_setpoint_a: np.ndarray, enabled: bool) -> None:
-        """Send current set-points (A, [right, left]) and the amplifier enable state at time t_s (s)."""
+    def __init__(self) -> None:
+        self.state = "unconfigured"
+        self.error_reason = ""
+
+    # --- lifecycle --------------------------------------------------------------------------------
+    def configure(self) -> None:
+        """unconfigured/inactive/error -> inactive (open the device, amplifiers off)."""
+        if self.state not in ("unconfigured", "inactive", "error"):
+            raise BackendError(f"{self.name}: configure from {self.state}")
+        self.on_configure()
+        self.state, self.error_reason = "inactive", ""
+
+    def activate(self) -> None:
+        """inactive -> active: the amplifiers may be enabled by writes."""
+        if self.state == "active":
+            return
+        if self.state != "inactive":
+            raise BackendError(f"{self.name}: activate from {self.state}")
+        self.on_activate()
+        self.state = "active"
+
+    def deactivate(self) -> None:
+        """active -> inactive: zero current, amplifiers disabled."""
+        if self.state != "active":
+            return
+        self.state = "inactive"
+        self.on_write(np.zeros(2), False)
+        self.on_deactivate()
+
+    def error(self, reason: str) -> None:
+        """Any state -> error: amplifiers disabled (best effort), reason kept for diagnostics."""
+        self.state, self.error_reason = "error", str(reason)
+        try:
+            self.on_write(np.zeros(2), False)
+        finally:
+            self.on_error(reason)
+
+    def close(self) -> None:
+        """-> finalized: disable the amplifiers and release the device (idempotent)."""
+        if self.state == "finalized":
+            return
+        try:
+            if self.state == "active":
+                self.deactivate()
+        finally:
+            self.state = "finalized"
+            self.on_close()
+
+    @property
+    def active(self) -> bool:
+        return self.state == "active"
+
+    # --- command and state interfaces -------------------------------------------------------------
+    def write(self, current_setpoint_a: np.ndarray, enabled: bool) -> None:
+        """Current set-points (A, [right, left], already limited) and the amplifier enable flag;
+        not ``active``: zero current, amplifiers disabled."""
+        if self.state == "active":
+            self.on_write(current_setpoint_a, bool(enabled))
+        elif self.state == "inactive":
+            self.on_write(np.zeros(2), False)
 
     @abc.abstractmethod
     def read(self) -> EncoderReading | None:
-        """Newest raw sample since the last call, or None."""
+        """Newest raw sample since the last call (stamped on the device clock), or None."""
 
-    def set_reading_callback(self, callback) -> bool:
-        """Ask to be called with each new sample as soon as it arrives (``callback(reading)``).
+    def device_time_ns(self) -> int | None:
+        """Device time (integer ns) at which the set-point last written starts to act; None until known."""
+        return None
 
-        Returns True when the backend supports it (asynchronous sources such as a topic or a drive's
-        receive thread running in the executor); otherwise the driver polls :meth:`read` after each
-        ``write``.
-        """
+    def device_time_s(self) -> float | None:
+        """:meth:`device_time_ns` in seconds."""
+        ns = self.device_time_ns()
+        return None if ns is None else ns * 1e-9
+
+    def set_reading_callback(self, callback: Callable[[EncoderReading], None]) -> bool:
+        """Ask to be called with each new sample as soon as it arrives. True when supported
+        (asynchronous sources: a topic, a receive thread); otherwise the driver polls :meth:`read`."""
         return False
 
-    def status(self) -> dict[str, str]:
-        """Backend-specific diagnostics key/values."""
-        return {}
+    def command_interfaces(self) -> tuple[str, ...]:
+        return COMMAND_INTERFACES
 
-    def close(self) -> None:
-        """Disable the amplifiers and release the device."""
-
-
-class EmulatorBackend(MotorBackend):
-    """In-process device emulator around the plant model (stepping on the driver's clock)."""
-
-    name = "emulator"
-
-    def __init__(self, model: str = "full", *, dt_s: float = 1e-3, seed: int = 0, max_steps: int = 3,
-                 initial_pitch_rad: float = 0.0, initial_yaw_rad: float = 0.0) -> None:
-        from shoulder_ros.model import Plant, SensorModel, load_model  # the plant is optional at import
-
-        self.cfg = load_model(model)
-        self.plant = Plant(self.cfg)
-        self.sensors = SensorModel(self.cfg, seed=seed)
-        self.kt = self.cfg.robot.motor.torque_constant_nm_per_a
-        self.dt_s = float(dt_s)
-        self.max_steps = int(max_steps)
-        self.x = self.plant.rest_state(pitch_rad=initial_pitch_rad, yaw_rad=initial_yaw_rad)
-        self.t_s: float | None = None  # emulated device time
-        self.sim_time_s = 0.0
-        self.steps = 0
-        self.dropped_steps = 0
-        self._current = np.zeros(2)
-        self._enabled = False
-        self._pending: EncoderReading | None = None
-        self._link = bool(self.cfg.robot.sensors.link_encoders == 1)
-        self.last_signals: dict[str, float] = {}
-
-    def write(self, t_s: float, current_setpoint_a: np.ndarray, enabled: bool) -> None:
-        first = self.t_s is None
-        if first:
-            self.t_s = self._t0_s = t_s
-        n = int(math.floor((t_s - self.t_s) / self.dt_s + 1e-9))  # whole device periods elapsed
-        if n > self.max_steps:  # the driver stalled: drop the excess instead of integrating it open-loop
-            self.dropped_steps += n - self.max_steps
-            self.t_s = t_s - self.max_steps * self.dt_s
-            n = self.max_steps
-        # the old command was held over the elapsed periods; the new one applies from now on
-        for _ in range(n):
-            self.x = self.plant.step(self.x, motor_torque_nm=self.kt * self._current, dt_s=self.dt_s,
-                                     enabled=self._enabled, t_s=self.sim_time_s)
-            self.sim_time_s += self.dt_s
-            self.steps += 1
-        self.t_s += n * self.dt_s
-        self._current = np.asarray(current_setpoint_a, dtype=float).copy()
-        self._enabled = bool(enabled)
-        if n == 0 and not first:
-            return  # no new sample within the same device period
-        s = self.plant.signals(self.x, self.kt * self._current, self._enabled)
-        self.last_signals = s
-        m = self.sensors.sample(self.sim_time_s, s)
-        link = None
-        if self._link and "shoulder_pitch/counts" in m:
-            link = np.array([m["shoulder_pitch/counts"], m["shoulder_yaw/counts"]], dtype=float)
-        # stamp on the device clock (start + simulated time): lags the driver's clock when steps are
-        # dropped, so velocities from differences stay right
-        self._pending = EncoderReading(self._t0_s + self.sim_time_s, np.array([m["motor_right/counts"], m["motor_left/counts"]], dtype=float),
-                                       np.array([m["motor_right/current_a"], m["motor_left/current_a"]]), link)
-
-    def read(self) -> EncoderReading | None:
-        r, self._pending = self._pending, None
-        return r
+    def state_interfaces(self) -> tuple[str, ...]:
+        return STATE_INTERFACES
 
     def status(self) -> dict[str, str]:
-        return {"emulator_model": str(self.cfg.name), "emulator_steps": str(self.steps),
-                "emulator_dropped_steps": str(self.dropped_steps)}
+        """Backend-specific diagnostics key/values (the lifecycle state included)."""
+        out = {"backend_state": self.state}
+        if self.error_reason:
+            out["backend_error"] = self.error_reason
+        return out
 
-    def close(self) -> None:
-        self._enabled = False
-        self._current = np.zeros(2)
+    # --- hooks of a concrete backend --------------------------------------------------------------
+    def on_configure(self) -> None:
+        """Open the device (amplifiers stay disabled)."""
+
+    def on_activate(self) -> None:
+        """Prepare to enable the amplifiers."""
+
+    def on_deactivate(self) -> None:
+        """After a zero, disabled write."""
+
+    def on_error(self, reason: str) -> None:
+        """After a zero, disabled write attempt."""
+
+    def on_close(self) -> None:
+        """Release the device."""
+
+    @abc.abstractmethod
+    def on_write(self, current_setpoint_a: np.ndarray, enabled: bool) -> None:
+        """Send the set-points and enable flag to the device."""
+
+
+Factory = Callable[[Mapping[str, Any], Any], MotorBackend]
+
+
+def _entry_points() -> dict[str, Any]:
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def backend_names() -> list[str]:
+    """Names of the backends found (entry points of :data:`ENTRY_POINT_GROUP`, plus the built-ins)."""
+    return sorted(set(_entry_points()) | set(_BUILTIN))
+
+
+def backend_factory(name: str) -> Factory:
+    """The factory of backend ``name``; ValueError listing the known names when there is none."""
+    eps = _entry_points()
+    if name in eps:
+        return eps[name].load()
+    if name in _BUILTIN:
+        mod, attr = _BUILTIN[name].split(":")
+        return getattr(importlib.import_module(mod), attr)
+    raise ValueError(f"unknown backend {name!r}; known: {', '.join(backend_names())} "
+                     f"(entry-point group {ENTRY_POINT_GROUP!r})")
+
+
+def make_backend(name: str, options: Mapping[str, Any], node: Any = None) -> MotorBackend:
+    """Create backend ``name`` from the driver's ``options`` (and the node, for ROS backends),
+    configured (state ``inactive``)."""
+    backend = backend_factory(name)(options, node)
+    if not isinstance(backend, MotorBackend):
+        raise TypeError(f"backend {name!r} factory returned {type(backend).__name__}, not a MotorBackend")
+    if backend.state == "unconfigured":
+        backend.configure()
+    return backend

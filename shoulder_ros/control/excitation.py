@@ -251,6 +251,23 @@ class Sweep(Excitation):
         return w * s, dw * s + w * ds
 
 
+def _minjerk_at(t: float, levels: list[float], move_s: float, hold_s: float) -> tuple[float, float]:
+    """:func:`_minjerk_path` at one time (the per-tick case): the move containing ``t`` found by
+    division instead of masks over every move; same formulae."""
+    period = move_s + hold_s
+    i = int(math.floor((t - hold_s) / period)) if t >= hold_s else -1
+    if i < 0:
+        return float(levels[0]), 0.0
+    if i >= len(levels) - 1:
+        return float(levels[-1]), 0.0
+    a, b = levels[i], levels[i + 1]
+    sm = (t - (hold_s + i * period)) / move_s
+    if sm > 1.0:
+        return float(b), 0.0
+    return (a + (b - a) * (10 * sm**3 - 15 * sm**4 + 6 * sm**5),
+            (b - a) / move_s * (30 * sm**2 - 60 * sm**3 + 30 * sm**4))
+
+
 @dataclass(frozen=True)
 class PitchExcursion(Excitation):
     """Slow large moves centre -> +A -> centre -> -A -> centre (minimum jerk) with holds.
@@ -269,6 +286,11 @@ class PitchExcursion(Excitation):
         a = self.amplitude_rad * (-1.0 if channel else 1.0)
         move_s, hold_s = self._timing()
         return _minjerk_path(t, [0.0, a, 0.0, -a, 0.0], move_s, hold_s)
+
+    def profile_at(self, t, channel):
+        a = self.amplitude_rad * (-1.0 if channel else 1.0)
+        move_s, hold_s = self._timing()
+        return _minjerk_at(float(t), [0.0, a, 0.0, -a, 0.0], move_s, hold_s)
 
 
 @dataclass(frozen=True)
@@ -293,6 +315,11 @@ class HighTorque(Excitation):
         a = self.amplitude_rad * (-1.0 if channel else 1.0)
         levels = [0.0, a] + [-a, a] * (self.cycles - 1) + [-a, 0.0]
         return _minjerk_path(t, levels, self.move_s, self.hold_s)
+
+    def profile_at(self, t, channel):
+        a = self.amplitude_rad * (-1.0 if channel else 1.0)
+        levels = [0.0, a] + [-a, a] * (self.cycles - 1) + [-a, 0.0]
+        return _minjerk_at(float(t), levels, self.move_s, self.hold_s)
 
 
 EXCITATIONS: dict[str, Callable[..., Excitation]] = {

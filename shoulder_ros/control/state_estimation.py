@@ -21,12 +21,15 @@ __all__ = ["EncoderReading", "JointEstimate", "counts_to_rad", "FilteredDifferen
 
 @dataclass(frozen=True)
 class EncoderReading:
-    """One raw hardware sample: time (s), counts, measured currents (A)."""
+    """One raw hardware sample: time (s), counts, measured currents (A); ``stamp_ns``: the same time
+    in integer ns when the device gives it (stamps and sample intervals then stay exact; a float of
+    seconds near 1.8e9 s resolves 0.24 us)."""
 
     stamp_s: float
     motor_counts: np.ndarray  # [right, left]
     current_a: np.ndarray  # [right, left]
     link_counts: np.ndarray | None = None  # [pitch, yaw] when link encoders are fitted
+    stamp_ns: int | None = None
 
 
 @dataclass(frozen=True)
@@ -102,17 +105,24 @@ class JointStateEstimator:
         self.use_link_encoders = use_link_encoders
         self._motor_vel = FilteredDifference(velocity_cutoff_hz)
         self._link_vel = FilteredDifference(velocity_cutoff_hz)
+        self._ns0: int | None = None  # the first integer-ns stamp: filter times are taken relative to it
 
     def update(self, r: EncoderReading) -> JointEstimate:
         k = rad_per_count(self.motor_cpr)  # counts_to_rad, in scalars
         mr, ml = float(r.motor_counts[0]) * k, float(r.motor_counts[1]) * k
-        mv = self._motor_vel.update_values(r.stamp_s, (mr, ml))
+        if r.stamp_ns is not None:  # exact sample intervals from the integer stamps
+            if self._ns0 is None:
+                self._ns0 = r.stamp_ns
+            t_f = (r.stamp_ns - self._ns0) * 1e-9
+        else:
+            t_f = r.stamp_s
+        mv = self._motor_vel.update_values(t_f, (mr, ml))
         from_link = self.use_link_encoders and r.link_counts is not None
         if from_link:
             kl = rad_per_count(self.link_cpr)
             lp = (float(r.link_counts[0]) * kl, float(r.link_counts[1]) * kl)
         else:
             lp = tuple(float(v) for v in motor_to_joint(mr, ml))
-        lv = self._link_vel.update_values(r.stamp_s, lp)
+        lv = self._link_vel.update_values(t_f, lp)
         return JointEstimate(r.stamp_s, np.array(lp), np.array(lv), np.array((mr, ml)), np.array(mv),
                              np.array((self.kt * float(r.current_a[0]), self.kt * float(r.current_a[1]))), from_link)

@@ -1,16 +1,20 @@
-"""Motor-driver backends that need rclpy, and the backend factory.
+"""The motor-driver backend that needs rclpy: ``sim``, the hardware topics to ``plant_sim``.
 
-The interface is :class:`shoulder_ros.control.backend.MotorBackend` (write set-points, read raw
-samples, close). :class:`SimTopicBackend` implements it over the hardware-level topics of
-``msg_config/contract.yaml`` to the ``plant_sim`` node:
+The interface is :class:`shoulder_ros.control.backend.MotorBackend` (lifecycle, named command and
+state interfaces; found by name through the ``shoulder_ros.backends`` entry points, this one as
+``sim = shoulder_ros.nodes.backends:make_sim_backend``). :class:`SimTopicBackend` implements it
+over the hardware-level topics of ``msg_config/contract.yaml``:
 
 - publishes ``hw/current_setpoint`` (JointState, names motor_right, motor_left; effort = current
   set-point in A; position/velocity NaN) every tick and ``hw/enable`` (Bool) on change and at 10 Hz;
 - subscribes ``hw/encoders`` (JointState: names motor_right, motor_left [, shoulder_pitch,
   shoulder_yaw]; position = raw counts; effort = measured current in A for the motors, NaN for the
-  link encoders; header stamp = sample time).
+  link encoders; header stamp = sample time on the device clock).
 
-A real drive protocol is another subclass of ``MotorBackend`` registered in :func:`make_backend`.
+Device time: plant_sim runs the step of a set-point from its newest state, whose sample was the
+newest ``hw/encoders``; so :meth:`SimTopicBackend.device_time_s` is the stamp of the newest sample
+(a set-point written while the device stalls is latched for its next step, from the same state).
+A real drive protocol is another subclass of ``MotorBackend`` with its own entry point.
 """
 from __future__ import annotations
 
@@ -18,17 +22,20 @@ import array
 import math
 import time
 
+from typing import Any, Mapping
+
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from shoulder_ros.control.backend import EmulatorBackend, MotorBackend
+from shoulder_ros.control.backend import MotorBackend
 from shoulder_ros.control.state_estimation import EncoderReading
 
-from .common import LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, NameIndex, hw_topic, now_ns, set_stamp_ns, stamp_to_s
+from .contract import LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, NameIndex, hw_topic, set_stamp_ns, stamp_to_s
+from .loop import now_ns
 
-__all__ = ["SimTopicBackend", "make_backend", "encoders_to_reading"]
+__all__ = ["SimTopicBackend", "make_sim_backend", "encoders_to_reading"]
 
 _NAN2 = [math.nan, math.nan]
 
@@ -50,7 +57,8 @@ def encoders_to_reading(msg: JointState, motor_index: NameIndex | None = None,
         link = link_index(msg, "position")
     except KeyError:
         link = None
-    return EncoderReading(stamp_to_s(msg.header.stamp), motor, cur, link)
+    st = msg.header.stamp
+    return EncoderReading(stamp_to_s(st), motor, cur, link, st.sec * 1_000_000_000 + st.nanosec)
 
 
 class SimTopicBackend(MotorBackend):
@@ -59,6 +67,7 @@ class SimTopicBackend(MotorBackend):
     name = "sim"
 
     def __init__(self, node: Node, enable_period_s: float = 0.1) -> None:
+        super().__init__()
         self._node = node
         self._pub_set = node.create_publisher(JointState, hw_topic("hw/current_setpoint"), PUB_QOS)
         self._pub_en = node.create_publisher(Bool, hw_topic("hw/enable"), PUB_QOS)
@@ -73,6 +82,7 @@ class SimTopicBackend(MotorBackend):
         self._msg = JointState(name=list(MOTOR_JOINTS), position=list(_NAN2), velocity=list(_NAN2), effort=[0.0, 0.0])
         self._motor_index = NameIndex(MOTOR_JOINTS)
         self._link_index = NameIndex(LINK_JOINTS)
+        self._last_stamp_ns: int | None = None
 
     def _on_encoders(self, msg: JointState) -> None:
         try:
@@ -81,6 +91,7 @@ class SimTopicBackend(MotorBackend):
             self.malformed += 1
             return
         self.received += 1
+        self._last_stamp_ns = reading.stamp_ns
         if self._callback is not None:
             self._callback(reading)
         else:
@@ -90,39 +101,34 @@ class SimTopicBackend(MotorBackend):
         self._callback = callback
         return True
 
-    def write(self, t_s: float, current_setpoint_a: np.ndarray, enabled: bool) -> None:
+    def on_write(self, current_setpoint_a: np.ndarray, enabled: bool) -> None:
+        if not self._node.context.ok():  # after SIGINT: plant_sim's set-point timeout zeroes the current
+            return
+        now = time.monotonic()  # the enable state first: a set-point must not reach a device still disabled
+        if enabled != self._enabled or now - self._last_en_pub >= self._enable_period_s:
+            self._pub_en.publish(Bool(data=bool(enabled)))
+            self._enabled, self._last_en_pub = bool(enabled), now
         m = self._msg
         set_stamp_ns(m.header.stamp, now_ns(self._node))
         m.effort = array.array("d", (current_setpoint_a[0], current_setpoint_a[1]))
         self._pub_set.publish(m)
-        now = time.monotonic()
-        if enabled != self._enabled or now - self._last_en_pub >= self._enable_period_s:
-            self._pub_en.publish(Bool(data=bool(enabled)))
-            self._enabled, self._last_en_pub = bool(enabled), now
+
+    def device_time_ns(self) -> int | None:
+        return self._last_stamp_ns
 
     def read(self) -> EncoderReading | None:
         r, self._latest = self._latest, None
         return r
 
     def status(self) -> dict[str, str]:
-        return {"hw_encoder_msgs": str(self.received), "hw_malformed_msgs": str(self.malformed),
-                "plant_sim_subscribers": str(self._pub_set.get_subscription_count())}
-
-    def close(self) -> None:
-        """Zero current and disable, if the context still allows publishing (after SIGINT it does
-        not; plant_sim's set-point timeout then zeroes the current)."""
-        if not self._node.context.ok():
-            return
-        self._msg.effort = array.array("d", (0.0, 0.0))
-        self._pub_set.publish(self._msg)
-        self._pub_en.publish(Bool(data=False))
+        out = super().status()
+        out.update({"hw_encoder_msgs": str(self.received), "hw_malformed_msgs": str(self.malformed),
+                    "plant_sim_subscribers": str(self._pub_set.get_subscription_count())})
+        return out
 
 
-def make_backend(kind: str, node: Node, *, emulator_model: str = "full", emulator_seed: int = 0,
-                 dt_s: float = 1e-3) -> MotorBackend:
-    """Backend by name: ``sim`` (plant_sim over hardware topics) or ``emulator`` (in-process plant)."""
-    if kind == "sim":
-        return SimTopicBackend(node)
-    if kind == "emulator":
-        return EmulatorBackend(emulator_model, dt_s=dt_s, seed=emulator_seed)
-    raise ValueError(f"unknown backend {kind!r}; known: sim, emulator")
+def make_sim_backend(options: Mapping[str, Any], node: Any = None) -> SimTopicBackend:
+    """Entry point ``sim``: needs the driver's rclpy node."""
+    if node is None:
+        raise ValueError("the sim backend talks to plant_sim over topics: it needs the driver's rclpy node")
+    return SimTopicBackend(node)

@@ -107,11 +107,14 @@ class Stack:
         params_files: ``--params-file`` YAML files given to every node.
         parameter_overrides: node label -> {parameter: value}, merged over ``NodeSpec.parameters``.
         log_dir: where multi-process output goes (default: a temporary directory).
+        loop_thread: one_process: tick the nodes' loops in a thread of their own (True), in the
+            spinning thread (False), or (None, default) in a thread when there is more than one
+            loop (:class:`~shoulder_ros.nodes.loop.LoopDriver`).
     """
 
     def __init__(self, nodes: Sequence[NodeSpec | str], mode: str = "one_process", domain_id: int | None = None,
                  params_files: Sequence[str | Path] = (), parameter_overrides: Mapping[str, Mapping[str, Any]] | None = None,
-                 log_dir: str | Path | None = None):
+                 log_dir: str | Path | None = None, loop_thread: bool | None = None):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
         self.specs = [NodeSpec(n) if isinstance(n, str) else n for n in nodes]
@@ -132,6 +135,7 @@ class Stack:
             if not p.exists():
                 raise FileNotFoundError(f"params file {p} does not exist")
         self._log_dir_arg = log_dir
+        self.loop_thread = loop_thread
         self.log_dir: Path | None = None
         self.context = None
         self.executor = None
@@ -156,7 +160,7 @@ class Stack:
         rclpy.init(args=args, context=self.context, domain_id=self.domain_id)
         # the executor the node processes use (EventsExecutor): with SingleThreadedExecutor and the
         # loops on rcl timers, six nodes in one process ran their 1 kHz loops at 250-500 Hz
-        from .common import make_executor
+        from .shutdown import make_executor
 
         self.executor = make_executor([], context=self.context)
 
@@ -189,9 +193,13 @@ class Stack:
             self.nodes[spec.label] = node
             self.executor.add_node(node)
         # the nodes' deadline loops ticked from the spinning thread, as in a node process
-        from .common import LoopDriver, rate_loops
+        from .loop import LoopDriver, rate_loops
 
-        self._driver = LoopDriver(self.executor, rate_loops(self.nodes.values()))
+        # several loops in one process tick in a loop thread of their own, so they cannot starve
+        # the executor's callbacks and timers (nodes/loop.py, LoopDriver); one loop: as a node process
+        loops = rate_loops(self.nodes.values())
+        threaded = len(loops) > 1 if self.loop_thread is None else self.loop_thread
+        self._driver = LoopDriver(self.executor, loops, threaded=threaded)
 
     def command(self, spec: NodeSpec) -> list[str]:
         """The command line that runs ``spec`` as a process."""

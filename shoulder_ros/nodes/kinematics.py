@@ -42,8 +42,10 @@ from shoulder_ros.control.resolved_rate import ResolvedRateController
 from shoulder_ros.model.kinematics import motor_jacobian, rotation_matrix, tip_position, tip_velocity
 from shoulder_ros.model.parameters import load_robot_parameters
 
-from .common import (CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, DiagnosticsPublisher, ThrottledLog,
-                     declare_parameters, make_status, named, normalize_overrides, run_node, topic)
+from .contract import CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, named, topic
+from .diagnostics import DiagnosticsPublisher, ThrottledLog, make_status
+from .parameters import declare_parameters, normalize_overrides
+from .shutdown import run_node
 
 __all__ = ["Kinematics", "DEFAULTS", "QUERY_TOPIC", "QUERY_RESULT_TOPIC", "main"]
 

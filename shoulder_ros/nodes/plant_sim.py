@@ -7,7 +7,7 @@ hardware-level topics of ``msg_config/contract.yaml``.
   zero (the drive's own watchdog).
 - the steps (``sync: clock``; in ``command`` mode the same while no set-points arrive, see below):
   every tick advances the plant by ``1/rate_hz`` times the periods it serves (``deadlines_passed``
-  of :class:`~shoulder_ros.nodes.common.RateLoop`), up to ``max_catchup_steps``, so simulated time
+  of :class:`~shoulder_ros.nodes.loop.RateLoop`), up to ``max_catchup_steps``, so simulated time
   keeps pace with wall time; beyond that the periods are dropped and counted, so under overload
   simulated time slows down instead of integrating long stretches under a stale command, which
   destabilised the loop. In deadline mode the loop itself runs a late tick at once and a backlog of
@@ -25,7 +25,7 @@ hardware-level topics of ``msg_config/contract.yaml``.
   as the stamp; ``realtime_factor`` r scales the loop rate (the loop period is 1/(r rate_hz) of
   wall time while each tick still advances 1/rate_hz of simulated time). Nodes that should follow
   it run with ``use_sim_time:=true`` and ``loop_mode:=timer``.
-- ``sync`` (:class:`~shoulder_ros.control.device_sync.SyncStepper`, which has the precise rules):
+- ``sync`` (:class:`~shoulder_ros.sim.device_sync.SyncStepper`, which has the precise rules):
   ``command`` (default) slaves the device clock to the driver like a synchronous fieldbus (EtherCAT
   distributed clocks, ros2_control's read/update/write cycle): a set-point arriving when the next
   step is due (at least half a period after the previous step run by a set-point, and simulated
@@ -44,6 +44,17 @@ hardware-level topics of ``msg_config/contract.yaml``.
   period ahead of the loop's grid, so ``device`` stamps may lead wall time by up to a period. With
   ``publish_clock``, ``realtime_factor`` != 1 or ``use_sim_time`` the device is not on wall time and
   ``clock`` is used whatever ``sync`` says (diagnostics ``sync``).
+- One clock (device time): the device is a :class:`~shoulder_ros.sim.device.SimulatedDevice`; its
+  clock (start + simulated time) stamps every ``hw/encoders`` sample, and the driver stamps the
+  torques it applies with it too, so every message an analysis uses is on the device clock. When
+  the host cannot keep real time the device clock slows down for everyone (dropped periods are
+  not integrated); each drop is logged as a gap in device time, published in diagnostics
+  (``gaps``: ``t0:t1:reason`` items separated by ``;``, device-clock seconds, the gaps since the
+  previous diagnostics; ``gaps_total``; ``device_time_s``; ``lag_s`` = wall minus device clock),
+  which ``recording_from_bag`` turns into ``meta["bad_spans"]``.
+- ``sync: lockstep`` (the lockstep stack, :mod:`shoulder_ros.nodes.lockstep`): every set-point runs
+  exactly one step and publishes its sample; the loop never steps (:meth:`PlantSim.prime` publishes
+  the first sample).
 - Overruns (ticks that served more than one period) and dropped steps are counted in diagnostics.
 """
 from __future__ import annotations
@@ -55,72 +66,67 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from shoulder_ros.control.device_sync import SYNC_MODES, SyncStepper
-from shoulder_ros.model import Plant, SensorModel, load_model
 from shoulder_ros.model.plant import PlantStream
+from shoulder_ros.sim.device import SimulatedDevice
+from shoulder_ros.sim.device_sync import SYNC_MODES, SyncStepper
 
-from .common import (LOOP_SUB_QOS, CallbackCpu, MOTOR_JOINTS, PUB_QOS, CMD_SUB_QOS, DiagnosticsPublisher, NameIndex,
-                     RateLoop, configure_realtime, declare_parameters, hw_topic, make_status, make_timing_trace,
-                     normalize_overrides, now_ns, realtime_values, release_realtime, run_node, s_to_stamp,
-                     save_timing_trace, set_stamp_ns, stamp_to_s)
+from .contract import CMD_SUB_QOS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, NameIndex, hw_topic, s_to_stamp, set_stamp_ns, stamp_to_s
+from .loop import now_ns
+from .loop_node import LoopNode
+from .shutdown import run_node
 
-__all__ = ["PlantSim", "DEFAULTS", "main"]
-
-DEFAULTS: dict[str, Any] = {
-    "model": "nominal",  # nominal | full | path to a model YAML
-    "seed": 0,
-    "rate_hz": 1000.0,
-    "realtime_factor": 1.0,
-    "publish_clock": False,
-    "loop_mode": "deadline",  # deadline (absolute monotonic deadlines) | timer (rcl timer, follows /clock), see nodes/common.py
-    "loop_max_catch_up": 5,  # deadline mode: a backlog of up to this many periods runs late, back to back; older ones are skipped
-    "initial_pitch_deg": 0.0,
-    "initial_yaw_deg": 0.0,
-    "stamp_clock": "device",  # device: start + simulated time | wall: node clock at sampling
-    "true_state_every": 10,  # publish plant_sim/true_state every N ticks (100 Hz)
-    "setpoint_timeout_s": 0.1,
-    "max_catchup_steps": 3,  # more missed periods are dropped (sim time slows) rather than integrated open-loop
-    "sync": "command",  # command: a set-point runs the due step at once (device clock slaved to the driver) | clock: own loop only
-    "diagnostics_period_s": 1.0,
-    "loop_stats_window_s": 10.0,  # loop rate/period/CPU statistics in diagnostics over this window
-    "realtime_priority": 0,  # 1-99: SCHED_FIFO for every thread of the process (nodes/realtime.py); 0 = off
-    "cpu_dma_latency_us": -1,  # >= 0: PM QoS CPU wake-up latency request (0 = idle CPUs poll; nodes/realtime.py); -1 = off
-    "timing_trace_file": "",  # "" = off; else the loop's event times to this .npz at shutdown (nodes/timing_trace.py)
-}
+__all__ = ["PlantSim", "DEFAULTS", "main", "format_gaps"]
 
 
-class PlantSim(Node):
+def format_gaps(gaps) -> str:
+    """Gap events as the diagnostics value ``t0:t1:reason;...`` (device-clock seconds)."""
+    return ";".join(f"{g.t0_s:.6f}:{g.t1_s:.6f}:{g.reason}" for g in gaps)
+
+
+class PlantSim(LoopNode):
     """See the module docstring."""
 
+    NODE_DEFAULTS: dict[str, Any] = {
+        "model": "nominal",  # nominal | full | path to a model YAML
+        "seed": 0,
+        "realtime_factor": 1.0,
+        "publish_clock": False,
+        "initial_pitch_deg": 0.0,
+        "initial_yaw_deg": 0.0,
+        "stamp_clock": "device",  # device: start + simulated time | wall: node clock at sampling
+        "true_state_every": 10,  # publish plant_sim/true_state every N ticks (100 Hz)
+        "setpoint_timeout_s": 0.1,
+        "max_catchup_steps": 3,  # more missed periods are dropped (sim time slows) rather than integrated open-loop
+        "sync": "command",  # command: a set-point runs the due step at once (device clock slaved to the driver) | clock: own loop only
+    }
+    # sample: each measurement published (header stamp and system time of arrival of the set-point
+    # that triggered it, NaN for a step of the own loop; publish time; steps run)
+    TRACE_CHANNELS = {"sample": ("setpoint_stamp_s", "setpoint_arrival_s", "published_s", "steps")}
+    DIAGNOSTICS_KIND = "plant"
+
     def __init__(self, *, context=None, parameter_overrides=None, node_name: str = "plant_sim", **kwargs) -> None:
-        super().__init__(node_name, context=context, parameter_overrides=normalize_overrides(parameter_overrides),
-                         **kwargs)
-        p = self.params = declare_parameters(self, DEFAULTS)
+        super().__init__(node_name, context=context, parameter_overrides=parameter_overrides, **kwargs)
+        p = self.params
         if not p["realtime_factor"] > 0:
             raise ValueError("realtime_factor must be positive")
-        # sample: each measurement published (header stamp and system time of arrival of the set-point
-        # that triggered it, NaN for a step of the own loop; publish time; steps run)
-        self.trace = make_timing_trace(self, p["timing_trace_file"], {
-            "sample": ("setpoint_stamp_s", "setpoint_arrival_s", "published_s", "steps")})
-        self._setpoint_stamp_s = self._setpoint_wall_s = math.nan
-        self.cfg = load_model(p["model"])
-        self.plant = Plant(self.cfg)
-        self.sensors = SensorModel(self.cfg, seed=p["seed"])
-        self.kt = self.cfg.robot.motor.torque_constant_nm_per_a
-        self.dt_s = 1.0 / p["rate_hz"]
-        self.x = self.plant.rest_state(pitch_rad=math.radians(p["initial_pitch_deg"]),
-                                       yaw_rad=math.radians(p["initial_yaw_deg"]))
-        self.sim_time_s = 0.0
-        self._t0_ns: int | None = None  # device clock origin (system time at the first tick, ns)
         if p["stamp_clock"] not in ("device", "wall"):
             raise ValueError(f"stamp_clock must be 'device' or 'wall', got {p['stamp_clock']!r}")
-        if p["sync"] not in SYNC_MODES:
-            raise ValueError(f"sync must be one of {SYNC_MODES}, got {p['sync']!r}")
+        if p["sync"] not in SYNC_MODES + ("lockstep",):
+            raise ValueError(f"sync must be one of {SYNC_MODES + ('lockstep',)}, got {p['sync']!r}")
+        self._setpoint_stamp_s = self._setpoint_wall_s = math.nan
+        self.dt_s = 1.0 / p["rate_hz"]
+        self.device = SimulatedDevice(p["model"], self.dt_s, seed=p["seed"],
+                                      initial_pitch_rad=math.radians(p["initial_pitch_deg"]),
+                                      initial_yaw_rad=math.radians(p["initial_yaw_deg"]))
+        self.cfg = self.device.cfg
+        self.plant = self.device.plant
+        self.sensors = self.device.sensors
+        self.kt = self.device.kt
+        self._origin_set = False
         # slaving the device clock to set-point arrivals needs a real-time device on wall time: not
         # when plant_sim is the time source (/clock, realtime_factor) or itself follows /clock
         sim_time = bool(self.get_parameter("use_sim_time").value)
@@ -129,18 +135,13 @@ class PlantSim(Node):
         if self.sync_mode != p["sync"]:
             self.get_logger().info("sync: command needs real time on the wall clock (no publish_clock, "
                                    "realtime_factor 1, no use_sim_time); stepping on the own clock")
-        self.stepper = SyncStepper(self.dt_s, self.sync_mode, p["max_catchup_steps"])
-        self.steps = 0
+        self.stepper = SyncStepper(self.dt_s, "clock" if self.sync_mode == "lockstep" else self.sync_mode,
+                                   p["max_catchup_steps"])
         self.overrun_ticks = 0
         self.setpoint_timeouts = 0
-        self.current_a = np.zeros(2)
-        self.enabled = False
+        self.gaps_total = 0
         self._setpoint_t: float | None = None
-        # the per-sample path: fixed-dt stepping with preallocated buffers; the true signals of the
-        # latest step are kept as a row (layout.OUTPUT_NAMES order) and named only on demand
-        self._stream = self.plant.stream(self.dt_s)
-        self._y: list[float] = self._stream.outputs(self.x, 0.0, 0.0, False).tolist()
-        self._link = bool(self.sensors.link_encoders)
+        self._link = self.device.link_encoders
         names = list(MOTOR_JOINTS) + (["shoulder_pitch", "shoulder_yaw"] if self._link else [])
         n = len(names)
         self._enc = JointState(name=names, velocity=[math.nan] * n)
@@ -151,18 +152,55 @@ class PlantSim(Node):
         self.pub_enc = self.create_publisher(JointState, hw_topic("hw/encoders"), PUB_QOS)
         self.pub_true = self.create_publisher(JointState, hw_topic("plant_sim/true_state"), PUB_QOS)
         self.pub_clock = self.create_publisher(Clock, "/clock", PUB_QOS) if p["publish_clock"] else None
-        self.callback_cpu = CallbackCpu()
-        self.create_subscription(JointState, hw_topic("hw/current_setpoint"), self.callback_cpu.wrap(self._on_setpoint),
+        self.create_subscription(JointState, hw_topic("hw/current_setpoint"), self.guarded(self._on_setpoint),
                                  LOOP_SUB_QOS)
-        self.create_subscription(Bool, hw_topic("hw/enable"), self._on_enable, CMD_SUB_QOS)
-        self.loop = RateLoop(self, p["rate_hz"] * p["realtime_factor"], self._tick, p["loop_mode"],
-                             p["loop_max_catch_up"])
-        self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
-        # last, so a constructor that fails leaves the process's scheduling alone (threads started
-        # later by these threads inherit SCHED_FIFO; in one process it applies to every node in it)
-        self.realtime_setup, self._cpu_latency = configure_realtime(self, p["realtime_priority"],
-                                                                    p["cpu_dma_latency_us"])
+        self.create_subscription(Bool, hw_topic("hw/enable"), self.guarded(self._on_enable), CMD_SUB_QOS)
+        self.start_loop(self._tick, p["rate_hz"] * p["realtime_factor"])
 
+    # --- the device's state, as views ---------------------------------------------------------------
+    @property
+    def x(self) -> np.ndarray:
+        return self.device.x
+
+    @x.setter
+    def x(self, value: np.ndarray) -> None:
+        self.device.x = value
+
+    @property
+    def current_a(self) -> np.ndarray:
+        """The held set-point currents (A, [right, left])."""
+        return np.array(self.device.current_a)
+
+    @current_a.setter
+    def current_a(self, value) -> None:
+        self.device.set_setpoint(value, self.device.enabled)
+
+    @property
+    def enabled(self) -> bool:
+        return self.device.enabled
+
+    @enabled.setter
+    def enabled(self, value: bool) -> None:
+        self.device.set_setpoint(self.device.current_a, value)
+
+    @property
+    def steps(self) -> int:
+        return self.device.steps
+
+    @property
+    def sim_time_s(self) -> float:
+        return self.device.sim_time_s
+
+    @property
+    def dropped_steps(self) -> int:
+        return self.stepper.dropped
+
+    @property
+    def signals(self) -> dict[str, float]:
+        """Every true signal after the latest step (``<body>/<quantity>``, SI units), named on demand."""
+        return PlantStream.as_signals(self.device.outputs)
+
+    # --- callbacks and loop -------------------------------------------------------------------------
     def _on_setpoint(self, msg: JointState) -> None:
         try:
             cur = self._setpoint_index(msg, "effort")
@@ -170,6 +208,9 @@ class PlantSim(Node):
             return
         if math.isfinite(cur[0]) and math.isfinite(cur[1]):
             self.current_a = cur
+            if self.sync_mode == "lockstep":  # every set-point is one step (the lockstep stack)
+                self._advance(1)
+                return
             self._setpoint_t = t = time.monotonic()
             if self.stepper.on_setpoint(t):  # sync: command, the step was due: run it now
                 if self.trace is not None:
@@ -181,17 +222,15 @@ class PlantSim(Node):
     def _on_enable(self, msg: Bool) -> None:
         self.enabled = bool(msg.data)
 
-    @property
-    def dropped_steps(self) -> int:
-        return self.stepper.dropped
-
-    @property
-    def signals(self) -> dict[str, float]:
-        """Every true signal after the latest step (``<body>/<quantity>``, SI units), named on demand
-        (the values of ``Plant.signals`` at the state and command of that step)."""
-        return PlantStream.as_signals(self._y)
+    def prime(self) -> None:
+        """Publish the sample of the current state without stepping (the lockstep stack's first
+        read: the state at the device clock's origin)."""
+        with self.lock:
+            self._advance(0)
 
     def _tick(self, now_s: float, deadlines: int) -> None:
+        if self.sync_mode == "lockstep":
+            return
         if deadlines > 1:
             self.overrun_ticks += 1
         t = time.monotonic()
@@ -199,33 +238,31 @@ class PlantSim(Node):
             self.current_a = np.zeros(2)
             self._setpoint_t = None
             self.setpoint_timeouts += 1
+        dropped0 = self.stepper.dropped
         n = self.stepper.on_tick(t, deadlines)
-        if n or self.sync_mode == "clock":  # clock: a measurement every tick, as before
-            self._advance(n)
+        dropped = self.stepper.dropped - dropped0
+        if n or dropped or self.sync_mode == "clock":  # clock: a measurement every tick, as before
+            self._advance(n, dropped)
 
-    def _advance(self, n: int) -> None:
-        """Run ``n`` steps under the held set-point, then sample and publish the measurement."""
-        kt = self.kt
-        tau_r, tau_l = kt * float(self.current_a[0]), kt * float(self.current_a[1])
-        enabled = self.enabled
-        stream = self._stream
-        for _ in range(n):
-            self.x = stream.step(self.x, tau_r, tau_l, enabled, self.sim_time_s)
-            self.sim_time_s += self.dt_s
-            self.steps += 1
-        y = self._y = stream.outputs(self.x, tau_r, tau_l, enabled).tolist()
-        m = self.sensors.sample_outputs(self.sim_time_s, y)
+    def _advance(self, n: int, dropped: int = 0) -> None:
+        """Run ``n`` steps under the held set-point (``dropped`` periods not run are logged as a
+        gap), then sample and publish the measurement."""
+        dev = self.device
+        if not self._origin_set and self.pub_clock is None:  # the device clock starts at the first step
+            if dev.steps == 0:
+                dev.set_origin(now_ns(self) * 1e-9)
+            self._origin_set = True
+        dev.advance(n, dropped)
+        m = dev.sample_raw()
         e = self._enc
         if self.pub_clock is not None:
-            stamp = s_to_stamp(self.sim_time_s)
+            stamp = s_to_stamp(dev.sim_time_s)
             self.pub_clock.publish(Clock(clock=stamp))
             e.header.stamp = stamp
         elif self.params["stamp_clock"] == "wall":
             set_stamp_ns(e.header.stamp, now_ns(self))
-        else:  # the simulated device's clock: wall time at the first tick + simulated time (lags wall
-            if self._t0_ns is None:  # time when steps are dropped, so velocities from differences stay right)
-                self._t0_ns = now_ns(self) - round(self.sim_time_s * 1e9)
-            set_stamp_ns(e.header.stamp, self._t0_ns + round(self.sim_time_s * 1e9))
+        else:  # the simulated device's clock: wall time at the first step + simulated time
+            set_stamp_ns(e.header.stamp, dev.device_time_ns)
         if self._link:  # m: counts of motor_right, motor_left, shoulder_pitch, shoulder_yaw; currents right, left
             e.position = array.array("d", m[:4])
             e.effort = array.array("d", (m[4], m[5], math.nan, math.nan))
@@ -235,36 +272,34 @@ class PlantSim(Node):
         self.pub_enc.publish(e)
         if self.trace is not None:
             self.trace.add("sample", self._setpoint_stamp_s, self._setpoint_wall_s, time.time(), n)
-        if self.steps % max(1, self.params["true_state_every"]) < n:
+        if n and dev.steps % max(1, self.params["true_state_every"]) < n:
             t = self._true
             t.header.stamp = e.header.stamp
-            t.position = array.array("d", y)  # layout.OUTPUT_NAMES order, as the names of self._true
+            t.position = array.array("d", dev.outputs)  # layout.OUTPUT_NAMES order, as the names of self._true
             self.pub_true.publish(t)
 
-    def _diagnostics(self) -> list[DiagnosticStatus]:
+    def status(self) -> tuple[int, str, dict[str, Any]]:
         level, msg = DiagnosticStatus.OK, "ok"
         if self.dropped_steps:
             level, msg = DiagnosticStatus.WARN, "simulation fell behind real time (steps dropped)"
+        gaps = self.device.take_gaps()
+        self.gaps_total += len(gaps)
+        dev_t = self.device.device_time_s
+        sig = self.signals
         values = {"model": self.cfg.name, "sim_time_s": self.sim_time_s, "steps": self.steps,
                   "overrun_ticks": self.overrun_ticks, "dropped_steps": self.dropped_steps,
                   **self.stepper.stats(),
                   "enabled": self.enabled, "setpoint_timeouts": self.setpoint_timeouts,
                   "current_right_a": float(self.current_a[0]), "current_left_a": float(self.current_a[1]),
-                  "pitch_deg": math.degrees(self.signals["shoulder_pitch/position"]),
-                  "yaw_deg": math.degrees(self.signals["shoulder_yaw/position"]),
-                  "realtime_factor": self.params["realtime_factor"]}
-        values.update(self.loop.stats())
-        values.update(realtime_values(self.realtime_setup, self.callback_cpu))
-        values.update({f"window_{k}": v for k, v in self.loop.window_stats(self.params["loop_stats_window_s"]).items()})
-        return [make_status(f"{self.get_name()}: plant", level, msg, values)]
+                  "pitch_deg": math.degrees(sig["shoulder_pitch/position"]),
+                  "yaw_deg": math.degrees(sig["shoulder_yaw/position"]),
+                  "realtime_factor": self.params["realtime_factor"],
+                  "device_time_s": f"{dev_t:.6f}", "lag_s": (now_ns(self) * 1e-9 - dev_t) if self._origin_set else 0.0,
+                  "gaps": format_gaps(gaps), "gaps_total": self.gaps_total}
+        return level, msg, values
 
-    def destroy_node(self) -> None:
-        self.loop.stop()
-        try:
-            save_timing_trace(self, self.trace)
-        finally:
-            release_realtime(self._cpu_latency)
-            super().destroy_node()
+
+DEFAULTS: dict[str, Any] = PlantSim.defaults()
 
 
 def main(args=None) -> None:

@@ -35,8 +35,10 @@ from __future__ import annotations
 
 import os
 import sys
+from typing import Any
 
-__all__ = ["set_process_fifo_priority", "set_process_scheduling", "scheduling_summary", "CpuLatencyRequest"]
+__all__ = ["set_process_fifo_priority", "set_process_scheduling", "scheduling_summary", "CpuLatencyRequest",
+           "configure_realtime", "realtime_values", "release_realtime"]
 
 MAX_PRIORITY = 99
 
@@ -156,3 +158,43 @@ class CpuLatencyRequest:
 
     def __repr__(self) -> str:
         return f"CpuLatencyRequest({self.max_latency_us} us, {'held' if self.active else 'released'})"
+
+
+def configure_realtime(node: Any, priority: int, cpu_dma_latency_us: int = -1) -> tuple[str, CpuLatencyRequest | None]:
+    """Parameters ``realtime_priority`` and ``cpu_dma_latency_us`` of a loop node
+    (:mod:`shoulder_ros.nodes.realtime`). Priority 0 leaves the scheduling alone, 1-99 puts every
+    thread of the process under SCHED_FIFO at that priority; latency -1 leaves the CPU idle states
+    alone, >= 0 holds a PM QoS request (release it in ``destroy_node``). A refusal by the system is
+    logged as a warning and the node runs on without it (as ros2_control's controller manager does);
+    values out of range raise ValueError. Returns (summary for diagnostics, the request or None)."""
+    if priority == 0:
+        summary = scheduling_summary()
+    else:
+        try:
+            summary = set_process_fifo_priority(priority)
+        except PermissionError as exc:
+            node.get_logger().warning(f"{exc}; running without real-time priority")
+            summary = f"{scheduling_summary()} (SCHED_FIFO {priority} refused)"
+    request = None
+    if cpu_dma_latency_us != -1:
+        try:
+            request = CpuLatencyRequest(cpu_dma_latency_us)
+            summary += f"; cpu_dma_latency {cpu_dma_latency_us} us"
+        except (PermissionError, FileNotFoundError) as exc:
+            node.get_logger().warning(f"{exc}; CPU idle states left alone")
+            summary += f"; cpu_dma_latency {cpu_dma_latency_us} us refused"
+    return summary, request
+
+
+def realtime_values(realtime_setup: str, callback_cpu: Any) -> dict[str, Any]:
+    """Diagnostics values of a loop node's real-time settings and own CPU: ``scheduling`` (the
+    calling thread's policy now), ``realtime_setup`` (what :func:`configure_realtime` asked and
+    got) and ``callback_cpu_s`` (:class:`CallbackCpu`)."""
+    return {"scheduling": scheduling_summary(), "realtime_setup": realtime_setup, "callback_cpu_s": callback_cpu.seconds}
+
+
+def release_realtime(request: CpuLatencyRequest | None) -> None:
+    """Drop the PM QoS request :func:`configure_realtime` returned (None: nothing to do)."""
+    if request is not None:
+        request.release()
+

@@ -27,7 +27,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
 
 from shoulder_ros.io.bag_io import BagWriter
 from shoulder_ros.model.yamlio import safe_load_file
-from shoulder_ros.nodes.common import run_node
+from shoulder_ros.nodes.shutdown import run_node
 
 __all__ = ["Recorder", "main", "load_contract", "message_class"]
 
@@ -144,7 +144,7 @@ class Recorder(Node):
 def main(args: list[str] | None = None) -> None:
     """Console entry point: ``recorder --ros-args -p output:=bags/run1 -p storage:=mcap``.
 
-    Spun like every node process (:func:`~shoulder_ros.nodes.common.run_node`): a ``spin_once``
+    Spun like every node process (:func:`~shoulder_ros.nodes.shutdown.run_node`): a ``spin_once``
     loop that ends when SIGINT/SIGTERM shuts the context down, where an exception from a callback
     or wait interrupted by that shutdown is the shutdown, not an error (``rclpy.spin`` raised
     ``RCLError`` then, exit code 1). ``run_node`` then destroys the node, which closes the bag."""

@@ -24,8 +24,9 @@ from sensor_msgs.msg import JointState
 
 from shoulder_ros.control.teleop_keys import HELP, TeleopState, map_key
 
-from .common import (LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, declare_parameters, named, normalize_overrides,
-                     spin_executor, topic)
+from .contract import LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, named, topic
+from .parameters import declare_parameters, normalize_overrides
+from .shutdown import spin_executor
 
 __all__ = ["TeleopKeyboard", "TerminalKeys", "DEFAULTS", "main"]
 

@@ -24,11 +24,11 @@ from __future__ import annotations
 
 import array
 import os
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-__all__ = ["TimingTrace", "load_trace"]
+__all__ = ["TimingTrace", "load_trace", "make_timing_trace", "save_timing_trace"]
 
 
 class TimingTrace:
@@ -96,3 +96,25 @@ def load_trace(path: str) -> dict[str, dict[str, np.ndarray]]:
             ch["_dropped"] = np.asarray(z[f"{name}__dropped"])
             out[name] = ch
         return out
+
+
+def make_timing_trace(node: Any, path: str, channels: Mapping[str, Sequence[str]]) -> TimingTrace | None:
+    """Parameter ``timing_trace_file`` of a loop node: "" = no trace, else a
+    :class:`~shoulder_ros.nodes.timing_trace.TimingTrace` written to that path when the node is
+    destroyed (``~`` and environment variables expanded)."""
+    if not path:
+        return None
+    trace = TimingTrace(os.path.expandvars(os.path.expanduser(path)), channels)
+    node.get_logger().info(f"timing trace of {sorted(channels)} -> {trace.path} (written at shutdown)")
+    return trace
+
+
+def save_timing_trace(node: Any, trace: TimingTrace | None) -> None:
+    """Write ``trace`` (if any) at node shutdown; a failure is logged, never raised from destroy_node."""
+    if trace is None:
+        return
+    try:
+        trace.save()
+    except OSError as exc:
+        node.get_logger().error(f"timing trace not written to {trace.path}: {exc}")
+

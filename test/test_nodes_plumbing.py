@@ -1,4 +1,5 @@
-"""nodes/common.py: contract names, parameter coercion, RateLoop statistics (both modes)."""
+"""nodes/contract.py, parameters.py, loop.py, shutdown.py: contract names, parameter coercion, RateLoop
+statistics (every mode), the loop driver (single-threaded and threaded), shutdown helpers."""
 import math
 import time as _time
 
@@ -13,7 +14,7 @@ ROS_DOMAIN_ID = 147
 
 
 class _InjectedClock:
-    """Stands in for the ``time`` module of ``shoulder_ros.nodes.common`` (what RateLoop and
+    """Stands in for the ``time`` module of ``shoulder_ros.nodes.loop`` (what RateLoop and
     LoopDriver read): ``monotonic()`` is the real clock while :attr:`now` is None, else exactly
     :attr:`now`, which only the test moves. So a late tick or a stall is exactly as many periods as
     the test says, whatever the machine does meanwhile (a loaded VM sleeps 10+ ms too long and
@@ -31,7 +32,7 @@ class _InjectedClock:
 
 
 def test_contract_names():
-    from shoulder_ros.nodes.common import JOINT_STATE_NAMES, hw_topic, topic
+    from shoulder_ros.nodes.contract import JOINT_STATE_NAMES, hw_topic, topic
 
     assert topic("motor_driver/applied") == "motor_driver/applied"
     assert hw_topic("hw/encoders") == "hw/encoders"
@@ -41,7 +42,7 @@ def test_contract_names():
 
 
 def test_parameter_coercion(ros_context):
-    from shoulder_ros.nodes.common import declare_parameters, normalize_overrides
+    from shoulder_ros.nodes.parameters import declare_parameters, normalize_overrides
 
     overrides = normalize_overrides({"rate_hz": 500, "gains": (1, 2), "flag": "yes"})
     node = Node("coerce", context=ros_context, parameter_overrides=overrides)
@@ -59,7 +60,7 @@ def test_parameter_coercion(ros_context):
 def test_rate_loop_ticks_and_window_stats(ros_context, mode):
     import time
 
-    from shoulder_ros.nodes.common import RateLoop
+    from shoulder_ros.nodes.loop import RateLoop
 
     node = Node(f"loop_{mode}", context=ros_context)
     seen = []  # (monotonic time in the tick, deadlines passed)
@@ -106,7 +107,8 @@ def test_timer_mode_counts_periods_on_the_timer_grid(ros_context):
     from rosgraph_msgs.msg import Clock
 
     from node_helpers import spin_until
-    from shoulder_ros.nodes.common import RateLoop, s_to_stamp
+    from shoulder_ros.nodes.contract import s_to_stamp
+    from shoulder_ros.nodes.loop import RateLoop
 
     node = Node("timer_grid", context=ros_context, parameter_overrides=[Parameter("use_sim_time", value=True)])
     src = Node("timer_grid_clock", context=ros_context)
@@ -142,7 +144,7 @@ def test_run_if_due_catches_up_a_bounded_backlog_and_skips_the_rest(ros_context)
     """The deadline grid logic on synthetic times: small lateness caught up (one tick per deadline,
     back to back, grid kept), a backlog above max_catch_up cut and counted, a long stall served by
     one tick with the grid's phase kept."""
-    from shoulder_ros.nodes.common import RateLoop
+    from shoulder_ros.nodes.loop import RateLoop
 
     node = Node("grid", context=ros_context)
     seen = []
@@ -215,8 +217,8 @@ def test_catch_up_ticks_spin_the_executor_in_between(ros_context, monkeypatch):
     from rclpy.duration import Duration
     from std_msgs.msg import Int32
 
-    from shoulder_ros.nodes import common
-    from shoulder_ros.nodes.common import LoopDriver, RateLoop
+    from shoulder_ros.nodes import loop as common
+    from shoulder_ros.nodes.loop import LoopDriver, RateLoop
 
     clock = _InjectedClock(now=1000.0)
     monkeypatch.setattr(common, "time", clock)
@@ -277,8 +279,8 @@ def test_loop_driver_ticks_on_absolute_deadlines_and_catches_up_late_ones(ros_co
 
     from rclpy.parameter import Parameter
 
-    from shoulder_ros.nodes import common
-    from shoulder_ros.nodes.common import LoopDriver, RateLoop, rate_loops
+    from shoulder_ros.nodes import loop as common
+    from shoulder_ros.nodes.loop import LoopDriver, RateLoop, rate_loops
 
     clock = _InjectedClock()  # the real clock until the test sets clock.now
     monkeypatch.setattr(common, "time", clock)
@@ -364,8 +366,8 @@ def test_loop_driver_staggers_the_loops_it_drives(ros_context, monkeypatch):
     grids' phases (the CI VM stalls for up to 0.8 s; the grids once restarted together there)."""
     import time
 
-    from shoulder_ros.nodes import common
-    from shoulder_ros.nodes.common import LoopDriver, RateLoop
+    from shoulder_ros.nodes import loop as common
+    from shoulder_ros.nodes.loop import LoopDriver, RateLoop
 
     clock = _InjectedClock(now=1000.0)
     monkeypatch.setattr(common, "time", clock)
@@ -461,7 +463,7 @@ def test_callback_cpu_counts_thread_cpu_of_nested_calls_once():
     wrapped call counted once, and an exception neither lost nor leaving the meter stuck."""
     import time
 
-    from shoulder_ros.nodes.common import CallbackCpu
+    from shoulder_ros.nodes.loop import CallbackCpu
 
     def busy(s=0.02):
         t = time.thread_time()
@@ -496,7 +498,7 @@ def test_context_outlives_tells_an_error_from_the_shutdown_it_coincides_with(ros
     import rclpy
     from rclpy.context import Context
 
-    from shoulder_ros.nodes.common import context_outlives
+    from shoulder_ros.nodes.shutdown import context_outlives
 
     ctx = Context()
     rclpy.init(context=ctx, domain_id=int(ros_env["ROS_DOMAIN_ID"]))

@@ -1,11 +1,11 @@
-"""SyncStepper (shoulder_ros.control.device_sync): plant_sim's stepping on its own clock or slaved to
+"""SyncStepper (shoulder_ros.sim.device_sync): plant_sim's stepping on its own clock or slaved to
 the set-points, on synthetic times (deterministic)."""
 import math
 
 import numpy as np
 import pytest
 
-from shoulder_ros.control.device_sync import SyncStepper
+from shoulder_ros.sim.device_sync import SyncStepper
 
 T = 1e-3
 
