@@ -147,6 +147,8 @@ def test_clean_shoulder_recording(shoulder_rec):
 
     res = check_recording(shoulder_rec, benchmark_model())
     assert _codes(res, "error", "warning") == [], [f.line() for f in res.findings]
+    by = res.standstill_by_channel
+    assert len(by) == 4 and np.array_equal(res.standstill, np.logical_and.reduce(list(by.values())))
     # encoder counts of robot.yaml: motors 1000, links 65536 counts per revolution
     assert res.quanta["joint_states/motor_right/position"] == pytest.approx(2 * math.pi / 1000, rel=1e-6)
     assert res.quanta["joint_states/shoulder_pitch/position"] == pytest.approx(2 * math.pi / 65536, rel=1e-6)
@@ -455,6 +457,7 @@ def test_standstill_segments_and_mask(rate, seed, analyst):
     # the mask travels with the recording
     out, res2, _notes = check_and_clean(rec, analyst)
     np.testing.assert_array_equal(standstill_mask(out), res2.standstill)
+    np.testing.assert_array_equal(standstill_mask(out, Q), res2.standstill_by_channel[Q])
 
 
 # ---------------------------------------------------------------------------------------- metadata
@@ -477,6 +480,10 @@ def test_plant_diagnostics_and_clocks(analyst):
     r.meta = {"time_base": {"joint_states": {"header_stamp": 10, "receive_time": 0},
                             "motor_driver/applied": {"header_stamp": 0, "receive_time": 10}}}
     assert "time_base" in _codes(check_recording(r, analyst), "warning")
+    r.meta = {"counts": {"joint_states": len(rec) - 40}}  # the bag lost 40 messages, the grid hides it
+    assert "bag_gaps" in _codes(check_recording(r, analyst), "warning")
+    r.meta = {"counts": {"joint_states": len(rec) + 3}}
+    assert check_recording(r, analyst).findings == [f for f in check_recording(rec, analyst).findings]
 
 
 # ------------------------------------------------------------------------------------------ speed

@@ -71,8 +71,9 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   sigma of its noise (unquantised; sigma robust from second differences): |v| < q / 0.1 s, motion
   the encoder cannot tell from rest over the window. 0.1 s = 2 / 20 Hz, the time the 20 Hz
   identification low-pass needs to settle, so a shorter stop is smeared by the filter anyway. The
-  mask (any scored position channel at rest) is ``CheckResult.standstill``; inverse dynamics must
-  not score those samples against a sign(v) friction law.
+  mask of the whole mechanism at rest (every position channel the model uses) is
+  ``CheckResult.standstill``, per joint ``standstill_by_channel`` (a motor stopped while the other
+  turns); inverse dynamics must not score samples at rest against a sign(v) friction law.
 - **Metadata** (bag recordings; keys filled by ``recording_from_bag`` or the recorder):
   ``bad_spans`` = [(t0, t1, reason), ...] in recording time (s): cut. ``dropped_steps`` (plant
   diagnostics): the plant skipped periods, so input and output are misaligned by up to that many
@@ -81,6 +82,8 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   ``CLOCK_TOL_PERIODS`` = 5 periods (and 10 ms) apart, with first stamps offset by the same
   amount (within 5 periods), mean topics on different clocks; ranges that do not overlap, the
   same: refused. ``time_base`` mixing header stamps and receive times across topics: a warning.
+  ``counts``: fewer ``joint_states`` messages than grid samples (more than 0.1 %) means the bag
+  alignment interpolated over gaps it does not locate: a warning.
 
 A cut keeps the longest clean segment, and is applied only when it keeps at least
 ``MIN_KEEP_FRACTION`` = 80 % of the samples (typically a bad start or end): a shorter remainder is
@@ -177,7 +180,7 @@ class CheckResult:
     n: int
     period_s: float
     findings: list[Finding]
-    standstill: np.ndarray  # bool (n,): any scored position channel at rest
+    standstill: np.ndarray  # bool (n,): every scored position channel at rest (the mechanism stopped)
     standstill_by_channel: dict[str, np.ndarray]
     saturated: np.ndarray  # bool (n,): a model input held at its extreme (clamp)
     keep: tuple[int, int]  # [i0, i1): the longest clean segment (the cut clean_recording makes)
@@ -458,7 +461,10 @@ class _Checker:
 
     # position channels -------------------------------------------------------------------------
     def _positions(self) -> list[str]:
-        return [c for c in self.used if c.endswith("/position") and not _is_input(c) and c not in self.drop]
+        """Measured position channels (``joint_states/...`` when there are any: not references)."""
+        pos = [c for c in self.used if c.endswith("/position") and not _is_input(c) and c not in self.drop]
+        js = [c for c in pos if c.startswith("joint_states/")]
+        return js or pos
 
     def positions(self) -> None:
         n = self.n
@@ -517,21 +523,24 @@ class _Checker:
             self.thresholds.setdefault("standstill_band", {})[c] = band
 
     def standstill(self) -> np.ndarray:
+        """Every position channel at rest (the mechanism stopped); per joint in ``standstill_by_channel``."""
         masks = list(self.standstill_by_channel.values())
-        out = np.zeros(self.n, dtype=bool)
-        for m in masks:
-            out |= m
+        if not masks:
+            return np.zeros(self.n, dtype=bool)
+        out = np.logical_and.reduce(masks)
         segs = _runs(out)
-        if segs:
+        single = [(c, m) for c, m in self.standstill_by_channel.items() if m.any()]
+        if segs or (len(masks) > 1 and single):
             tot = out.sum() * self.T
             where = ", ".join(f"{self.t[a]:.3g}-{self.t[b - 1]:.3g} s" for a, b in segs[:4])
             more = f" and {len(segs) - 4} more" if len(segs) > 4 else ""
-            chans = sorted(_joint(c) for c, m in self.standstill_by_channel.items() if m.any())
+            per = ", ".join(f"{_joint(c)} {m.sum() * self.T:.3g} s" for c, m in single) if len(masks) > 1 else ""
             self.add("standstill", "info", "position",
-                     f"{len(segs)} standstill segment(s), {tot:.3g} s in all ({100 * out.mean():.1f} %): {where}"
-                     f"{more} ({', '.join(chans)}; |v| below one encoder count per {STANDSTILL_S:g} s): physics, "
-                     "not error; samples at rest are not scored against sign(v) friction", segs[0][0],
-                     count=len(segs))
+                     f"{len(segs)} standstill segment(s) of the whole mechanism, {tot:.3g} s in all "
+                     f"({100 * out.mean():.1f} %){': ' + where + more if segs else ''}"
+                     f"{'; at rest per joint: ' + per if per else ''} (|v| below one encoder count per "
+                     f"{STANDSTILL_S:g} s): physics, not error; samples at rest are not scored against sign(v) "
+                     "friction", segs[0][0] if segs else None, count=len(segs))
         return out
 
     # units of angles (shoulder) -----------------------------------------------------------------
@@ -694,6 +703,13 @@ class _Checker:
                     self.add("clock", "error", "meta:topic_time_ranges",
                              f"{name} is offset from {ref[0]} by {de:.4g} s at both ends (stops {de:.4g} s, starts "
                              f"{ds:.4g} s apart): different clocks")
+        counts, base = meta.get("counts") or {}, "joint_states"
+        if isinstance(counts, dict) and isinstance(counts.get(base), (int, np.integer)) and self.n > 1:
+            missing = self.n - int(counts[base])
+            if missing > max(1, 0.001 * self.n):
+                self.add("bag_gaps", "warning", f"meta:counts",
+                         f"{base} has {int(counts[base])} messages for {self.n} grid samples: at least {missing} "
+                         "samples were interpolated over gaps in the bag (not located: no bad_spans)")
         tb = meta.get("time_base") or {}
         if len(tb) >= 2:
             kinds = {k: ("header" if v.get("header_stamp", 0) and not v.get("receive_time", 0) else
@@ -854,13 +870,15 @@ def check_and_clean(rec: Recording, family: Any = None, clean: bool = True,
     return out, res, notes
 
 
-def standstill_mask(rec: Recording) -> np.ndarray:
-    """Boolean mask (len(rec)) of samples at rest: from ``rec.meta["check"]`` when it matches the
-    recording, else from a fresh :func:`check_recording`."""
+def standstill_mask(rec: Recording, channel: str | None = None) -> np.ndarray:
+    """Boolean mask (len(rec)) of samples at rest: the whole mechanism, or one position ``channel``;
+    from ``rec.meta["check"]`` when it matches the recording, else from a fresh check."""
     chk = (rec.meta or {}).get("check")
-    if isinstance(chk, dict) and chk.get("samples") == len(rec):
-        m = np.zeros(len(rec), dtype=bool)
-        for a, b in chk.get("standstill", {}).get("spans", []):
-            m[int(a):int(b)] = True
-        return m
-    return check_recording(rec).standstill
+    if not (isinstance(chk, dict) and chk.get("samples") == len(rec)):
+        res = check_recording(rec)
+        return res.standstill if channel is None else res.standstill_by_channel.get(channel, np.zeros(len(rec), bool))
+    block = chk.get("standstill", {}) if channel is None else chk.get("standstill_by_channel", {}).get(channel, {})
+    m = np.zeros(len(rec), dtype=bool)
+    for a, b in block.get("spans", []):
+        m[int(a):int(b)] = True
+    return m
