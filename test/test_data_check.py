@@ -393,6 +393,22 @@ def test_velocity_only_seam(analyst):
     assert seams and abs(seams[0].row - (i + 1)) <= 1, [f.line() for f in res.findings]
 
 
+def test_single_sample_outlier_is_repaired(analyst):
+    rec = axis_recording(1000.0, 1, duration=8.0)
+    q = rec.channels[Q].copy()
+    rows = np.array([3000, 6100])
+    bad = q.copy()
+    bad[rows] += np.array([0.5, -40 * QUANTUM])  # glitches: 0.5 rad and 40 counts
+    res = check_recording(Recording(rec.t, {U: rec.channels[U], Q: bad}), analyst)
+    assert _codes(res, "error") == ["outlier"]
+    (f,) = res.blocking(clean=False)
+    assert f.row == 3000 and f.count == 2 and f.fix == "repair"
+    cleaned, lines = clean_recording(Recording(rec.t, {U: rec.channels[U], Q: bad}), res)
+    assert "2 outlier(s)" in lines[0] and len(cleaned) == len(rec)
+    assert np.max(np.abs(cleaned.channels[Q] - q)) <= QUANTUM  # the mean of two neighbours: within a count
+    assert check_recording(cleaned, analyst).ok(clean=False)
+
+
 # ------------------------------------------------------------------------------------- saturation
 def test_saturated_input_mask(analyst):
     rec = axis_recording(1000.0, 0, duration=12.0)

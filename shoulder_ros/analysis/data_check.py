@@ -10,8 +10,8 @@ nothing is cut or resampled silently.
 Severities:
 
 - ``error``: no verdict possible as the data stands. ``fix`` says whether :func:`clean_recording`
-  can repair it (``cut``, ``resample``, ``drop``); without a fix, or with ``--no-clean``, the CLI
-  refuses (exit 2).
+  can repair it (``cut``, ``resample``, ``drop``, ``repair``); without a fix, or with
+  ``--no-clean``, the CLI refuses (exit 2).
 - ``handled``: an error that :func:`clean_recording` repaired (``done`` says how).
 - ``warning``: a verdict is possible but the data limits it (saturated input, mixed time bases).
 - ``info``: physics, not a data fault (standstill segments).
@@ -49,6 +49,10 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   The limit is physical: a velocity jump dv alone is seen only when dv T / 2 clears that floor
   (several encoder counts per sample: a fine encoder or a fast axis); joined runs almost always
   also jump in position, which is seen from a few counts.
+- **Outliers**: a single sample out and back (steps A then B = -A within 25 %, both above the
+  seam floor, the steps around them under a tenth): an encoder or logging glitch, not motion (it
+  would need +-|A|/T^2 of acceleration within one period). Repaired by the mean of its two
+  neighbours (up to 0.1 % of the samples; more is a faulty sensor, refused).
 - **Units of angles** (shoulder model, or channels named as the shoulder contract): link
   angles are limited to +-65 deg = 1.134 rad (DESIGN, robot.yaml); beyond 1.6 rad the end stop
   (5000 N m/rad) would carry 2300 N m, 50x what both motors can apply at the link (2 x 9 x 20 A x
@@ -189,6 +193,7 @@ class CheckResult:
     resample: bool
     drop_channels: list[str]
     quanta: dict[str, float]
+    outliers: dict[str, np.ndarray] = field(default_factory=dict)  # channel -> rows repaired by interpolation
     thresholds: dict[str, Any] = field(default_factory=dict)
     elapsed_s: float = 0.0
 
@@ -350,6 +355,7 @@ class _Checker:
         self.resample = False
         self.drop: list[str] = []
         self.quanta: dict[str, float] = {}
+        self.outliers: dict[str, np.ndarray] = {}
         self.thresholds: dict[str, Any] = {}
         self.T = 0.0
         self.used, self.required = _used_channels(rec, family)
@@ -490,8 +496,29 @@ class _Checker:
                 floor = max(3.0 * q + 8.0 * _robust_std(r), SEAM_RATIO * p99,
                             1e-12 * max(float(np.nanmax(np.abs(x))), 1e-300))
                 cand = np.flatnonzero(fin & (a > floor))
+                # single-sample outliers (a spike out and back: steps A, B with B = -A, both above
+                # the floor, the steps around them ten times smaller)
+                A, B = d1[:-1], d1[1:]
+                big = np.maximum(np.abs(A), np.abs(B))
+                around = np.maximum(np.abs(np.r_[0.0, d1[:-2]]), np.abs(np.r_[d1[2:], 0.0]))
+                with np.errstate(invalid="ignore"):
+                    spike = ((np.abs(A) > floor) & (np.abs(B) > floor) & (A * B < 0) & (np.abs(A + B) <= 0.25 * big)
+                             & (around < 0.1 * big))
+                spikes = np.flatnonzero(spike) + 1  # sample index
+                if len(spikes):
+                    j = int(spikes[0])
+                    f = self.add("outlier", "error", c,
+                                 f"{len(spikes)} single-sample outlier(s) (an encoder or logging glitch: "
+                                 f"{x[j]:.6g} between {x[j - 1]:.6g} and {x[j + 1]:.6g})", j,
+                                 "repair" if len(spikes) <= 0.001 * n + 1 else None, len(spikes))
+                    if f.fix is None:
+                        f.message += "; too many to repair (a faulty sensor?)"
+                    self.outliers[c] = spikes
                 seams: list[int] = []
+                near = set(int(v) for sp in spikes for v in range(sp - 3, sp + 2))
                 for k in cand:
+                    if int(k) in near:
+                        continue
                     lo = a[max(0, k - win): max(0, k - 1)]
                     hi = a[k + 2: k + win + 1]
                     nb = np.concatenate((lo, hi))
@@ -776,7 +803,7 @@ def check_recording(rec: Recording, family: Any = None) -> CheckResult:
     ck.finish_cut(keep)
     res = CheckResult(rec.source, n, ck.T, ck.findings, standstill, ck.standstill_by_channel, saturated, keep,
                       ck.cut_rows, np.array(sorted(ck.breaks), dtype=int), ck.resample, ck.drop, ck.quanta,
-                      ck.thresholds)
+                      ck.outliers, ck.thresholds)
     res.elapsed_s = _time.perf_counter() - t0
     return res
 
@@ -811,6 +838,16 @@ def clean_recording(rec: Recording, result: CheckResult) -> tuple[Recording, lis
     if not fixed:
         return rec, lines
     out = rec
+    rep = {c: rows for c, rows in result.outliers.items() if any(f.fix == "repair" and f.channel == c for f in fixed)}
+    if rep:
+        ch = dict(out.channels)
+        for c, rows in rep.items():
+            x = np.asarray(ch[c], dtype=float).copy()
+            x[rows] = 0.5 * (x[rows - 1] + x[rows + 1])
+            ch[c] = x
+        out = Recording(out.t, ch, out.source, dict(out.meta))
+        lines.append("replaced " + ", ".join(f"{len(r)} outlier(s) of {c} (first row {int(r[0])})" for c, r in rep.items())
+                     + " by the mean of their neighbours")
     drop = [c for c in result.drop_channels if c in rec.channels]
     if drop:
         out = Recording(out.t, {k: v for k, v in out.channels.items() if k not in drop}, out.source, dict(out.meta))
@@ -832,7 +869,8 @@ def clean_recording(rec: Recording, result: CheckResult) -> tuple[Recording, lis
                      "measurements linear, inputs held)")
     for f in fixed:
         f.severity = "handled"
-        f.done = {"cut": "cut", "resample": "resampled onto the uniform grid", "drop": "channel dropped"}[f.fix]
+        f.done = {"cut": "cut", "resample": "resampled onto the uniform grid", "drop": "channel dropped",
+                  "repair": "replaced by the mean of its neighbours"}[f.fix]
     out.meta = dict(out.meta)
     out.meta["cleaning"] = list(lines)
     return out, lines
