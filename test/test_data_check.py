@@ -161,6 +161,18 @@ def test_clean_shoulder_recording(shoulder_rec):
         assert np.all(np.any(np.abs(np.abs(u[res.saturated]) - 2.0) < 1e-9, axis=1))
 
 
+@pytest.mark.parametrize("experiment, rate, seed", [("multisine", 250.0, 2), ("sweep_yaw", 1000.0, 4)])
+def test_clean_shoulder_experiments_other_rates_and_seeds(experiment, rate, seed):
+    from shoulder_ros.analysis.shoulder_family import ShoulderFamily
+    from shoulder_ros.analysis.virtual_experiment import run_experiment, to_recording
+    from shoulder_ros.model import load_model
+
+    truth = load_model("nominal").added("motor_friction", {"coulomb_friction_nm": 0.02})
+    rec = to_recording(run_experiment(truth, experiment, 4.0, seed=seed, rate_hz=rate))
+    res = check_recording(rec, ShoulderFamily(load_model("nominal")))
+    assert _codes(res, "error", "warning") == [], [f.line() for f in res.findings]
+
+
 def test_emps_real_data_passes():
     path = ROOT.parent / "shared" / "data" / "emps" / "DATA_EMPS.mat"
     if not path.is_file():

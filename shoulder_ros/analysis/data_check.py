@@ -99,7 +99,7 @@ from __future__ import annotations
 import math
 import time as _time
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -439,6 +439,7 @@ class _Checker:
             x = np.asarray(self.rec.channels[c], dtype=float)
             if x.shape != self.t.shape:
                 self.add("shape", "error", c, f"{x.size} values for {self.n} time stamps")
+                self.drop.append(c)  # not looked at again (the error refuses the recording)
                 continue
             bad = ~np.isfinite(x)
             if not bad.any():
