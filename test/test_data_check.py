@@ -228,6 +228,21 @@ def test_console_script_prints_no_traceback(tmp_path, model_yaml):
     assert p.returncode == 2 and "Traceback" not in p.stderr and "no such file" in p.stderr
 
 
+def test_unreadable_inputs_give_one_line(tmp_path, model_yaml, capsys):
+    (tmp_path / "x.mat").write_bytes(b"garbage")
+    (tmp_path / "bag").mkdir()
+    (tmp_path / "h.csv").write_text("a,b\n1,2\n")
+    cases = [(["check", str(tmp_path / "x.mat")], "not a readable MATLAB file"),
+             (["diagnose", str(tmp_path / "bag"), "--model", str(model_yaml)], "no metadata.yaml"),
+             (["export", str(tmp_path / "bag"), "--out", str(tmp_path / "o.csv")], "no metadata.yaml"),
+             (["compare", str(tmp_path / "h.csv"), "--model", str(model_yaml)], "no 't' column"),
+             (["compare", str(tmp_path / "h.csv"), "--model", str(tmp_path / "none.yaml")], "cannot load the model")]
+    for argv, what in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("shoulder-analyze: ") and what in err[0], (argv, err)
+
+
 def test_nan_at_the_start_is_cut_and_said(tmp_path, model_yaml, capsys, analyst):
     rec = axis_recording(1000.0, 2, duration=5.0)
     rec.channels[U][:25] = np.nan  # the first 25 ms before the driver published

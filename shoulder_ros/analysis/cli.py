@@ -80,7 +80,8 @@ def load_recording(path: str | Path, remap: dict[str, str] | None = None, family
     except (CsvFormatError, BagReadError) as exc:
         raise RecordingError(_one_line(exc)) from None
     except (OSError, ValueError, KeyError, TypeError) as exc:  # unreadable / malformed input file
-        raise RecordingError(f"{p}: cannot read: {type(exc).__name__}: {_one_line(exc)}") from None
+        msg = _one_line(exc)
+        raise RecordingError(msg if msg.startswith(str(p)) else f"{p}: cannot read: {type(exc).__name__}: {msg}") from None
     if not check:
         return rec
     rec, _res, notes = check_and_clean(rec, family, clean=clean, file=str(p))
@@ -427,7 +428,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"shoulder-analyze: {line}", file=sys.stderr)
     except (CsvFormatError, BagReadError, FileNotFoundError) as exc:
         print(f"shoulder-analyze: {_one_line(exc)}", file=sys.stderr)
+    except ValueError as exc:  # from a reader (export's bag alignment): input; from elsewhere: a bug
+        if not _raised_in_io(exc):
+            raise
+        print(f"shoulder-analyze: {_one_line(exc)}", file=sys.stderr)
     return 2
+
+
+def _raised_in_io(exc: BaseException) -> bool:
+    """True if ``exc`` was raised inside ``shoulder_ros/io`` (the readers), i.e. by the input data."""
+    tb = exc.__traceback__
+    last = None
+    while tb is not None:
+        last = tb.tb_frame.f_code.co_filename
+        tb = tb.tb_next
+    return last is not None and Path(last).parent.name == "io" and Path(last).parent.parent.name == "shoulder_ros"
 
 
 if __name__ == "__main__":

@@ -23,7 +23,10 @@ __all__ = ["load_emps"]
 
 def load_emps(path: str | Path, axis: str = "axis") -> Recording:
     """Read ``DATA_EMPS.mat`` or ``DATA_EMPS_PULSES.mat`` (scipy.io.loadmat) into a Recording."""
-    d = scipy.io.loadmat(str(path))
+    try:
+        d = scipy.io.loadmat(str(path))
+    except (scipy.io.matlab.MatReadError, NotImplementedError, ValueError, OSError) as exc:  # v7.3 = HDF5
+        raise ValueError(f"{path}: not a readable MATLAB file ({type(exc).__name__}: {exc})") from None
     for key in ("t", "qm", "vir", "gtau"):
         if key not in d:
             raise ValueError(f"{path}: not an EMPS data file (no {key!r})")
