@@ -509,11 +509,15 @@ def test_plant_diagnostics_and_clocks(analyst):
     r = Recording(rec.t, dict(rec.channels), meta={"dropped_steps": 3})
     (f,) = check_recording(r, analyst).blocking()
     assert f.code == "dropped_steps" and "3 step(s)" in f.message
-    r.meta["bad_spans"] = [(9.5, 10.0, "plant dropped steps")]
+    r.meta["bad_spans"] = [(9.5, 10.0, "joint_states: no message for 500 ms (stall)")]
     res = check_recording(r, analyst)
     assert res.ok() and not res.ok(clean=False)
     cleaned, _ = clean_recording(r, res)
-    assert cleaned.t[-1] < 9.5 and len(cleaned) == 9500
+    assert cleaned.t[-1] == pytest.approx(9.5) and len(cleaned) == 9501  # the span's ends are real messages
+    # a device gap: the device clock paused, no sample inside, the samples around stay consistent
+    r.meta = {"bad_spans": [(4.2, 4.2, "plant: dropped 3 steps"), (7.0005, 7.0005, "plant: dropped 1 steps")]}
+    res = check_recording(r, analyst)
+    assert res.ok(clean=False) and [f.count for f in res.findings if f.code == "bad_span"] == [2]
     r = Recording(rec.t, dict(rec.channels),
                   meta={"topic_time_ranges": {"joint_states": (0.0, 10.0), "motor_driver/applied": (0.2, 10.2)}})
     (f,) = check_recording(r, analyst).blocking()

@@ -79,7 +79,10 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   ``CheckResult.standstill``, per joint ``standstill_by_channel`` (a motor stopped while the other
   turns); inverse dynamics must not score samples at rest against a sign(v) friction law.
 - **Metadata** (bag recordings; keys filled by ``recording_from_bag`` or the recorder):
-  ``bad_spans`` = [(t0, t1, reason), ...] in recording time (s): cut. ``dropped_steps`` (plant
+  ``bad_spans`` = [(t0, t1, reason), ...] in recording time (s): the samples strictly inside are
+  cut (a stall the grid interpolated over, a clock jump); a span holding no sample (the device
+  clock paused while the host caught up, so the samples around it are consecutive in device time)
+  is reported as ``info`` and nothing is cut. ``dropped_steps`` (plant
   diagnostics): the plant skipped periods, so input and output are misaligned by up to that many
   periods; without ``bad_spans`` locating them it is refused. ``topic_time_ranges`` =
   {topic: (first, last)} (s): the recorder stops every topic together, so last stamps more than
@@ -689,6 +692,8 @@ class _Checker:
         meta = self.rec.meta or {}
         t = self.t
         spans = meta.get("bad_spans") or []
+        holding: list[tuple[float, float, str, np.ndarray]] = []
+        empty: list[tuple[float, float, str]] = []
         for sp in spans:
             try:
                 t0, t1 = float(sp[0]), float(sp[1])
@@ -696,13 +701,26 @@ class _Checker:
             except (TypeError, ValueError, IndexError):
                 self.add("meta", "warning", "meta:bad_spans", f"unreadable span {sp!r}")
                 continue
-            m = (t >= t0) & (t <= t1)
-            k = int(np.flatnonzero(m)[0]) if m.any() else int(np.searchsorted(t, t0))
-            self.add("bad_span", "error", "meta:bad_spans", f"{reason}: {t0:.6g}..{t1:.6g} s ({int(m.sum())} rows)",
-                     min(k, self.n - 1), "cut", int(m.sum()))
-            self.cut_rows |= m
-            if not m.any() and 0 < k < self.n:
-                self.breaks.add(k)
+            m = (t > t0) & (t < t1)  # samples strictly inside: the ends are real messages
+            (holding if m.any() else empty).append((t0, t1, reason, m) if m.any() else (t0, t1, reason))
+        if holding:
+            m_all = np.zeros(self.n, dtype=bool)
+            for *_x, m in holding:
+                m_all |= m
+            t0, t1, reason, m = holding[0]
+            more = f"; {len(holding) - 1} more span(s)" if len(holding) > 1 else ""
+            self.add("bad_span", "error", "meta:bad_spans",
+                     f"{reason}: {t0:.6g}..{t1:.6g} s ({int(m.sum())} rows){more}, {int(m_all.sum())} rows in all",
+                     int(np.flatnonzero(m)[0]), "cut", len(holding))
+            self.cut_rows |= m_all
+        if empty:
+            t0, t1, reason = empty[0]
+            more = f" and {len(empty) - 1} more" if len(empty) > 1 else ""
+            k = min(int(np.searchsorted(t, t0)), self.n - 1)
+            self.add("bad_span", "info", "meta:bad_spans",
+                     f"{len(empty)} marked span(s) holding no sample ({reason}: {t0:.6g}..{t1:.6g} s{more}): the "
+                     "samples around are consecutive on the recording's clock (a device clock that slowed "
+                     "down keeps its samples consistent); nothing cut", k, count=len(empty))
         dropped = meta.get("dropped_steps")
         if isinstance(dropped, dict):
             dropped = sum(int(v) for v in dropped.values())
@@ -734,7 +752,7 @@ class _Checker:
         counts, base = meta.get("counts") or {}, "joint_states"
         if isinstance(counts, dict) and isinstance(counts.get(base), (int, np.integer)) and self.n > 1:
             missing = self.n - int(counts[base])
-            if missing > max(1, 0.001 * self.n):
+            if missing > max(1, 0.001 * self.n) and not spans:
                 self.add("bag_gaps", "warning", f"meta:counts",
                          f"{base} has {int(counts[base])} messages for {self.n} grid samples: at least {missing} "
                          "samples were interpolated over gaps in the bag (not located: no bad_spans)")
