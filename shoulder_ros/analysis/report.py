@@ -44,11 +44,12 @@ from shoulder_ros.analysis.compare import ModeComparison  # noqa: E402
 from shoulder_ros.analysis.family import Recording  # noqa: E402
 
 __all__ = ["build_report", "write_report", "Report", "channel_unit", "signal_unit", "axis_units",
-           "decimate_minmax", "free_run_note", "render_generic", "FIG_WIDTH_IN", "DPI", "MAX_POINTS"]
+           "decimate_minmax", "free_run_note", "CATEGORY_LABELS", "render_generic", "FIG_WIDTH_IN", "DPI", "MAX_POINTS"]
 
 FIG_WIDTH_IN = 13.0  # <= 14 in at 100 dpi: fits a 1400 px page
 DPI = 100
 MAX_POINTS = 2400  # plotted points per line after min/max decimation
+CATEGORY_LABELS = ("candidate effect", "residual x input")  # axes of names, not quantities
 MAX_BINNED = 3  # channels with binned-residual figures (the largest starting-model NRMSE first)
 
 MODE_TITLE = {"free_run": "free run", "short_horizon": "short-horizon prediction",
@@ -309,7 +310,7 @@ def _finish(fig, top_in: float = 0.45, bottom_in: float = 0.55, hspace: float = 
                         hspace=hspace, wspace=wspace)
 
 
-def _style(ax, locators: bool = True) -> None:
+def _style(ax, locators: bool = True, nx: int = 8) -> None:
     from matplotlib.ticker import MaxNLocator
 
     ax.grid(True, lw=0.3, alpha=0.5)
@@ -318,7 +319,7 @@ def _style(ax, locators: bool = True) -> None:
         if ax.get_yscale() == "linear":
             ax.yaxis.set_major_locator(MaxNLocator(5))
         if ax.get_xscale() == "linear":
-            ax.xaxis.set_major_locator(MaxNLocator(8))
+            ax.xaxis.set_major_locator(MaxNLocator(nx))
 
 
 def _plot(ax, t, y, *args, **kw) -> None:
@@ -357,7 +358,7 @@ def _fig_overlay(rec: Recording, mode: str, before: ModeComparison | None, after
         ax.set_ylabel(f"{fld} ({unit})", fontsize=8)
         ar.set_ylabel(f"residual ({unit})", fontsize=8)
         ax.set_title(_short(c), fontsize=9, loc="left", fontweight="bold")
-        ar.set_title("residual = measured - predicted;  NRMSE (rel. err): " + ", ".join(errs), fontsize=8, loc="left")
+        ar.set_title("residual, NRMSE (rel. err): " + ", ".join(errs), fontsize=8, loc="left")
         for a in (ax, ar):
             _style(a)
     for a in axes[-1]:
@@ -448,7 +449,7 @@ def _fig_binned(ch: str, loc_before: Mapping | None, loc_after: Mapping | None, 
         ax.axhline(0.0, color="k", lw=0.4)
         ax.set_xlabel(f"{name.replace('_', ' ')} ({signal_unit(name, family)})", fontsize=8)
         ax.set_ylabel(f"residual ({unit})", fontsize=8)
-        _style(ax)
+        _style(ax, nx=5)
     ax = flat[len(names)]
     for loc, col, lab in ((loc_before, "C0", labels[0]), (loc_after, "C3", labels[1])):
         sp = (loc or {}).get("spectrum")
@@ -511,7 +512,7 @@ def _fig_white(cmp: ModeComparison, label: str, dt_s: float):
         ax.legend(fontsize=7, loc="lower right")
     lags = np.asarray(cmp.cross[names[0]]["lags"]) if names else np.zeros(1)
     ax.set_xlabel(f"largest |cross-correlation| over lags {int(lags.min())}..{int(lags.max())} samples (-)", fontsize=8)
-    ax.set_ylabel("residual x input", fontsize=8)
+    ax.set_ylabel(CATEGORY_LABELS[1], fontsize=8)
     ax.set_title("residual-input cross-correlation (red: outside the white-noise band)", fontsize=9, loc="left")
     _style(axes[0, 0])
     _style(ax, locators=False)
@@ -542,7 +543,7 @@ def _fig_ranking(rankings: Sequence[tuple[str, Sequence[Mapping]]]):
         ax.set_xlim(0, 1.35)
         what = "held-out gain" if held else "explained fraction of the residual"
         ax.set_xlabel(f"{what} (-)", fontsize=8)
-        ax.set_ylabel("candidate effect", fontsize=8)
+        ax.set_ylabel(CATEGORY_LABELS[0], fontsize=8)
         ax.set_title(title, fontsize=9, loc="left")
         _style(ax, locators=False)
     fig.text(0.01, 0.01, "green: found (significant), orange: not identifiable, grey: not significant", fontsize=7)
@@ -713,16 +714,24 @@ def build_report(rec: Recording, before: Mapping[str, ModeComparison],
         mode = str(result.get("mode", ""))
         parts.append(f"<h2>Error per step ({html.escape(MODE_TITLE.get(mode, mode))})</h2>"
                      + _step_table(steps, result.get("validation") if isinstance(result.get("validation"), Mapping) else None))
-    notes: list[str] = [str(n) for n in final_notes]
+    notes: list[str] = []
     for label, sk in (skipped or {}).items():
         for m, why in (sk or {}).items():
             notes.append(f"{MODE_TITLE.get(m, m)} not scored for the {label}: {why}")
     nr = {m: c.overall_nrmse for m, c in {**before, **after}.items()}
     frn = free_run_note(getattr(family, "kind", ""), {m: (after.get(m) or before.get(m)).overall_nrmse for m in nr})
     if frn:
-        notes.append(frn)
-    if notes:
-        parts.append("<h2>Notes</h2><ul class='notes'>" + "".join(f"<li>{html.escape(n)}</li>" for n in dict.fromkeys(notes)) + "</ul>")
+        notes.append(frn.split(":")[0] + " (an unstable or integrating plant drifts in free run): see the free-run "
+                     "section; short-horizon prediction and inverse dynamics are the meaningful modes.")
+    diag_notes = list(dict.fromkeys(str(n) for n in final_notes))
+    if notes or diag_notes:
+        parts.append("<h2>Notes</h2><ul class='notes'>"
+                     + "".join(f"<li>{html.escape(n)}</li>" for n in list(dict.fromkeys(notes)) + diag_notes[:3])
+                     + "</ul>")
+        if len(diag_notes) > 3:
+            parts.append(f"<details><summary>{len(diag_notes) - 3} more notes of the final diagnosis</summary>"
+                         "<ul class='notes'>" + "".join(f"<li>{html.escape(n)}</li>" for n in diag_notes[3:])
+                         + "</ul></details>")
     # 2. generic sections
     for key in _TOP_KEYS:
         if key in result:
