@@ -34,7 +34,7 @@ def _stack_recording(tmp_path, domain, with_plant: bool):
         stack.spin_for(0.5)  # discovery of the recorder's subscriptions
         lock.run(int(round(DURATION_S * 1000)))
         dev = (stack.nodes["plant_sim"].device if with_plant else stack.nodes["motor_driver"].backend.device)
-        origin = dev.origin_s
+        origin = dev.origin_ns
         rec_node = stack.nodes["recorder"]
         n = int(round(DURATION_S * 1000))
         assert stack.spin_until(lambda: all(rec_node._counts[t] >= n for t in TOPICS), 30.0), rec_node._counts
@@ -44,8 +44,8 @@ def _stack_recording(tmp_path, domain, with_plant: bool):
 @pytest.mark.parametrize("with_plant", [False, True], ids=["emulator", "plant_sim"])
 def test_lockstep_stack_and_virtual_experiment_agree_sample_for_sample(tmp_path, ros_domain_id, with_plant):
     live, origin = _stack_recording(tmp_path, ros_domain_id, with_plant)
-    data = run_experiment("nominal", EXPERIMENT, DURATION_S, SEED, origin_s=origin)
-    vbag = write_bag(data, tmp_path / "virtual", t0_ns=round(origin * 1e9))
+    data = run_experiment("nominal", EXPERIMENT, DURATION_S, SEED, origin_ns=origin)
+    vbag = write_bag(data, tmp_path / "virtual", t0_ns=origin)
     virt = recording_from_bag(vbag, topics=TOPICS, zoh_topics=("motor_driver/applied", "motor_commands"))
     assert live.t.size == virt.t.size == data.t.size
     assert np.array_equal(live.t, virt.t)

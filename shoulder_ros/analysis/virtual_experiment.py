@@ -92,12 +92,14 @@ class ExperimentData:
 
 def make_closed_loop(cfg: ModelConfig | str, experiment: str, duration_s: float, seed: int = 0,
                      rate_hz: float = 1000.0, origin_s: float = 0.0,
-                     driver: DriverSettings = DriverSettings()) -> tuple[ClosedLoop, EmulatorBackend]:
+                     driver: DriverSettings = DriverSettings(),
+                     origin_ns: int | None = None) -> tuple[ClosedLoop, EmulatorBackend]:
     """The closed loop of a virtual experiment: the truth model ``cfg`` in a lockstep emulator
-    (sensor seed ``seed``, clock origin ``origin_s``), the driver with ``driver`` settings, the
+    (sensor seed ``seed``, clock origin ``origin_s``, or exactly ``origin_ns``), the driver with ``driver`` settings, the
     controller (:data:`CONTROLLER_OPTIONS`) running ``experiment`` from the first sample on."""
     cfg = load_model(cfg) if isinstance(cfg, str) else cfg
-    backend = EmulatorBackend(cfg, dt_s=1.0 / rate_hz, seed=seed, stepping="lockstep", origin_s=origin_s)
+    backend = EmulatorBackend(cfg, dt_s=1.0 / rate_hz, seed=seed, stepping="lockstep", origin_s=origin_s,
+                              origin_ns=origin_ns)
     backend.configure()
     core = DriverCore(cfg.robot, backend, driver)
     pd = JointPDController(cfg.robot, **CONTROLLER_OPTIONS)
@@ -108,11 +110,13 @@ def make_closed_loop(cfg: ModelConfig | str, experiment: str, duration_s: float,
 
 def run_experiment(cfg: ModelConfig | str, experiment: str = "identification", duration_s: float = 60.0,
                    seed: int = 0, rate_hz: float = 1000.0,
-                   progress: Callable[[str], None] | None = None, origin_s: float = 0.0) -> ExperimentData:
-    """Run the closed loop for ``duration_s`` (see the module docstring)."""
+                   progress: Callable[[str], None] | None = None, origin_s: float = 0.0,
+                   origin_ns: int | None = None) -> ExperimentData:
+    """Run the closed loop for ``duration_s`` (see the module docstring); the device clock starts at
+    ``origin_s`` (or exactly ``origin_ns``), which only a comparison with a live run needs."""
     cfg = load_model(cfg) if isinstance(cfg, str) else cfg
     n = int(round(duration_s * rate_hz))
-    loop, backend = make_closed_loop(cfg, experiment, duration_s, seed, rate_hz, origin_s)
+    loop, backend = make_closed_loop(cfg, experiment, duration_s, seed, rate_hz, origin_s, origin_ns=origin_ns)
     origin_ns = backend.device.origin_ns
     t = np.zeros(n)
     pos = np.zeros((n, 4))
@@ -139,7 +143,7 @@ def run_experiment(cfg: ModelConfig | str, experiment: str = "identification", d
             last_report = time.perf_counter()
             progress(f"  simulated {t[k]:.1f} / {duration_s:g} s")
     return ExperimentData(t, tgt_p, tgt_v, cmd, app, pos, vel, eff, cfg.to_dict(), cfg.name, experiment, seed,
-                          origin_s)
+                          origin_ns * 1e-9)
 
 
 def to_recording(data: ExperimentData) -> Recording:

@@ -137,6 +137,11 @@ class MotorBackend(abc.ABC):
         ns = self.device_time_ns()
         return None if ns is None else ns * 1e-9
 
+    def take_gaps(self) -> list:
+        """Spans of device time the device could not run in real time since the last call
+        (objects with ``t0_s``, ``t1_s``, ``reason``; a simulated device logs them), for diagnostics."""
+        return []
+
     def set_reading_callback(self, callback: Callable[[EncoderReading], None]) -> bool:
         """Ask to be called with each new sample as soon as it arrives. True when supported
         (asynchronous sources: a topic, a receive thread); otherwise the driver polls :meth:`read`."""

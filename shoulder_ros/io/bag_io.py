@@ -436,6 +436,69 @@ def _monotone(time_ns: np.ndarray) -> np.ndarray:
     return order[keep]
 
 
+#: a gap in a topic's stamps longer than this many grid periods is a bad span (a catch-up of the
+#: device, up to plant_sim's max_catchup_steps = 3 periods, is not)
+STAMP_GAP_PERIODS = 5.0
+#: gap events of the device (diagnostics ``gaps``) that overlap or touch (within this, s) are one span
+GAP_MERGE_S = 1e-6
+
+
+def _device_gaps(path: Path, remap: Mapping[str, str] | None) -> tuple[list[tuple[float, float, str]], str]:
+    """Gap events the devices logged in ``diagnostics`` (values ``gaps``: ``t0:t1:reason;...`` in
+    device-clock seconds, from plant_sim and from the driver's emulated device), merged per source
+    within :data:`GAP_MERGE_S`; and how the diagnostics were found ("recorded", "not recorded")."""
+    info = _metadata(path)
+    names = {_norm(e["topic_metadata"]["name"]) for e in info.get("topics_with_message_count", []) or []}
+    inverse = {_norm(v): _norm(k) for k, v in (remap or {}).items()}
+    if "diagnostics" not in names and inverse.get("diagnostics") not in names:
+        return [], "not recorded"
+    bag = read_bag(path, topics=["diagnostics"], remap=remap)
+    events: dict[str, list[tuple[float, float, int, str]]] = {}
+    for m in bag["diagnostics"].messages:
+        for st in m.status:
+            for kv in st.values:
+                if kv.key != "gaps" or not kv.value:
+                    continue
+                for item in kv.value.split(";"):
+                    t0, t1, reason = item.split(":", 2)
+                    kind, _, n = reason.partition(":")
+                    steps = int(n) if kind == "dropped_steps" and n.isdigit() else 0
+                    events.setdefault(st.name, []).append((float(t0), float(t1), steps, reason))
+    spans: list[tuple[float, float, str]] = []
+    for source, evs in events.items():
+        evs.sort()
+        cur = None
+        for t0, t1, steps, reason in evs:
+            if cur is not None and t0 - cur[1] <= GAP_MERGE_S:
+                cur = [cur[0], max(cur[1], t1), cur[2] + steps, cur[3] + 1, cur[4]]
+            else:
+                if cur is not None:
+                    spans.append(_gap_span(source, *cur))
+                cur = [t0, t1, steps, 1, reason]
+        spans.append(_gap_span(source, *cur))
+    return spans, "recorded"
+
+
+def _gap_span(source: str, t0: float, t1: float, steps: int, events: int, reason: str) -> tuple[float, float, str]:
+    what = (f"dropped {steps} steps (device clock slowed by {steps} periods)" if steps
+            else reason) + ("" if events == 1 else f" in {events} events")
+    return (t0, t1, f"{source}: {what}")
+
+
+def _stamp_spans(name: str, time_ns: np.ndarray, period_ns: float, t0_ns: int) -> list[tuple[float, float, str]]:
+    """Spans where a topic's stamps go backwards (a clock jump) or pause longer than
+    :data:`STAMP_GAP_PERIODS` periods (a stall), in s from ``t0_ns``."""
+    out = []
+    d = np.diff(time_ns.astype(np.int64))
+    for i in np.flatnonzero(d < 0):
+        out.append(((time_ns[i + 1] - t0_ns) * 1e-9, (time_ns[i] - t0_ns) * 1e-9,
+                    f"{name}: stamps jump back {-d[i] * 1e-6:.3f} ms (clock jump)"))
+    for i in np.flatnonzero(d > STAMP_GAP_PERIODS * period_ns):
+        out.append(((time_ns[i] - t0_ns) * 1e-9, (time_ns[i + 1] - t0_ns) * 1e-9,
+                    f"{name}: no message for {d[i] * 1e-6:.1f} ms (stall)"))
+    return out
+
+
 def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
                        topics: Sequence[str] = ("joint_states", "motor_driver/applied"),
                        rate_hz: float | None = None,
@@ -448,6 +511,19 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     (measurements) are linearly interpolated. ``meta`` holds ``bag_path``, ``t0_ns`` (epoch of
     t = 0), per-topic ``counts``, ``rates_hz`` (achieved, receive times), ``time_base`` (how many
     messages used the header stamp) and ``grid_period_s``.
+
+    One clock: the stack stamps measurements (``joint_states``) and applied torques
+    (``motor_driver/applied``) with the device clock, so the topics align by their stamps. What
+    says whether they can be trusted, for a check to refuse or cut:
+
+    - ``meta["topic_time_ranges"]``: ``{topic: (first, last)}`` message time of each topic (s, on
+      the recording's axis: from ``t0_ns``); topics on different clocks show as ranges that do not
+      coincide;
+    - ``meta["bad_spans"]``: ``[(t0_s, t1_s, reason), ...]`` on the same axis, sorted: the device's
+      own gap log from ``diagnostics`` (periods it could not run in real time, merged within
+      :data:`GAP_MERGE_S`; the device clock slowed there, its samples stay consistent), and per
+      topic stamps that jump back (clock jump) or pause longer than :data:`STAMP_GAP_PERIODS` grid
+      periods (stall); ``meta["diagnostics"]`` says whether diagnostics were recorded.
     """
     bag = read_bag(path, topics=topics, remap=remap)
     tables = {}
@@ -495,6 +571,15 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
         "reader_path": bag.reader_path,
         "notes": list(bag.notes),
     }
+    meta["topic_time_ranges"] = {t: ((int(tab["time_ns"].min()) - t0) * 1e-9, (int(tab["time_ns"].max()) - t0) * 1e-9)
+                                 for t, tab in tables.items()}
+    spans = []
+    for t, tab in tables.items():
+        spans += _stamp_spans(t, tab["time_ns"], period_ns, t0)
+    gaps, meta["diagnostics"] = _device_gaps(Path(path), remap)
+    spans += [(a - t0 * 1e-9, b - t0 * 1e-9, r) for a, b, r in gaps]
+    t_end = float(grid_s[-1])
+    meta["bad_spans"] = sorted((max(0.0, a), min(t_end, b), r) for a, b, r in spans if b >= 0.0 and a <= t_end)
     return Recording(grid_s, channels, source=str(path), meta=meta)
 
 

@@ -7,7 +7,8 @@ Each loop tick (``rate_hz``, default 1 kHz, see :class:`~shoulder_ros.nodes.loop
    current limits), write it to the backend as a current set-point tau/K_t, and publish exactly
    that torque on ``motor_driver/applied`` (effort; position/velocity NaN; stamp = the *device*
    time at which the torque starts to act, from the backend, so the applied torques and
-   ``joint_states`` share the device clock; the node clock only before the device reported a time);
+   ``joint_states`` share the device clock; a write before the device reported any time, at
+   start-up, is not published: it has no place on that clock);
    With ``write_on_command`` (default) a valid command is applied the moment it arrives, which
    removes up to one period of latency, and the tick writes only when no command was written on
    arrival within the last 1.5 periods (commands stopped: the watchdog's zero torque still goes
@@ -55,6 +56,7 @@ from shoulder_ros.control.backend import make_backend
 from shoulder_ros.control.driver import DriverCore, DriverSettings
 from shoulder_ros.control.safety import CommandRejected, validate_array_command, validate_named_command
 from shoulder_ros.model.parameters import load_robot_parameters
+from shoulder_ros.sim.device import format_gaps
 
 from .contract import JOINT_STATE_NAMES, LATEST_SUB_QOS, MOTOR_JOINTS, PUB_QOS, set_stamp_ns, topic
 from .diagnostics import ThrottledLog
@@ -118,7 +120,7 @@ class MotorDriver(LoopNode):
         self.last_reading_t: float | None = None
         self.last_status = None
         self.states_published = 0
-        self.applied_on_node_clock = 0  # writes stamped with the node clock (no device time yet)
+        self.applied_unstamped = 0  # writes before the device reported a time: not published on applied
         self.readings_held = 0
         self._last_command_write = -math.inf  # monotonic s of the last write on command arrival
         self._now = 0.0
@@ -193,18 +195,17 @@ class MotorDriver(LoopNode):
         """Send the supervisor's output to the backend and publish exactly that on
         motor_driver/applied, stamped with the device time it starts to act at."""
         out = self.core.write(now_s)
+        self.last_status = out.status
+        if not out.device_clock:  # no sample yet, so no device time: nothing to place it on
+            self.applied_unstamped += 1
+            return
         a = self._applied_msg
-        if out.device_clock:
-            set_stamp_ns(a.header.stamp, out.stamp_ns)
-        else:
-            self.applied_on_node_clock += 1
-            set_stamp_ns(a.header.stamp, now_ns(self))
+        set_stamp_ns(a.header.stamp, out.stamp_ns)
         a.effort = array.array("d", (out.torque_nm[0], out.torque_nm[1]))
         self.pub_applied.publish(a)
         if self.trace is not None:
             st = a.header.stamp
             self.trace.add("applied", st.sec + 1e-9 * st.nanosec, out.torque_nm[0], out.torque_nm[1])
-        self.last_status = out.status
 
     def _tick(self, now_s: float, deadlines: int) -> None:
         self._now = now_s
@@ -244,11 +245,11 @@ class MotorDriver(LoopNode):
                   "commands_rejected": sup.rejected, "last_reject_reason": sup.last_reject_reason,
                   "saturated_ticks": sup.saturations, "torque_limit_nm": sup.limiter.limit_nm,
                   "applied_right_nm": float(applied[0]), "applied_left_nm": float(applied[1]),
-                  "applied_stamp_clock": "device" if self.applied_on_node_clock < self.writes else "node",
-                  "applied_on_node_clock": self.applied_on_node_clock,
+                  "applied_unstamped_writes": self.applied_unstamped,
                   "joint_states_published": self.states_published, "hardware_writes": self.writes,
                   "rate_hz": self.params["rate_hz"], "watchdog_timeout_s": self.params["watchdog_timeout_s"]}
         values.update(self.backend.status())
+        values["gaps"] = format_gaps(self.backend.take_gaps())  # the device's, read by recording_from_bag
         return level, msg, values
 
     def teardown(self) -> None:

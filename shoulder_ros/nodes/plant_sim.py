@@ -71,7 +71,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
 from shoulder_ros.model.plant import PlantStream
-from shoulder_ros.sim.device import SimulatedDevice
+from shoulder_ros.sim.device import SimulatedDevice, format_gaps
 from shoulder_ros.sim.device_sync import SYNC_MODES, SyncStepper
 
 from .contract import CMD_SUB_QOS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, NameIndex, hw_topic, s_to_stamp, set_stamp_ns, stamp_to_s
@@ -79,12 +79,7 @@ from .loop import now_ns
 from .loop_node import LoopNode
 from .shutdown import run_node
 
-__all__ = ["PlantSim", "DEFAULTS", "main", "format_gaps"]
-
-
-def format_gaps(gaps) -> str:
-    """Gap events as the diagnostics value ``t0:t1:reason;...`` (device-clock seconds)."""
-    return ";".join(f"{g.t0_s:.6f}:{g.t1_s:.6f}:{g.reason}" for g in gaps)
+__all__ = ["PlantSim", "DEFAULTS", "main"]
 
 
 class PlantSim(LoopNode):

@@ -33,16 +33,18 @@ from shoulder_ros.control.state_estimation import EncoderReading
 from shoulder_ros.model import ModelConfig, Plant, SensorModel, load_model
 from shoulder_ros.model.plant import PlantStream
 
-__all__ = ["SimulatedDevice", "DeviceGap"]
+__all__ = ["SimulatedDevice", "DeviceGap", "format_gaps", "whole_periods"]
 
 
 @dataclass(frozen=True)
 class DeviceGap:
-    """A span of device time (s, device clock) in which the device did not run in real time."""
+    """A span of device time (s, device clock) in which the device did not run in real time;
+    ``steps``: the periods it dropped there."""
 
     t0_s: float
     t1_s: float
     reason: str
+    steps: int = 0
 
 
 class SimulatedDevice:
@@ -53,13 +55,15 @@ class SimulatedDevice:
         dt_s: the step (s).
         seed: the sensor model's noise seed.
         initial_pitch_rad, initial_yaw_rad: the rest posture the plant starts in (rad).
-        origin_s: device clock at simulated time 0 (s).
+        origin_s: device clock at simulated time 0 (s); ``origin_ns`` (ns), when given, instead.
     """
 
-    GAP_LOG = 256  # gap events kept for :meth:`take_gaps` (oldest dropped first)
+    GAP_LOG = 256  # gap spans kept for :meth:`take_gaps` (beyond: the oldest two are merged)
+    # drops with no step run between them extend one span (the device clock did not move)
 
     def __init__(self, model: ModelConfig | str, dt_s: float = 1e-3, *, seed: int = 0,
-                 initial_pitch_rad: float = 0.0, initial_yaw_rad: float = 0.0, origin_s: float = 0.0) -> None:
+                 initial_pitch_rad: float = 0.0, initial_yaw_rad: float = 0.0, origin_s: float = 0.0,
+                 origin_ns: int | None = None) -> None:
         self.cfg = load_model(model) if isinstance(model, str) else model
         if not dt_s > 0:
             raise ValueError("dt_s must be positive")
@@ -70,7 +74,7 @@ class SimulatedDevice:
         self.link_encoders = bool(self.sensors.link_encoders)
         self.x = self.plant.rest_state(pitch_rad=initial_pitch_rad, yaw_rad=initial_yaw_rad)
         self._stream = self.plant.stream(self.dt_s)
-        self.origin_ns = round(float(origin_s) * 1e9)
+        self.origin_ns = round(float(origin_s) * 1e9) if origin_ns is None else int(origin_ns)
         self.steps = 0  # steps run
         self.sim_time_s = 0.0  # simulated time (s): dt_s added per step
         self.dropped_steps = 0
@@ -112,9 +116,8 @@ class SimulatedDevice:
         """Run ``n`` steps under the held set-point; ``dropped`` periods the host could not run are
         counted and logged as a gap at the current device time (the device clock does not jump)."""
         if dropped > 0:
-            self.dropped_steps += dropped
-            t = self.device_time_s
-            self._log_gap(DeviceGap(t, t + self.dt_s, f"dropped_steps:{int(dropped)}"))
+            self.dropped_steps += int(dropped)
+            self._log_drop(int(dropped))
         kt = self.kt
         tau_r, tau_l = kt * self.current_a[0], kt * self.current_a[1]
         enabled = self.enabled
@@ -135,10 +138,23 @@ class SimulatedDevice:
         t = self.device_time_s
         self._log_gap(DeviceGap(t, t + self.dt_s, f"{reason}:{wall_s * 1e3:.0f}ms"))
 
+    def _log_drop(self, dropped: int) -> None:
+        """``dropped`` periods at the current device time: one more span, or the last one extended
+        when no step ran since it; no drop is ever lost from the log."""
+        t = self.device_time_s
+        last = self.gaps[-1] if self.gaps else None
+        if last is not None and last.steps and t < last.t1_s + 0.5 * self.dt_s:
+            n = last.steps + dropped
+            self.gaps[-1] = DeviceGap(last.t0_s, t + self.dt_s, f"dropped_steps:{n}", n)
+        else:
+            self._log_gap(DeviceGap(t, t + self.dt_s, f"dropped_steps:{dropped}", dropped))
+
     def _log_gap(self, gap: DeviceGap) -> None:
         self.gaps.append(gap)
-        if len(self.gaps) > self.GAP_LOG:
-            del self.gaps[0]
+        if len(self.gaps) > self.GAP_LOG:  # merge the oldest two (their steps add up; none lost)
+            a, b = self.gaps[0], self.gaps[1]
+            n = a.steps + b.steps
+            self.gaps[0:2] = [DeviceGap(a.t0_s, b.t1_s, f"dropped_steps:{n}" if n else f"{a.reason};{b.reason}", n)]
 
     def take_gaps(self) -> list[DeviceGap]:
         """The gaps logged since the last call (for diagnostics), oldest first."""
@@ -174,6 +190,12 @@ class SimulatedDevice:
         return {"device_model": str(self.cfg.name), "device_steps": str(self.steps),
                 "device_dropped_steps": str(self.dropped_steps),
                 "device_time_s": f"{self.device_time_s:.6f}"}
+
+
+def format_gaps(gaps) -> str:
+    """Gap events as the diagnostics value ``gaps``: ``t0:t1:reason`` items joined by ``;``
+    (device-clock seconds; ``recording_from_bag`` reads them back)."""
+    return ";".join(f"{g.t0_s:.6f}:{g.t1_s:.6f}:{g.reason}" for g in gaps)
 
 
 def whole_periods(elapsed_s: float, dt_s: float) -> int:

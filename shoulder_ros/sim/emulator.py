@@ -40,12 +40,13 @@ class EmulatorBackend(MotorBackend):
 
     def __init__(self, model: Any = "full", *, dt_s: float = 1e-3, seed: int = 0, max_steps: int = 3,
                  stepping: str = "clock", origin_s: float = 0.0, initial_pitch_rad: float = 0.0,
-                 initial_yaw_rad: float = 0.0, clock: Callable[[], float] = time.time) -> None:
+                 initial_yaw_rad: float = 0.0, clock: Callable[[], float] = time.time,
+                 origin_ns: int | None = None) -> None:
         super().__init__()
         if stepping not in STEPPING_MODES:
             raise ValueError(f"stepping must be one of {STEPPING_MODES}, got {stepping!r}")
         self.device = SimulatedDevice(model, dt_s, seed=seed, initial_pitch_rad=initial_pitch_rad,
-                                      initial_yaw_rad=initial_yaw_rad, origin_s=origin_s)
+                                      initial_yaw_rad=initial_yaw_rad, origin_s=origin_s, origin_ns=origin_ns)
         self.cfg = self.device.cfg
         self.dt_s = self.device.dt_s
         self.max_steps = int(max_steps)
@@ -91,6 +92,9 @@ class EmulatorBackend(MotorBackend):
 
     def device_time_ns(self) -> int | None:
         return self._applied_from_ns
+
+    def take_gaps(self) -> list:
+        return self.device.take_gaps()
 
     # --- views kept for diagnostics and tests -----------------------------------------------------
     @property
