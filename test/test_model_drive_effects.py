@@ -336,7 +336,8 @@ def _closed_loop(cfg, kind: str = "sine", seconds: float = 4.0):
 @pytest.fixture(scope="module")
 def full_runs():
     full = load_model("full")
-    runs = {"base": _closed_loop(full), "base_ramp": _closed_loop(full, "ramp"), "base_fast": _closed_loop(full, "fast")}
+    runs = {"base": _closed_loop(full), "base_ramp": _closed_loop(full, "ramp"),
+            "base_fast": _closed_loop(full, "fast")}
     runs["motor_stribeck_friction"] = _closed_loop(full.added(
         "motor_stribeck_friction", {"stiction_excess_nm": 0.03, "stribeck_velocity_rad_s": 0.5}))
     runs["motor_directional_friction"] = _closed_loop(full.added("motor_directional_friction", {
@@ -402,8 +403,8 @@ def test_full_run_gain_error_scales_the_right_command(full_runs):
     r2, coef = _explained(c1, c0)
     assert r2 > 0.95 and coef[0] == pytest.approx(1 / 0.85, rel=0.1)
     # the measured current still says command / K_t
-    assert s1["motor_right/current"][SETTLED] == pytest.approx(c1 / load_model("full").robot.motor.torque_constant_nm_per_a,
-                                                              rel=0.05, abs=0.05)
+    kt = load_model("full").robot.motor.torque_constant_nm_per_a
+    assert s1["motor_right/current"][SETTLED] == pytest.approx(c1 / kt, rel=0.05, abs=0.05)
 
 
 def test_full_run_link_damping_follows_the_pitch_rate(full_runs):
