@@ -3,13 +3,10 @@ expressions, registration in the family's library, and closed-loop recordings wh
 dynamics the effect explains."""
 from __future__ import annotations
 
-import inspect
 import subprocess
 import sys
 
 import numpy as np
-import pytest
-
 from shoulder_ros.analysis import axis_drive_effects as ade
 from shoulder_ros.analysis.single_axis import (SingleAxisFamily, input_channel, simulate_closed_loop)
 
@@ -105,11 +102,6 @@ def test_gain_input_factor():
     assert ade.DriveGainError().input_gain({"gain": 0.92}) == 0.92
 
 
-_GAIN_IN_FAMILY = "input_gain" in inspect.getsource(sys.modules[SingleAxisFamily.__module__])
-
-
-@pytest.mark.xfail(not _GAIN_IN_FAMILY, strict=True,
-                   reason="SingleAxisFamily does not apply AxisEffect.input_gain yet (see axis_drive_effects)")
 def test_gain_error_scales_the_predicted_force_exactly():
     """Inverse dynamics with a gain g predicts (M q'' + sum f) / g: the same recording's prediction
     with and without the gain differ by exactly that factor."""
@@ -120,3 +112,17 @@ def test_gain_error_scales_the_predicted_force_exactly():
     pg = _family(drive_gain_error={"gain": 0.8}).predict(rec, "inverse_dynamics")[ch]
     ok = np.isfinite(p1)
     np.testing.assert_allclose(pg[ok], p1[ok] / 0.8, rtol=1e-12)
+
+
+def test_gain_error_explains_a_drive_that_delivers_less():
+    """A drive delivering 0.9 of its command: the recorded (commanded) force is the force the axis
+    needed divided by 0.9. The gain model's inverse-dynamics residual is at the noise level, the
+    nominal model's about 10 % of the force."""
+    t = np.arange(0.0, 4.0, 1e-3)
+    rec = _recording(_family(), 0.05 * np.sin(2 * np.pi * 1.0 * t) + 0.02 * np.sin(2 * np.pi * 3.1 * t), t)
+    ch = input_channel(AXIS)
+    rec.channels[ch] = rec.channels[ch] / 0.9
+    r_gain = _rms_id_residual(_family(drive_gain_error={"gain": 0.9}), rec)
+    r_base = _rms_id_residual(_family(), rec)
+    f_rms = float(np.sqrt(np.mean(rec.channels[ch] ** 2)))
+    assert r_base > 0.05 * f_rms and r_gain < 0.1 * r_base
