@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+
 from shoulder_ros.analysis import axis_drive_effects as ade
 from shoulder_ros.analysis.single_axis import (SingleAxisFamily, input_channel, simulate_closed_loop)
 
