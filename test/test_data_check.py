@@ -262,6 +262,8 @@ def test_nan_at_the_start_is_cut_and_said(tmp_path, model_yaml, capsys, analyst)
     assert len(err) == 1 and f"{U} row 0" in err[0] and "--no-clean" in err[0]
     assert main(["check", str(tmp_path / "start.csv"), "--model", str(model_yaml)]) == 0
     assert main(["check", str(tmp_path / "start.csv"), "--model", str(model_yaml), "--no-clean"]) == 2
+    assert main(["check", str(tmp_path / "start.csv"), "--min-keep", "0.999"]) == 2  # 99.5 % kept < 99.9 %
+    capsys.readouterr()
 
 
 def test_nan_in_an_unused_channel_is_not_cut(analyst):
@@ -401,6 +403,8 @@ def test_two_runs_joined_are_found_at_the_seam(rate, analyst):
     res = check_recording(_join(axis_recording(rate, 0, duration=8.0), axis_recording(rate, 7, duration=8.0)),
                           analyst)
     assert [f.code for f in res.blocking()] == ["seam"] and "longest clean span" in res.blocking()[0].message
+    assert check_recording(_join(axis_recording(rate, 0, duration=8.0), axis_recording(rate, 7, duration=8.0)),
+                           analyst, min_keep=0.4).ok()  # the user accepts half
 
 
 def test_velocity_only_seam(analyst):

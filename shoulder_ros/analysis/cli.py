@@ -42,7 +42,8 @@ def parse_remap(items: Sequence[str] | None) -> dict[str, str]:
 
 
 def load_recording(path: str | Path, remap: dict[str, str] | None = None, family: ModelFamily | None = None,
-                   *, check: bool = True, clean: bool = True, quiet: bool = False) -> Recording:
+                   *, check: bool = True, clean: bool = True, quiet: bool = False,
+                   min_keep: float | None = None) -> Recording:
     """A Recording from a bag directory, a CSV file or an EMPS .mat file, checked before use.
 
     With ``check`` (default) :func:`shoulder_ros.analysis.data_check.check_and_clean` runs (for
@@ -52,7 +53,7 @@ def load_recording(path: str | Path, remap: dict[str, str] | None = None, family
     Raises:
         RecordingError: the file cannot be read (any reader error, one line) or the check refuses it
             (``lines`` = one line per reason: file, column, row, time); ``clean=False`` refuses
-            instead of cutting.
+            instead of cutting; ``min_keep``: least share of the samples a cut may keep (0.8).
     """
     from shoulder_ros.analysis.data_check import RecordingError, check_and_clean
     from shoulder_ros.io.bag_io import BagReadError, CsvFormatError
@@ -84,7 +85,10 @@ def load_recording(path: str | Path, remap: dict[str, str] | None = None, family
         raise RecordingError(msg if msg.startswith(str(p)) else f"{p}: cannot read: {type(exc).__name__}: {msg}") from None
     if not check:
         return rec
-    rec, _res, notes = check_and_clean(rec, family, clean=clean, file=str(p))
+    from shoulder_ros.analysis.data_check import MIN_KEEP_FRACTION
+
+    rec, _res, notes = check_and_clean(rec, family, clean=clean, file=str(p),
+                                       min_keep=MIN_KEEP_FRACTION if min_keep is None else min_keep)
     if not quiet:
         for n in notes:
             print(n, file=sys.stderr)
@@ -133,7 +137,8 @@ def _setup(args) -> tuple[ModelFamily, Recording, str]:
         fam = load_family(args.model, extra_effects=args.effect or [])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"{args.model}: cannot load the model: {_one_line(exc)}") from None
-    rec = load_recording(args.data, parse_remap(args.remap), fam, clean=not getattr(args, "no_clean", False))
+    rec = load_recording(args.data, parse_remap(args.remap), fam, clean=not getattr(args, "no_clean", False),
+                         min_keep=getattr(args, "min_keep", None))
     mode = args.mode or default_mode(fam, rec)
     return fam, rec, mode
 
@@ -344,6 +349,7 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--validate", help="second recording scored with the final model, no refit")
         sp.add_argument("--quiet", action="store_true", help="no progress output")
         sp.add_argument("--no-clean", action="store_true", help="refuse a recording the check would cut or resample")
+        sp.add_argument("--min-keep", type=float, help="least share of the samples a cut may keep (default 0.8)")
 
     sp = sub.add_parser("compare", help="replay the recording through the model and score it")
     common(sp)
@@ -367,6 +373,7 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--model", help="model configuration YAML (only its channels count)")
     sp.add_argument("--effect", action="append", metavar="PATH.py", help="load a user effect file")
     sp.add_argument("--no-clean", action="store_true", help="refuse what cleaning would cut or resample")
+    sp.add_argument("--min-keep", type=float, help="least share of the samples a cut may keep (default 0.8)")
     sp.add_argument("--json", help="write the findings as JSON")
     sp.set_defaults(func=cmd_check)
     sp = sub.add_parser("export", help="bag -> CSV")
@@ -391,7 +398,7 @@ def cmd_check(args) -> int:
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise InputError(f"{args.model}: cannot load the model: {_one_line(exc)}") from None
     rec = load_recording(args.data, parse_remap(args.remap), check=False)
-    res = check_recording(rec, fam)
+    res = check_recording(rec, fam, **({"min_keep": args.min_keep} if args.min_keep is not None else {}))
     file = str(args.data)
     print(f"{file}: {res.n} samples, period {res.period_s:.6g} s, check {1e3 * res.elapsed_s:.0f} ms")
     for f in res.findings:
@@ -402,7 +409,7 @@ def cmd_check(args) -> int:
         cleaned, lines = clean_recording(rec, res)
         for ln in lines:
             print(f"  clean    {ln}")
-        after = check_recording(cleaned, fam)
+        after = check_recording(cleaned, fam, **({"min_keep": args.min_keep} if args.min_keep is not None else {}))
         out["after_cleaning"] = after.as_dict(np.asarray(cleaned.t))
         block = after.blocking(clean=False)
     _write_json(args.json, out)

@@ -95,7 +95,7 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
 A cut keeps the longest clean segment, and is applied only when it keeps at least
 ``MIN_KEEP_FRACTION`` = 80 % of the samples (typically a bad start or end): a shorter remainder is
 a different experiment (other excitation) and the user chooses; the message names the longest
-clean span so they can.
+clean span so they can (``min_keep`` / ``--min-keep`` accepts a smaller share).
 """
 from __future__ import annotations
 
@@ -361,6 +361,7 @@ class _Checker:
         self.outliers: dict[str, np.ndarray] = {}
         self.thresholds: dict[str, Any] = {}
         self.T = 0.0
+        self.min_keep = MIN_KEEP_FRACTION
         self.used, self.required = _used_channels(rec, family)
 
     def add(self, code: str, severity: str, channel: str, message: str, row: int | None = None,
@@ -792,21 +793,24 @@ class _Checker:
         share = (i1 - i0) / self.n
         t = self.t
         span = f"rows {i0}..{i1 - 1}" + (f" (t={t[i0]:.6g}..{t[i1 - 1]:.6g} s)" if i1 > i0 else "")
-        if share < MIN_KEEP_FRACTION or (i1 - i0) < MIN_KEEP_SAMPLES:
+        if share < self.min_keep or (i1 - i0) < MIN_KEEP_SAMPLES:
             for f in cuts:
                 f.fix = None
                 f.message += (f"; the longest clean span is {span}, {100 * share:.0f} % of the data (under the "
-                              f"{100 * MIN_KEEP_FRACTION:.0f} % a safe cut keeps): cut it yourself or fix the file")
+                              f"{100 * self.min_keep:.0f} % a safe cut keeps; --min-keep lowers it): cut it "
+                              "yourself or fix the file")
         else:
             for f in cuts:
                 f.message += f"; cutting keeps {span}, {100 * share:.1f} %"
 
 
-def check_recording(rec: Recording, family: Any = None) -> CheckResult:
+def check_recording(rec: Recording, family: Any = None, *, min_keep: float = MIN_KEEP_FRACTION) -> CheckResult:
     """Check ``rec`` (for the model ``family`` if given: only the channels it uses count, and its
-    robot's encoder counts) against the rules of the module docstring. Pure numpy, no fitting."""
+    robot's encoder counts) against the rules of the module docstring. Pure numpy, no fitting.
+    ``min_keep``: the least share of the samples a cut may keep to be offered as a fix."""
     t0 = _time.perf_counter()
     ck = _Checker(rec, family)
+    ck.min_keep = float(min_keep)
     n = ck.n
     empty = np.zeros(n, dtype=bool)
     ck.standstill_by_channel = {}
@@ -895,14 +899,14 @@ def clean_recording(rec: Recording, result: CheckResult) -> tuple[Recording, lis
     return out, lines
 
 
-def check_and_clean(rec: Recording, family: Any = None, clean: bool = True,
-                    file: str = "") -> tuple[Recording, CheckResult, list[str]]:
+def check_and_clean(rec: Recording, family: Any = None, clean: bool = True, file: str = "",
+                    min_keep: float = MIN_KEEP_FRACTION) -> tuple[Recording, CheckResult, list[str]]:
     """Check, clean when allowed, re-check; raise :class:`RecordingError` (one line per blocking
     finding) when the recording cannot be analysed. Returns (recording to use, its check result,
     note lines). The result is attached as ``meta["check"]`` (JSON-able; handled findings of the
     first pass and the cleaning lines included)."""
     file = file or rec.source
-    first = check_recording(rec, family)
+    first = check_recording(rec, family, min_keep=min_keep)
     block = first.blocking(clean)
     if block:
         lines = [f.line(file) + (" (refused: --no-clean)" if f.fix else "") for f in block]
@@ -910,7 +914,7 @@ def check_and_clean(rec: Recording, family: Any = None, clean: bool = True,
     out, res, lines = rec, first, []
     if first.needs_cleaning:
         out, lines = clean_recording(rec, first)
-        res = check_recording(out, family)
+        res = check_recording(out, family, min_keep=min_keep)
         block = res.blocking(False)
         if block:
             raise RecordingError(block[0].line(file), [f.line(file) + " (after cleaning)" for f in block])
