@@ -173,6 +173,26 @@ def test_clean_shoulder_experiments_other_rates_and_seeds(experiment, rate, seed
     assert _codes(res, "error", "warning") == [], [f.line() for f in res.findings]
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_realistic_generators_pass_and_their_joined_runs_do_not(seed):
+    """The realistic recordings of test/realistic.py (exact stick-slip PD servo, 250 Hz robot axis
+    with commanded torque, one-direction open-loop steps): no error, no warning; two of its runs
+    joined as a careless user does: the seam at the index the generator reports."""
+    import realistic as R
+
+    law = R.random_truth_law(seed)
+    for rec in (R.pd_servo(law, 8.0, seed=seed), R.robot_axis_250hz(None, 12.0, seed=seed),
+                R.open_loop_steps(law, 6.0, seed=seed)):
+        res = check_recording(rec)
+        assert _codes(res, "error", "warning") == [], [f.line() for f in res.findings]
+    joined = R.joined_runs(R.pd_servo(law, 8.0, seed=seed), R.pd_servo(law, 1.5, seed=seed + 10),
+                           position_jump=1e-3)
+    res = check_recording(joined)
+    (f,) = res.blocking(clean=False)
+    assert f.code == "seam" and f.row == joined.meta["truth"]["seam_index"]
+    assert check_recording(clean_recording(joined, res)[0]).ok(clean=False)
+
+
 def test_emps_real_data_passes():
     path = ROOT.parent / "shared" / "data" / "emps" / "DATA_EMPS.mat"
     if not path.is_file():
