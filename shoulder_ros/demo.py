@@ -3,8 +3,9 @@ checked against stated tolerances.
 
 1. model: the paper's two unpowered free responses (Figs. 7-8) against the equilibrium analysis;
 2. ROS: the closed loop in simulation (plant_sim + motor_driver[sim] + joint_controller +
-   kinematics + recorder in one executor on an isolated domain) tracks a step and a teleop twist
-   while a bag is recorded; the bag is read back and summarised;
+   kinematics + recorder in one executor on an isolated domain; ``--layout multi_process``: one
+   process per node) tracks a step and a teleop twist while a bag is recorded; the bag is read
+   back and summarised;
 3. analysis: a virtual experiment whose truth hides an effect the analyst's nominal model lacks;
    ``improve`` names it, fits it and shows the error falling; the HTML report's path is printed.
 
@@ -16,7 +17,7 @@ diagnosis of stage 3 (effect named, value fitted, final verdict, error fallen). 
 ``demo check passed: ...`` or ``demo check failed: <what> = <value>, expected <tolerance>``; any
 failed check (or stage) makes the exit code 1. The summary is written to ``<out-dir>/demo_summary.json``.
 
-Usage: ``python -m shoulder_ros.demo [--out-dir out/demo] [--skip model,ros,analysis]``.
+Usage: ``python -m shoulder_ros.demo [--out-dir out/demo] [--skip model,ros,analysis] [--layout L]``.
 """
 from __future__ import annotations
 
@@ -167,8 +168,9 @@ def _latest_position(states: list) -> tuple[float, float, int]:
     return pos["shoulder_pitch"], pos["shoulder_yaw"], last.header.stamp.sec * 1_000_000_000 + last.header.stamp.nanosec
 
 
-def stage_ros(out_dir: str, domain_id: int) -> dict:
-    """Closed loop over DDS in one process; returns the stage's summary (step, teleop, bag)."""
+def stage_ros(out_dir: str, domain_id: int, layout: str = "one_process") -> dict:
+    """Closed loop over DDS (``layout``: the harness's ``one_process`` or ``multi_process``);
+    returns the stage's summary (step, teleop, bag)."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     from geometry_msgs.msg import TwistStamped
     from rclpy.node import Node
@@ -191,7 +193,7 @@ def stage_ros(out_dir: str, domain_id: int) -> dict:
              NodeSpec("recorder", {"output": bag_path, "storage": "sqlite3"})]
     lo = load_robot_parameters().geometry.link_length_m
     summary: dict[str, Any] = {}
-    with Stack(specs, mode="one_process", domain_id=domain_id) as stack:
+    with Stack(specs, mode=layout, domain_id=domain_id) as stack:
         monitor = HealthMonitor(stack, [s.label for s in specs])
         probe = Node("demo_operator", context=stack.context)
         states: list = []
@@ -199,9 +201,12 @@ def stage_ros(out_dir: str, domain_id: int) -> dict:
         cmd = probe.create_publisher(JointState, "joint_command", 10)
         twist = probe.create_publisher(TwistStamped, "teleop/twist", 10)
         stack.add_node(probe)
-        ok = stack.spin_until(lambda: len(states) > 100 and cmd.get_subscription_count() > 0, 30.0)
+        # node processes may need minutes when numba compiles the plant after a model edit
+        ok = stack.spin_until(lambda: len(states) > 100 and cmd.get_subscription_count() > 0
+                              and not monitor.not_up(), 30.0 if layout == "one_process" else 300.0)
         if not ok:
-            raise RuntimeError("the stack did not come up (no joint_states within 30 s)")
+            raise RuntimeError(f"the stack did not come up (joint_states received: {len(states)}; "
+                               f"nodes not up: {monitor.not_up()})")
         target = tuple(math.radians(a) for a in STEP_TARGET_DEG)
         t0 = time.monotonic()
         cmd.publish(JointState(name=["shoulder_pitch", "shoulder_yaw"], position=list(target)))
@@ -291,13 +296,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-dir", default=os.path.join("out", "demo"))
     ap.add_argument("--skip", default="", help="comma-separated stages to skip: model,ros,analysis")
     ap.add_argument("--domain", type=int, default=None, help="ROS domain id for stage 2 (default from the PID)")
+    ap.add_argument("--layout", choices=("one_process", "multi_process"), default="one_process",
+                    help="stage 2: all nodes in one process (default) or one process per node")
     args = ap.parse_args(argv)
     os.makedirs(args.out_dir, exist_ok=True)
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     failures = []
     summary: dict[str, Any] = {}
     stages = [("model", lambda: stage_free_responses(args.out_dir)),
-              ("ros", lambda: stage_ros(args.out_dir, args.domain if args.domain is not None else 150 + os.getpid() % 80)),
+              ("ros", lambda: stage_ros(args.out_dir, args.domain if args.domain is not None else 150 + os.getpid() % 80,
+                                        args.layout)),
               ("analysis", lambda: stage_analysis(args.out_dir))]
     for name, fn in stages:
         if name in skip:
