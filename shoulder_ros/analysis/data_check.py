@@ -390,7 +390,7 @@ class _Checker:
         dt = np.diff(tf)
         ok = np.isfinite(dt) & (dt > 0)
         if ok.sum() < 2:
-            self.add("time_unit", "error", "t", "time does not increase: no sample period")
+            self.add("time_order", "error", "t", "time does not increase: no sample period")
             return False
         T = float(np.median(dt[ok]))
         self.T = T
