@@ -91,6 +91,15 @@ one process ``command`` reflected p50 0.57-1.13 ms against 1.80-2.11 ms with ``c
 first sample after the command often had not used it yet); multi process 1.7-4.9 ms against
 2.1-6.0 ms, set by CPU contention (node main threads waiting for a CPU 24-74 % of the time).
 
+Also measured in the same run (issue 10): ``raw_round_trip``, a bare rclpy round trip between two
+processes (two DDS hops, nothing done at either end; the loop's four hops are compared with it:
+``latency_over_raw_round_trip``, target <= 2); ``teleop``, with ``kinematics`` in the stack
+(its own process, or the fourth node of the one process): bursts of ``teleop/twist`` from this
+process and the ``joint_command`` answers of kinematics' 100 Hz teleop timer: latency from the first
+twist of a burst to the first command (arrival here) and the command rate (it starved in one
+process beside three 1 kHz loops until the loops got a thread of their own,
+:class:`shoulder_ros.nodes.loop.LoopDriver`).
+
 Writes ``benchmarks/results/ros_loop.json`` and prints it. Runs with no arguments in about 3.5 minutes.
 """
 from __future__ import annotations
@@ -110,7 +119,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-NODES = ["plant_sim", "motor_driver", "joint_controller"]
+NODES = ["plant_sim", "motor_driver", "joint_controller"]  # the loop nodes
+#: the stack run: the loop nodes and kinematics, whose 100 Hz teleop timer has to keep its rate
+#: beside three 1 kHz loops (issue 10: in one process it never fired)
+STACK_NODES = NODES + ["kinematics"]
+TELEOP_BURST_S, TELEOP_PERIOD_S, TELEOP_TWIST_HZ = 0.5, 1.0, 50.0
 #: layout -> processes ("one": the three nodes in one process, "multi": one process each) and whether
 #: the real-time settings (--realtime-priority, --cpu-dma-latency-us) apply
 LAYOUTS = {"one_process": ("one", True), "multi_process": ("multi", True),
@@ -133,7 +146,8 @@ def exact_current_model() -> str:
     model = (cfg / "models" / "nominal.yaml").read_text().replace("name: nominal", "name: nominal_exact_current", 1)
     (d / "nominal_exact_current.yaml").write_text(model.replace("model: shoulder", "model: shoulder\nrobot: robot.yaml", 1))
     return str(d / "nominal_exact_current.yaml")
-CLASSES = {"plant_sim": "PlantSim", "motor_driver": "MotorDriver", "joint_controller": "JointController"}
+CLASSES = {"plant_sim": "PlantSim", "motor_driver": "MotorDriver", "joint_controller": "JointController",
+           "kinematics": "Kinematics"}
 TARGETS = {"rate_hz_min": 990.0, "period_p99_ms_max": 2.5, "latency_p50_ms_max": 1.0}
 
 
@@ -159,9 +173,11 @@ def node_params(seconds: float, loop_mode: str | None = None, write_on_command: 
     if loop_mode is not None:
         for p in params.values():
             p["loop_mode"] = loop_mode
+    params["kinematics"] = {"teleop_rate_hz": 100.0}
     if plant_sync is not None:
         params["plant_sim"]["sync"] = plant_sync
-    for name, p in params.items():
+    for name in NODES:
+        p = params[name]
         p["realtime_priority"] = realtime_priority
         p["cpu_dma_latency_us"] = cpu_dma_latency_us
         if trace_layout is not None:
@@ -176,7 +192,7 @@ def fmt(v) -> str:
 
 
 # ---------------------------------------------------------------- child: all nodes in one process --
-def child_one_process(params: dict[str, dict]) -> None:
+def child_one_process(params: dict[str, dict], threaded: bool | None = None) -> None:
     import importlib
 
     import rclpy
@@ -187,17 +203,107 @@ def child_one_process(params: dict[str, dict]) -> None:
     rclpy.init()
     nodes = []
     try:
-        for name in NODES:
+        for name in STACK_NODES:
             cls = getattr(importlib.import_module(f"shoulder_ros.nodes.{name}"), CLASSES[name])
             nodes.append(cls(parameter_overrides=params[name]))
         ex = make_executor(nodes)
-        spin_executor(ex, nodes=nodes)  # as run_node does: drives deadline-mode loops
+        spin_executor(ex, nodes=nodes, threaded=threaded)  # default as the one-process stack: a loop thread
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown()
+
+
+def child_echo() -> None:
+    """The raw round trip's far end: every ``bench/ping`` back on ``bench/pong``, unchanged."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from shoulder_ros.nodes.shutdown import make_executor, spin_executor
+
+    rclpy.init()
+    node = Node("bench_echo")
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    pub = node.create_publisher(JointState, "bench/pong", qos)
+    node.create_subscription(JointState, "bench/ping", pub.publish, qos)
+    try:
+        spin_executor(make_executor([node]))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def raw_round_trip(domain: int, seconds: float = 10.0, rate_hz: float = 1000.0) -> dict:
+    """A raw rclpy round trip between two processes (two DDS hops, no work at either end): this
+    process publishes a JointState stamped with the send time at ``rate_hz``, an echo process sends
+    it back; p50/p99 of arrival minus stamp (ms). The reference for the loop latency (four hops)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.experimental import EventsExecutor
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p))
+    echo = subprocess.Popen([sys.executable, __file__, "--echo"], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.STDOUT)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = Node("bench_ping", context=ctx, start_parameter_services=False)
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    rtt: list[float] = []
+    on = {"rec": False}
+
+    def on_pong(m):
+        if on["rec"]:
+            rtt.append(time.time() - (m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec))
+
+    pub = node.create_publisher(JointState, "bench/ping", qos)
+    node.create_subscription(JointState, "bench/pong", on_pong, qos)
+    msg = JointState(name=["a", "b", "c", "d"], position=[0.0] * 4, velocity=[0.0] * 4, effort=[0.0] * 4)
+
+    def ping():
+        ns = time.time_ns()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+        pub.publish(msg)
+
+    node.create_timer(1.0 / rate_hz, ping)
+    ex = EventsExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end and not (pub.get_subscription_count() and node.count_publishers("bench/pong")):
+            ex.spin_once(timeout_sec=0.05)
+        t_end = time.monotonic() + 2.0  # warm-up
+        while time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.05)
+        on["rec"] = True
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.05)
+        on["rec"] = False
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        echo.send_signal(signal.SIGINT)
+        try:
+            echo.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            echo.kill()
+            echo.wait()
+    a = 1e3 * np.asarray(rtt)
+    return {"samples": int(a.size), "p50_ms": float(np.percentile(a, 50)) if a.size else float("nan"),
+            "p99_ms": float(np.percentile(a, 99)) if a.size else float("nan"), "rate_hz": rate_hz,
+            "scheduling": "default (both processes)"}
 
 
 # ---------------------------------------------------------------- probe ----------------------------
@@ -286,7 +392,7 @@ JOINT_STATE_NAMES_FOR_CHECK = ("shoulder_pitch", "shoulder_yaw", "motor_right", 
 
 def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str | None = None,
                write_on_command: bool = True, plant_sync: str | None = None, realtime_priority: int = 0,
-               cpu_dma_latency_us: int = -1, latency_from: str = "trace") -> dict:
+               cpu_dma_latency_us: int = -1, latency_from: str = "trace", one_process_loops: str = "auto") -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
@@ -307,10 +413,11 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     logs = {}
     if LAYOUTS[layout][0] == "one":
         logs["stack"] = open(ROOT / "out" / f"bench_{layout}.log", "w")
-        procs["stack"] = subprocess.Popen([sys.executable, __file__, "--child", json.dumps(params)], env=env,
+        procs["stack"] = subprocess.Popen([sys.executable, __file__, "--child", json.dumps(params),
+                                           "--one-process-loops", one_process_loops], env=env,
                                           stdout=logs["stack"], stderr=subprocess.STDOUT)
     else:
-        for name in NODES:
+        for name in STACK_NODES:
             cmd = [sys.executable, "-m", f"shoulder_ros.nodes.{name}", "--ros-args"]
             for k, v in params[name].items():
                 cmd += ["-p", f"{k}:={fmt(v)}"]
@@ -360,6 +467,32 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
         for s in m.status:
             diags[s.name.split(":")[0]] = (time.monotonic(), {v.key: v.value for v in s.values})
 
+    # teleop: bursts of a constant tip twist (TELEOP_BURST_S every TELEOP_PERIOD_S, published at
+    # TELEOP_TWIST_HZ); kinematics answers each with joint_command at its teleop rate and stops
+    # after twist_timeout_s. Latency: first twist of a burst -> first joint_command (arrival here);
+    # rate: joint_command arrivals over the rest of the burst.
+    from geometry_msgs.msg import TwistStamped
+
+    teleop = {"bursts": [], "arrivals": []}
+    pub_twist = probe.create_publisher(TwistStamped, "teleop/twist", 10)
+
+    def on_twist_timer():
+        if not recording["on"]:
+            return
+        now = time.time()
+        if not teleop["bursts"] or now - teleop["bursts"][-1] >= TELEOP_PERIOD_S:
+            teleop["bursts"].append(now)
+        if now - teleop["bursts"][-1] < TELEOP_BURST_S:
+            m = TwistStamped()
+            m.twist.linear.y = 0.02  # m/s along the base y axis: a yaw jog
+            pub_twist.publish(m)
+
+    def on_joint_command(m):
+        if recording["on"] and len(m.velocity) and any(v != 0.0 for v in m.velocity):
+            teleop["arrivals"].append(time.time())
+
+    probe.create_timer(1.0 / TELEOP_TWIST_HZ, on_twist_timer)
+    probe.create_subscription(JointState, "joint_command", on_joint_command, qos)
     if not traced:
         probe.create_subscription(JointState, "motor_commands", on_cmd, qos, raw=True)
         probe.create_subscription(JointState, "motor_driver/applied", on_applied, qos, raw=True)
@@ -406,7 +539,9 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     for name in NODES:
         if name in diag0 and name in diags and "callback_cpu_s" in diags[name][1]:
             (ta, va), (tb, vb) = diag0[name], diags[name]
-            callback_cpu[name] = 100.0 * (float(vb["callback_cpu_s"]) - float(va["callback_cpu_s"])) / (tb - ta)
+            # NaN: no diagnostics of that node during the window (its timer starved)
+            callback_cpu[name] = (100.0 * (float(vb["callback_cpu_s"]) - float(va["callback_cpu_s"])) / (tb - ta)
+                                  if tb > ta else float("nan"))
     ex.shutdown()
     probe.destroy_node()
     rclpy.try_shutdown(context=ctx)
@@ -427,7 +562,28 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     out = summarize(layout, rec, hops, span, final, cpu, wait, probe_cpu, other_cpu, latency_from, callback_cpu)
     out["probe_scheduling"] = probe_scheduling
     out["idle_polling_cpu_percent"] = idle_poll
+    out["teleop"] = teleop_summary(teleop["bursts"], teleop["arrivals"])
     return out
+
+
+def teleop_summary(bursts: list[float], arrivals: list[float]) -> dict:
+    """Teleop latency (first twist of each burst -> first joint_command arriving after it, ms) and
+    the joint_command rate over each burst after its first command (Hz); bursts without an answer
+    within the burst are counted in ``bursts_unanswered``."""
+    arr = np.sort(np.asarray(arrivals, dtype=float))
+    lat, rates, missed = [], [], 0
+    for t0 in bursts[:-1]:  # the last burst may be cut by the window's end
+        inside = arr[(arr >= t0) & (arr < t0 + TELEOP_BURST_S + 0.05)]
+        if inside.size == 0:
+            missed += 1
+            continue
+        lat.append(1e3 * (inside[0] - t0))
+        if inside.size > 2 and inside[-1] > inside[0]:
+            rates.append((inside.size - 1) / (inside[-1] - inside[0]))
+    pct = (lambda a, q: float(np.percentile(a, q)) if len(a) else float("nan"))
+    return {"bursts": max(0, len(bursts) - 1), "bursts_unanswered": missed,
+            "latency_p50_ms": pct(lat, 50), "latency_p99_ms": pct(lat, 99), "latency_max_ms": max(lat, default=float("nan")),
+            "command_rate_hz": pct(rates, 50), "command_rate_min_hz": min(rates, default=float("nan"))}
 
 
 def idle_polling_s() -> float:
@@ -614,9 +770,18 @@ def main(argv=None) -> int:
                     help="trace: the nodes' timing traces (arrival of joint_states at the controller); probe: this "
                          "process subscribes to the three 1 kHz streams (arrival at the probe)")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)  # one_process child: the nodes' parameters (JSON)
+    ap.add_argument("--one-process-loops", default="auto", choices=["auto", "thread", "spin"],
+                    help="one_process: the loops tick in a thread of their own, in the spinning thread, or (auto, "
+                         "default, as shoulder-stack) a thread unless the nodes run SCHED_FIFO (LoopDriver.auto_threaded)")
+    ap.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)  # the raw round trip's echo process
+    ap.add_argument("--round-trip-seconds", type=float, default=10.0,
+                    help="window of the raw rclpy round trip between two processes (the latency reference)")
     a = ap.parse_args(argv)
     if a.child is not None:
-        child_one_process(json.loads(a.child))
+        child_one_process(json.loads(a.child), {"thread": True, "spin": False, "auto": None}[a.one_process_loops])
+        return 0
+    if a.echo:
+        child_echo()
         return 0
     (ROOT / "out").mkdir(exist_ok=True)
     result = {"description": "plant_sim(nominal) + motor_driver(sim) + joint_controller at 1 kHz; see "
@@ -643,13 +808,18 @@ def main(argv=None) -> int:
     unknown = [x for x in layouts if x not in LAYOUTS]
     if unknown:
         ap.error(f"unknown layout(s) {unknown}; choose from {list(LAYOUTS)}")
+    print(f"[ros_loop] raw rclpy round trip between two processes: {a.round_trip_seconds:.0f} s ...", flush=True)
+    rtt = result["raw_round_trip"] = raw_round_trip(a.domain + len(LAYOUTS), a.round_trip_seconds)
+    print(f"  round trip (two hops) p50 {rtt['p50_ms']:.3f} ms, p99 {rtt['p99_ms']:.3f} ms ({rtt['samples']} samples)")
     for i, layout in enumerate(layouts):
         rt = LAYOUTS[layout][1]
         prio, lat = (a.realtime_priority, a.cpu_dma_latency_us) if rt else (0, -1)
         print(f"[ros_loop] {layout}: {a.seconds:.0f} s ...", flush=True)
         load0 = os.getloadavg()
         result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode, not a.no_write_on_command,
-                                    a.plant_sync, prio, lat, a.latency_from)
+                                    a.plant_sync, prio, lat, a.latency_from, a.one_process_loops)
+        if LAYOUTS[layout][0] == "one":
+            result[layout]["one_process_loops"] = a.one_process_loops
         result[layout]["realtime_priority"], result[layout]["cpu_dma_latency_us"] = prio, lat
         nodes = result[layout]["nodes"].values()
         result[layout]["realtime_applied"] = all(
@@ -694,6 +864,13 @@ def main(argv=None) -> int:
         if not r["realtime_applied"]:
             print(f"  WARNING: the nodes did not get the requested settings (priority {prio}, cpu_dma_latency {lat}); "
                   "this layout ran without them", flush=True)
+        r["latency_over_raw_round_trip"] = r["latency_p50_ms"] / rtt["p50_ms"]
+        r["meets_targets"]["latency_within_2x_round_trip"] = bool(r["latency_over_raw_round_trip"] <= 2.0)
+        print(f"  loop latency p50 / raw round trip p50 = {r['latency_over_raw_round_trip']:.2f} (target <= 2)")
+        tp = r["teleop"]
+        print(f"  teleop: twist -> joint_command p50 {tp['latency_p50_ms']:.1f} ms, p99 {tp['latency_p99_ms']:.1f} ms, "
+              f"max {tp['latency_max_ms']:.1f} ms; kinematics teleop rate {tp['command_rate_hz']:.1f} Hz "
+              f"(min {tp['command_rate_min_hz']:.1f}); {tp['bursts_unanswered']} of {tp['bursts']} bursts unanswered")
         print(f"  targets met: {r['meets_targets']}", flush=True)
     result["machine"]["loadavg_end"] = os.getloadavg()
     Path(a.output).parent.mkdir(parents=True, exist_ok=True)

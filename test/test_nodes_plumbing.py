@@ -511,3 +511,39 @@ def test_context_outlives_tells_an_error_from_the_shutdown_it_coincides_with(ros
         assert not context_outlives(ctx, 10.0)  # already down: at once
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_threaded_loop_driver_keeps_other_timers_alive_under_overload(ros_context):
+    """Three 1 kHz loops whose ticks need more CPU than a period (always due: the case where the
+    single-threaded driver gave the executor one event per tick and a 100 Hz timer of another node
+    starved) in a loop thread: the timer keeps firing. By the loops' own accounting (periods
+    elapsed = ticks + missed deadlines), not by a wall-clock window."""
+    from shoulder_ros.nodes.loop import LoopDriver, RateLoop
+    from shoulder_ros.nodes.shutdown import make_executor as node_executor
+
+    def busy(_now, _n, spin_s=0.0005):  # holds the GIL, as a Python tick does
+        end = _time.perf_counter() + spin_s
+        while _time.perf_counter() < end:
+            pass
+
+    loop_nodes = [Node(f"busy_{i}", context=ros_context) for i in range(3)]
+    other = Node("teleop_like", context=ros_context)
+    fired = []
+    other.create_timer(0.01, lambda: fired.append(1))
+    loops = [RateLoop(n, 1000.0, busy) for n in loop_nodes]
+    ex = node_executor(loop_nodes + [other], context=ros_context)
+    driver = LoopDriver(ex, loops, threaded=True)
+    try:
+        assert driver.threaded
+        t_end = _time.monotonic() + 60.0
+        while min(lp.ticks for lp in loops) < 400 and _time.monotonic() < t_end:
+            driver.spin_once(0.05)
+        periods = min(lp.ticks + lp.missed for lp in loops)
+        assert min(lp.ticks for lp in loops) >= 400
+        assert len(fired) >= 0.3 * periods / 10, (len(fired), periods, [lp.missed for lp in loops])
+    finally:
+        driver.close()
+        ex.shutdown()
+        for n in loop_nodes + [other]:
+            n.destroy_node()
+    assert not driver.threaded or driver._thread is None  # the loop thread stopped on close

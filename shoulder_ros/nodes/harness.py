@@ -108,8 +108,8 @@ class Stack:
         parameter_overrides: node label -> {parameter: value}, merged over ``NodeSpec.parameters``.
         log_dir: where multi-process output goes (default: a temporary directory).
         loop_thread: one_process: tick the nodes' loops in a thread of their own (True), in the
-            spinning thread (False), or (None, default) in a thread when there is more than one
-            loop (:class:`~shoulder_ros.nodes.loop.LoopDriver`).
+            spinning thread (False), or (None, default) as :meth:`LoopDriver.auto_threaded` decides
+            (a thread when there is more than one loop and the process is not SCHED_FIFO).
     """
 
     def __init__(self, nodes: Sequence[NodeSpec | str], mode: str = "one_process", domain_id: int | None = None,
@@ -198,8 +198,7 @@ class Stack:
         # several loops in one process tick in a loop thread of their own, so they cannot starve
         # the executor's callbacks and timers (nodes/loop.py, LoopDriver); one loop: as a node process
         loops = rate_loops(self.nodes.values())
-        threaded = len(loops) > 1 if self.loop_thread is None else self.loop_thread
-        self._driver = LoopDriver(self.executor, loops, threaded=threaded)
+        self._driver = LoopDriver(self.executor, loops, threaded=self.loop_thread)
 
     def command(self, spec: NodeSpec) -> list[str]:
         """The command line that runs ``spec`` as a process."""

@@ -309,7 +309,7 @@ class LoopDriver:
     node (kinematics' teleop) fired seconds late (issue 10: 2.7 s). Draining the queue is no fix:
     an empty ``spin_once(0)`` costs 70 us here.
 
-    ``threaded`` (the one-process stack): the loops tick in a dedicated thread that sleeps until
+    ``threaded`` (the one-process stack; ``None``: :meth:`auto_threaded`): the loops tick in a dedicated thread that sleeps until
     the next deadline, and the executor's own thread runs every callback and timer as events come,
     so neither can starve the other (the GIL is shared; the switch interval is lowered to
     ``switch_interval_s`` while the thread runs so a waiting callback gets the interpreter within a
@@ -325,7 +325,7 @@ class LoopDriver:
     core); staggered 990 ticks/s, lateness p99 0.36 ms, period p99 1.2 ms (82 % of a core).
     """
 
-    def __init__(self, executor, loops: Iterable[RateLoop], stagger: bool = True, threaded: bool = False,
+    def __init__(self, executor, loops: Iterable[RateLoop], stagger: bool = True, threaded: bool | None = False,
                  switch_interval_s: float = 2e-4) -> None:
         self.executor = executor
         # a node following /clock (use_sim_time) keeps its fallback timer on ROS time
@@ -334,6 +334,8 @@ class LoopDriver:
         t0 = time.monotonic()  # one origin: the stagger is exact whatever happens between the attaches
         for i, lp in enumerate(self.loops):
             lp.attach(lp.period_s * i / len(self.loops) if stagger else 0.0, t0)
+        if threaded is None:
+            threaded = self.auto_threaded(len(self.loops))
         self.threaded = bool(threaded) and bool(self.loops)
         self._stop = threading.Event()
         self._error: BaseException | None = None
@@ -345,6 +347,23 @@ class LoopDriver:
             sys.setswitchinterval(min(self._old_switch_interval, switch_interval_s))
             self._thread = threading.Thread(target=self._run, name="shoulder_ros_loops", daemon=True)
             self._thread.start()
+
+    @staticmethod
+    def auto_threaded(n_loops: int) -> bool:
+        """The default: a loop thread when several loops share the process, unless the process runs
+        under SCHED_FIFO (``realtime_priority``): there the GIL's hand-over between two FIFO threads
+        of one priority is a convoy (the releasing thread is not preempted and takes it back), and
+        ``benchmarks/ros_loop.py`` measured the threaded one process worse (loaded VM, 15 s:
+        kinematics' teleop answered 1 of 14 bursts against 13 of 14 single-threaded; loop latency
+        p50 3.2 against 1.2 ms)."""
+        import os
+
+        if n_loops < 2:
+            return False
+        try:
+            return os.sched_getscheduler(0) != os.SCHED_FIFO
+        except (AttributeError, OSError):  # pragma: no cover - not Linux
+            return True
 
     def _run_due(self, now: float) -> float:
         """Run every loop whose deadline passed at ``now`` (one tick each); the earliest next deadline."""

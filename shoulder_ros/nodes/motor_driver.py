@@ -85,8 +85,8 @@ class MotorDriver(LoopNode):
         "write_on_command": True,  # apply a valid command at once (the next tick then skips its write)
         "hardware_timeout_s": 0.1,  # no sample for this long -> diagnostics ERROR
     }
-    # applied: each hardware write (stamp, torques); reading: each raw sample (arrival, sample
-    # stamp, publish time of its joint_states)
+    # applied: each hardware write (send time on the node clock, torques); reading: each raw sample
+    # (arrival, sample stamp, publish time of its joint_states)
     TRACE_CHANNELS = {"applied": ("stamp_s", "effort_right_nm", "effort_left_nm"),
                       "reading": ("arrival_s", "stamp_s", "published_s")}
     DIAGNOSTICS_KIND = "driver"
@@ -203,9 +203,8 @@ class MotorDriver(LoopNode):
         set_stamp_ns(a.header.stamp, out.stamp_ns)
         a.effort = array.array("d", (out.torque_nm[0], out.torque_nm[1]))
         self.pub_applied.publish(a)
-        if self.trace is not None:
-            st = a.header.stamp
-            self.trace.add("applied", st.sec + 1e-9 * st.nanosec, out.torque_nm[0], out.torque_nm[1])
+        if self.trace is not None:  # the send time on the node clock (the header carries the device time)
+            self.trace.add("applied", now_ns(self) * 1e-9, out.torque_nm[0], out.torque_nm[1])
 
     def _tick(self, now_s: float, deadlines: int) -> None:
         self._now = now_s

@@ -44,13 +44,19 @@ def context_outlives(ctx, wait_s: float = 1.0) -> bool:
     return False
 
 
-def spin_executor(executor, context=None, nodes: Sequence[Node] = (), stop: Callable[[], bool] = lambda: False) -> None:
+def spin_executor(executor, context=None, nodes: Sequence[Node] = (), stop: Callable[[], bool] = lambda: False,
+                  threaded: bool | None = None) -> None:
     """Spin until shutdown or ``stop()`` with a ``spin_once`` loop (``EventsExecutor.spin()`` ignores
-    signals here). The deadline-mode :class:`RateLoop` s of ``nodes`` are driven by a :class:`LoopDriver`."""
+    signals here). The deadline-mode :class:`RateLoop` s of ``nodes`` are driven by a
+    :class:`LoopDriver`: in a loop thread of their own when ``threaded`` (default
+    :meth:`LoopDriver.auto_threaded`: when there is more than one loop, so several 1 kHz loops never
+    starve the other nodes' callbacks and timers, unless the process runs SCHED_FIFO), else from this
+    thread."""
     import rclpy
 
     ctx = context if context is not None else rclpy.get_default_context()
-    driver = LoopDriver(executor, rate_loops(nodes))
+    loops = rate_loops(nodes)
+    driver = LoopDriver(executor, loops, threaded=threaded)
     try:
         while ctx.ok() and not stop():
             try:
