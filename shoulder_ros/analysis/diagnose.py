@@ -311,11 +311,7 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
                     key=lambda c: (not c.identifiable, -(c.heldout_gain if math.isfinite(c.heldout_gain) else -1e300)))
     ranking = fitted + [c for c in out if c.status != "fitted"]
     passing = [c for c in fitted if c.found]
-    best = passing[0] if passing else None
-    rival = None
-    if best is not None and len(passing) > 1 and best.cv_result is not None and passing[1].cv_result is not None:
-        if passing[1].cv_result.rss <= AMBIGUITY_RATIO * best.cv_result.rss:
-            rival = passing[1]
+    best, rival = _choose(passing)
     flags: list[str] = []
     if at_floor:
         notes.append("the model explains the data to the noise floor")
@@ -353,6 +349,26 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
                      held, significance_rule(min_fraction, alpha, floor_factor, unexplained_factor), rival, flags)
 
 
+def _n_own(c: Candidate) -> int:
+    return len([1 for e, _ in c.fit.free if e == c.effect]) if c.fit is not None else 0
+
+
+def _choose(passing: list[Candidate]) -> tuple[Candidate | None, Candidate | None]:
+    """(the effect found, a rival or None) among the candidates that pass, ranked by held-out gain.
+
+    Candidates whose held-out error is within ``AMBIGUITY_RATIO`` of the best are equivalent on
+    this recording; of those the one with the fewest own parameters is chosen (a symmetric
+    Coulomb friction over a direction-dependent one that fits the same), and a second equivalent
+    with no more parameters than the chosen one is its rival (the verdict is ambiguous)."""
+    if not passing:
+        return None, None
+    top = passing[0]
+    close = [c for c in passing if c.cv_result.rss <= AMBIGUITY_RATIO * top.cv_result.rss]
+    best = min(close, key=lambda c: (_n_own(c), c.cv_result.rss))
+    rivals = [c for c in close if c is not best and _n_own(c) <= _n_own(best)]
+    return best, (rivals[0] if rivals else None)
+
+
 def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_ch: dict, scorer: Scorer,
            folds: _Folds, table, refined: bool, ranges, lib, min_fraction: float, alpha: float) -> Candidate:
     """Scores, checks and notes of one fitted candidate."""
@@ -367,7 +383,11 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
     cand.cv, cand.cv_result, cand.heldout_gain = cv, cvr, cv["gain"]
     ch = scorer.channel_rss(fit.residual)
     cand.channel_change = {c: (ch[c] / base_ch[c] - 1.0) if base_ch[c] > 0 else 0.0 for c in ch}
-    passes = (cv["gain"] >= min_fraction and cv["sign_p"] <= alpha and cv["informative_folds"] >= MIN_INFORMATIVE)
+    own_dead = [d for d in fit.dead if d.startswith(name + ".")]
+    # a candidate whose own parameters have no influence cannot be credited with what the joint
+    # refit of the other parameters gained
+    passes = (cv["gain"] >= min_fraction and cv["sign_p"] <= alpha and cv["informative_folds"] >= MIN_INFORMATIVE
+              and len(own_dead) < len([1 for e, _ in fit.free if e == name]))
     cand.significant = bool(passes)
     notes = []
     if not refined:
@@ -418,6 +438,9 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
     if passes and worse:
         flags.append("makes " + ", ".join(f"{c} worse by {100 * v:.0f} %" for c, v in worse.items())
                      + ": it trades one channel against another, so it is not the missing physics")
+    check = getattr(base.family, "check_candidate", None)
+    if passes and check is not None:
+        flags.extend(check(scorer.rec, name, fit.family.effects().get(name, {})))
     cand.flags = flags
     cand.found = bool(passes and cand.identifiable and not flags)
     if passes and flags:

@@ -87,6 +87,9 @@ class AxisEffect:
     """
 
     info: EffectInfo
+    # name of a parameter the force is proportional to (all else fixed), or "": lets the family
+    # filter the contribution once per recording (inverse dynamics); optional for user effects
+    linear_in: str = ""
 
     def mass(self, p: Mapping[str, float]) -> float:
         return 0.0
@@ -118,6 +121,7 @@ class Inertia(AxisEffect):
 
 
 class ViscousFriction(AxisEffect):
+    linear_in = "Fv"  # force proportional to this parameter
     info = EffectInfo("viscous_friction", (ParamSpec("Fv", 1.0, 0.0, 1e5, "N s/m or N m s/rad"),),
                       signature="velocity q'", reveal="moves at several constant speeds")
 
@@ -129,6 +133,7 @@ class ViscousFriction(AxisEffect):
 
 
 class CoulombFriction(AxisEffect):
+    linear_in = "Fc"  # force proportional to this parameter
     info = EffectInfo("coulomb_friction", (ParamSpec("Fc", 1.0, 0.0, 1e4, "N or N m"),
                                            ParamSpec("v_s", 0.0, 0.0, 1.0, "m/s or rad/s", fit=False)),
                       signature="sign(q') (steps at velocity reversals)",
@@ -156,6 +161,7 @@ class StribeckFriction(AxisEffect):
 
 
 class Offset(AxisEffect):
+    linear_in = "offset"  # force proportional to this parameter
     info = EffectInfo("offset", (ParamSpec("offset", 0.0, -1e4, 1e4, "N or N m"),),
                       signature="constant", reveal="any recording (always identifiable unless a constant load is also modelled)")
 
@@ -167,6 +173,7 @@ class Offset(AxisEffect):
 
 
 class Gravity(AxisEffect):
+    linear_in = "mgl"  # force proportional to this parameter
     info = EffectInfo("gravity", (ParamSpec("mgl", 0.0, -1e4, 1e4, "N m (rotary) or N (prismatic)"),),
                       signature="sin(q) (rotary) or constant (vertical prismatic)",
                       reveal="large position excursions of a rotary axis (a vertical prismatic axis "
@@ -198,6 +205,7 @@ BUILTIN_EFFECTS: dict[str, type[AxisEffect]] = {
     cls.info.name: cls for cls in (Inertia, ViscousFriction, CoulombFriction, StribeckFriction, Offset,
                                    Gravity, SensorDelay)
 }
+import shoulder_ros.analysis.axis_drive_effects  # noqa: E402,F401  (registers the real-drive effects here)
 
 _DEFAULT_OPTIONS = {"id_filter_hz": 20.0, "filter_order": 4, "gravity_form": "rotary", "edge_s": 0.05,
                     "input_hold": "zoh"}
@@ -373,6 +381,16 @@ class SingleAxisFamily:
             return {input_channel(self.axis): self.kinematics(rec)["F_filt"]}
         return {output_channel(self.axis): np.asarray(rec.channels[output_channel(self.axis)], dtype=float)}
 
+    def _input_gain(self) -> float:
+        """Force the axis receives per unit of recorded force (effects with ``input_gain(p)``: a
+        drive gain / torque-constant error)."""
+        g = 1.0
+        for n, p in self._effects.items():
+            fn = getattr(self._instances[n], "input_gain", None)
+            if fn is not None:
+                g *= float(fn(p))
+        return g
+
     def _total(self) -> tuple[float, float]:
         m = sum(self._instances[n].mass(p) for n, p in self._effects.items())
         d = sum(self._instances[n].delay(p) for n, p in self._effects.items())
@@ -384,6 +402,21 @@ class SingleAxisFamily:
         for n, p in self._effects.items():
             total = total + self._instances[n].force(q, v, p, v_eps=v_eps, form=form)
         return total
+
+    FILTERED_CACHE = 256  # band-filtered effect contributions kept per recording
+
+    @classmethod
+    def _filtered(cls, kin: dict, name: str, values: tuple, contribution, b, a) -> np.ndarray:
+        """filtfilt(b, a, contribution()) of one effect at one parameter set, cached in ``kin``
+        (the screening and the fits vary one effect at a time: the others are cache hits)."""
+        cache = kin.setdefault("_filtered", {})
+        key = (name, values)
+        hit = cache.get(key)
+        if hit is None:
+            hit = cache[key] = filtfilt(b, a, np.asarray(contribution(), dtype=float))
+            if len(cache) > cls.FILTERED_CACHE:
+                cache.pop(next(iter(cache)))
+        return hit
 
     def predict(self, rec: Recording, mode: str, horizon_s: float = 0.2) -> dict[str, np.ndarray]:
         if mode not in MODES:
@@ -402,7 +435,25 @@ class SingleAxisFamily:
                 ts = t + d
                 q, v, a = (np.interp(ts, t, x) for x in (q, v, a))
             b, a_f = self._filter(rec)
-            f = filtfilt(b, a_f, m * a + self._forces(q, v))
+            if d > 0:
+                f = filtfilt(b, a_f, m * a + self._forces(q, v))
+            else:  # the filter is linear: band-filtered contributions of each effect, cached by value
+                f = m * self._filtered(kin, "_inertia", (), lambda: a, b, a_f)
+                form = self.options["gravity_form"]
+                for n, p in self._effects.items():
+                    inst = self._instances[n]
+                    lin = getattr(inst, "linear_in", "")
+                    if lin:  # force proportional to one parameter: filter the unit contribution once
+                        unit = {**p, lin: 1.0}
+                        f = f + p[lin] * self._filtered(kin, n, tuple(sorted(unit.items())),
+                                                        lambda n=n, u=unit: self._instances[n].force(q, v, u, v_eps=0.0, form=form),
+                                                        b, a_f)
+                        continue
+                    f = f + self._filtered(kin, n, tuple(sorted(p.items())),
+                                           lambda n=n, p=p: inst.force(q, v, p, v_eps=0.0, form=form), b, a_f)
+            g = self._input_gain()
+            if g != 1.0:
+                f = f / g  # the recorded force that produced it
             if not self.options.get("score_standstill", False):
                 f[kin["stuck"]] = np.nan  # held by static friction: the force there is undetermined
             if edge > 0:
@@ -411,7 +462,7 @@ class SingleAxisFamily:
             if d > 0:
                 f[t + d > t[-1]] = np.nan
             return {input_channel(self.axis): f}
-        force = np.asarray(rec.channels[input_channel(self.axis)], dtype=float)
+        force = self._input_gain() * np.asarray(rec.channels[input_channel(self.axis)], dtype=float)
         if d > 0:
             force = np.interp(t - d, t, force)
         n = len(t)
@@ -435,6 +486,23 @@ class SingleAxisFamily:
             vs[ok] = vs[ok] + acc * dt
             qs[ok] = qs[ok] + vs[ok] * dt
         return {output_channel(self.axis): out}
+
+    def check_candidate(self, rec: Recording, name: str, values: Mapping[str, float]) -> list[str]:
+        """Flags that keep a candidate from being called found on this recording: a law periodic
+        in the position (a ``period`` parameter) over a stroke of fewer than two periods cannot be
+        told from a smooth position dependence (or from the offset)."""
+        if getattr(self._instances.get(name), "input_gain", None) is not None and \
+                "inertia.mass_or_inertia" not in set((self.options.get("fixed") or ())):
+            return [f"{name}: a gain between the recorded and the acting force scales every force parameter alike; "
+                    f"with the inertia free it cannot be identified (fix a known mass or force with options.fixed)"]
+        period = values.get("period")
+        if period is None or period <= 0:
+            return []
+        stroke = float(np.ptp(self.kinematics(rec)["q"]))
+        if stroke < 2.0 * period:
+            return [f"{name}: the position spans {stroke:.4g}, fewer than two periods of {period:.4g}: a periodic "
+                    f"law cannot be told from a smooth position dependence here"]
+        return []
 
     def scoring_notes(self, rec: Recording, mode: str) -> list[str]:
         """What the scoring leaves out and why (standstill samples in inverse dynamics)."""
