@@ -173,6 +173,14 @@ def _fmt(x: Any, digits: int = 4) -> str:
     return str(x)
 
 
+def _num(x: Any) -> float:
+    """float(x), NaN for None or anything not a number."""
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
 def _pct(x: Any) -> str:
     try:
         v = float(x)
@@ -349,8 +357,8 @@ def _fig_overlay(rec: Recording, mode: str, before: ModeComparison | None, after
             if cmp is None or c not in cmp.predicted:
                 continue
             met = cmp.metrics.get(c, {})
-            _plot(ax, t[sel], cmp.predicted[c][sel], color=col, lw=0.8, alpha=0.9, label=f"{lab}: predicted")
-            _plot(ar, t[sel], cmp.residual[c][sel], color=col, lw=0.7, alpha=0.85, label=f"{lab}: residual")
+            _plot(ax, t[sel], cmp.predicted[c][sel], color=col, lw=0.8, alpha=0.9, label=lab)
+            _plot(ar, t[sel], cmp.residual[c][sel], color=col, lw=0.7, alpha=0.85, label=lab)
             errs.append(f"{lab.split()[0]} {_fmt(met.get('nrmse'), 3)} ({_pct(met.get('relative_error'))})")
         if floor and c in floor and floor[c] and math.isfinite(floor[c]):
             ar.axhspan(-floor[c], floor[c], color="0.6", alpha=0.3, lw=0, label="+- noise floor (RMS)")
@@ -394,7 +402,7 @@ def _fig_zoom(rec: Recording, mode: str, before: ModeComparison | None, after: M
         ax.plot(t[sel], ref.targets[c][sel], color="k", lw=1.0, label="measured")
         for cmp, col, lab in ((before, "C0", labels[0]), (after, "C3", labels[1])):
             if cmp is not None and c in cmp.predicted:
-                ax.plot(t[sel], cmp.predicted[c][sel], color=col, lw=0.9, alpha=0.9, label=f"{lab}: predicted")
+                ax.plot(t[sel], cmp.predicted[c][sel], color=col, lw=0.9, alpha=0.9, label=lab)
         ax.set_title(_short(c), fontsize=9, loc="left", fontweight="bold")
         ax.set_ylabel(f"{c.rsplit('/', 1)[-1]} ({unit})", fontsize=8)
         ax.set_xlabel("time t (s)", fontsize=8)
@@ -483,7 +491,7 @@ def _pair_label(name: str) -> str:
         joint = joint.replace("shoulder_", "")
         if c.startswith("motor_driver/applied/"):
             return f"input {joint}"
-        return f"{joint} {fld}"
+        return f"{joint} {dict(position='pos', effort='eff', velocity='vel').get(fld, fld)}"
     return " x ".join(one(p) for p in name.split(" x "))
 
 
@@ -508,15 +516,15 @@ def _fig_white(cmp: ModeComparison, label: str, dt_s: float):
         ypos = np.arange(len(names))[::-1]
         ax.barh(ypos, peak, color=["C3" if p > band else "C7" for p in peak])
         ax.set_yticks(ypos, [_pair_label(n) for n in names], fontsize=7)
-        ax.axvline(band, color="k", lw=0.8, ls="--", label="95 % band of white noise")
-        ax.legend(fontsize=7, loc="lower right")
+        ax.axvline(band, color="k", lw=0.8, ls="--")
     lags = np.asarray(cmp.cross[names[0]]["lags"]) if names else np.zeros(1)
     ax.set_xlabel(f"largest |cross-correlation| over lags {int(lags.min())}..{int(lags.max())} samples (-)", fontsize=8)
     ax.set_ylabel(CATEGORY_LABELS[1], fontsize=8)
-    ax.set_title("residual-input cross-correlation (red: outside the white-noise band)", fontsize=9, loc="left")
+    ax.set_title("residual-input cross-correlation (dashed: 95 % band of white noise; red: outside it)",
+                 fontsize=9, loc="left")
     _style(axes[0, 0])
     _style(ax, locators=False)
-    _finish(fig, hspace=0.3, wspace=0.4, left=0.06)
+    _finish(fig, hspace=0.3, wspace=0.55, left=0.06)
     return fig
 
 
@@ -553,7 +561,7 @@ def _fig_ranking(rankings: Sequence[tuple[str, Sequence[Mapping]]]):
 
 def _fig_steps(steps: Sequence[Mapping]):
     x = [int(s.get("step", i)) for i, s in enumerate(steps)]
-    y = [float((s.get("metrics") or {}).get("nrmse", float("nan"))) for s in steps]
+    y = [_num((s.get("metrics") or {}).get("nrmse")) for s in steps]
     if not any(math.isfinite(v) and v > 0 for v in y):
         return None
     fig, axes = _new_fig(1, 1, 2.4, width=7.0)
@@ -566,8 +574,11 @@ def _fig_steps(steps: Sequence[Mapping]):
     ax.set_ylabel("overall NRMSE (-)", fontsize=8)
     ax.set_yscale("log")
     ax.set_title("error versus step", fontsize=9, loc="left")
-    _style(ax)
-    _finish(fig, left=0.12)
+    _style(ax, locators=False)
+    ax.set_xticks(x)
+    ax.set_xlim(min(x) - 0.3, max(x) + 0.8)
+    ax.margins(y=0.25)
+    _finish(fig, left=0.12, top_in=0.4)
     return fig
 
 
@@ -755,9 +766,13 @@ def build_report(rec: Recording, before: Mapping[str, ModeComparison],
         if m == "free_run" and frn:
             parts.append(f"<p class='note'>{html.escape(frn)}</p>")
         fl = floors if m == diag_mode else None
+        ref = b if b is not None else a
+        unscored = float(np.mean([np.mean(~np.isfinite(r)) for r in ref.residual.values()])) if ref.residual else 0.0
+        gap = (f"; gaps ({100 * unscored:.0f} % of the samples): not scored in this mode (windows beyond the "
+               "scored-time cap, filter edges, samples the mode leaves out)" if unscored > 0.05 else "")
         add_fig(_fig_overlay(rec, m, b, a, family, model_labels, fl), f"overlay_{m}",
                 f"{MODE_TITLE.get(m, m)}: measured (black), {model_labels[0]} (blue), {model_labels[1]} (red); "
-                "right: residual = measured - predicted")
+                f"right: residual = measured - predicted{gap}")
         if m == diag_mode:
             span = _worst_span(rec, b or a)
             if span is not None:
