@@ -166,7 +166,7 @@ def test_user_effect_loaded_by_path_and_ranked(tmp_path):
 
 
 def test_cli_improve_on_csv(tmp_path):
-    bag_io = pytest.importorskip("shoulder_ros.analysis.bag_io")
+    bag_io = pytest.importorskip("shoulder_ros.io.bag_io")
     from shoulder_ros.analysis.cli import main
 
     rec = _record({**BASE, "coulomb_friction": {"Fc": 3.0}}, seed=7)

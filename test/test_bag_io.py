@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shoulder_ros.analysis.bag_io import (BagReadError, BagWriter, CsvFormatError, export_bag_csv,
+from shoulder_ros.io.bag_io import (BagReadError, BagWriter, CsvFormatError, export_bag_csv,
                                           joint_state_table, read_bag, read_csv, recording_from_bag,
                                           write_csv)
 from shoulder_ros.analysis.family import Recording

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from shoulder_ros.analysis import cli
-from shoulder_ros.analysis.bag_io import read_bag, recording_from_bag
+from shoulder_ros.io.bag_io import read_bag, recording_from_bag
 from shoulder_ros.analysis.diagnose import diagnose
 from shoulder_ros.analysis.families import load_family
 from shoulder_ros.analysis.virtual_experiment import record_main, run_experiment, to_recording
