@@ -135,7 +135,7 @@ def test_shoulder_nominal_improve_report_and_model_yaml(shoulder_csv, tmp_path, 
     added = [s["effect"] for s in res["steps"] if s["effect"]]
     assert cfg["name"] == " + ".join(["nominal"] + added)
     assert added and cfg["description"].startswith(f"nominal + {added[0]} (")
-    assert f"fitted by shoulder-analyze improve on {shoulder_csv.name}" in cfg["description"]
+    assert f"; fitted by shoulder-analyze improve on {shoulder_csv.name}" in cfg["description"]
     for a in added:
         v = cfg["effects"][a]
         for name, val in v.items():
@@ -184,6 +184,9 @@ def test_shoulder_report_without_inverse_dynamics(case, short_csv, brake_file, t
     assert set(compare(fam, rec)) == {"free_run", "short_horizon"}
     with pytest.raises(ValueError, match="inverse_dynamics not available"):
         compare(fam, rec, ["inverse_dynamics"])
+    for cmd in ("diagnose", "improve", "report"):  # an explicit unsupported mode: one line, exit 2
+        extra = ["--out", str(tmp_path / "x.html")] if cmd == "report" else []
+        assert cli.main([cmd, str(short_csv), "--model", model, "--mode", "inverse_dynamics", "--quiet"] + extra) == 2
     out, js = tmp_path / f"{case}.html", tmp_path / f"{case}.json"
     rc, rep = _run_report(["report", str(short_csv), "--model", model, "--max-steps", "0",
                            "--out", str(out), "--json", str(js), "--quiet"], monkeypatch,

@@ -234,6 +234,9 @@ def _print_diagnosis(d) -> None:
 def cmd_diagnose(args) -> int:
     from shoulder_ros.analysis.diagnose import diagnose
 
+    if _refuse_mode(args):  # a mode the model does not offer: one line, exit 2 (no traceback)
+        return 2
+
     fam, rec, mode = _setup(args)
     d = diagnose(fam, rec, mode, fit_base=args.fit, **_diag_kwargs(args))
     print("model parameters:")
@@ -264,9 +267,24 @@ def _improve(args):
     return fam, rec, mode, res, out
 
 
+def _refuse_mode(args) -> bool:
+    """Print the one-line reason and return True when ``--mode`` is one the model does not offer."""
+    from shoulder_ros.analysis.compare import mode_refusal
+    from shoulder_ros.analysis.families import load_family
+
+    if not getattr(args, "mode", None):
+        return False
+    msg = mode_refusal(load_family(args.model, extra_effects=args.effect or []), args.mode)
+    if msg:
+        print(f"shoulder-analyze {args.cmd}: {msg}", file=sys.stderr)
+    return msg is not None
+
+
 def cmd_improve(args) -> int:
     from shoulder_ros.analysis.families import describe_improvement, save_config
 
+    if _refuse_mode(args):
+        return 2
     _fam, _rec, _mode, res, out = _improve(args)
     for s in res.steps:
         chans = ", ".join(f"{ch}: nrmse {m['nrmse']:.4f} rel.err {100 * m['relative_error']:.2f} %"
@@ -312,6 +330,8 @@ def _report(args, fam, rec, res, out) -> Path:
 
 
 def cmd_report(args) -> int:
+    if _refuse_mode(args):
+        return 2
     args.report = args.out
     fam, rec, _mode, res, out = _improve(args)
     print(f"final verdict: {out['verdict']}")

@@ -11,7 +11,7 @@ from shoulder_ros.analysis.family import MODES, ModelFamily, Recording
 from shoulder_ros.analysis.identify import targets_of
 from shoulder_ros.analysis.metrics import channel_metrics, cross_correlation, whiteness
 
-__all__ = ["ModeComparison", "compare_mode", "compare", "supported_modes", "skipped_modes", "input_channels_of",
+__all__ = ["ModeComparison", "compare_mode", "compare", "supported_modes", "skipped_modes", "mode_refusal", "input_channels_of",
            "default_mode"]
 
 # why a model may not offer a mode (the family's ``modes()`` leaves it out)
@@ -40,6 +40,17 @@ def skipped_modes(family: ModelFamily, rec: Recording) -> dict[str, str]:
         elif not family.output_channels(rec, m):
             out[m] = "the recording has none of the channels this mode scores"
     return out
+
+
+def mode_refusal(family: ModelFamily, mode: str | None) -> str | None:
+    """None when ``mode`` is None or the family offers it, else the one-line reason it does not."""
+    if mode is None:
+        return None
+    fn = getattr(family, "modes", None)
+    offered = list(fn()) if fn is not None else list(MODES)
+    if mode in offered:
+        return None
+    return f"--mode {mode} is not available for this model: {_WHY_NOT.get(mode, 'the model does not offer it')}"
 
 
 def default_mode(family: ModelFamily, rec: Recording) -> str:

@@ -143,7 +143,7 @@ def describe_improvement(start: str | Path, steps: Sequence[Mapping[str, Any]], 
                          when: str | None = None, fitted_base: bool = False) -> tuple[str, str]:
     """(name, description) of an improved model: what was added, with the fitted values, e.g.
     ``("nominal + payload + motor_friction", "nominal + payload (payload_kg 0.7 kg) + motor_friction
-    (...), fitted by shoulder-analyze improve on data.csv 2026-12-17")``. ``start``: the starting
+    (...); fitted by shoulder-analyze improve on data.csv 2026-12-17")``. ``start``: the starting
     model's name or path; ``steps``: the improve steps (``effect``, ``params``: dicts with ``effect``,
     ``name``, ``value``, ``unit``); ``when``: the date (default today, ISO)."""
     import datetime
@@ -162,8 +162,7 @@ def describe_improvement(start: str | Path, steps: Sequence[Mapping[str, Any]], 
     name = " + ".join([base] + added) if added else f"{base} (refitted)" if fitted_base else base
     when = when or datetime.date.today().isoformat()
     what = " + ".join([base] + pieces)
-    if fitted_base:
-        what += "; the starting model's parameters refitted"
-    if not added:
-        what += "; no effect added"
-    return name, f"{what}, fitted by shoulder-analyze improve on {Path(str(data)).name} {when}"
+    notes = (["starting parameters refitted"] if fitted_base else []) + ([] if added else ["no effect added"])
+    if notes:
+        what += f" ({', '.join(notes)})"
+    return name, f"{what}; fitted by shoulder-analyze improve on {Path(str(data)).name} {when}"
