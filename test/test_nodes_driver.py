@@ -209,6 +209,10 @@ def test_sim_backend_applied_equals_setpoint_times_kt(ros_context):
         for k in range(100):
             pub.publish(Float64MultiArray(data=[0.8 * math.sin(0.1 * k), 0.01 * k]))
             spin_for(ex, 0.005)
+        # a loaded machine takes fewer writes in that time: keep commanding until there are enough
+        k_last = 99
+        assert spin_until(ex, lambda: (pub.publish(Float64MultiArray(data=[0.8 * math.sin(0.1 * k_last), 0.01 * k_last]))
+                                       or len(probe.msgs["hw/current_setpoint"]) > 120), 60.0)
         spin_for(ex, 0.05)
         app = {tuple(m.effort) for _, m in probe.msgs["motor_driver/applied"]}
         sp = [tuple(drv.kt * np.array(m.effort)) for _, m in probe.msgs["hw/current_setpoint"]]

@@ -15,41 +15,41 @@ pytestmark = pytest.mark.ros
 ROS_DOMAIN_ID = 146
 
 
-def test_chirp_excitation_is_tracked(ros_context):
-    from shoulder_ros.nodes.joint_controller import JointController
-    from shoulder_ros.nodes.motor_driver import MotorDriver
+def test_chirp_excitation_is_tracked(ros_domain_id):
+    """The excitation is timed on the loop's clock: in the lockstep stack that is the device clock,
+    so the tracking checked is the same on an idle and on a loaded machine (live, a stall moved the
+    wall-clocked reference on while the emulated plant dropped steps)."""
+    from shoulder_ros.nodes.harness import NodeSpec, Stack
+    from shoulder_ros.nodes.lockstep import LockstepStack
 
-    drv = MotorDriver(context=ros_context, parameter_overrides={"backend": "emulator", "emulator_model": "nominal"})
-    ctl = JointController(context=ros_context, parameter_overrides={
-        "excitation": "chirp", "excitation_amplitude_deg": 8.0, "excitation_duration_s": 3.0,
-        "excitation_f_min_hz": 0.3, "excitation_f_max_hz": 1.0, "excitation_axis": "both", "excitation_delay_s": 0.3})
-    probe = Probe(ros_context)
-    probe.listen("joint_states", JointState)
-    ex = make_executor(ros_context, drv, ctl, probe)
-    try:
-        assert spin_until(ex, lambda: ctl.excitation_state == "running", 10.0)
-        # the trajectory's origin as the controller keeps it (node clock = system time), moved to the
-        # probe's receive-time clock (monotonic); not the moment the test notices the start
-        t0 = ctl.excitation_start_s - (time.time() - time.monotonic())
-        center = ctl.excitation_center.copy()
-        assert spin_until(ex, lambda: ctl.excitation_state == "done", 10.0)
-        spin_for(ex, 0.2)
-    finally:
-        shutdown(ex, drv, ctl, probe)
+    nodes = [NodeSpec("motor_driver", {"backend": "emulator", "emulator_model": "nominal",
+                                       "emulator_stepping": "lockstep", "loop_mode": "stepped"}),
+             NodeSpec("joint_controller", {
+                 "excitation": "chirp", "excitation_amplitude_deg": 8.0, "excitation_duration_s": 3.0,
+                 "excitation_f_min_hz": 0.3, "excitation_f_max_hz": 1.0, "excitation_axis": "both",
+                 "excitation_delay_s": 0.3, "loop_mode": "stepped"})]
+    t, q = [], []
+    with Stack(nodes, domain_id=ros_domain_id) as stack:
+        lock = LockstepStack(stack)
+        ctl = stack.nodes["joint_controller"]
+        while ctl.excitation_state != "done" and lock.cycles < 5000:
+            t_ns = lock.step()
+            if ctl.feedback is not None:
+                t.append(t_ns * 1e-9)
+                q.append(ctl.pd.measured(ctl.feedback)[0])
+        assert ctl.excitation_state == "done"
+        t0, center = ctl.excitation_start_s, ctl.excitation_center.copy()
     ref = make_excitation("chirp", amplitude_rad=math.radians(8.0), duration_s=3.0, f_min_hz=0.3, f_max_hz=1.0,
                           axis="both")
-    t = np.array([a for a, _ in probe.msgs["joint_states"]])
-    q = np.array([m.position[:2] for _, m in probe.msgs["joint_states"]])
+    t, q = np.array(t), np.array(q)
     sel = (t > t0 + 0.5) & (t < t0 + 2.5)
     want = ref(t[sel] - t0)[0] + center
     got = q[sel]
     assert np.ptp(got[:, 0]) > math.radians(8.0)  # it moved (both directions)
     assert np.ptp(got[:, 1]) > math.radians(8.0)
-    # PD tracking lag at <= 1 Hz: error well below the amplitude. Median and upper quartile of the
-    # error, not its RMS: a stall of the machine moves the wall-clocked reference on while the
-    # emulated plant drops steps, a real but brief error that should not decide the test
+    # PD tracking lag at <= 1 Hz: error well below the amplitude, everywhere (no stall can intervene)
     err = np.abs(got - want) / math.radians(8.0)
-    assert np.median(err) < 0.1 and np.percentile(err, 75) < 0.2, (np.median(err), np.percentile(err, 75))
+    assert np.median(err) < 0.1 and err.max() < 0.2, (np.median(err), err.max())
 
 
 def test_plant_sim_publishes_clock_faster_than_real_time(ros_context):

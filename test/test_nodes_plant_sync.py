@@ -104,7 +104,10 @@ def test_setpoints_slave_the_steps_and_keep_simulated_time(ros_context, writes_p
         out = drive(plant, probe, 3.0, writes_per_period, final_setpoint=True)
         check_accounting(plant, out)
         run = out["run"]
-        assert run["command_steps"] > 0.5 * run["steps"]  # most steps ran on a set-point (load permitting)
+        # set-points ran steps (on an idle machine most: 0.9; with two CPU hogs and other work at a
+        # load of 12 on two cores 0.28-0.32, the loop's own tick taking the step before a late
+        # set-point); every set-point taken either ran a step or was latched (the books)
+        assert run["command_steps"] > 0.2 * run["steps"]
         if writes_per_period == 2:
             assert run["latched"] > 0.3 * run["steps"]  # the second write of a period only latched
         assert out["current_a"] == [0.1, -0.1]  # the set-point's currents, by joint name
@@ -122,7 +125,7 @@ def test_free_motion_continues_when_the_setpoints_stop(ros_context):
         out = drive(plant, probe, 2.0, 1, stop_after_s=1.0)
         check_accounting(plant, out)
         writing, silent = out["writing"], out["silent"]
-        assert writing["command_steps"] > 0.5 * writing["steps"]  # while set-points come, they run most steps
+        assert writing["command_steps"] > 0.2 * writing["steps"]  # while set-points come, they run steps (load: see above)
         # once they stop, the loop steps by itself: no set-point steps (but the at most one in flight
         # and a spare), and every tick steps but a few: those within 1.5 periods of the last
         # set-point leave the step to it (2 on time; up to 1 + loop_max_catch_up when it was taken
