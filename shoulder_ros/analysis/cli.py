@@ -274,7 +274,11 @@ def _refuse_mode(args) -> bool:
 
     if not getattr(args, "mode", None):
         return False
-    msg = mode_refusal(load_family(args.model, extra_effects=args.effect or []), args.mode)
+    try:
+        fam = load_family(args.model, extra_effects=args.effect or [])
+    except Exception:  # noqa: BLE001 - a model that does not load is reported by _setup
+        return False
+    msg = mode_refusal(fam, args.mode)
     if msg:
         print(f"shoulder-analyze {args.cmd}: {msg}", file=sys.stderr)
     return msg is not None
