@@ -39,7 +39,8 @@ def test_bag_reads_back_with_every_message_at_1khz(bag):
         assert np.isfinite(rec.channels[f"joint_states/{j}/position"]).all()
     # independent check of the driver's effort: K_t x measured current ~ applied torque (ideal drive)
     for m in ("motor_right", "motor_left"):
-        e = rec.channels[f"joint_states/{m}/effort"] - rec.channels[f"motor_driver/applied/{m}/effort"]
+        # the current sensed at t_k is the one of the set-point held over [t_k-1, t_k)
+        e = rec.channels[f"joint_states/{m}/effort"][1:] - rec.channels[f"motor_driver/applied/{m}/effort"][:-1]
         sd = load_model("nominal").robot.motor.torque_constant_nm_per_a * 0.02  # DESIGN current noise
         assert 0.7 * sd < np.std(e) < 1.3 * sd
     assert "joint_states/shoulder_pitch/effort" not in rec.channels  # link effort NaN
