@@ -195,7 +195,7 @@ def test_shoulder_report_without_inverse_dynamics(case, short_csv, brake_file, t
     res = json.loads(js.read_text())
     text = _check_page(out, rep, res["verdict"], "rad", "N m")
     assert "overlay_inverse_dynamics" not in rep.figures
-    assert "inverse dynamics not scored for the final model: inverse dynamics needs a rigid model" in text
+    assert "inverse dynamics not scored for the starting model and the final model: inverse dynamics needs a rigid" in text
 
 
 def test_compare_cli_without_mode_and_with_an_unsupported_one(short_csv, tmp_path, capsys):

@@ -726,9 +726,13 @@ def build_report(rec: Recording, before: Mapping[str, ModeComparison],
         parts.append(f"<h2>Error per step ({html.escape(MODE_TITLE.get(mode, mode))})</h2>"
                      + _step_table(steps, result.get("validation") if isinstance(result.get("validation"), Mapping) else None))
     notes: list[str] = []
+    by_reason: dict[tuple[str, str], list[str]] = {}
     for label, sk in (skipped or {}).items():
         for m, why in (sk or {}).items():
-            notes.append(f"{MODE_TITLE.get(m, m)} not scored for the {label}: {why}")
+            by_reason.setdefault((m, why), []).append(str(label))
+    for (m, why), labels in by_reason.items():
+        who = " and the ".join(labels) if len(labels) <= 2 else ", ".join(labels)
+        notes.append(f"{MODE_TITLE.get(m, m)} not scored for the {who}: {why}")
     nr = {m: c.overall_nrmse for m, c in {**before, **after}.items()}
     frn = free_run_note(getattr(family, "kind", ""), {m: (after.get(m) or before.get(m)).overall_nrmse for m in nr})
     if frn:
