@@ -163,8 +163,9 @@ def _conn_info(conn) -> _ConnInfo:
     return _ConnInfo(conn.topic, conn.msgtype, fmt, conn.msgdef.data)
 
 
-def _iter_directory(path: Path, wanted: set[str] | None):
-    """Tier 1: rosbags Reader on the directory (honours compression)."""
+def _iter_reader(path: Path, wanted: set[str] | None):
+    """(connection info, time ns, raw bytes) of the wanted topics through a rosbags Reader on
+    ``path`` (a bag directory or one storage file)."""
     from rosbags.rosbag2 import Reader
 
     reader = Reader(path)
@@ -172,27 +173,22 @@ def _iter_directory(path: Path, wanted: set[str] | None):
     try:
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
         infos = {c.id: _conn_info(c) for c in conns}
-        # Definitions from storage files (the directory reader copies them onto its connections).
-        for cid, t, raw in reader.messages(connections=conns) if conns else ():
-            yield infos[cid.id], t, raw
+        for conn, t, raw in reader.messages(connections=conns) if conns else ():
+            yield infos[conn.id], t, raw
     finally:
         reader.close()
 
 
+def _iter_directory(path: Path, wanted: set[str] | None):
+    """Tier 1: rosbags Reader on the directory (honours compression; the directory reader copies
+    the storage files' definitions onto its connections)."""
+    yield from _iter_reader(path, wanted)
+
+
 def _iter_storage_files(files: Sequence[Path], wanted: set[str] | None):
     """Tier 2: rosbags Reader on each storage file (its own topic table / mcap channels)."""
-    from rosbags.rosbag2 import Reader
-
     for f in files:
-        reader = Reader(f)
-        reader.open()
-        try:
-            conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-            infos = {c.id: _conn_info(c) for c in conns}
-            for conn, t, raw in reader.messages(connections=conns) if conns else ():
-                yield infos[conn.id], t, raw
-        finally:
-            reader.close()
+        yield from _iter_reader(f, wanted)
 
 
 def _iter_sqlite_raw(files: Sequence[Path], wanted: set[str] | None):
