@@ -202,19 +202,17 @@ class _Folds:
         return blocked_cv(fit.residual, fit.jacobian_u, fit.u_hat, self.ids, self.order, self.guard)
 
 
-def _neutral(lib, name: str) -> dict[str, float]:
-    """"effect.param" -> the value at which the effect does nothing, where the bounds hold it: the
-    lower bound of an additive effect's magnitude (0); a scale's 1 and a signed amplitude's 0 when
-    inside the bounds (declared by the effect as ``neutral`` on its info, else guessed)."""
-    info = lib[name]
-    declared = dict(getattr(info, "neutral", {}) or {})
+def _neutral(lib, effects) -> dict[str, float]:
+    """"effect.param" -> the value at which the effect does nothing, for the named effects: the
+    parameter's declared ``ParamSpec.neutral`` (a scale's 1, a signed amplitude's 0), else 0 when
+    that is the lower bound (an additive magnitude)."""
     out = {}
-    for s in info.params:
-        key = f"{name}.{s.name}"
-        if s.name in declared:
-            out[key] = float(declared[s.name])
-        elif s.lower == 0.0:
-            out[key] = 0.0
+    for name in effects:
+        for s in lib[name].params:
+            if s.neutral is not None:
+                out[f"{name}.{s.name}"] = float(s.neutral)
+            elif s.lower == 0.0:
+                out[f"{name}.{s.name}"] = 0.0
     return out
 
 
@@ -250,6 +248,9 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
     base_cv = folds.cv(base)
     base_ch = scorer.channel_rss(base.residual)
     ranges = plausible_ranges(family)
+    base_neutral = _neutral(lib, {e for e, _ in base_free})
+    base_bad = {f"{p.effect}.{p.name}": lines for p in base.params
+                if (lines := flag_params([p], ranges, base_neutral))}
     present = base.family.effects()
     names = [n for n in (candidates if candidates is not None else lib) if n not in present]
     out: list[Candidate] = []
@@ -303,7 +304,7 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         except Exception as exc:  # a user effect may fail; report it, keep going
             out.append(Candidate(name, "failed", note=f"fit failed: {exc!r}"))
             continue
-        cand = _score(name, info, fit, base, base_cv, base_ch, scorer, folds, table, refined, ranges, lib,
+        cand = _score(name, info, fit, base, base_cv, base_ch, base_bad, scorer, folds, table, refined, ranges, lib,
                       min_fraction, alpha)
         out.append(cand)
     # 3. rank by held-out gain (identifiable first); the best candidate that passes every check
@@ -338,9 +339,7 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         verdict = f"missing: {best.effect}"
     if best is not None:
         flags.extend(best.flags)
-    base_flags = flag_params(base.params, ranges, {})
-    if base_flags:
-        flags.extend(f"starting model: {f}" for f in base_flags)
+    flags.extend(f"starting model: {f}" for lines in base_bad.values() for f in lines)
     for c in ranking:
         if c.note:
             notes.append(f"{c.effect}: {c.note}")
@@ -369,7 +368,8 @@ def _choose(passing: list[Candidate]) -> tuple[Candidate | None, Candidate | Non
     return best, (rivals[0] if rivals else None)
 
 
-def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_ch: dict, scorer: Scorer,
+def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_ch: dict,
+           base_bad: dict[str, list[str]], scorer: Scorer,
            folds: _Folds, table, refined: bool, ranges, lib, min_fraction: float, alpha: float) -> Candidate:
     """Scores, checks and notes of one fitted candidate."""
     frac = 1.0 - fit.rss / base.rss if base.rss > 0 else 0.0
@@ -426,12 +426,9 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
         wide = [p.name for p in own[1:] if p.relative_ci > 1.0]
         if wide:
             notes.append(f"secondary parameter(s) {', '.join(wide)} poorly determined (95 % CI wider than the value)")
-    neutral: dict[str, float] = {}
-    for e in {e for e, _ in fit.free}:
-        neutral.update(_neutral(lib, e))
     # a parameter of the base model already at a bound or implausible before this candidate is the
     # base model's problem (something is still missing), not this candidate's
-    base_bad = {f"{p.effect}.{p.name}" for p in base.params if flag_params([p], ranges, neutral)}
+    neutral = _neutral(lib, {e for e, _ in fit.free})
     flags = flag_params([p for p in fit.params if f"{p.effect}.{p.name}" not in base_bad], ranges, neutral) \
         if passes else []
     worse = {c: v for c, v in cand.channel_change.items() if v > WORSE_CHANNEL}
