@@ -152,3 +152,13 @@ def test_transmission_loss_identifiability_at_default_magnitude():
     print(f"transmission_loss: loss_scale {est.value:.4g} (95 % CI {est.ci_low:.3g}-{est.ci_high:.3g}), explained "
           f"{tl.explained_fraction:.3f}, delta BIC {tl.delta_bic:.0f}, held-out gain {tl.heldout_gain:.3f}; "
           f"runner-up {d.candidates[1].effect} {d.candidates[1].explained_fraction:.3f}")
+
+
+def test_perfect_model_with_friction_no_false_unexplained():
+    """Truth = analyst = nominal + Coulomb motor friction (8 s): a few re-set windows in saturated
+    moves through velocity reversals lie far above the floor (RMS about 14x), the typical window at
+    it; the verdict must not call that unexplained physics."""
+    truth = load_model("nominal").added("motor_friction", {"coulomb_friction_nm": 0.02})
+    rec = to_recording(run_experiment(truth, "identification", 8.0, 1))
+    d = diagnose(ShoulderFamily(truth), rec)
+    assert d.verdict == NO_MISSING, (d.verdict, d.noise, [(c.effect, c.heldout_gain) for c in d.candidates[:3]])

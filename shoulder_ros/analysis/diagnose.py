@@ -11,8 +11,11 @@ Verdicts:
   ``ambiguous: <a> or <b>`` when a second passing candidate leaves a held-out error within
   ``AMBIGUITY_RATIO`` of the first (the report names the excitations that would separate them;
   ``improve`` adds the first and says so);
-- ``unexplained residual``: no candidate passes and a channel's residual is at or above
-  ``UNEXPLAINED_FACTOR`` (3) x its floor. The per-channel residual-to-floor ratios say how far from
+- ``unexplained residual``: no candidate passes and a channel's typical window (the median over
+  the re-set windows, or horizon blocks, of the per-window RMS) is at or above
+  ``UNEXPLAINED_FACTOR`` (3) x its floor, or its RMS is and the typical window is above 1.5x (a
+  perfect model with a sharp friction law leaves a few windows far off, where a re-set falls on
+  a velocity reversal in a saturated move: 14x in RMS, about 1x typical, on 8 s of data). The per-channel residual-to-floor ratios say how far from
   the floor the model is. Between 1.5x and 3x with nothing passing the verdict stays "no significant
   missing effect", with the ratios: a perfect model's residual measured on simulated data with the
   reference sensors is 0.9-2.0x the sensor floor at 500 Hz-1 kHz (the re-set state estimates add
@@ -82,8 +85,9 @@ def significance_rule(min_fraction: float, alpha: float, floor_factor: float,
                                      f"candidate passes and every channel is below {unexplained_factor:g} x",
                          "missing: <effect>": "held-out gain >= min_heldout_gain, sign test p <= alpha, "
                                               "identifiable, plausible, no channel worse",
-                         UNEXPLAINED: f"no candidate passes and a channel is at or above {unexplained_factor:g} x "
-                                      f"its noise floor"}}
+                         UNEXPLAINED: f"no candidate passes and a channel's typical window (median of the "
+                                      f"per-window RMS) is at or above {unexplained_factor:g} x its noise floor, or "
+                                      f"its RMS is and its typical window is above {floor_factor:g} x"}}
 
 
 @dataclass
@@ -184,7 +188,15 @@ def _noise_check(family: ModelFamily, scorer: Scorer, base: FitResult, factor: f
             floor = float(family.noise_floor(scorer.rec, c))
         except Exception:  # a family may not know a floor for some channel
             floor = float("nan")
-        info[c] = {"residual_rms": rms, "noise_floor": floor}
+        # the typical block (re-set window, or horizon of time): the median of the per-block RMS
+        h = scorer.horizon_samples
+        nb = -(-len(e) // h)
+        blocks = np.pad(e, (0, nb * h - len(e)), constant_values=np.nan).reshape(nb, h)
+        scored = np.isfinite(blocks)
+        count = scored.sum(axis=1)
+        per_block = np.sqrt(np.where(scored, blocks, 0.0) ** 2 @ np.ones(h) / np.maximum(count, 1))[count > 0]
+        typical = float(np.median(per_block)) if len(per_block) else rms
+        info[c] = {"residual_rms": rms, "typical_block_rms": typical, "noise_floor": floor}
         ok_all = ok_all and math.isfinite(floor) and floor > 0 and rms <= factor * floor
     return ok_all, info
 
@@ -318,17 +330,24 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         notes.append("the model explains the data to the noise floor")
         verdict, best, rival = NO_MISSING, None, None
     elif best is None:
-        ratios = {c: (v["residual_rms"] / v["noise_floor"] if v["noise_floor"] > 0 else math.inf)
-                  for c, v in noise.items()}
-        text = ", ".join(f"{c} {r:.3g}x" if math.isfinite(r) else f"{c} (floor unknown)" for c, r in ratios.items())
-        if max(ratios.values()) >= unexplained_factor:
+        def ratio(v: dict, key: str) -> float:
+            return v[key] / v["noise_floor"] if v["noise_floor"] > 0 else math.inf
+
+        text = ", ".join(f"{c} {ratio(v, 'residual_rms'):.3g}x (typical window {ratio(v, 'typical_block_rms'):.3g}x)"
+                         if v["noise_floor"] > 0 else f"{c} (floor unknown)" for c, v in noise.items())
+        well_above = [c for c, v in noise.items() if ratio(v, "typical_block_rms") >= unexplained_factor
+                      or (ratio(v, "residual_rms") >= unexplained_factor and ratio(v, "typical_block_rms") >= floor_factor)]
+        if well_above:
             verdict = UNEXPLAINED
             notes.append(f"the residual stays well above the noise floor ({text}) and no candidate of the library "
                          f"passes: the missing physics is not in the library (see the clues)")
         else:
             verdict = NO_MISSING
-            notes.append(f"residual near the noise floor ({text}; below {unexplained_factor:g}x, the accuracy of "
-                         f"the state estimates a perfect model's residual also carries) and no candidate passes")
+            notes.append(f"residual near the noise floor ({text}; the typical window below {floor_factor:g}x, or all "
+                         f"below {unexplained_factor:g}x: the accuracy of the state estimates a perfect model's "
+                         f"residual also carries) and no candidate passes"
+                         + ("; a few windows lie far above it: the misfit is local (see where it fails)"
+                            if any(ratio(v, "residual_rms") >= unexplained_factor for v in noise.values()) else ""))
     elif rival is not None:
         verdict = f"ambiguous: {best.effect} or {rival.effect}"
         flags.append(f"{best.effect} and {rival.effect} explain nearly the same (held-out error "
