@@ -34,7 +34,9 @@ rank-deficient, and the principal parameter's 95 % interval is narrower than its
 fitted value lies at a bound of the fit or outside its plausible range (``plausibility.py``);
 no scored channel gets clearly worse (its sum of squares up by more than ``WORSE_CHANNEL``, 10 %).
 
-Search: every candidate's principal (first free) parameter is first *screened* on a grid over its
+Search: a candidate with several parameters first takes the first-order step of all of them
+together (``identify.linear_screen``: a sin/cos pair whatever its phase); then its principal
+(first free) parameter is *screened* on a grid over its
 bounds (``identify.SCREEN_GRID_U``) and at multiples of its typical magnitude
 (``identify.SCREEN_FACTORS``), on both sides of a neutral value inside the bounds; the
 ``refine_top`` best-screened candidates, and any whose screened value already explains
@@ -57,7 +59,8 @@ import numpy as np
 from shoulder_ros.analysis.compare import compare_mode, default_mode
 from shoulder_ros.analysis.family import ModelFamily, Recording
 from shoulder_ros.analysis.identify import (FitResult, ParamEstimate, Scorer, fit_effects, fit_overrides,
-                                            free_parameters, held_fixed, refine_screened, screen_parameter)
+                                            free_parameters, held_fixed, linear_screen, projected_condition,
+                                            refine_screened, screen_parameter)
 from shoulder_ros.analysis.plausibility import flag_params, plausible_ranges
 from shoulder_ros.analysis.significance import N_FOLDS, MIN_INFORMATIVE, CvResult, blocked_cv, compare_cv, fold_ids
 
@@ -67,7 +70,6 @@ __all__ = ["Candidate", "Diagnosis", "diagnose", "improve", "ImproveResult", "me
 NO_MISSING = "no significant missing effect"
 UNEXPLAINED = "unexplained residual"
 AMBIGUITY_RATIO = 1.25  # a runner-up leaving a held-out error within this factor of the best is a rival
-SCREEN_PARAMS = 3  # the first free parameters of a candidate screened on their grids
 UNEXPLAINED_FACTOR = 3.0  # residual RMS / noise floor beyond which "nothing passes" means "unexplained"
 WORSE_CHANNEL = 0.10  # a channel whose sum of squares rises by more than this share makes the effect suspect
 
@@ -286,9 +288,10 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         own_specs = free_parameters({name: {}}, lib, overrides=over)
         rss_s, table = math.inf, []
         if own_specs and screen:
-            try:  # each own parameter in turn (a sin/cos pair, a scale and an offset), the principal last
-                for _e, spec in own_specs[1:SCREEN_PARAMS][::-1] + own_specs[:1]:
-                    trial, rss_s, table = screen_parameter(trial, name, spec, scorer, refine_steps=0)
+            try:  # all own parameters together to first order (a sin/cos pair), then the principal's grid
+                if len(own_specs) > 1:
+                    trial, _ = linear_screen(trial, name, [sp for _e, sp in own_specs], scorer)
+                trial, rss_s, table = screen_parameter(trial, name, own_specs[0][1], scorer, refine_steps=0)
             except Exception as exc:  # a user effect may fail; report it, keep going
                 out.append(Candidate(name, "failed", note=f"evaluation failed: {exc!r}"))
                 continue
@@ -420,6 +423,10 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
                      f"it fits the noise or one stretch of the recording")
     principal = own[0] if own else None
     cond_own = fit.condition_of(name)
+    if not refined and base.jacobian_u.size and fit.jacobian_u.size:
+        # a screened-only fit has its own columns only: judge its collinearity with the model's
+        # free parameters against the base fit's Jacobian (the same residual, nearby parameters)
+        cond_own = max(cond_own, projected_condition(fit.jacobian_u, base.jacobian_u))
     plateau = _plateau(table, fit.rss) if principal is not None and passes and \
         f"{name}.{principal.name}" in fit.dead else None
     if plateau is not None:

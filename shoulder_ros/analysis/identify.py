@@ -28,7 +28,7 @@ from shoulder_ros.analysis.family import EffectValues, ModelFamily, ParamSpec, R
 from shoulder_ros.analysis.metrics import effective_sample_size
 
 __all__ = ["Scorer", "ParamEstimate", "FitResult", "fit_effects", "free_parameters", "held_fixed", "fit_overrides",
-           "bic", "screen_parameter",
+           "bic", "screen_parameter", "linear_screen", "projected_condition",
            "refine_screened", "SCREEN_GRID_U", "SCREEN_FACTORS"]
 
 Z95 = 1.959963984540054
@@ -195,17 +195,23 @@ class FitResult:
         cols = [i for i, (e, _) in enumerate(self.free) if e == effect]
         if not cols or self.jacobian_u.size == 0:
             return math.inf
-        j = self.jacobian_u
-        norms = np.linalg.norm(j, axis=0)
-        if np.any(norms[cols] <= 0):
-            return math.inf
-        own = j[:, cols] / norms[cols]
-        others = [i for i in range(j.shape[1]) if i not in cols and norms[i] > 0]
-        if others:
-            q, _ = np.linalg.qr(j[:, others] / norms[others])
-            own = own - q @ (q.T @ own)
-        sv = np.linalg.svd(own, compute_uv=False)
-        return float(1.0 / sv[-1]) if sv[-1] > 0 else math.inf
+        others = [i for i in range(self.jacobian_u.shape[1]) if i not in cols]
+        return projected_condition(self.jacobian_u[:, cols], self.jacobian_u[:, others])
+
+
+def projected_condition(j_own: np.ndarray, j_others: np.ndarray) -> float:
+    """1 / (smallest singular value of the column-normalised ``j_own`` after projecting out the
+    column space of the (normalised, non-zero) ``j_others``); inf when an own column is zero."""
+    norms = np.linalg.norm(j_own, axis=0)
+    if j_own.shape[1] == 0 or np.any(norms <= 0):
+        return math.inf
+    own = j_own / norms
+    on = np.linalg.norm(j_others, axis=0) if j_others.size else np.zeros(0)
+    if np.any(on > 0):
+        q, _ = np.linalg.qr(j_others[:, on > 0] / on[on > 0])
+        own = own - q @ (q.T @ own)
+    sv = np.linalg.svd(own, compute_uv=False)
+    return float(1.0 / sv[-1]) if sv[-1] > 0 else math.inf
 
 
 # points in the unit (bound-mapped) coordinate where a parameter is screened before the local fit:
@@ -275,6 +281,42 @@ def screen_parameter(family: ModelFamily, effect: str, spec: ParamSpec, scorer: 
     if refine_steps > 0 and best[1] is not None:
         return refine_screened(best[1], effect, spec, scorer, table, refine_steps, rtol)
     return (best[1] if best[1] is not None else family), best[0], table
+
+
+def linear_screen(family: ModelFamily, effect: str, specs: Sequence[ParamSpec], scorer: "Scorer",
+                  factors: Sequence[float] = LINEAR_FACTORS) -> tuple[ModelFamily, float]:
+    """The first-order (Gauss-Newton) step of all ``specs`` of ``effect`` together from their
+    current values (finite differences of ``LINEAR_STEP_U`` in the bound-mapped coordinate), tried
+    at ``factors`` x the step; returns the family at the best point (the start included) and its
+    RSS. Costs len(specs) + 1 + len(factors) predictions; a sin/cos pair or a pair of direction
+    levels moves together, whatever the phase or the asymmetry."""
+    base = family.effects()
+    u0 = np.array([float(np.clip(_to_u(float(base[effect][sp.name]), sp), 0.0, 1.0)) for sp in specs])
+
+    def build(u: np.ndarray) -> ModelFamily:
+        eff = {k: dict(v) for k, v in base.items()}
+        for ui, sp in zip(u, specs):
+            eff[effect][sp.name] = _from_u(float(np.clip(ui, 0.0, 1.0)), sp)
+        return family.with_effects(eff)
+
+    r0 = scorer.residual(family)
+    cols = []
+    for i in range(len(specs)):
+        du = LINEAR_STEP_U if u0[i] + LINEAR_STEP_U <= 1.0 else -LINEAR_STEP_U
+        u = u0.copy()
+        u[i] += du
+        cols.append((scorer.residual(build(u)) - r0) / du)
+    j = np.column_stack(cols)
+    best = (float(r0 @ r0), family)
+    if not np.any(j):
+        return best[1], best[0]
+    step = np.linalg.lstsq(j, -r0, rcond=None)[0]
+    for f in factors:
+        fam = build(u0 + f * step)
+        r = scorer.residual(fam)
+        if float(r @ r) < best[0]:
+            best = (float(r @ r), fam)
+    return best[1], best[0]
 
 
 def _with_value(family: ModelFamily, base: EffectValues, effect: str, spec: ParamSpec, x: float) -> ModelFamily:
