@@ -61,6 +61,7 @@ from shoulder_ros.analysis.family import ModelFamily, Recording
 from shoulder_ros.analysis.identify import (FitResult, ParamEstimate, Scorer, fit_effects, fit_overrides,
                                             free_parameters, held_fixed, linear_screen, projected_condition,
                                             refine_screened, screen_parameter)
+from shoulder_ros.analysis.parallel import map_tasks
 from shoulder_ros.analysis.plausibility import flag_params, plausible_ranges
 from shoulder_ros.analysis.significance import N_FOLDS, MIN_INFORMATIVE, CvResult, blocked_cv, compare_cv, fold_ids
 
@@ -112,6 +113,7 @@ class Candidate:
     refined: bool = False
     cv_result: CvResult | None = field(default=None, repr=False)
     fit: FitResult | None = field(default=None, repr=False)
+    fit_values: dict = field(default_factory=dict, repr=False)  # the fit's effect values
 
     def as_dict(self) -> dict:
         def num(x: float):
@@ -269,22 +271,18 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
     names = [n for n in (candidates if candidates is not None else lib) if n not in present]
     out: list[Candidate] = []
     notes: list[str] = list(pre_notes)
-    # 1. screen: each candidate's principal parameter on a grid over its bounds (cheap, global)
-    screened: list[tuple[str, ModelFamily, list, float, list]] = []
-    for name in names:
+    # 1. screen: each candidate's parameters to first order and its principal on a grid (cheap, global)
+    def screen_one(name: str):
         if name not in lib:
-            out.append(Candidate(name, "skipped", note="not in the effect library"))
-            continue
+            return Candidate(name, "skipped", note="not in the effect library")
         info = lib[name]
         missing = [r for r in info.requires if r not in present]
         if missing:
-            out.append(Candidate(name, "skipped", note=f"requires {', '.join(missing)}, not in the model: add it first"))
-            continue
+            return Candidate(name, "skipped", note=f"requires {', '.join(missing)}, not in the model: add it first")
         try:
             trial = base.family.with_effects({**present, name: info.defaults()})
         except ValueError as exc:
-            out.append(Candidate(name, "skipped", note=str(exc)))
-            continue
+            return Candidate(name, "skipped", note=str(exc))
         own_specs = free_parameters({name: {}}, lib, overrides=over)
         rss_s, table = math.inf, []
         if own_specs and screen:
@@ -293,9 +291,15 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
                     trial, _ = linear_screen(trial, name, [sp for _e, sp in own_specs], scorer)
                 trial, rss_s, table = screen_parameter(trial, name, own_specs[0][1], scorer, refine_steps=0)
             except Exception as exc:  # a user effect may fail; report it, keep going
-                out.append(Candidate(name, "failed", note=f"evaluation failed: {exc!r}"))
-                continue
-        screened.append((name, trial, base_free + own_specs, rss_s, table))
+                return Candidate(name, "failed", note=f"evaluation failed: {exc!r}")
+        return name, trial.effects(), base_free + own_specs, rss_s, table
+
+    screened = []
+    for r in map_tasks(screen_one, names):
+        if isinstance(r, Candidate):
+            out.append(r)
+        else:
+            screened.append(r)
     # 2. refine: the joint fit of the most promising candidates; the others keep their screened value
     order = sorted(range(len(screened)), key=lambda i: screened[i][3])
     refine_set = set(order[:max(0, int(refine_top))]) if screen else set(order)
@@ -303,24 +307,32 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         frac_s = 1.0 - screened[i][3] / base.rss if base.rss > 0 and math.isfinite(screened[i][3]) else 1.0
         if frac_s >= 0.5 * min_fraction:
             refine_set.add(i)
-    for i, (name, trial, free, rss_s, table) in enumerate(screened):
+
+    def fit_one(i: int) -> Candidate:
+        name, values, free, rss_s, table = screened[i]
         info = lib[name]
+        trial = base.family.with_effects(values)
         refined = i in refine_set
         own_free = [(e, sp) for e, sp in free if e == name]
         if refined and table:  # 1-D refinement of the screened value
             try:
                 trial, rss_s, table = refine_screened(trial, name, own_free[0][1], scorer, table)
             except Exception as exc:  # a user effect may fail; report it, keep going
-                out.append(Candidate(name, "failed", note=f"evaluation failed: {exc!r}"))
-                continue
+                return Candidate(name, "failed", note=f"evaluation failed: {exc!r}")
         try:
             fit = fit_effects(trial, rec, mode, free if refined else own_free, scorer=scorer, progress=progress,
                               label=name, max_nfev=max_nfev if refined else 1)
         except Exception as exc:  # a user effect may fail; report it, keep going
-            out.append(Candidate(name, "failed", note=f"fit failed: {exc!r}"))
-            continue
+            return Candidate(name, "failed", note=f"fit failed: {exc!r}")
         cand = _score(name, info, fit, base, base_cv, base_ch, base_bad, scorer, folds, table, refined, ranges, lib,
                       min_fraction, alpha)
+        cand.fit_values = fit.family.effects()
+        fit.family = None  # rebuilt in the parent (a family holds compiled plant objects)
+        return cand
+
+    for cand in map_tasks(fit_one, list(range(len(screened)))):
+        if cand.fit is not None:
+            cand.fit.family = base.family.with_effects(cand.fit_values)
         out.append(cand)
     # 3. rank by held-out gain (identifiable first); the best candidate that passes every check
     fitted = sorted([c for c in out if c.status == "fitted"],
