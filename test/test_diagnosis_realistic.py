@@ -89,3 +89,45 @@ def test_one_direction_run_offset_and_coulomb_not_separated():
     assert "coulomb_friction" not in names  # the same regressor as the offset in one direction
     assert _final(res, "offset", "offset") == pytest.approx(truth["coulomb"]["Fc"], rel=0.05)
     assert res.verdict == NO_MISSING
+
+
+# -- shoulder: the joint PD loop through quantised encoders (test/realistic.py), the real-drive
+# effect written as a user effect in the truth only; the analyst has the built-in effect library
+@pytest.fixture(scope="module")
+def shoulder_tmp(tmp_path_factory):
+    return tmp_path_factory.mktemp("shoulder_truth")
+
+
+def _shoulder_improve(files):
+    from shoulder_ros.analysis.shoulder_family import ShoulderFamily
+    from shoulder_ros.model import load_model
+
+    rec = R.shoulder_pd_moves("nominal", files, 12.0, 1000.0, seed=2)
+    return improve(ShoulderFamily(load_model("nominal")), rec, max_steps=2)
+
+
+def test_shoulder_drive_gain_in_truth_found_as_builtin(shoulder_tmp):
+    import effect_helpers as E
+
+    res = _shoulder_improve([E.write_drive_gain(shoulder_tmp / "gain.py", 0.92)])
+    assert [s["effect"] for s in res.steps[1:]] == ["drive_gain_error"], res.verdict
+    gains = {p["name"]: p["value"] for p in res.steps[1]["params"]}
+    assert gains["gain_right"] == pytest.approx(0.92, abs=0.01) and gains["gain_left"] == pytest.approx(0.92, abs=0.01)
+    assert res.verdict == NO_MISSING
+
+
+def test_shoulder_cogging_in_truth_found_with_its_amplitude(shoulder_tmp):
+    import effect_helpers as E
+
+    res = _shoulder_improve([E.write_motor_cogging(shoulder_tmp / "cog.py", 0.01, 6, 0.7)])
+    assert [s["effect"] for s in res.steps[1:]] == ["motor_cogging_torque"], res.verdict
+    p = {q["name"]: q["value"] for q in res.steps[1]["params"]}
+    for side in ("right", "left"):
+        assert np.hypot(p[f"{side}_sin_nm"], p[f"{side}_cos_nm"]) == pytest.approx(0.01, rel=0.1)
+    assert res.verdict == NO_MISSING
+
+
+def test_shoulder_nominal_truth_no_false_positive():
+    res = _shoulder_improve([])
+    assert res.steps[1:] == [] and res.verdict == NO_MISSING
+    assert max(res.diagnoses[0].floor_ratio.values()) < 3.0
