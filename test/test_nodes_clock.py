@@ -35,10 +35,12 @@ class Staller(Node):
         self.stalls += 1
 
 
-# Known product bug, behind -m slow until fixed: in some runs (idle and loaded alike, 3 of 6 on
-# 2026-12-17) the recorded joint_states end ~1.25 s of device time before motor_driver/applied
-# (joint_states 11.5 s, applied 12.74 s), and the dropped-step accounting misses one gap at the
-# edge (3235 vs 3230). The time base is not yet one in every run; see the issue 10 note.
+# Known product bug, behind -m slow until fixed. Fixed so far (2026-12-17): the topics' ends (the
+# recorder now takes what is still queued at close, see test_recorder_takes_what_is_still_queued_at_close)
+# and the edge gaps (gap times to the ns, events selected before merging). Still open: in some runs
+# (2 of 5 idle, those where the executor ran 1.5 s behind and the run took 12-14 s) the lag check
+# at the end fails: the device's lag behind the wall clock grows by 2.55 s within the recording
+# while its spans there name 1.34 s of drops (plant books: 2476 dropped in all); see the report.
 @pytest.mark.slow
 def test_stalled_plant_gives_one_time_base_and_named_gaps(tmp_path, ros_domain_id):
     bag = tmp_path / "stalled"
@@ -117,3 +119,61 @@ def test_stalled_plant_gives_one_time_base_and_named_gaps(tmp_path, ros_domain_i
     info = (np.percentile(resid, [1, 50, 80, 99]), steps.sum(), lag[-1] - lag[0], books)
     assert np.median(resid) < 0.05, info  # the spans account for the lag, all but short backlogs
     assert np.mean(resid > 0.15) < 0.3, info
+
+
+def test_recorder_takes_what_is_still_queued_at_close(ros_context, tmp_path):
+    """Messages the middleware delivered but no executor handed to the recorder yet are written
+    at close: a bag of a busy one-process stack ended each topic where its backlog was (the cause
+    of joint_states ending 1.25 s of device time before motor_driver/applied)."""
+    from rclpy.node import Node as RclNode
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+
+    from shoulder_ros.nodes.recorder import Recorder
+
+    out = tmp_path / "queued"
+    rec = Recorder(context=ros_context, parameter_overrides=[
+        Parameter("output", value=str(out)), Parameter("topics", value=["joint_states"])])
+    pub_node = RclNode("queued_publisher", context=ros_context)
+    pub = pub_node.create_publisher(JointState, "joint_states", QoSProfile(depth=1000))
+    try:
+        deadline = time.monotonic() + 30.0
+        while not (pub.get_subscription_count() >= 1 and next(iter(rec.subscriptions)).get_publisher_count() >= 1):
+            assert time.monotonic() < deadline, "no match"
+            time.sleep(0.02)
+        n = 300
+        for i in range(n):  # never spun: every message stays queued on the recorder's subscription
+            msg = JointState(name=["a"], position=[float(i)])
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 1000 + i // 1000, (i % 1000) * 1_000_000
+            pub.publish(msg)
+        time.sleep(0.5)  # delivered (reliable, in process) but not taken
+        assert rec.counts["joint_states"] == 0
+    finally:
+        rec.destroy_node()
+        pub_node.destroy_node()
+    assert rec.drained == n
+    msgs = read_bag(out, topics=["joint_states"])["joint_states"].messages
+    assert [m.position[0] for m in msgs] == [float(i) for i in range(n)]
+
+
+def test_gap_at_a_sample_reads_back_at_its_stamp():
+    """A gap logged at a sample's device time reads back (diagnostics text, parsed as
+    recording_from_bag does) at exactly that sample's stamp, with an origin of arbitrary ns: it
+    starts inside a recording that starts with that sample (six decimals put it up to 0.5 us
+    before, outside)."""
+    from shoulder_ros.sim.device import SimulatedDevice, format_gaps
+
+    misses = 0
+    for origin_ns in (1_797_513_208_889_310_031, 1_797_513_208_889_310_731, 1_797_513_208_889_310_400, 1_797_513_209_000_000_499):
+        dev = SimulatedDevice("nominal", 1e-3, origin_ns=origin_ns)
+        dev.advance(7)
+        dev.sample_raw()
+        stamp_ns = dev.device_time_ns  # the sample's header stamp (plant_sim: set_stamp_ns)
+        dev.advance(1, dropped=5)
+        (item,) = format_gaps(dev.take_gaps()).split(";")
+        t0, t1, reason = item.split(":", 2)
+        assert reason == "dropped_steps:5"
+        misses += float(t0) - stamp_ns * 1e-9 != 0.0
+        assert float(t1) - float(t0) == pytest.approx(1e-3, abs=1e-6)
+    assert misses == 0

@@ -439,10 +439,15 @@ STAMP_GAP_PERIODS = 5.0
 GAP_MERGE_S = 1e-6
 
 
-def _device_gaps(path: Path, remap: Mapping[str, str] | None) -> tuple[list[tuple[float, float, str]], str]:
+def _device_gaps(path: Path, remap: Mapping[str, str] | None, t0_s: float = -math.inf,
+                 t_end_s: float = math.inf) -> tuple[list[tuple[float, float, str]], str]:
     """Gap events the devices logged in ``diagnostics`` (values ``gaps``: ``t0:t1:reason;...`` in
-    device-clock seconds, from plant_sim and from the driver's emulated device), merged per source
-    within :data:`GAP_MERGE_S`; and how the diagnostics were found ("recorded", "not recorded")."""
+    device-clock seconds, from plant_sim and from the driver's emulated device) that start within
+    the recording (0 <= start - ``t0_s`` <= ``t_end_s``: a drop logged at device time t happened
+    after the sample stamped t), merged per source within :data:`GAP_MERGE_S`; and how the
+    diagnostics were found ("recorded", "not recorded"). Selecting events before merging keeps a
+    span's step count to the drops inside the recording (merged first, a span across the
+    recording's start or end counted the drops outside it too)."""
     info = _metadata(path)
     names = {_norm(e["topic_metadata"]["name"]) for e in info.get("topics_with_message_count", []) or []}
     inverse = {_norm(v): _norm(k) for k, v in (remap or {}).items()}
@@ -457,11 +462,15 @@ def _device_gaps(path: Path, remap: Mapping[str, str] | None) -> tuple[list[tupl
                     continue
                 for item in kv.value.split(";"):
                     t0, t1, reason = item.split(":", 2)
+                    if not 0.0 <= float(t0) - t0_s <= t_end_s:
+                        continue
                     kind, _, n = reason.partition(":")
                     steps = int(n) if kind == "dropped_steps" and n.isdigit() else 0
                     events.setdefault(st.name, []).append((float(t0), float(t1), steps, reason))
     spans: list[tuple[float, float, str]] = []
     for source, evs in events.items():
+        if not evs:
+            continue
         evs.sort()
         cur = None
         for t0, t1, steps, reason in evs:
@@ -572,9 +581,9 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     spans = []
     for t, tab in tables.items():
         spans += _stamp_spans(t, tab["time_ns"], period_ns, t0)
-    gaps, meta["diagnostics"] = _device_gaps(Path(path), remap)
-    spans += [(a - t0 * 1e-9, b - t0 * 1e-9, r) for a, b, r in gaps]
     t_end = float(grid_s[-1])
+    gaps, meta["diagnostics"] = _device_gaps(Path(path), remap, t0 * 1e-9, t_end)
+    spans += [(a - t0 * 1e-9, b - t0 * 1e-9, r) for a, b, r in gaps]
     meta["bad_spans"] = sorted((max(0.0, a), min(t_end, b), r) for a, b, r in spans if b >= 0.0 and a <= t_end)
     return Recording(grid_s, channels, source=str(path), meta=meta)
 

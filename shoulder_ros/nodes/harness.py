@@ -321,7 +321,9 @@ class Stack:
             self._driver = None
         if self.executor is not None:
             self.executor.shutdown(timeout_sec=1.0)
-        for node in list(self.nodes.values()) + self._local_nodes:
+        # the local nodes, then the stack's in reverse order: consumers (the recorder, last in a
+        # stack) are destroyed, and take what is still queued for them, before their publishers go
+        for node in self._local_nodes[::-1] + list(self.nodes.values())[::-1]:
             try:
                 node.destroy_node()
             except Exception as exc:  # noqa: BLE001 - destroy the others, report at the end

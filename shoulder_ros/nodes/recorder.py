@@ -12,7 +12,9 @@ Subscriptions are ``raw=True`` (no deserialisation, and none of rclpy's re-seria
 with empty float64[] arrays); each message is written with its receive time (the node clock, ns).
 ``diagnostics`` (diagnostic_msgs/DiagnosticArray) carries the per-topic counts at 1 Hz. The bag is
 flushed and closed in :meth:`Recorder.destroy_node` (idempotent), which ``main`` (the common
-``run_node``) always reaches on SIGINT, SIGTERM or shutdown, with exit code 0.
+``run_node``) always reaches on SIGINT, SIGTERM or shutdown, with exit code 0; before closing, every
+message still queued on the subscriptions is taken and written (:meth:`Recorder.drain`), so each
+topic ends where its publisher stopped, not where a busy executor had got to.
 """
 from __future__ import annotations
 
@@ -81,6 +83,7 @@ class Recorder(Node):
         self._writer = BagWriter(self.output_path, storage).open()
         self._counts: dict[str, int] = {}
         self._topic_names: dict[str, str] = {}
+        self._subs: dict[str, Any] = {}
         for topic in topics:
             sub = None
 
@@ -88,6 +91,7 @@ class Recorder(Node):
                 self._on_message(_topic, data)
 
             sub = self.create_subscription(message_class(types[topic]), topic, callback, qos, raw=True)
+            self._subs[topic] = sub
             resolved = sub.topic_name  # fully qualified, after namespace and remapping
             self._topic_names[topic] = resolved
             self._writer.add_topic(resolved, types[topic])
@@ -97,6 +101,7 @@ class Recorder(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         self._closed = False
+        self.drained = 0  # messages taken by drain() at close
         self.get_logger().info(f"recording {topics} to {self.output_path} ({storage})")
 
     # ------------------------------------------------------------------------------------------
@@ -123,12 +128,33 @@ class Recorder(Node):
         arr.status = [st]
         self._diag_pub.publish(arr)
 
+    def drain(self) -> int:
+        """Write every message still queued on the subscriptions (received by the middleware but
+        not yet handed to a callback by the executor); returns how many. A busy executor runs
+        seconds behind the publishers (the one-process stack on a loaded machine: 0.1-1.3 s), and
+        by different amounts per topic, so a bag closed without this lost each topic's last
+        backlog: its topics ended at different device times (issue 10, one clock per recording)."""
+        n = 0
+        for topic, sub in self._subs.items():
+            while True:
+                try:
+                    with sub.handle:
+                        taken = sub.handle.take_message(sub.msg_type, True)
+                except Exception:  # noqa: BLE001 - subscription or context already gone: nothing to take
+                    break
+                if taken is None:
+                    break
+                self._on_message(topic, taken[0])
+                n += 1
+        return n
+
     def close_bag(self) -> None:
-        """Flush and close the bag (idempotent)."""
+        """Take what is still queued (:meth:`drain`), then flush and close the bag (idempotent)."""
         if not self._closed:
+            self.drained = self.drain()
             self._closed = True
             self._writer.close()
-            text = f"closed {self.output_path}: {self._counts}"
+            text = f"closed {self.output_path}: {self._counts} ({self.drained} taken at close)"
             if self.context.ok():
                 self.get_logger().info(text)
             else:  # after shutdown rosout is gone

@@ -194,8 +194,11 @@ class SimulatedDevice:
 
 def format_gaps(gaps) -> str:
     """Gap events as the diagnostics value ``gaps``: ``t0:t1:reason`` items joined by ``;``
-    (device-clock seconds; ``recording_from_bag`` reads them back)."""
-    return ";".join(f"{g.t0_s:.6f}:{g.t1_s:.6f}:{g.reason}" for g in gaps)
+    (device-clock seconds; ``recording_from_bag`` reads them back). Nine decimals: a gap's start is
+    the device time of a sample (``device_time_ns * 1e-9``), and the sample's stamp carries that
+    time in ns; with six the origin's sub-microsecond part was rounded off, so a gap at the
+    recording's first sample read back up to 0.5 us before it and fell outside the recording."""
+    return ";".join(f"{g.t0_s:.9f}:{g.t1_s:.9f}:{g.reason}" for g in gaps)
 
 
 def whole_periods(elapsed_s: float, dt_s: float) -> int:
