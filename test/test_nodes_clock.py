@@ -35,13 +35,6 @@ class Staller(Node):
         self.stalls += 1
 
 
-# Known product bug, behind -m slow until fixed. Fixed so far (2026-12-17): the topics' ends (the
-# recorder now takes what is still queued at close, see test_recorder_takes_what_is_still_queued_at_close)
-# and the edge gaps (gap times to the ns, events selected before merging). Still open: in some runs
-# (2 of 5 idle, those where the executor ran 1.5 s behind and the run took 12-14 s) the lag check
-# at the end fails: the device's lag behind the wall clock grows by 2.55 s within the recording
-# while its spans there name 1.34 s of drops (plant books: 2476 dropped in all); see the report.
-@pytest.mark.slow
 def test_stalled_plant_gives_one_time_base_and_named_gaps(tmp_path, ros_domain_id):
     bag = tmp_path / "stalled"
     nodes = [NodeSpec("plant_sim", {"model": "nominal", "diagnostics_period_s": 0.25}),

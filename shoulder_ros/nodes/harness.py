@@ -321,8 +321,13 @@ class Stack:
             self._driver = None
         if self.executor is not None:
             self.executor.shutdown(timeout_sec=1.0)
-        # the local nodes, then the stack's in reverse order: consumers (the recorder, last in a
-        # stack) are destroyed, and take what is still queued for them, before their publishers go
+        # the loop nodes' last diagnostics (the device gaps since their last period: a busy
+        # executor ran the periodic timer late), delivered before the recorder closes; then the
+        # local nodes and the stack's in reverse order: consumers (the recorder, last in a stack)
+        # are destroyed, and take what is still queued for them, before their publishers go
+        if any([n.publish_final_diagnostics() for n in self.nodes.values()
+                if hasattr(n, "publish_final_diagnostics")]):  # a list: every node publishes
+            time.sleep(0.2)  # in-process delivery to the recorder's queue (DDS threads; ms)
         for node in self._local_nodes[::-1] + list(self.nodes.values())[::-1]:
             try:
                 node.destroy_node()

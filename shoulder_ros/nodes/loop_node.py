@@ -66,6 +66,7 @@ class LoopNode(Node):
         self.diagnostics: DiagnosticsPublisher | None = None
         self.realtime_setup = ""
         self._cpu_latency = None
+        self._final_diagnostics = False
 
     def guarded(self, callback: Callable[..., Any]) -> Callable[..., Any]:
         """``callback`` holding the node's lock, its thread CPU counted in ``callback_cpu_s``."""
@@ -108,12 +109,29 @@ class LoopNode(Node):
             values = {**values, **self.loop_values()}
         return [make_status(f"{self.get_name()}: {self.DIAGNOSTICS_KIND}", level, msg, values)]
 
+    def publish_final_diagnostics(self) -> bool:
+        """Publish the diagnostics once more, now (once; True if published): what the node logged
+        since the last period (plant_sim's device gaps) is not lost with the node. A busy executor
+        runs the periodic timer late (seconds in a loaded one-process stack), so without this a
+        recording lacked the last drops and its device clock lagged by more than its spans named.
+        Needs the context still up (the one-process stack's teardown, before the recorder closes;
+        not after SIGINT, where the context is gone)."""
+        if self._final_diagnostics or self.diagnostics is None or not self.context.ok():
+            return False
+        self._final_diagnostics = True
+        try:
+            self.diagnostics.publish()
+        except Exception:  # noqa: BLE001 - context shut down meanwhile: nothing to publish on
+            return False
+        return True
+
     def teardown(self) -> None:
         """The node's own cleanup at destruction (after the loop stopped); default nothing."""
 
     def destroy_node(self) -> None:
         if self.loop is not None:
             self.loop.stop()
+        self.publish_final_diagnostics()
         try:
             try:
                 save_timing_trace(self, self.trace)
