@@ -32,7 +32,8 @@ Checks before an effect is called found (each gives a note and a flag): its para
 identifiable (the Jacobian block of its parameters after projecting out the others is not
 rank-deficient, and the principal parameter's 95 % interval is narrower than its value); no
 fitted value lies at a bound of the fit or outside its plausible range (``plausibility.py``);
-no scored channel gets clearly worse (its sum of squares up by more than ``WORSE_CHANNEL``, 10 %).
+no scored channel gets clearly worse (its sum of squares up by more than ``WORSE_CHANNEL``, 10 %,
+and by more than 10 % of the fit's total gain: a trade between channels).
 
 Search: a candidate with several parameters first takes the first-order step of all of them
 together (``identify.linear_screen``: a sin/cos pair whatever its phase); then its principal
@@ -58,12 +59,13 @@ import numpy as np
 
 from shoulder_ros.analysis.compare import compare_mode, default_mode
 from shoulder_ros.analysis.family import ModelFamily, Recording
-from shoulder_ros.analysis.identify import (FitResult, ParamEstimate, Scorer, fit_effects, fit_overrides,
+from shoulder_ros.analysis.identify import (Z95, FitResult, ParamEstimate, Scorer, _dx_du, fit_effects, fit_overrides,
                                             free_parameters, held_fixed, linear_screen, projected_condition,
                                             refine_screened, screen_parameter)
 from shoulder_ros.analysis.parallel import map_tasks
 from shoulder_ros.analysis.plausibility import flag_params, plausible_ranges
-from shoulder_ros.analysis.significance import N_FOLDS, MIN_INFORMATIVE, CvResult, blocked_cv, compare_cv, fold_ids
+from shoulder_ros.analysis.significance import (EXCITED, N_FOLDS, MIN_INFORMATIVE, TRUST_SE, CvResult, blocked_cv,
+                                                compare_cv, fold_change, fold_ids)
 
 __all__ = ["Candidate", "Diagnosis", "diagnose", "improve", "ImproveResult", "metrics_summary", "NO_MISSING",
            "UNEXPLAINED", "significance_rule"]
@@ -81,7 +83,8 @@ def significance_rule(min_fraction: float, alpha: float, floor_factor: float,
     return {"method": "blocked cross-validation over contiguous time folds (approximate leave-one-fold-out, "
                       "one Gauss-Newton step from the joint fit, guard band of one horizon each side)",
             "folds": N_FOLDS, "min_heldout_gain": min_fraction, "sign_test_alpha": alpha,
-            "min_informative_folds": MIN_INFORMATIVE, "ambiguity_ratio": AMBIGUITY_RATIO,
+            "min_informative_folds": MIN_INFORMATIVE, "fold_judged_where_candidate_acts_share": EXCITED,
+            "trust_region_standard_errors": TRUST_SE, "ambiguity_ratio": AMBIGUITY_RATIO,
             "worse_channel_limit": WORSE_CHANNEL, "floor_factor": floor_factor,
             "unexplained_factor": unexplained_factor,
             "verdicts": {NO_MISSING: f"every channel's residual RMS <= {floor_factor:g} x its noise floor, or no "
@@ -215,7 +218,20 @@ class _Folds:
         self.guard = scorer.horizon_samples
 
     def cv(self, fit: FitResult) -> CvResult:
-        return blocked_cv(fit.residual, fit.jacobian_u, fit.u_hat, self.ids, self.order, self.guard)
+        return blocked_cv(fit.residual, fit.jacobian_u, fit.u_hat, self.ids, self.order, self.guard,
+                          max_step_u=_trust_u(fit))
+
+
+def _trust_u(fit: FitResult) -> np.ndarray | None:
+    """``TRUST_SE`` standard errors of each free parameter of ``fit`` in the bound-mapped
+    coordinate (inf where the interval is unbounded)."""
+    if not fit.params:
+        return None
+    out = []
+    for p, (_e, spec) in zip(fit.params, fit.free):
+        se_x = 0.5 * (p.ci_high - p.ci_low) / Z95
+        out.append(TRUST_SE * se_x / _dx_du(p.value, spec) if math.isfinite(se_x) else math.inf)
+    return np.array(out)
 
 
 def _neutral(lib, effects) -> dict[str, float]:
@@ -413,7 +429,7 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
     own = [p for p in fit.params if p.effect == name]
     cand = Candidate(name, "fitted", explained_fraction=frac, delta_bic=dbic, params=own, fit=fit, refined=refined)
     cvr = folds.cv(fit)
-    cv = compare_cv(base_cv, cvr)
+    cv = compare_cv(base_cv, cvr, fold_change(base.residual, fit.residual, folds.ids, len(base_cv.fold_rss)))
     cand.cv, cand.cv_result, cand.heldout_gain = cv, cvr, cv["gain"]
     ch = scorer.channel_rss(fit.residual)
     cand.channel_change = {c: (ch[c] / base_ch[c] - 1.0) if base_ch[c] > 0 else 0.0 for c in ch}
@@ -426,6 +442,10 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
     notes = []
     if not refined:
         notes.append("screened only (explains little on the parameter grid); not refined")
+    elif cv["gain"] >= min_fraction and cv["informative_folds"] < MIN_INFORMATIVE:
+        notes.append(f"held-out gain {100 * cv['gain']:.1f} %, but it acts in only {cv['informative_folds']} of "
+                     f"{cv['folds']} time folds: held-out confirmation needs it excited in at least "
+                     f"{MIN_INFORMATIVE}; excitation that would: {info.reveal or 'unknown'}")
     elif cv["gain"] >= min_fraction and not passes:
         notes.append(f"held-out gain {100 * cv['gain']:.1f} % but not consistent over the time folds "
                      f"({cv['improved_folds']} of {cv['informative_folds']} informative folds improve, sign test "
@@ -469,7 +489,11 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
     neutral = _neutral(lib, {e for e, _ in fit.free})
     flags = flag_params([p for p in fit.params if f"{p.effect}.{p.name}" not in base_bad], ranges, neutral) \
         if passes else []
-    worse = {c: v for c, v in cand.channel_change.items() if v > WORSE_CHANNEL}
+    # clearly worse: up by more than WORSE_CHANNEL of its own sum of squares, and by a material share
+    # (WORSE_CHANNEL) of what the fit gains in total: a trade, not a channel near its floor moving
+    total_gain = max(base.rss - fit.rss, 0.0)
+    worse = {c: v for c, v in cand.channel_change.items()
+             if v > WORSE_CHANNEL and ch[c] - base_ch[c] > WORSE_CHANNEL * total_gain}
     if passes and worse:
         flags.append("makes " + ", ".join(f"{c} worse by {100 * v:.0f} %" for c, v in worse.items())
                      + ": it trades one channel against another, so it is not the missing physics")

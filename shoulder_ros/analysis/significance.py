@@ -15,13 +15,19 @@ Rule (:func:`blocked_cv`, used by :mod:`shoulder_ros.analysis.diagnose`):
   out a guard band of ``guard`` samples on each side of f (the residual's correlation across the
   fold edge must not leak into the estimate), and the error is measured on f. The re-estimate is
   one Gauss-Newton step from the joint fit on all data, with the Jacobian of that fit
-  (approximate leave-block-out; no extra predictions), kept inside the parameter bounds;
+  (approximate leave-block-out; no extra predictions), kept inside the parameter bounds and
+  within ``TRUST_SE`` standard errors of the joint fit (the linearisation's trust region: across
+  a saturation or a kink a long linear step means nothing; a 12 V bus found to 0.4 % scored
+  -63 % held out without it);
 - the same is done for the base model (the current model with its own free parameters): a
   candidate is compared with the base model refitted on the same folds;
 - held-out gain G = 1 - RSS_cv(candidate) / RSS_cv(base); the candidate improves fold f when its
   held-out RSS on f is lower. A fold is informative when the two differ by more than
-  ``INFORMATIVE`` of the mean fold RSS. One-sided sign test over the informative folds: p = P(X >=
-  improved | n_informative, 1/2).
+  ``INFORMATIVE`` of the mean fold RSS and the candidate acts there: its change of the residual
+  on the fold carries at least ``EXCITED`` of the mean per-fold change (an effect excited in part
+  of the recording only, a bus voltage that saturates in the fast moves, is judged where it
+  acts; a delay or a friction law acts everywhere). One-sided sign test over the informative
+  folds: p = P(X >= improved | n_informative, 1/2).
 
 A candidate is significant when G >= ``min_gain`` (practical: it explains a worthwhile share of
 the held-out error), p <= ``alpha`` (with K = 8 at least 7 of 8 informative folds must improve)
@@ -37,10 +43,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import binom
 
-__all__ = ["CvResult", "blocked_cv", "compare_cv", "fold_ids", "sign_test_p", "INFORMATIVE", "MIN_INFORMATIVE", "N_FOLDS"]
+__all__ = ["CvResult", "blocked_cv", "compare_cv", "fold_change", "fold_ids", "sign_test_p", "EXCITED", "TRUST_SE", "INFORMATIVE", "MIN_INFORMATIVE", "N_FOLDS"]
 
 N_FOLDS = 8
 INFORMATIVE = 1e-3  # a fold whose held-out RSS changes by less than this share of the mean fold RSS is a tie
+EXCITED = 0.1  # a fold where the candidate changes the residual by less than this share of its mean is not judged
+TRUST_SE = 3.0  # the cross-validation step is kept within this many standard errors of the joint fit
 MIN_INFORMATIVE = 5  # fewer informative folds than this: no decision possible (not significant)
 
 
@@ -73,7 +81,8 @@ def fold_ids(order_key: np.ndarray, block: np.ndarray | None, n_folds: int = N_F
 
 
 def blocked_cv(residual: np.ndarray, jacobian_u: np.ndarray, u_hat: np.ndarray, folds: np.ndarray,
-               order_key: np.ndarray, guard: int, ridge: float = 1e-9) -> CvResult:
+               order_key: np.ndarray, guard: int, ridge: float = 1e-9,
+               max_step_u: np.ndarray | None = None) -> CvResult:
     """Approximate leave-one-fold-out residuals of a fitted model (see the module docstring).
 
     ``residual``: the normalised residual vector at the fit (length n); ``jacobian_u``: d residual /
@@ -106,6 +115,8 @@ def blocked_cv(residual: np.ndarray, jacobian_u: np.ndarray, u_hat: np.ndarray, 
         except np.linalg.LinAlgError:
             step = -np.linalg.lstsq(a, jt.T @ rt, rcond=None)[0]
         du = step / scale
+        if max_step_u is not None:  # the linearisation is trusted within a few standard errors
+            du = np.clip(du, -max_step_u, max_step_u)
         du = np.clip(u_hat + du, 0.0, 1.0) - u_hat  # stay inside the bounds
         e = r[test] + j[test] @ du
         out[f] = float(e @ e)
@@ -119,11 +130,20 @@ def sign_test_p(improved: int, n: int) -> float:
     return float(binom.sf(improved - 1, n, 0.5))
 
 
-def compare_cv(base: CvResult, cand: CvResult) -> dict:
-    """Held-out gain, fold counts and the sign test of ``cand`` against ``base``."""
+def fold_change(r_base: np.ndarray, r_cand: np.ndarray, folds: np.ndarray, n_folds: int) -> np.ndarray:
+    """Per fold, the sum of squares of the change of the residual from the base fit to the
+    candidate's (where the candidate acts)."""
+    return np.bincount(folds, weights=(np.asarray(r_base) - np.asarray(r_cand)) ** 2, minlength=n_folds)
+
+
+def compare_cv(base: CvResult, cand: CvResult, change: np.ndarray | None = None) -> dict:
+    """Held-out gain, fold counts and the sign test of ``cand`` against ``base``; ``change``
+    (:func:`fold_change`) restricts the judged folds to those where the candidate acts."""
     d = base.fold_rss - cand.fold_rss
     mean_fold = float(np.mean(base.fold_rss)) if len(base.fold_rss) else 0.0
     informative = np.abs(d) > INFORMATIVE * max(mean_fold, 1e-300)
+    if change is not None and len(change) == len(d) and np.mean(change) > 0:
+        informative &= change >= EXCITED * float(np.mean(change))
     n_inf = int(informative.sum())
     improved = int((d[informative] > 0).sum())
     gain = 1.0 - cand.rss / base.rss if base.rss > 0 else 0.0
