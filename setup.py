@@ -52,6 +52,7 @@ setup(
         "shoulder_ros.backends": [
             "sim = shoulder_ros.nodes.backends:make_sim_backend",
             "emulator = shoulder_ros.sim.emulator:make_emulator_backend",
+            "canopen = shoulder_ros.control.canopen_backend:make_canopen_backend",
         ],
     },
 )
