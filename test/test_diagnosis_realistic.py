@@ -52,6 +52,22 @@ def test_clean_single_axis_data_no_false_positive():
         assert not any(c.found for c in d.candidates)
 
 
+@pytest.mark.parametrize("seed", [1, 8, 12])
+def test_true_model_is_at_the_noise_floor_next_to_standstills(seed):
+    # the truth's own law and values: what is left must be noise. The holds between moves stick
+    # (exact Karnopp friction), and the band-filtered force within the filter kernel of a hold is
+    # made of the held force; scored, it read 5-6x the floor on seeds 1 and 8 and made a zero
+    # sensor delay and a Stribeck term look significant
+    law = R.random_truth_law(seed, ("viscous", "coulomb", "offset"))
+    rec = R.pd_servo(law, 15.0, seed=seed)
+    t = law.describe()
+    model = {"inertia": {"mass_or_inertia": t["mass_or_inertia"]}, "offset": {"offset": t["offset"]["offset"]},
+             "viscous_friction": {"Fv": t["viscous"]["Fv"]}, "coulomb_friction": {"Fc": t["coulomb"]["Fc"]}}
+    d = diagnose(SingleAxisFamily(model), rec, fit_base=True)
+    assert d.verdict == NO_MISSING
+    assert max(d.floor_ratio.values()) < 1.5, d.floor_ratio
+
+
 def test_robot_axis_250hz_commanded_torque():
     law = R.random_truth_law(2, ("viscous", "coulomb", "offset", "gravity"), kind="rotary")
     rec = R.robot_axis_250hz(law, 30.0, seed=2)

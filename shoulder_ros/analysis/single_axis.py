@@ -40,7 +40,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from scipy.signal import butter, filtfilt
 
-from shoulder_ros.analysis.family import MODES, EffectInfo, EffectValues, ParamSpec, Recording
+from shoulder_ros.analysis.family import MODES, AxisSignals, ClueSignals, EffectInfo, EffectValues, ParamSpec, Recording
 
 __all__ = ["AxisEffect", "SingleAxisFamily", "BUILTIN_EFFECTS", "simulate_closed_loop",
            "input_channel", "output_channel"]
@@ -214,6 +214,7 @@ _DEFAULT_OPTIONS = {"id_filter_hz": 20.0, "filter_order": 4, "gravity_form": "ro
 LIGHT_FACTOR = 4.0  # cut-off of the light kinematics filter, in units of options.id_filter_hz
 STANDSTILL_WINDOW_S = 0.025  # half-width of the window in which a standstill moves at most STANDSTILL_COUNTS
 STANDSTILL_COUNTS = 2.0
+FILTER_SUPPORT_MASS = 0.95  # a standstill's zone: the band filter's kernel half-width holding 95 % of it
 
 
 def standstill_mask(q: np.ndarray, dt: float) -> np.ndarray:
@@ -243,6 +244,33 @@ def standstill_mask(q: np.ndarray, dt: float) -> np.ndarray:
     # every sample of a still window is still (the window, not only its centre)
     out = np.convolve(centre.astype(float), np.ones(2 * w + 1), mode="same") > 0
     return out
+
+
+def filter_support_samples(b: np.ndarray, a: np.ndarray, mass: float = FILTER_SUPPORT_MASS) -> int:
+    """Half-width (samples) of the zero-phase (filtfilt) kernel of the filter (b, a) that holds
+    ``mass`` of its absolute area: a filtered sample further than this from a span owes less than
+    1 - ``mass`` of its value to the samples in it."""
+    n = 256
+    while True:
+        x = np.zeros(2 * n + 1)
+        x[n] = 1.0
+        h = np.abs(filtfilt(b, a, x, padlen=0))
+        total = float(h.sum())
+        if total <= 0:
+            return 0
+        within = h[n] + 2.0 * np.cumsum(h[n + 1:])  # the kernel is symmetric about n
+        idx = np.nonzero(within >= mass * total)[0]
+        if (len(idx) and idx[0] < n // 2) or n >= 2 ** 17:
+            return int(idx[0] + 1) if len(idx) else n
+        n *= 2
+
+
+def dilate_mask(mask: np.ndarray, half_width: int) -> np.ndarray:
+    """``mask`` widened by ``half_width`` samples on each side."""
+    mask = np.asarray(mask, dtype=bool)
+    if half_width <= 0 or not mask.any():
+        return mask.copy()
+    return np.convolve(mask.astype(float), np.ones(2 * half_width + 1), mode="same") > 0.5
 
 
 class _Cache:
@@ -360,7 +388,11 @@ class SingleAxisFamily:
         bl, al = self._filter(rec, LIGHT_FACTOR)
         ql = filtfilt(bl, al, q)
         vl = np.gradient(ql, dt)
-        out = {"q": qf, "v": v, "a": acc, "q_raw": q, "stuck": standstill_mask(q, dt),
+        stuck = standstill_mask(q, dt)
+        # the band-filtered force next to a standstill is made of the held (undetermined) force
+        # within the filter's kernel: those samples are not scored either
+        out = {"q": qf, "v": v, "a": acc, "q_raw": q, "stuck": stuck,
+               "stuck_zone": dilate_mask(stuck, filter_support_samples(b, a)),
                "q_l": ql, "v_l": vl, "a_l": np.gradient(vl, dt)}
         fch = input_channel(self.axis)
         if fch in rec.channels:
@@ -455,7 +487,7 @@ class SingleAxisFamily:
             if g != 1.0:
                 f = f / g  # the recorded force that produced it
             if not self.options.get("score_standstill", False):
-                f[kin["stuck"]] = np.nan  # held by static friction: the force there is undetermined
+                f[kin["stuck_zone"]] = np.nan  # held by static friction: the force there is undetermined
             if edge > 0:
                 f[:edge] = np.nan
                 f[-edge:] = np.nan
@@ -508,13 +540,17 @@ class SingleAxisFamily:
         """What the scoring leaves out and why (standstill samples in inverse dynamics)."""
         if mode != "inverse_dynamics" or self.options.get("score_standstill", False):
             return []
-        stuck = self.kinematics(rec)["stuck"]
+        kin = self.kinematics(rec)
+        stuck = kin["stuck"]
         if not stuck.any():
             return []
         runs = int(np.count_nonzero(np.diff(stuck.astype(int)) == 1) + int(stuck[0]))
+        extra = float((kin["stuck_zone"] & ~stuck).sum() * rec.dt)
         return [f"{stuck.sum() * rec.dt:.2f} s of standstill in {runs} span(s) not scored: the axis is held by "
-                f"static friction there, so the force is not determined by any friction law of the velocity "
-                f"(options.score_standstill: true scores them)"]
+                f"static friction there, so the force is not determined by any friction law of the velocity; "
+                f"nor {extra:.2f} s next to them, where the band-filtered force is made of the held force "
+                f"(the filter kernel's {FILTER_SUPPORT_MASS:.0%} half-width) (options.score_standstill: true "
+                f"scores them)"]
 
     def correlate_signal(self, rec: Recording, effect: str) -> np.ndarray:
         kin = self.kinematics(rec)
@@ -529,6 +565,15 @@ class SingleAxisFamily:
         if "F" in kin:
             out["force"] = kin["F"]
         return out
+
+    def clue_signals(self, rec: Recording) -> ClueSignals:
+        """The clues' one axis (band-filtered position and velocity; rotary when the model says so:
+        ``gravity_form: rotary`` with gravity, else the periodicity is searched over periods of the
+        position) and the recorded force as its command."""
+        kin = self.kinematics(rec)
+        rotary = self.options.get("gravity_form") == "rotary" and "gravity" in self._effects
+        cmds = {input_channel(self.axis): kin["F"]} if "F" in kin else {}
+        return ClueSignals({self.axis: AxisSignals(kin["q"], kin["v"], bool(rotary))}, cmds)
 
     def noise_floor(self, rec: Recording, channel: str) -> float:
         """Expected RMS residual of a perfect model: ``noise:`` from the YAML if given (keys
