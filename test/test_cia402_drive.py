@@ -392,3 +392,22 @@ def test_wrong_sdo_answer(rig):
     assert rig.left.sdo[0x608F][1].raw == 1000 and rig.left.sdo[0x6076].raw == true_rated
     rig.pair.right.clear_sdo_faults()
     assert r.sdo[0x6076].raw == true_rated and r.sdo[0x608F][1].raw == 1000
+
+
+def test_overcurrent_trip_from_the_plant_current():
+    """A current above the trip level (here 3 A against 2.5 A) faults the drive after that step:
+    EMCY 0x2310, Fault in the next TPDO, zero current from the next SYNC on."""
+    rig = Rig(overcurrent_trip_a=2.5)
+    try:
+        rig.operational()
+        _enable_both(rig, (200, 0))  # 2 A: below the trip
+        f = rig.cycle([(ENABLE, 200), (ENABLE, 0)])
+        assert tpdo1(f[0x181])[0] == OP_ENABLED | FOLLOWS and 0x81 not in f
+        f = rig.cycle([(ENABLE, 300), (ENABLE, 0)])  # 3 A over this step: trips after it
+        assert rig.pair.current_a[0] == pytest.approx(3.0)
+        assert struct.unpack_from("<HB", f[0x81]) == (0x2310, 0x03)
+        assert tpdo1(f[0x181])[0] == FAULT
+        rig.cycle([(ENABLE, 300), (ENABLE, 0)])
+        assert rig.pair.current_a[0] == 0.0
+    finally:
+        rig.close()

@@ -24,6 +24,34 @@ torque (per mille); torque acts only in *Operation enabled* with 0x6060 modes of
 state the drive's current is zero. Faults: an EMCY (0x80+id) with the CiA 402 error code (0x603F,
 e.g. 0x2310 over-current) and 0x1001 error register, the state *Fault* (statusword bit 3), zero
 torque; a rising edge of controlword bit 7 resets it (EMCY 0x0000 sent) when the cause is gone.
+
+Objects (the EDS; units): 0x1000 device type, 0x1001 error register, 0x1005 COB-ID SYNC, 0x1006
+cycle period (us, set to the plant step), 0x1014 COB-ID EMCY, 0x1017 producer heartbeat (ms), 0x1018
+identity, 0x1200 SDO server, 0x1400-0x1403 / 0x1600-0x1603 RPDO, 0x1800-0x1803 / 0x1A00-0x1A03 TPDO,
+0x603F error code, 0x6040 controlword, 0x6041 statusword, 0x605A quick stop option code (2: quick
+stop then Switch on disabled at the next SYNC; 5-8: stay in Quick stop active), 0x6060 / 0x6061
+modes of operation (/ display; 0 or 10, others aborted with 0x06090030), 0x6064 position actual
+(counts), 0x606C velocity actual (counts/s), 0x6071 target torque, 0x6072 max torque, 0x6077 torque
+actual (per mille of 0x6076), 0x6075 motor rated current (mA), 0x6076 motor rated torque (mN m;
+0x6076 / 0x6075 = K_t in N m/A), 0x6078 current actual (per mille of 0x6075), 0x608F position
+encoder resolution (increments : motor revolutions), 0x6091 gear ratio (1:1, positions are motor
+shaft), 0x6502 supported drive modes (bit 9 = cst). Statuswords this drive sends: Switch on
+disabled 0x0250, Ready to switch on 0x0231, Switched on 0x0233, Operation enabled 0x0237 (| 0x1000
+while the torque acts in cst, | 0x0800 while 0x6072 clips the target), Quick stop active 0x0217,
+Fault 0x0218.
+
+Use (master side, e.g. a test or the ``canopen`` backend): ``pair = SimulatedDrivePair("can0sim",
+model="full", node_ids=(1, 2)).start()`` opens its own python-can ``virtual`` bus on that channel
+(the master connects ``canopen.Network().connect(interface="virtual", channel="can0sim")``), or
+``SimulatedDrivePair(network=net)`` shares a connected network; ``pair.close()``. ``pair.right`` /
+``pair.left`` (:class:`SimulatedCiA402Drive`) carry the fault injection: ``inject_overcurrent(
+persistent=False)`` / ``inject_fault(code, register)``, ``clear_fault()``, ``stop_heartbeat()`` /
+``resume_heartbeat()``, ``drop_pdos(n_syncs=-1)`` / ``resume_pdos()``, ``inject_sdo_fault(index,
+subindex, abort_code=... | value=...)`` / ``clear_sdo_faults()``; ``SimulatedDrivePair(...,
+overcurrent_trip_a=...)`` faults a drive whose plant current exceeds it. ``pair.device`` is the
+plant (:class:`~shoulder_ros.sim.device.SimulatedDevice`), ``pair.current_a`` the currents held
+over the last step, ``pair.syncs`` / ``pair.wait_syncs(n)`` the SYNCs processed. The plant's time
+advances only by SYNC (one ``dt_s`` each, no step dropped): the bus master is the clock.
 """
 from __future__ import annotations
 
@@ -170,6 +198,7 @@ class SimulatedCiA402Drive:
         self.lock = lock or threading.RLock()
         self.eds_path = eds_path or CIA402_EDS
         self.node = canopen.LocalNode(self.node_id, canopen.import_od(self.eds_path, self.node_id))
+        self._od_vars: dict[tuple[int, int], Any] = {}
         od = self.node.object_dictionary
         # the drive's factory parameters (as a DCF would set them): they survive NMT resets
         rated_torque_mnm = round(self.kt * rated_current_a * 1e3)
@@ -187,6 +216,7 @@ class SimulatedCiA402Drive:
         self._fault_persistent = False
         self._pending_rpdo: list[Any] = []
         self._tpdo_count: dict[int, int] = {}
+        self._tx_plan: list[tuple[int, Any, int, list[tuple[int, int]] | None]] = []
         self._nmt_prev = 0
         # fault injection
         self.drop_tpdos = 0  # SYNCs whose TPDOs are not sent (-1: until cleared)
@@ -284,6 +314,14 @@ class SimulatedCiA402Drive:
                 except (KeyError, ValueError):
                     pass
         self._tpdo_count = {}
+        # the synchronous TPDOs: (number, map, trans type, byte-aligned [(index, subindex)] or None)
+        self._tx_plan = []
+        for no, pdo in self.node.tpdo.map.items():
+            if pdo.enabled and pdo.trans_type is not None and 1 <= pdo.trans_type <= 240:
+                vars_ = [v for v in pdo.map if v.length]
+                aligned = all(v.length % 8 == 0 and v.offset % 8 == 0 and v.length == len(v.od) for v in vars_)
+                self._tx_plan.append((no, pdo, pdo.trans_type,
+                                      [(v.index, v.subindex) for v in vars_] if aligned else None))
 
     def _on_rpdo(self, pdo_map: Any) -> None:
         if self.node.nmt.state != "OPERATIONAL":
@@ -309,8 +347,13 @@ class SimulatedCiA402Drive:
 
     # --- object dictionary -------------------------------------------------------------------------
     def _od_var(self, index: int, subindex: int = 0):
-        obj = self.node.object_dictionary[index]
-        return obj if isinstance(obj, canopen.objectdictionary.ODVariable) else obj[subindex]
+        key = (index, subindex)
+        var = self._od_vars.get(key)
+        if var is None:
+            obj = self.node.object_dictionary[index]
+            var = obj if isinstance(obj, canopen.objectdictionary.ODVariable) else obj[subindex]
+            self._od_vars[key] = var
+        return var
 
     def _store(self, index: int, subindex: int, value: int) -> None:
         """Set an object's value without the write callbacks (the drive's own process data)."""
@@ -526,22 +569,27 @@ class SimulatedCiA402Drive:
                 self.drop_tpdos -= 1
             self.tpdos_dropped += 1
             return
-        for no, pdo in self.node.tpdo.map.items():
-            if not pdo.enabled or pdo.trans_type is None or not 1 <= pdo.trans_type <= 240:
-                continue
+        net = self.node.network
+        for no, pdo, trans_type, fields in self._tx_plan:
             k = self._tpdo_count.get(no, 0) + 1
             self._tpdo_count[no] = k
-            if k % pdo.trans_type:
+            if k % trans_type:
                 continue
-            for var in pdo.map:
-                if var.length:
-                    var.set_data(self.read_od_bytes(var.index, var.subindex))
-            pdo.transmit()
+            if fields is not None:  # byte-aligned mapping: the frame is the objects' bytes in order
+                net.send_message(pdo.cob_id, b"".join([self.read_od_bytes(i, s) for i, s in fields]))
+            else:
+                for var in pdo.map:
+                    if var.length:
+                        var.set_data(self.read_od_bytes(var.index, var.subindex))
+                pdo.transmit()
             self.tpdos_sent += 1
 
     def read_od_bytes(self, index: int, subindex: int = 0) -> bytes:
         """:meth:`read_od` encoded as on the bus."""
-        return self._od_var(index, subindex).encode_raw(self.read_od(index, subindex))
+        try:
+            return self.node.data_store[index][subindex]
+        except KeyError:
+            return self._od_var(index, subindex).encode_raw(self.read_od(index, subindex))
 
 
 def _clip(v: int, bits: int) -> int:
@@ -561,6 +609,9 @@ class SimulatedDrivePair:
         model, dt_s, seed, initial_pitch_rad, initial_yaw_rad: the :class:`SimulatedDevice`.
         rated_current_a: both motors' rated current (A, 0x6075).
         eds_path: the object dictionary of both nodes (default: the shipped EDS).
+        overcurrent_trip_a: when set, a drive whose motor current (the plant's, A) exceeds it in
+            magnitude after a step faults with 0x2310 as :meth:`SimulatedCiA402Drive.inject_overcurrent`
+            does (default off: the plant's own current limit bounds the current).
 
     Each SYNC runs one plant step of ``dt_s`` (the bus master is the clock): RPDOs latched, the
     drives' currents held, :meth:`SimulatedDevice.advance`, one sensor sample, TPDOs sent.
@@ -570,7 +621,7 @@ class SimulatedDrivePair:
                  network: canopen.Network | None = None, node_ids: Sequence[int] = (1, 2),
                  model: Any = "full", dt_s: float = 1e-3, seed: int = 0, rated_current_a: float = 10.0,
                  initial_pitch_rad: float = 0.0, initial_yaw_rad: float = 0.0,
-                 eds_path: str | None = None) -> None:
+                 eds_path: str | None = None, overcurrent_trip_a: float | None = None) -> None:
         if len(node_ids) != 2 or node_ids[0] == node_ids[1]:
             raise ValueError(f"node_ids must be two distinct ids (right, left), got {node_ids}")
         self.lock = threading.RLock()
@@ -589,6 +640,7 @@ class SimulatedDrivePair:
         self.current_a = (0.0, 0.0)  #: the currents held over the last step (A, right, left)
         self.sync_event = threading.Condition(self.lock)
         self._raw = self.device.sample_raw()  # the state at the origin, before any SYNC
+        self.overcurrent_trip_a = overcurrent_trip_a
         self._started = False
 
     @property
@@ -661,6 +713,11 @@ class SimulatedDrivePair:
             self.device.set_setpoint(cur, enabled)
             self.device.advance(1)
             self._raw = self.device.sample_raw()
+            if self.overcurrent_trip_a is not None:
+                y = self.device.outputs
+                for d, i_a in zip(self.drives, (y[layout.Y_IR], y[layout.Y_IL])):
+                    if abs(i_a) > self.overcurrent_trip_a and d.state is not S.FAULT:
+                        d.inject_overcurrent()
             self._publish_actuals()
             self.syncs += 1
             self.sync_event.notify_all()
