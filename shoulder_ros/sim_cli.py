@@ -5,7 +5,12 @@
     shoulder-sim record --model TRUTH.yaml [--experiment NAME] --duration S --seed N --out BAG
 
 The input CSV has columns ``t`` (s, uniform), ``motor_right`` and ``motor_left`` (N m, held over
-each sample); the output CSV one column per named signal (SI units).
+each sample); the output CSV one column per named signal (SI units): the true signals, after the
+model's output-side user effects (``transform_outputs``, applied over the whole record as the
+analysis's replay applies them; ``--no-output-effects``: the plant's signals untransformed).
+``record`` applies them sample by sample before the sensor model (the controller sees them) and
+refuses, with a one-line error naming it, an output transform that does not declare the past it
+reads (``output_memory_s``; see :mod:`shoulder_ros.model.effects.outputs`).
 """
 from __future__ import annotations
 
@@ -19,6 +24,7 @@ import time
 import numpy as np
 
 from .model import ConfigError, Plant, load_model
+from .model.effects.outputs import apply_output_transforms, output_transforms
 
 __all__ = ["main", "read_input_csv", "write_signals_csv"]
 
@@ -96,8 +102,14 @@ def _cmd_run(args) -> int:
     plant = Plant(cfg)
     t0 = time.perf_counter()
     res = plant.simulate(t, tau, plant.rest_state(p0, y0), enabled=not args.disabled)
+    signals = res.signals
+    transforms = [] if args.no_output_effects else output_transforms(cfg)
+    if transforms:
+        signals = apply_output_transforms(transforms, t, signals)
     wall = time.perf_counter() - t0
-    write_signals_csv(args.out, t, res.signals)
+    write_signals_csv(args.out, t, signals)
+    if transforms:
+        print(f"output-side user effects applied: {', '.join(n for n, _, _ in transforms)}", file=sys.stderr)
     dur = t[-1] - t[0] + (t[1] - t[0])
     print(f"simulated {dur:.3f} s of model '{cfg.name}' in {wall:.3f} s ({dur / max(wall, 1e-9):.0f}x real time); "
           f"{len(res.signals)} signals -> {args.out}", file=sys.stderr)
@@ -133,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--initial", default="0,0", help="initial PITCH_DEG,YAW_DEG at rest")
     r.add_argument("--out", required=True, help="output CSV")
     r.add_argument("--disabled", action="store_true", help="drives off (amplifiers disabled)")
+    r.add_argument("--no-output-effects", action="store_true",
+                   help="write the plant's signals without the output-side user effects")
     f = sub.add_parser("free-response", help="the paper's two unpowered free responses (Figs. 7-8)")
     f.add_argument("--model", default="full")
     f.add_argument("--duration", type=float, default=5.0)

@@ -36,7 +36,9 @@ residual and hide effects that show in the positions.
 ``sensor_delay`` (and the robot's ``sensors.latency_s``): a measurement delay d is applied as an
 input delay (the plant is driven by u(t - d) from the re-set state measured at t_k, which is the
 true state at t_k - d), equivalent to delaying every output and exact across the re-sets. Other
-output-side user effects transform the predicted true signals (``Effect.transform_outputs``).
+output-side user effects transform the predicted true signals (``Effect.transform_outputs``, through
+:func:`shoulder_ros.model.effects.outputs.apply_output_transforms`, as the recording's devices do), with
+the re-set windows and the measured signals in their context.
 
 Candidate starting values (``library()``) override the model defaults where those are degenerate or
 equal to the DESIGN value (see ``CANDIDATE_DEFAULTS``); secondary parameters the test excitation
@@ -56,6 +58,7 @@ from scipy.signal import butter, filtfilt, savgol_coeffs, savgol_filter
 from shoulder_ros.analysis.family import MODES, EffectInfo, EffectValues, Recording
 from shoulder_ros.model import ModelConfig, Plant, load_model, model_from_dict
 from shoulder_ros.model import layout as L
+from shoulder_ros.model.effects.outputs import OutputContext, apply_output_transforms, output_transforms
 
 __all__ = ["ShoulderFamily", "CANDIDATE_DEFAULTS", "CANDIDATE_FIXED", "benchmark_model", "benchmark_recording",
            "JOINTS", "position_channel", "effort_channel", "input_channel"]
@@ -323,9 +326,11 @@ class ShoulderFamily:
         tsim = np.arange(len(idx)) * dt
         res = self.plant.simulate(tsim, u[idx], X[0], reset_index=starts[1:], reset_states=X[1:])
         sig = res.signals
-        for name, eff in self.cfg.library.items():
-            if name in self.cfg.effects and name != "sensor_delay" and not eff.builtin:
-                sig = eff.transform_outputs(rec.t[idx], sig, self.cfg.effects[name])
+        transforms = output_transforms(self.cfg)
+        if transforms:  # the same application as the recording's devices (effects.outputs)
+            sig = apply_output_transforms(transforms, rec.t[idx], sig,
+                                          OutputContext(np.asarray(starts, dtype=np.int64),
+                                                        self._measured_signals(rec, m, idx)))
         kt = self.cfg.robot.motor.torque_constant_nm_per_a
         out = {}
         for c in self.output_channels(rec, mode):
@@ -359,6 +364,23 @@ class ShoulderFamily:
                 rows = bounds[sel][:, None] + np.arange(ln)[None, :]
                 filt[rows] = self._lowpass(rec, dev[rows], fc, axis=1)
             out[c][idx] = ua + filt
+        return out
+
+    def _measured_signals(self, rec: Recording, m: dict, idx: np.ndarray) -> dict[str, np.ndarray]:
+        """The measured signals on the samples ``idx``, named like the true signals, for an output
+        transform's context: positions (rad), the link rates the re-sets use (Savitzky-Golay, rad/s),
+        the measured velocity channels of the motors (rad/s) and the motor currents (effort / K_t, A)."""
+        out = {"shoulder_pitch/position": m["p"][idx], "shoulder_yaw/position": m["y"][idx],
+               "motor_right/position": m["mr"][idx], "motor_left/position": m["ml"][idx],
+               "shoulder_pitch/velocity": m["dp"][idx], "shoulder_yaw/velocity": m["dy"][idx]}
+        kt = self.cfg.robot.motor.torque_constant_nm_per_a
+        for mo in MOTORS:
+            c = f"joint_states/{mo}/velocity"
+            if c in rec.channels:
+                out[f"{mo}/velocity"] = np.asarray(rec.channels[c], float)[idx]
+            c = effort_channel(mo)
+            if c in rec.channels:
+                out[f"{mo}/current"] = np.asarray(rec.channels[c], float)[idx] / kt
         return out
 
     def _correct_initial_rates(self, rec: Recording, m: dict, out: dict[str, np.ndarray], idx: np.ndarray,

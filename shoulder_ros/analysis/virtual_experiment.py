@@ -18,6 +18,11 @@ Nothing here is a copy of the loop: the cycle is :class:`shoulder_ros.control.cl
    watchdog) gives the *applied* torque (``motor_driver/applied``, stamped t_k), and the device
    steps x_k -> x_{k+1} under it.
 
+Output-side user effects of the truth (``Effect.transform_outputs``) act in the device between the
+plant and the sensor model, sample by sample (:class:`shoulder_ros.sim.device.SimulatedDevice`): the
+driver, the controller and the bag see the transformed measurements. An output transform that does
+not declare the past it reads (``output_memory_s``) is refused with a one-line error naming it.
+
 ``shoulder-stack``'s lockstep mode (:mod:`shoulder_ros.nodes.lockstep`) runs the same cycle with the
 nodes over DDS and gives the same samples (``test_lockstep.py``).
 
@@ -49,6 +54,7 @@ from shoulder_ros.control.experiments import EXPERIMENTS, MAX_TARGET_RAD, make_e
 from shoulder_ros.control.joint_loop import JointControlLoop
 from shoulder_ros.control.joint_pd import JointPDController
 from shoulder_ros.model import ModelConfig, load_model
+from shoulder_ros.model.effects.outputs import output_transforms
 from shoulder_ros.sim.emulator import EmulatorBackend
 
 __all__ = ["EXPERIMENTS", "ExperimentData", "build_trajectory", "make_closed_loop", "run_experiment",
@@ -196,8 +202,12 @@ def record_main(argv: Sequence[str] | None = None) -> int:
     a = ap.parse_args(argv)
     say = (lambda _m: None) if a.quiet else (lambda m: print(m, flush=True))
     t0 = time.perf_counter()
+    cfg = load_model(a.model)
     say(f"record: model {a.model}, experiment {a.experiment}, {a.duration:g} s at 1 kHz, seed {a.seed}")
-    data = run_experiment(a.model, a.experiment, a.duration, a.seed, progress=say)
+    transforms = output_transforms(cfg)
+    if transforms:
+        say(f"  output-side user effects applied before the sensors: {', '.join(n for n, _, _ in transforms)}")
+    data = run_experiment(cfg, a.experiment, a.duration, a.seed, progress=say)
     t1 = time.perf_counter()
     say(f"  simulation {t1 - t0:.1f} s ({a.duration / max(t1 - t0, 1e-9):.0f}x real time); writing {a.out}")
     write_bag(data, a.out, a.storage, progress=say)

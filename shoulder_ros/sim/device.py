@@ -21,6 +21,14 @@ slows down for every consumer of its samples; the drops are counted and logged a
 Torque: the plant gets K_t (of this model) times the held set-point current (an ideal current
 amplifier at the model's level; the ``motor_electrical`` effect models the real current loop from
 that command).
+
+Output-side user effects (``Effect.transform_outputs``) act between the plant and the sensor model:
+each sample's true signals go through them (:class:`~shoulder_ros.model.effects.outputs.StreamingOutputs`,
+the same application as the analysis's replay) before they are measured, so every consumer (the
+driver, the controller, the recording) sees what the sensors see; :attr:`outputs` and
+:attr:`signals` stay the true signals. An output transform that does not declare the past it reads
+(``output_memory_s``) cannot run sample by sample: the device is refused at creation with an
+:class:`~shoulder_ros.model.effects.EffectError` naming the effect.
 """
 from __future__ import annotations
 
@@ -31,6 +39,8 @@ import numpy as np
 
 from shoulder_ros.control.state_estimation import EncoderReading
 from shoulder_ros.model import ModelConfig, Plant, SensorModel, load_model
+from shoulder_ros.model import layout as L
+from shoulder_ros.model.effects.outputs import StreamingOutputs, output_transforms
 from shoulder_ros.model.plant import PlantStream
 
 __all__ = ["SimulatedDevice", "DeviceGap", "format_gaps", "whole_periods"]
@@ -70,6 +80,11 @@ class SimulatedDevice:
         self.dt_s = float(dt_s)
         self.plant = Plant(self.cfg)
         self.sensors = SensorModel(self.cfg, seed=seed)
+        transforms = output_transforms(self.cfg)
+        #: the output-side user effects applied before the sensor model (None: there are none)
+        self.output_stream = (StreamingOutputs(transforms, L.OUTPUT_NAMES, "a streaming simulation (the closed "
+                                               "loop of shoulder-sim record, the plant_sim node)")
+                              if transforms else None)
         self.kt = self.cfg.robot.motor.torque_constant_nm_per_a
         self.link_encoders = bool(self.sensors.link_encoders)
         self.x = self.plant.rest_state(pitch_rad=initial_pitch_rad, yaw_rad=initial_yaw_rad)
@@ -174,8 +189,10 @@ class SimulatedDevice:
 
     def sample_raw(self) -> list[float]:
         """The sensor model's measurement of the latest step at the current simulated time:
-        counts (motor right, left [, link pitch, yaw]) then currents (A), :attr:`SensorModel.channels` order."""
-        return self.sensors.sample_outputs(self.sim_time_s, self._y)
+        counts (motor right, left [, link pitch, yaw]) then currents (A), :attr:`SensorModel.channels` order.
+        Output-side user effects transform the true signals first (see the module docstring)."""
+        y = self._y if self.output_stream is None else self.output_stream(self.sim_time_s, self._y)
+        return self.sensors.sample_outputs(self.sim_time_s, y)
 
     def sample(self) -> EncoderReading:
         """:meth:`sample_raw` as an EncoderReading stamped with the device clock."""

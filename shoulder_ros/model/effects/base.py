@@ -72,9 +72,22 @@ class Effect:
         return 0.0, 0.0, 0.0, 0.0
 
     # -- output side (e.g. a measurement delay) -------------------------------------------------
+    #: seconds of past true signals the transformed output at t reads (a causal transform): 0 for
+    #: a memoryless one (an encoder offset or scale), d for a delay of d s. None (not declared): it
+    #: may read the whole record, and a streaming path (the closed loop of ``shoulder-sim record``,
+    #: the ``plant_sim`` node) refuses it; see :mod:`shoulder_ros.model.effects.outputs`.
+    output_memory_s: float | None = None
+
     def transform_outputs(self, t_s: np.ndarray, signals: dict[str, np.ndarray],
                           values: Mapping[str, float]) -> dict[str, np.ndarray]:
-        """Return the outputs as the sensors would see them (default: unchanged)."""
+        """Return the outputs as the sensors would see them (default: unchanged).
+
+        ``t_s``: sample times (s); ``signals``: true signals (``layout.OUTPUT_NAMES``, SI units) on
+        them; the returned dict replaces the signals it names. An override may add a keyword
+        argument ``context=None`` to receive an :class:`~shoulder_ros.model.effects.outputs.OutputContext`
+        (the re-set windows and the measured signals); every caller goes through
+        :func:`~shoulder_ros.model.effects.outputs.apply_output_transforms`.
+        """
         return signals
 
     # -- analysis -------------------------------------------------------------------------------
