@@ -411,3 +411,24 @@ def test_overcurrent_trip_from_the_plant_current():
         assert rig.pair.current_a[0] == 0.0
     finally:
         rig.close()
+
+
+def test_reset_node_keeps_actuals_and_a_persistent_fault(rig):
+    rig.operational()
+    _enable_both(rig, (500, 500))
+    for _ in range(20):
+        f = rig.cycle([(ENABLE, 500), (ENABLE, 500)])
+    pos = tpdo2(f[0x281])[0]
+    assert pos != 0 and rig.right.sdo[0x6064].raw == pos
+    rig.pair.right.inject_overcurrent(persistent=True)
+    mark = rig.frames.mark()
+    rig.right.nmt.send_command(0x81)
+    rig.frames.wait(0x701, mark)
+    assert rig.right.sdo[0x6064].raw == pos  # the encoder kept its count
+    assert rig.right.sdo[0x6041].raw == FAULT and rig.right.sdo[0x603F].raw == 0x2310
+    assert rig.right.sdo[0x1001].raw == 0x03
+    rig.pair.right.clear_fault()
+    mark = rig.frames.mark()
+    rig.right.nmt.send_command(0x81)
+    rig.frames.wait(0x701, mark)
+    assert rig.right.sdo[0x6041].raw == SOD and rig.right.sdo[0x603F].raw == 0

@@ -43,7 +43,8 @@ Fault 0x0218.
 Use (master side, e.g. a test or the ``canopen`` backend): ``pair = SimulatedDrivePair("can0sim",
 model="full", node_ids=(1, 2)).start()`` opens its own python-can ``virtual`` bus on that channel
 (the master connects ``canopen.Network().connect(interface="virtual", channel="can0sim")``), or
-``SimulatedDrivePair(network=net)`` shares a connected network; ``pair.close()``. ``pair.right`` /
+``SimulatedDrivePair(network=net)`` joins a connected drive-side network (the master needs a bus
+of its own on the channel: a python-can bus does not receive its own frames); ``pair.close()``. ``pair.right`` /
 ``pair.left`` (:class:`SimulatedCiA402Drive`) carry the fault injection: ``inject_overcurrent(
 persistent=False)`` / ``inject_fault(code, register)``, ``clear_fault()``, ``stop_heartbeat()`` /
 ``resume_heartbeat()``, ``drop_pdos(n_syncs=-1)`` / ``resume_pdos()``, ``inject_sdo_fault(index,
@@ -214,6 +215,8 @@ class SimulatedCiA402Drive:
         self._torque_acts = False
         self._fault_cause: int | None = None  # the active fault's error code
         self._fault_persistent = False
+        self._fault_register = 0
+        self._last: DriveMeasurement | None = None
         self._pending_rpdo: list[Any] = []
         self._tpdo_count: dict[int, int] = {}
         self._tx_plan: list[tuple[int, Any, int, list[tuple[int, int]] | None]] = []
@@ -249,9 +252,15 @@ class SimulatedCiA402Drive:
             if not self._fault_persistent:
                 self._fault_cause = None
             self._store(0x603F, 0, self._fault_cause or 0)
-            self._store(0x1001, 0, 0 if self._fault_cause is None else ERR_REG_GENERIC | ERR_REG_CURRENT)
-            self.node.nmt.send_command(0x81)  # INITIALISING: sends the boot-up message
-            self.node.nmt.send_command(0x80)  # PRE-OPERATIONAL: starts the heartbeat (0x1017)
+            self._store(0x1001, 0, 0 if self._fault_cause is None else self._fault_register)
+            if self._last is not None:  # the actual values survive a reset (the encoder keeps counting)
+                self.publish(self._last, transmit=False)
+            self._internal_read = True  # NmtSlave reads 0x1017 through the SDO server's view
+            try:
+                self.node.nmt.send_command(0x81)  # INITIALISING: sends the boot-up message
+                self.node.nmt.send_command(0x80)  # PRE-OPERATIONAL: starts the heartbeat (0x1017)
+            finally:
+                self._internal_read = False
             self._nmt_prev = self.node.nmt._state
             if self.heartbeat_stopped:
                 self.node.nmt.stop_heartbeat()
@@ -465,6 +474,7 @@ class SimulatedCiA402Drive:
         with self.lock:
             self._fault_cause = int(code)
             self._fault_persistent = bool(persistent)
+            self._fault_register = int(register)
             self.state = S.FAULT_REACTION_ACTIVE  # 13: the reaction is zero torque, done at once
             self._torque_acts = False
             self._store(0x603F, 0, int(code))
@@ -556,6 +566,7 @@ class SimulatedCiA402Drive:
     def publish(self, m: DriveMeasurement, transmit: bool = True) -> None:
         """SYNC, after the plant step: actual values into the dictionary, then (``transmit``) the
         synchronous TPDOs due on this SYNC (none while NMT is not OPERATIONAL or PDOs are dropped)."""
+        self._last = m
         rated = self.rated_torque_nm
         self._store(0x6064, 0, _clip(m.position_counts, 32))
         self._store(0x606C, 0, _clip(m.velocity_counts_s, 32))
