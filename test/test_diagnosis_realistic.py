@@ -68,18 +68,22 @@ def test_true_model_is_at_the_noise_floor_next_to_standstills(seed):
     assert max(d.floor_ratio.values()) < 1.5, d.floor_ratio
 
 
-def test_robot_axis_250hz_commanded_torque():
-    law = R.random_truth_law(2, ("viscous", "coulomb", "offset", "gravity"), kind="rotary")
-    rec = R.robot_axis_250hz(law, 30.0, seed=2)
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_robot_axis_250hz_commanded_torque(seed):
+    # seeds 1 and 3 drove the inertia to its lower bound while gravity was missing, where a
+    # log-scaled parameter's gradient vanishes: 'unexplained residual' at 20x with the inertia at 0
+    law = R.random_truth_law(seed, ("viscous", "coulomb", "offset", "gravity"), kind="rotary")
+    rec = R.robot_axis_250hz(law, 30.0, seed=seed)
     res = improve(SingleAxisFamily(START, options={"input_hold": "sample", "id_filter_hz": 10.0}), rec, fit_base=True)
     truth = rec.meta["truth"]["law"]
-    assert {s["effect"] for s in res.steps[1:]} >= {"gravity", "viscous_friction", "coulomb_friction"}
-    assert _final(res, "gravity", "mgl") == pytest.approx(truth["gravity"]["mgl"], rel=0.1)
+    assert {s["effect"] for s in res.steps[1:]} >= {"gravity", "viscous_friction", "coulomb_friction"}, res.verdict
+    assert _final(res, "gravity", "mgl") == pytest.approx(truth["gravity"]["mgl"], rel=0.05)
+    assert _final(res, "coulomb_friction", "Fc") == pytest.approx(truth["coulomb"]["Fc"], rel=0.1)
+    assert _final(res, "inertia", "mass_or_inertia") == pytest.approx(truth["mass_or_inertia"], rel=0.15)
+    # viscous friction is small next to Coulomb on some seeds (0.3 N m s/rad at 1.5 rad/s against
+    # 12.7 N m): its interval is what the data allow
     assert _final(res, "viscous_friction", "Fv") == pytest.approx(truth["viscous"]["Fv"], rel=0.5)
-    # right, or it says plainly that it does not know (measured on this seed: Fc 0.64 of 1.38 with
-    # the inertia driven to its bound, verdict "unexplained residual" at 19x the floor)
-    fc_ok = _final(res, "coulomb_friction", "Fc") == pytest.approx(truth["coulomb"]["Fc"], rel=0.15)
-    assert fc_ok or (res.verdict == UNEXPLAINED and max(res.diagnoses[-1].floor_ratio.values()) > 3.0)
+    assert res.verdict == NO_MISSING or res.verdict.startswith("missing: sensor_delay"), res.verdict
 
 
 def test_force_law_outside_the_library_is_unexplained():

@@ -469,6 +469,17 @@ def fit_effects(family: ModelFamily, rec: Recording, mode: str,
         u0 = np.clip([_to_u(base[name][s.name], s) for name, s in free], 0.0, 1.0)
         sol = least_squares(lambda u: scorer.residual(build(u)), u0, bounds=(0.0, 1.0), method="trf",
                             jac="2-point", diff_step=1e-6, x_scale="jac", max_nfev=max_nfev)
+        # a log-scaled parameter at its lower bound has a vanishing gradient in u (the prediction
+        # moves by x du): the fit can never leave it, e.g. an inertia driven there while gravity
+        # was missing. Restart those from the log centre of their bounds, keep the better fit
+        trapped = [i for i, (ui, (_, sp)) in enumerate(zip(sol.x, free)) if sp.log_scale and ui <= 1e-6]
+        if trapped:
+            u1 = np.array(sol.x, dtype=float)
+            u1[trapped] = 0.5
+            sol1 = least_squares(lambda u: scorer.residual(build(u)), u1, bounds=(0.0, 1.0), method="trf",
+                                 jac="2-point", diff_step=1e-6, x_scale="jac", max_nfev=max_nfev)
+            if float(sol1.fun @ sol1.fun) < float(sol.fun @ sol.fun):
+                sol = sol1
         u_hat, r, ju = sol.x, sol.fun, sol.jac
         fitted = build(u_hat)
     else:
