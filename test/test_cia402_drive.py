@@ -98,9 +98,15 @@ class Rig:
         n = self.pair.syncs
         self.net.sync.transmit()
         assert self.pair.wait_syncs(n + 1, 2.0)
+        self.fence()
+        return {c: d for _, c, d in self.frames.log[mark:] if c != FENCE}
+
+    def fence(self) -> int:
+        """A frame from the drives' bus, waited for: the log index after it."""
+        mark = self.frames.mark()
         self.pair.network.send_message(FENCE, b"")
         self.frames.wait(FENCE, mark)
-        return {c: d for _, c, d in self.frames.log[mark:] if c != FENCE}
+        return self.frames.mark()
 
     def close(self) -> None:
         self.pair.close()
@@ -355,12 +361,12 @@ def test_heartbeat_stop(rig):
     r.sdo[0x1017].raw = 20
     assert r.nmt.wait_for_heartbeat(1.0) == "PRE-OPERATIONAL"
     rig.pair.right.stop_heartbeat()
-    time.sleep(0.05)  # a frame already queued
-    mark = rig.frames.mark()
-    time.sleep(0.2)
+    time.sleep(0.1)  # python-can's cyclic task may send once more after stop() (it is not joined)
+    mark = rig.fence()  # every frame sent before this point has arrived
+    time.sleep(0.2)  # ten periods
     assert not rig.frames.since(mark, 0x701)
     r.sdo[0x1017].raw = 20  # a new producer time does not restart it
-    mark = rig.frames.mark()
+    mark = rig.fence()
     time.sleep(0.2)
     assert not rig.frames.since(mark, 0x701)
     rig.left.sdo[0x1017].raw = 20
