@@ -1,7 +1,9 @@
 """Launch-free harness: compose shoulder_ros nodes in one process or as separate processes.
 
 ``one_process``: every node is constructed in ONE :class:`rclpy.context.Context`
-(``rclpy.init(context=Context(), domain_id=N)``) and spun by ONE ``SingleThreadedExecutor``; the
+(``rclpy.init(context=Context(), domain_id=N)``) and spun by ONE executor (the nodes' own,
+:func:`~shoulder_ros.nodes.shutdown.make_executor`) with the loops driven by a
+:class:`~shoulder_ros.nodes.loop.LoopDriver` (its round robin of ticks and callbacks); the
 parameters files are passed as the context's global ``--params-file`` arguments (YAML keys are node
 names or ``/**``), per-node overrides as ``parameter_overrides``.
 
@@ -109,7 +111,7 @@ class Stack:
         log_dir: where multi-process output goes (default: a temporary directory).
         loop_thread: one_process: tick the nodes' loops in a thread of their own (True), in the
             spinning thread (False), or (None, default) as :meth:`LoopDriver.auto_threaded` decides
-            (a thread when there is more than one loop and the process is not SCHED_FIFO).
+            (the spinning thread: the driver's round robin serves loops, callbacks and timers in turn).
     """
 
     def __init__(self, nodes: Sequence[NodeSpec | str], mode: str = "one_process", domain_id: int | None = None,
@@ -195,8 +197,8 @@ class Stack:
         # the nodes' deadline loops ticked from the spinning thread, as in a node process
         from .loop import LoopDriver, rate_loops
 
-        # several loops in one process tick in a loop thread of their own, so they cannot starve
-        # the executor's callbacks and timers (nodes/loop.py, LoopDriver); one loop: as a node process
+        # the loops and the executor's callbacks and timers served in turn, so neither starves the
+        # other (nodes/loop.py, LoopDriver's round robin); loop_thread=True: a loop thread instead
         loops = rate_loops(self.nodes.values())
         self._driver = LoopDriver(self.executor, loops, threaded=self.loop_thread)
 

@@ -39,7 +39,8 @@ import numpy as np
 from rclpy.clock import ClockType
 from rclpy.node import Node
 
-__all__ = ["LOOP_MODES", "RateLoop", "CallbackCpu", "rate_loops", "LoopDriver", "now_ns", "now_s", "clock_s"]
+__all__ = ["LOOP_MODES", "RateLoop", "CallbackCpu", "rate_loops", "event_runner", "LoopDriver", "follows_ros_time",
+           "now_ns", "now_s", "clock_s"]
 
 LOOP_MODES = ("deadline", "timer", "stepped")
 
@@ -110,7 +111,14 @@ class RateLoop:
         self.driven = False
         self.lock: ContextManager[Any] = lock if lock is not None else contextlib.nullcontext()
         self._step_time_ns: int | None = None  # stepped mode: the lockstep clock (ns)
+        # the context's shutdown as a flag (rclpy calls this right after shutting it down):
+        # Context.ok() costs 5 us per call on this VM, once per tick
+        self._context_down = False
+        node.context.on_shutdown(self._on_context_shutdown)
         self._timer = None if mode == "stepped" else node.create_timer(self.period_s, self._on_timer)
+
+    def _on_context_shutdown(self) -> None:
+        self._context_down = True
 
     # --- time -------------------------------------------------------------------------------------
     def clock_s(self) -> float:
@@ -214,7 +222,7 @@ class RateLoop:
         self.ticks += 1
 
     def _run_tick(self, now: float, n: int, lateness_s: float) -> None:
-        if not self.node.context.ok():  # shutting down (SIGINT/SIGTERM): publishing would fail
+        if self._context_down:  # shutting down (SIGINT/SIGTERM): publishing would fail
             return
         i = self._n % self.RING
         self._ring_t[i] = time.monotonic()
@@ -295,27 +303,62 @@ def rate_loops(nodes: Iterable[Node]) -> list[RateLoop]:
     return [v for n in nodes for v in vars(n).values() if isinstance(v, RateLoop)]
 
 
+def event_runner(executor) -> Callable[[float], None]:
+    """``run(timeout_s)``: run the executor's events for up to ``timeout_s`` seconds (>= 0).
+
+    rclpy's C++ ``EventsExecutor``: ``spin_until_future_complete`` with a future that never
+    completes runs every ready event and every one that arrives until the timeout, in one call
+    (a timeout of 0 drains what is ready); its ``spin_once`` runs exactly one event per call, and
+    a call costs 17 us of CPU and, under the default 50 us timer slack, 50-150 us of wall time
+    even when an event is ready (measured on this VM), so one call per event could not keep up
+    with three 1 kHz loops. A fresh future per call: this rclpy adds a done callback per call and
+    never removes it. Any other executor (``SingleThreadedExecutor``, a test's wrapper): one
+    ``spin_once`` with the timeout."""
+    if type(executor).__name__ == "EventsExecutor" and hasattr(executor, "spin_until_future_complete"):
+        from rclpy.task import Future
+
+        spin = executor.spin_until_future_complete
+
+        def run_events(timeout_s: float) -> None:
+            spin(Future(), timeout_sec=max(0.0, timeout_s))
+        return run_events
+    spin_once = executor.spin_once
+    return lambda timeout_s: spin_once(timeout_sec=max(0.0, timeout_s))
+
+
 class LoopDriver:
-    """Runs deadline-mode :class:`RateLoop` ticks, in the thread that spins ``executor`` or in a
-    loop thread of their own (``threaded``).
+    """Runs deadline-mode :class:`RateLoop` ticks, in the thread that spins ``executor`` (default)
+    or in a loop thread of their own (``threaded``).
 
-    Single-threaded (the default, a node process with one loop): :meth:`spin_once` runs every loop
-    whose deadline has passed (one tick each), then waits for one executor event at most until the
-    next deadline. Ticks and callbacks never overlap. A loop catching up runs one tick per call and
-    each call spins the executor, so a burst never starves subscriptions entirely; but rclpy's
-    ``EventsExecutor.spin_once`` runs exactly one event per call, so when the loops are always due
-    (several 1 kHz loops in one process on a loaded machine) the executor runs one event per tick
-    while each tick produces several: its queue grew without bound and a 100 Hz timer of another
-    node (kinematics' teleop) fired seconds late (issue 10: 2.7 s). Draining the queue is no fix:
-    an empty ``spin_once(0)`` costs 70 us here.
+    Single-threaded (the default, for a node process and for the one-process stack): a fair round
+    robin between the loops and the executor. Each :meth:`spin_once` runs every loop whose
+    deadline has passed (one tick each, in deadline order of the stagger), then runs the executor's
+    events (:func:`event_runner`): every event that is ready, and then those that arrive, until
+    the next deadline. So each round serves the loops once and the executor's whole queue once
+    (the messages the ticks just published among them), whatever the load: a tick never waits for
+    more than one round of callbacks and no callback or timer (kinematics' 100 Hz teleop, the
+    diagnostics timers, parameter services) waits for more than one round of ticks. Ticks and
+    callbacks never overlap.
 
-    ``threaded`` (the one-process stack; ``None``: :meth:`auto_threaded`): the loops tick in a dedicated thread that sleeps until
-    the next deadline, and the executor's own thread runs every callback and timer as events come,
-    so neither can starve the other (the GIL is shared; the switch interval is lowered to
-    ``switch_interval_s`` while the thread runs so a waiting callback gets the interpreter within a
-    fraction of a period). A loop's tick and its node's callbacks are serialised by the node's lock
+    Why not one event per round (``EventsExecutor.spin_once``, what this driver did before): with
+    three 1 kHz loops always due on a loaded machine the executor ran one event per tick while each
+    tick produced several; its queue grew without bound and kinematics' teleop timer fired seconds
+    late (issue 10: 2.7 s, and under SCHED_FIFO at load 11-13 never within a burst).
+
+    The spinning thread's timer slack is set to 1 ns while the driver runs (Linux
+    ``PR_SET_TIMERSLACK``, :func:`~shoulder_ros.nodes.realtime.set_timer_slack_ns`; SCHED_FIFO
+    threads have none anyway): with the default 50 us every wait for a deadline or an event woke
+    50 us late or more.
+
+    ``threaded`` (``None``: :meth:`auto_threaded`): the loops tick in a dedicated thread that
+    sleeps until the next deadline, and the executor's own thread runs every callback and timer as
+    events come (the GIL is shared; the switch interval is lowered to ``switch_interval_s`` while
+    the thread runs). A loop's tick and its node's callbacks are serialised by the node's lock
     (:attr:`RateLoop.lock`, taken by :class:`~shoulder_ros.nodes.loop_node.LoopNode` around both).
-    An exception in the loop thread stops it and is raised by the next :meth:`spin_once`.
+    An exception in the loop thread stops it and is raised by the next :meth:`spin_once`. Measured
+    worse than the round robin (``benchmarks/ros_loop.py``, one process, three loops and
+    kinematics): under SCHED_FIFO the GIL hand-over between two FIFO threads convoys (757 Hz, loop
+    latency 4.6 ms, teleop never answered, on a moderately loaded VM).
 
     Loops of nodes that follow ``/clock`` (``use_sim_time``) are left to their fallback timer, which
     runs on ROS time. With ``stagger`` (default) loop i of n starts i/n of its period later, so the loops of one
@@ -326,7 +369,7 @@ class LoopDriver:
     """
 
     def __init__(self, executor, loops: Iterable[RateLoop], stagger: bool = True, threaded: bool | None = False,
-                 switch_interval_s: float = 2e-4) -> None:
+                 switch_interval_s: float = 2e-4, timer_slack_ns: int | None = 1) -> None:
         self.executor = executor
         # a node following /clock (use_sim_time) keeps its fallback timer on ROS time
         self.loops = [lp for lp in loops if lp.mode == "deadline"
@@ -337,11 +380,20 @@ class LoopDriver:
         if threaded is None:
             threaded = self.auto_threaded(len(self.loops))
         self.threaded = bool(threaded) and bool(self.loops)
+        self._run_events = event_runner(executor)
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._thread: threading.Thread | None = None
         self._switch_interval_s = switch_interval_s
         self._old_switch_interval: float | None = None
+        self._timer_slack_ns = timer_slack_ns
+        self._slack: tuple[int, int] | None = None  # (thread ident, previous slack) to restore at close
+        if self._timer_slack_ns is not None and self.loops:
+            from .realtime import set_timer_slack_ns
+
+            prev = set_timer_slack_ns(self._timer_slack_ns)
+            if prev is not None:
+                self._slack = (threading.get_ident(), prev)
         if self.threaded:
             self._old_switch_interval = sys.getswitchinterval()
             sys.setswitchinterval(min(self._old_switch_interval, switch_interval_s))
@@ -350,20 +402,9 @@ class LoopDriver:
 
     @staticmethod
     def auto_threaded(n_loops: int) -> bool:
-        """The default: a loop thread when several loops share the process, unless the process runs
-        under SCHED_FIFO (``realtime_priority``): there the GIL's hand-over between two FIFO threads
-        of one priority is a convoy (the releasing thread is not preempted and takes it back), and
-        ``benchmarks/ros_loop.py`` measured the threaded one process worse (loaded VM, 15 s:
-        kinematics' teleop answered 1 of 14 bursts against 13 of 14 single-threaded; loop latency
-        p50 3.2 against 1.2 ms)."""
-        import os
-
-        if n_loops < 2:
-            return False
-        try:
-            return os.sched_getscheduler(0) != os.SCHED_FIFO
-        except (AttributeError, OSError):  # pragma: no cover - not Linux
-            return True
+        """The default: no loop thread (the round robin of :meth:`spin_once` serves loops and
+        callbacks in one thread; see the class docstring for the measurements)."""
+        return False
 
     def _run_due(self, now: float) -> float:
         """Run every loop whose deadline passed at ``now`` (one tick each); the earliest next deadline."""
@@ -378,6 +419,10 @@ class LoopDriver:
 
     def _run(self) -> None:
         try:
+            if self._timer_slack_ns is not None:
+                from .realtime import set_timer_slack_ns
+
+                set_timer_slack_ns(self._timer_slack_ns)  # the loop thread's own (per thread)
             while not self._stop.is_set():
                 nxt = self._run_due(time.monotonic())
                 wait = nxt - time.monotonic()
@@ -387,6 +432,8 @@ class LoopDriver:
             self._error = exc
 
     def spin_once(self, timeout_sec: float = 0.1) -> None:
+        """One round: the due ticks, then the executor's events until the next deadline (at most
+        ``timeout_sec`` s from the call; ready events run even when a deadline has passed)."""
         if self._thread is not None:
             if self._error is not None:
                 err, self._error = self._error, None
@@ -395,7 +442,7 @@ class LoopDriver:
             return
         now = time.monotonic()
         nxt = min(now + timeout_sec, self._run_due(now))
-        self.executor.spin_once(timeout_sec=max(0.0, nxt - time.monotonic()))
+        self._run_events(nxt - time.monotonic())
 
     def close(self) -> None:
         """Stop the loop thread (if any) and hand the loops back to their fallback timers."""
@@ -405,16 +452,39 @@ class LoopDriver:
             self._thread = None
             if self._old_switch_interval is not None:
                 sys.setswitchinterval(self._old_switch_interval)
+        if self._slack is not None and self._slack[0] == threading.get_ident():
+            from .realtime import set_timer_slack_ns
+
+            set_timer_slack_ns(self._slack[1])
+        self._slack = None
         for lp in self.loops:
             lp.detach()
 
 
+def follows_ros_time(node: Node) -> bool:
+    """True if the node's clock follows ``/clock`` (``use_sim_time``) or is not a ROS clock, i.e.
+    ``time.time_ns()`` is not its time.
+
+    Read from the node's time source (a Python attribute; rclpy's TimeSource sets the same flag on
+    every clock it drives, the node's among them) when there is one: ``Clock.ros_time_is_active``
+    is a call into rcl that cost 5 us on this VM, and the loop nodes read their clock several
+    times per 1 kHz tick. Without a time source: the clock's own flag."""
+    clock = node.get_clock()
+    if clock.clock_type != ClockType.ROS_TIME:
+        return True
+    source = getattr(node, "_time_source", None)
+    active = getattr(source, "ros_time_is_active", None) if source is not None else None
+    if isinstance(active, bool):
+        return active
+    return bool(getattr(clock, "ros_time_is_active", True))
+
+
 def now_ns(node: Node) -> int:
     """The node clock in ns: ``time.time_ns()`` (the same system clock rcl reads, at a fraction of
-    the cost of ``Clock.now()``) unless the node follows ``/clock`` (``use_sim_time``)."""
-    clock = node.get_clock()
-    if getattr(clock, "ros_time_is_active", True) or clock.clock_type != ClockType.ROS_TIME:
-        return clock.now().nanoseconds
+    the cost of ``Clock.now()``) unless the node follows ``/clock`` (``use_sim_time``,
+    :func:`follows_ros_time`)."""
+    if follows_ros_time(node):
+        return node.get_clock().now().nanoseconds
     return time.time_ns()
 
 

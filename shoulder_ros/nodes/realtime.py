@@ -38,7 +38,7 @@ import sys
 from typing import Any
 
 __all__ = ["set_process_fifo_priority", "set_process_scheduling", "scheduling_summary", "CpuLatencyRequest",
-           "configure_realtime", "realtime_values", "release_realtime"]
+           "configure_realtime", "realtime_values", "release_realtime", "set_timer_slack_ns"]
 
 MAX_PRIORITY = 99
 
@@ -91,6 +91,34 @@ def scheduling_summary() -> str:
     name = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}.get(policy, str(policy))
     prio = os.sched_getparam(0).sched_priority
     return name if prio == 0 else f"{name} {prio}"
+
+
+_PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30  # linux/prctl.h
+
+
+def set_timer_slack_ns(slack_ns: int) -> int | None:
+    """Set the calling thread's timer slack (ns, Linux ``prctl(PR_SET_TIMERSLACK)``); returns the
+    previous value, or None where that is not available (not Linux, no libc).
+
+    The kernel may end a timed sleep of a SCHED_OTHER thread up to its slack late (default 50 us)
+    to batch wake-ups; SCHED_FIFO threads have none. A loop that waits for its next deadline (or
+    an executor that waits for events until it) a fraction of a millisecond at a time lost 50-150
+    us per wait on this VM (:class:`~shoulder_ros.nodes.loop.LoopDriver` sets 1 ns). ``slack_ns``
+    0 sets the thread's default back (what a SCHED_FIFO thread reads as its current slack)."""
+    if not isinstance(slack_ns, int) or slack_ns < 0:
+        raise ValueError(f"timer slack must be an integer >= 0 ns, got {slack_ns!r}")
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        prev = int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
+        if prev < 0 or libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0) != 0:
+            return None
+    except (OSError, AttributeError):  # pragma: no cover - no usable libc
+        return None
+    return prev
 
 
 def _thread_ids() -> list[int]:

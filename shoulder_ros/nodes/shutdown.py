@@ -48,10 +48,9 @@ def spin_executor(executor, context=None, nodes: Sequence[Node] = (), stop: Call
                   threaded: bool | None = None) -> None:
     """Spin until shutdown or ``stop()`` with a ``spin_once`` loop (``EventsExecutor.spin()`` ignores
     signals here). The deadline-mode :class:`RateLoop` s of ``nodes`` are driven by a
-    :class:`LoopDriver`: in a loop thread of their own when ``threaded`` (default
-    :meth:`LoopDriver.auto_threaded`: when there is more than one loop, so several 1 kHz loops never
-    starve the other nodes' callbacks and timers, unless the process runs SCHED_FIFO), else from this
-    thread."""
+    :class:`LoopDriver`: from this thread in its round robin (default, :meth:`LoopDriver.auto_threaded`:
+    the due ticks, then every ready executor event, in turn, so several 1 kHz loops never starve
+    the other nodes' callbacks and timers), or in a loop thread of their own when ``threaded``."""
     import rclpy
 
     ctx = context if context is not None else rclpy.get_default_context()
