@@ -7,3 +7,4 @@
     topics: [joint_states, motor_driver/applied, motor_commands, joint_command, diagnostics]  # contract.yaml record
     qos_depth: 1000
     reliability: "reliable"  # reliable | best_effort
+    realtime_priority: 0  # 1-99: SCHED_FIFO for the process (below the loops'); 0 = off

@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import math
 import sqlite3
+from decimal import ROUND_HALF_EVEN, Decimal
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
@@ -437,16 +438,44 @@ def _monotone(time_ns: np.ndarray) -> np.ndarray:
 STAMP_GAP_PERIODS = 5.0
 #: gap events of the device (diagnostics ``gaps``) that overlap or touch (within this, s) are one span
 GAP_MERGE_S = 1e-6
+#: a gap bound within this of a sample stamp (ns) is that sample's time. The device logs a gap at
+#: the device time of a sample as float seconds since the epoch (``SimulatedDevice``'s ``t0_s``,
+#: printed with nine decimals), whose resolution there is 2.4e-7 s: read back, a one-period gap
+#: from sample k to sample k+1 ended up to about 0.1 us after sample k+1's stamp, so that sample
+#: counted as inside the span and was cut (a live bag under two CPU hogs: 893 such spans, 2,876
+#: rows cut, refused). 1 us is 4x that resolution and a thousandth of a 1 kHz period.
+GAP_SNAP_NS = 1_000
 
 
-def _device_gaps(path: Path, remap: Mapping[str, str] | None, t0_s: float = -math.inf,
-                 t_end_s: float = math.inf) -> tuple[list[tuple[float, float, str]], str]:
+def _s_to_ns(text: str) -> int:
+    """Decimal seconds (text, as the diagnostics carry them) -> integer ns, exactly."""
+    return int((Decimal(text.strip()) * 1_000_000_000).to_integral_value(rounding=ROUND_HALF_EVEN))
+
+
+def _snap_ns(t_ns: int, stamps_ns: np.ndarray | None) -> int:
+    """``t_ns``, or the nearest of the sorted ``stamps_ns`` when within :data:`GAP_SNAP_NS`."""
+    if stamps_ns is None or not len(stamps_ns):
+        return t_ns
+    i = int(np.searchsorted(stamps_ns, t_ns))
+    best = t_ns
+    for j in (i - 1, i):
+        if 0 <= j < len(stamps_ns) and abs(int(stamps_ns[j]) - t_ns) <= GAP_SNAP_NS:
+            if best == t_ns or abs(int(stamps_ns[j]) - t_ns) < abs(best - t_ns):
+                best = int(stamps_ns[j])
+    return best
+
+
+def _device_gaps(path: Path, remap: Mapping[str, str] | None, t0_ns: int | None = None,
+                 t_end_ns: int | None = None,
+                 stamps_ns: np.ndarray | None = None) -> tuple[list[tuple[float, float, str]], str]:
     """Gap events the devices logged in ``diagnostics`` (values ``gaps``: ``t0:t1:reason;...`` in
-    device-clock seconds, from plant_sim and from the driver's emulated device) that start within
-    the recording (0 <= start - ``t0_s`` <= ``t_end_s``: a drop logged at device time t happened
-    after the sample stamped t), merged per source within :data:`GAP_MERGE_S`; and how the
-    diagnostics were found ("recorded", "not recorded"). Selecting events before merging keeps a
-    span's step count to the drops inside the recording (merged first, a span across the
+    device-clock seconds, from plant_sim and from the driver's emulated device), their bounds read
+    as integer ns and snapped to the sample stamps ``stamps_ns`` (sorted, ns) within
+    :data:`GAP_SNAP_NS`; those that start within the recording (0 <= start - ``t0_ns`` <=
+    ``t_end_ns``: a drop logged at device time t happened after the sample stamped t), merged per
+    source within :data:`GAP_MERGE_S`; returned in s from ``t0_ns`` (from the epoch when None), and
+    how the diagnostics were found ("recorded", "not recorded"). Selecting events before merging
+    keeps a span's step count to the drops inside the recording (merged first, a span across the
     recording's start or end counted the drops outside it too)."""
     info = _metadata(path)
     names = {_norm(e["topic_metadata"]["name"]) for e in info.get("topics_with_message_count", []) or []}
@@ -454,33 +483,36 @@ def _device_gaps(path: Path, remap: Mapping[str, str] | None, t0_s: float = -mat
     if "diagnostics" not in names and inverse.get("diagnostics") not in names:
         return [], "not recorded"
     bag = read_bag(path, topics=["diagnostics"], remap=remap)
-    events: dict[str, list[tuple[float, float, int, str]]] = {}
+    base = 0 if t0_ns is None else int(t0_ns)
+    merge_ns = int(round(GAP_MERGE_S * 1e9))
+    events: dict[str, list[tuple[int, int, int, str]]] = {}
     for m in bag["diagnostics"].messages:
         for st in m.status:
             for kv in st.values:
                 if kv.key != "gaps" or not kv.value:
                     continue
                 for item in kv.value.split(";"):
-                    t0, t1, reason = item.split(":", 2)
-                    if not 0.0 <= float(t0) - t0_s <= t_end_s:
+                    a, b, reason = item.split(":", 2)
+                    g0, g1 = _snap_ns(_s_to_ns(a), stamps_ns), _snap_ns(_s_to_ns(b), stamps_ns)
+                    if t0_ns is not None and not 0 <= g0 - base <= (math.inf if t_end_ns is None else t_end_ns):
                         continue
                     kind, _, n = reason.partition(":")
                     steps = int(n) if kind == "dropped_steps" and n.isdigit() else 0
-                    events.setdefault(st.name, []).append((float(t0), float(t1), steps, reason))
+                    events.setdefault(st.name, []).append((g0 - base, g1 - base, steps, reason))
     spans: list[tuple[float, float, str]] = []
     for source, evs in events.items():
         if not evs:
             continue
         evs.sort()
         cur = None
-        for t0, t1, steps, reason in evs:
-            if cur is not None and t0 - cur[1] <= GAP_MERGE_S:
-                cur = [cur[0], max(cur[1], t1), cur[2] + steps, cur[3] + 1, cur[4]]
+        for g0, g1, steps, reason in evs:
+            if cur is not None and g0 - cur[1] <= merge_ns:
+                cur = [cur[0], max(cur[1], g1), cur[2] + steps, cur[3] + 1, cur[4]]
             else:
                 if cur is not None:
-                    spans.append(_gap_span(source, *cur))
-                cur = [t0, t1, steps, 1, reason]
-        spans.append(_gap_span(source, *cur))
+                    spans.append(_gap_span(source, cur[0] * 1e-9, cur[1] * 1e-9, *cur[2:]))
+                cur = [g0, g1, steps, 1, reason]
+        spans.append(_gap_span(source, cur[0] * 1e-9, cur[1] * 1e-9, *cur[2:]))
     return spans, "recorded"
 
 
@@ -502,6 +534,34 @@ def _stamp_spans(name: str, time_ns: np.ndarray, period_ns: float, t0_ns: int) -
         out.append(((time_ns[i] - t0_ns) * 1e-9, (time_ns[i + 1] - t0_ns) * 1e-9,
                     f"{name}: no message for {d[i] * 1e-6:.1f} ms (stall)"))
     return out
+
+
+#: the sample period of a topic whose stamps skip samples: the shortest step (to 1 us) that makes up
+#: at least this share of the steps, when it is shorter than the median step
+PERIOD_MODE_SHARE = 0.1
+
+
+def _sample_period_ns(time_ns: np.ndarray) -> float:
+    """The period of the samples behind ``time_ns`` (sorted stamps, ns): the median step, unless
+    the stamps skip samples so often that the median is a multiple of the device's period. A live
+    bag under two CPU hogs had ``joint_states`` stamps on the device's 1 ms grid with 85 % of the
+    samples missing (the driver's latest-value hardware link): median step 7 ms, the 1 ms step
+    15 % of the steps (jittered receive times spread over many 1 us bins, none holding 10 %). On the median grid the holes were interpolated silently and too
+    short (< 5 grid periods) to be named as stalls; on the device period they are (a hole longer
+    than :data:`STAMP_GAP_PERIODS` periods is a bad span, and fewer messages than grid samples is
+    reported by the data check)."""
+    d = np.diff(time_ns.astype(np.int64))
+    d = d[d > 0]
+    if not d.size:
+        return 0.0
+    med = float(np.median(d))
+    steps, counts = np.unique(np.rint(d / 1000.0).astype(np.int64), return_counts=True)
+    common = np.flatnonzero((counts >= PERIOD_MODE_SHARE * d.size) & (steps > 0))
+    if common.size:
+        p = float(steps[common[0]]) * 1000.0  # the shortest common step
+        if p < 0.75 * med:
+            return float(np.median(d[np.abs(d - p) <= 500]))
+    return med
 
 
 def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
@@ -543,7 +603,7 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     end = int(tb[-1])
     if end <= start:
         raise ValueError(f"{path}: topics do not overlap in time")
-    period_ns = 1e9 / rate_hz if rate_hz else float(np.median(np.diff(tb)))
+    period_ns = 1e9 / rate_hz if rate_hz else _sample_period_ns(tb)
     if not period_ns > 0:
         raise ValueError(f"{path}: cannot determine a grid period")
     n = int(math.floor((end - start) / period_ns + 1e-9)) + 1
@@ -582,8 +642,8 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     for t, tab in tables.items():
         spans += _stamp_spans(t, tab["time_ns"], period_ns, t0)
     t_end = float(grid_s[-1])
-    gaps, meta["diagnostics"] = _device_gaps(Path(path), remap, t0 * 1e-9, t_end)
-    spans += [(a - t0 * 1e-9, b - t0 * 1e-9, r) for a, b, r in gaps]
+    gaps, meta["diagnostics"] = _device_gaps(Path(path), remap, int(t0), int(grid_ns[-1]), np.unique(tb))
+    spans += gaps
     meta["bad_spans"] = sorted((max(0.0, a), min(t_end, b), r) for a, b, r in spans if b >= 0.0 and a <= t_end)
     return Recording(grid_s, channels, source=str(path), meta=meta)
 

@@ -7,6 +7,12 @@ Parameters:
         Each topic's type comes from the contract (``topics:`` or ``hardware_topics:``).
     qos_depth (int): subscription queue depth (default 1000, enough for 1 kHz topics).
     reliability (string): ``reliable`` (default) or ``best_effort``.
+    realtime_priority (int): 0 (default) leaves the scheduling alone; 1-99 puts every thread of the
+        process under SCHED_FIFO (:func:`shoulder_ros.nodes.realtime.configure_realtime`, as the
+        loop nodes' parameter). Give it below the loops' priority. Why: the publishers keep the
+        last 10 messages (``PUB_QOS``), so a recorder that does not get the CPU for 10 ms loses
+        messages whatever its own queue depth; beside two CPU hogs and the loops at SCHED_FIFO 50
+        a SCHED_OTHER recorder wrote 3,564 of the driver's 25,632 ``joint_states``.
 
 Subscriptions are ``raw=True`` (no deserialisation, and none of rclpy's re-serialisation problems
 with empty float64[] arrays); each message is written with its receive time (the node clock, ns).
@@ -67,6 +73,7 @@ class Recorder(Node):
         self.declare_parameter("topics", list(contract.get("record", [])))
         self.declare_parameter("qos_depth", 1000)
         self.declare_parameter("reliability", "reliable")
+        self.declare_parameter("realtime_priority", 0)
         output = self.get_parameter("output").value or str(
             Path("bags") / time.strftime("shoulder_%Y%m%d_%H%M%S"))
         storage = self.get_parameter("storage").value
@@ -98,6 +105,9 @@ class Recorder(Node):
             self._counts[topic] = 0
         from diagnostic_msgs.msg import DiagnosticArray
 
+        from .realtime import configure_realtime
+
+        self.realtime_setup, _none = configure_realtime(self, int(self.get_parameter("realtime_priority").value))
         self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         self._closed = False
@@ -125,6 +135,7 @@ class Recorder(Node):
                               message=f"recording to {self.output_path}", hardware_id="")
         st.values = [KeyValue(key=t, value=str(n)) for t, n in self._counts.items()]
         st.values.append(KeyValue(key="output", value=str(self.output_path)))
+        st.values.append(KeyValue(key="realtime_setup", value=self.realtime_setup))
         arr.status = [st]
         self._diag_pub.publish(arr)
 

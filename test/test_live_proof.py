@@ -1,0 +1,160 @@
+"""Proof under load (issue 10, deliverable 3): a bag recorded from the live stack while two CPU
+hogs keep both cores of the machine busy is analysed like a user's recording.
+
+The stack (plant_sim + motor_driver[sim] + joint_controller + recorder, free-running on the wall
+clock, ``sync: command``) runs the virtual experiments' ``identification`` trajectory
+(``control/experiments.py``, the controller of ``CONTROLLER_OPTIONS``: it compensates neither a
+payload nor the spring's initial tension) for ``DURATION_S`` of its loop clock, in one process
+(the ``shoulder-stack`` default) and in one process per node (``--multi-process``). The recorder
+writes ``joint_states``, ``motor_driver/applied`` and ``diagnostics`` (the device's gap log, which
+``recording_from_bag`` turns into ``bad_spans``). Then ``shoulder-analyze improve`` (the CLI, in
+a process of its own, as a user runs it) starts from the nominal model:
+
+- truth = nominal: the first diagnosis is ``no significant missing effect``;
+- truth = nominal + a 0.7 kg tip payload hidden in the plant's model YAML: the first diagnosis
+  is ``missing: payload``, the fitted ``payload_kg`` within 10 % of 0.7 kg, and the improved model
+  leaves ``no significant missing effect``.
+
+The hogs load the recording, not the analysis (its speed is not under test here). Each is a
+process of its own, killed by its PID in a ``finally``. Long (4 recordings of ~30 s, 4 analyses):
+``-m slow``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+from shoulder_ros.analysis.diagnose import NO_MISSING
+from shoulder_ros.analysis.virtual_experiment import CONTROLLER_OPTIONS
+from shoulder_ros.model.parameters import config_dir
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+DURATION_S = 25.0  # s of the identification experiment (the hidden-effect matrix uses 20 s)
+DELAY_S = 0.5  # s of hold before the experiment starts (the first samples are the rest posture)
+SEED = 5
+PAYLOAD_KG = 0.7
+FIT_REL = 0.10  # |fitted / hidden - 1| (the deliverable's 10 %)
+HOGS = 2  # one per core of this 2-core machine
+TOPICS = ("joint_states", "motor_driver/applied", "diagnostics")
+PROJECT = Path(__file__).resolve().parents[1]
+REALTIME_PRIORITY = int(os.environ.get("LIVE_PROOF_RT", "0"))
+
+
+@contextmanager
+def cpu_hogs(n: int = HOGS):
+    """``n`` busy-looping processes (one core each), stopped by their PIDs on exit."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL)
+             for _ in range(n)]
+    try:
+        time.sleep(0.5)
+        assert all(p.poll() is None for p in procs), "a CPU hog did not start"
+        yield [p.pid for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+        for p in procs:
+            p.wait(timeout=10)
+
+
+def _truth_yaml(tmp_path: Path, payload_kg: float | None) -> str:
+    if payload_kg is None:
+        return "nominal"
+    path = tmp_path / "truth_payload.yaml"
+    path.write_text("model: shoulder\nname: truth_hidden_payload\neffects:\n  rotor_inertia: {}\n"
+                    f"  joint_limits: {{}}\n  payload: {{payload_kg: {payload_kg}}}\n", encoding="utf-8")
+    return str(path)
+
+
+def record_live(tmp_path: Path, domain_id: int, layout: str, model: str) -> tuple[Path, dict]:
+    """Record the live stack running the experiment under two CPU hogs; returns the bag and the
+    last diagnostics values per node seen by a probe in the test's process."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.node import Node
+
+    from shoulder_ros.nodes.harness import NodeSpec, Stack
+
+    bag = tmp_path / f"live_{layout}"
+    ctl = {"experiment": "identification", "excitation_duration_s": DURATION_S, "excitation_seed": SEED,
+           "excitation_delay_s": DELAY_S, **CONTROLLER_OPTIONS}
+    rt = {"realtime_priority": REALTIME_PRIORITY} if REALTIME_PRIORITY else {}
+    nodes = [NodeSpec("plant_sim", {"model": model, "seed": SEED, **rt}),
+             NodeSpec("motor_driver", {"backend": "sim", **rt}),
+             NodeSpec("joint_controller", {**ctl, **rt}),
+             NodeSpec("recorder", {"output": str(bag), "topics": list(TOPICS),
+                                   **({"realtime_priority": REALTIME_PRIORITY - 10} if REALTIME_PRIORITY else {})})]
+    last: dict[str, dict] = {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            last[st.name] = {kv.key: kv.value for kv in st.values}
+
+    def state(prefix: str) -> dict:
+        return next((v for k, v in last.items() if k.startswith(prefix)), {})
+
+    with cpu_hogs():
+        with Stack(nodes, mode=layout, domain_id=domain_id) as stack:
+            probe = Node("live_proof_probe", context=stack.context)
+            probe.create_subscription(DiagnosticArray, "diagnostics", on_diag, 50)
+            stack.add_node(probe)
+            # node processes start slowly under the hogs (imports, numba cache): minutes at most
+            done = stack.spin_until(lambda: state("joint_controller").get("excitation_state") == "done",
+                                    DURATION_S + 300.0)
+            assert done, f"the experiment did not finish: {last}"
+            stack.spin_for(0.5)
+    return bag, last
+
+
+def analyze(bag: Path, out_json: Path) -> dict:
+    """``shoulder-analyze improve BAG --model nominal.yaml --json OUT`` in its own process."""
+    nominal = os.path.join(config_dir(), "models", "nominal.yaml")
+    cmd = [sys.executable, "-m", "shoulder_ros.analysis.cli", "improve", str(bag), "--model", nominal,
+           "--json", str(out_json)]
+    res = subprocess.run(cmd, cwd=PROJECT, capture_output=True, text=True, timeout=1800)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    print(res.stdout[-4000:])
+    return json.loads(out_json.read_text(encoding="utf-8"))
+
+
+def _fitted(out: dict, effect: str, param: str) -> float | None:
+    return next((p["value"] for s in out.get("steps", [])[1:] if s.get("effect") == effect
+                 for p in s.get("params", []) if p.get("name") == param), None)
+
+
+@pytest.mark.parametrize("layout", ["multi_process", "one_process"])
+@pytest.mark.parametrize("payload_kg", [None, PAYLOAD_KG], ids=["nominal", "payload_0.7kg"])
+def test_live_bag_under_load_diagnosed(tmp_path, ros_domain_id, layout, payload_kg):
+    bag, diag = record_live(tmp_path, ros_domain_id, layout, _truth_yaml(tmp_path, payload_kg))
+    plant = next((v for k, v in diag.items() if k.startswith("plant_sim")), {})
+    print(f"{layout}: plant dropped_steps {plant.get('dropped_steps')}, sim_time_s {plant.get('sim_time_s')}")
+
+    from shoulder_ros.io.bag_io import recording_from_bag
+
+    rec = recording_from_bag(bag)  # the analysis's own view of the bag: one time base, spans named
+    # the controller plays the experiment on its wall clock; a plant that cannot keep real time
+    # slows its device clock (dropped steps), so the bag spans less device time than DURATION_S,
+    # every sample consistent: under two hogs the device ran 75-80 % of real time
+    span = rec.t[-1] - rec.t[0]
+    assert span >= 0.5 * DURATION_S, (span, rec.meta["topic_time_ranges"])
+    print(f"{layout}: {rec.t.size} samples, bad spans {len(rec.meta['bad_spans'])}: {rec.meta['bad_spans'][:5]}")
+
+    out = analyze(bag, tmp_path / "improve.json")
+    steps = out["steps"]
+    first = steps[0]["verdict"]
+    if payload_kg is None:
+        assert first == NO_MISSING, (first, out.get("floor_ratio"), out.get("first_ranking", [])[:2])
+        assert out["verdict"] == NO_MISSING
+    else:
+        fitted = _fitted(out, "payload", "payload_kg")
+        print(f"{layout}: payload fitted {fitted} kg (hidden {payload_kg} kg)")
+        assert first == "missing: payload", (first, out.get("floor_ratio"))
+        assert fitted is not None and abs(fitted / payload_kg - 1.0) <= FIT_REL, fitted
+        assert out["verdict"] == NO_MISSING, out["verdict"]
