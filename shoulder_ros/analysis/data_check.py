@@ -107,6 +107,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from shoulder_ros.io.recording import Recording
+from shoulder_ros.model.kinematics import MOTOR_TO_PULLEY
 
 __all__ = ["Finding", "CheckResult", "RecordingError", "InputError", "check_recording", "clean_recording",
            "check_and_clean", "standstill_mask", "encoder_quantum", "MIN_KEEP_FRACTION"]
@@ -121,7 +122,7 @@ SEAM_WINDOW_S = 0.01
 STANDSTILL_S = 0.1
 LINK_LIMIT_RAD = math.radians(65.0)
 LINK_ANGLE_MAX_RAD = 1.6
-MOTOR_TO_LINK = 9.0  # shoulder_ros.model.kinematics.MOTOR_TO_PULLEY (two 3:1 stages)
+MOTOR_TO_LINK = MOTOR_TO_PULLEY  # motor turns per link turn (two 3:1 stages)
 MOTOR_RANGE_FACTOR = 1.2
 SATURATION_MIN_RUN = 10
 CLOCK_TOL_PERIODS = 5.0

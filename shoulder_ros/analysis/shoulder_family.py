@@ -58,6 +58,7 @@ from scipy.signal import butter, filtfilt, savgol_coeffs, savgol_filter
 from shoulder_ros.analysis.family import MODES, EffectInfo, EffectValues, Recording
 from shoulder_ros.model import ModelConfig, Plant, load_model, model_from_dict
 from shoulder_ros.model import layout as L
+from shoulder_ros.model.kinematics import MOTOR_TO_PULLEY
 from shoulder_ros.model.effects.outputs import OutputContext, apply_output_transforms, output_transforms
 
 __all__ = ["ShoulderFamily", "CANDIDATE_DEFAULTS", "CANDIDATE_FIXED", "benchmark_model", "benchmark_recording",
@@ -278,7 +279,7 @@ class ShoulderFamily:
             iz = L.X_Z_FLEX if plant.flexible else L.X_Z_RIGID
             i = m["cur"][k]
             i_ref = np.clip(m["u"][k] / P[L.KT], -P[L.IMAX], P[L.IMAX])
-            omega = np.array([9.0 * (dp + dy), 9.0 * (dp - dy)])
+            omega = np.array([MOTOR_TO_PULLEY * (dp + dy), MOTOR_TO_PULLEY * (dp - dy)])
             x[ii:ii + 2] = i
             if P[L.KII] > 0:
                 v = np.clip(P[L.RES] * i + P[L.KE] * omega, -P[L.VBUS], P[L.VBUS])
@@ -442,7 +443,7 @@ class ShoulderFamily:
             dvp, dvy = (dr + dl) / 18.0, (dr - dl) / 18.0
         else:
             return
-        add = {pc: dvp, yc: dvy, mrc: 9.0 * (dvp + dvy), mlc: 9.0 * (dvp - dvy)}
+        add = {pc: dvp, yc: dvy, mrc: MOTOR_TO_PULLEY * (dvp + dvy), mlc: MOTOR_TO_PULLEY * (dvp - dvy)}
         for c, dv in add.items():
             if c in out:
                 out[c][idx] += dv[win] * tau
@@ -497,15 +498,15 @@ class ShoulderFamily:
         """Measured signals under the plant's true-signal names (for Effect.correlate)."""
         m = self._meas(rec)
         u = m["u"]
-        dmr = 9.0 * (m["dp"] + m["dy"])
-        dml = 9.0 * (m["dp"] - m["dy"])
+        dmr = MOTOR_TO_PULLEY * (m["dp"] + m["dy"])
+        dml = MOTOR_TO_PULLEY * (m["dp"] - m["dy"])
         return {"shoulder_pitch/position": m["p"], "shoulder_yaw/position": m["y"],
                 "shoulder_pitch/velocity": m["dp"], "shoulder_yaw/velocity": m["dy"],
                 "motor_right/position": m["mr"], "motor_left/position": m["ml"],
                 "motor_right/velocity": dmr, "motor_left/velocity": dml,
                 "motor_right/effort": u[:, 0], "motor_left/effort": u[:, 1],
-                "shoulder_pitch/effort": 9.0 * (u[:, 0] + u[:, 1]),
-                "shoulder_yaw/effort": 9.0 * (u[:, 0] - u[:, 1])}
+                "shoulder_pitch/effort": MOTOR_TO_PULLEY * (u[:, 0] + u[:, 1]),
+                "shoulder_yaw/effort": MOTOR_TO_PULLEY * (u[:, 0] - u[:, 1])}
 
     def correlate_signal(self, rec: Recording, effect: str) -> np.ndarray:
         return np.asarray(self.cfg.library[effect].correlate(self._signals(rec)), dtype=float)
@@ -577,7 +578,7 @@ class ShoulderFamily:
         res_m = 2 * math.pi / s.motor_counts_per_rev
         res_l = 2 * math.pi / s.link_counts_per_rev
         m = self._meas(rec)
-        sig_l = res_l / math.sqrt(12) if bool(m["have_link"]) else res_m / math.sqrt(12) / 9.0
+        sig_l = res_l / math.sqrt(12) if bool(m["have_link"]) else res_m / math.sqrt(12) / MOTOR_TO_PULLEY
         n_fit = min(int(round(float(self.options.get("rate_fit_s", 0.0) or 0.0) / dt)),
                     max(2, int(round(horizon_s / dt))))
         if n_fit >= 3:
