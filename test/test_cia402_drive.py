@@ -236,6 +236,8 @@ def test_state_machine_transitions_and_statuswords(rig):
         r.sdo[0x6040].raw = cw
     r.sdo[0x6040].raw = QUICK_STOP_CMD  # 11
     assert sw() == QUICK_STOP
+    assert tpdo1(rig.cycle()[0x181])[0] == QUICK_STOP  # one cycle at zero torque
+    assert rig.pair.current_a[0] == 0.0
     assert tpdo1(rig.cycle()[0x181])[0] == SOD  # 12
     # option code 6: stay in quick stop active; enable operation returns (16)
     r.sdo[0x605A].raw = 6
@@ -251,6 +253,8 @@ def test_state_machine_transitions_and_statuswords(rig):
     # NMT leaves OPERATIONAL in Operation enabled: quick stop, zero torque
     r.sdo[0x605A].raw = 2
     r.nmt.state = "PRE-OPERATIONAL"
+    rig.cycle()
+    assert sw() == QUICK_STOP and rig.pair.current_a[0] == 0.0
     rig.cycle()
     assert sw() == SOD and rig.pair.current_a[0] == 0.0
 
@@ -438,3 +442,52 @@ def test_reset_node_keeps_actuals_and_a_persistent_fault(rig):
     rig.right.nmt.send_command(0x81)
     rig.frames.wait(0x701, mark)
     assert rig.right.sdo[0x6041].raw == SOD and rig.right.sdo[0x603F].raw == 0
+
+
+def test_canopen_402_profile_master_drives_it():
+    """canopen's own CiA 402 master (BaseNode402: states from the statusword TPDO, commands in the
+    periodic controlword RPDO) walks the drive to Operation enabled in cst, sees a fault, resets
+    it, and quick-stops it (Quick stop active, then Switch on disabled)."""
+    from canopen.profiles.p402 import BaseNode402
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(2e-4)
+    channel = f"cia402-{uuid.uuid4().hex[:8]}"
+    net = canopen.Network()
+    net.NOTIFIER_CYCLE = 0.1
+    net.connect(interface="virtual", channel=channel)
+    pair = SimulatedDrivePair(channel, model=MODEL).start()
+    try:
+        node = BaseNode402(1, CIA402_EDS)
+        net.add_node(node)
+        for name, t in (("TIMEOUT_SWITCH_STATE_FINAL", 4.0), ("TIMEOUT_SWITCH_STATE_SINGLE", 2.0),
+                        ("TIMEOUT_CHECK_TPDO", 1.0), ("TIMEOUT_SWITCH_OP_MODE", 2.0)):
+            setattr(node, name, t)  # generous under load; the drive answers within one SYNC
+        node.nmt.state = "OPERATIONAL"
+        node.setup_402_state_machine()
+        assert node.is_op_mode_supported("CYCLIC SYNCHRONOUS TORQUE")
+        node.op_mode = "CYCLIC SYNCHRONOUS TORQUE"
+        net.sync.start(0.005)
+        node.rpdo[1]["Target torque"].raw = 100
+        node.rpdo[1].start(0.005)
+        node.check_statusword()
+        node.state = "OPERATION ENABLED"
+        assert node.statusword == OP_ENABLED | FOLLOWS
+        n = pair.syncs
+        assert pair.wait_syncs(n + 2)
+        assert pair.current_a[0] == pytest.approx(0.1 * pair.right.rated_torque_nm / pair.right.kt)
+        pair.right.inject_overcurrent()
+        node.check_statusword()
+        assert node.state == "FAULT" and node.is_faulted()
+        node.reset_from_fault()  # canopen waits TIMEOUT_RESET_FAULT (0.4 s), then the fault reset edge
+        assert node.state == "OPERATION ENABLED"
+        node.state = "QUICK STOP ACTIVE"
+        assert pair.current_a[0] == 0.0
+        node.check_statusword()
+        node.check_statusword()
+        assert node.state == "SWITCH ON DISABLED"
+    finally:
+        net.sync.stop()
+        pair.close()
+        net.disconnect()
+        sys.setswitchinterval(old)

@@ -28,8 +28,9 @@ torque; a rising edge of controlword bit 7 resets it (EMCY 0x0000 sent) when the
 Objects (the EDS; units): 0x1000 device type, 0x1001 error register, 0x1005 COB-ID SYNC, 0x1006
 cycle period (us, set to the plant step), 0x1014 COB-ID EMCY, 0x1017 producer heartbeat (ms), 0x1018
 identity, 0x1200 SDO server, 0x1400-0x1403 / 0x1600-0x1603 RPDO, 0x1800-0x1803 / 0x1A00-0x1A03 TPDO,
-0x603F error code, 0x6040 controlword, 0x6041 statusword, 0x605A quick stop option code (2: quick
-stop then Switch on disabled at the next SYNC; 5-8: stay in Quick stop active), 0x6060 / 0x6061
+0x603F error code, 0x6040 controlword, 0x6041 statusword, 0x605A quick stop option code (0-4, the
+EDS default 2: zero torque over the next cycle, its TPDOs show Quick stop active, then Switch on
+disabled at the SYNC after; 5-8: stay in Quick stop active), 0x6060 / 0x6061
 modes of operation (/ display; 0 or 10, others aborted with 0x06090030), 0x6064 position actual
 (counts), 0x606C velocity actual (counts/s), 0x6071 target torque, 0x6072 max torque, 0x6077 torque
 actual (per mille of 0x6076), 0x6075 motor rated current (mA), 0x6076 motor rated torque (mN m;
@@ -211,6 +212,7 @@ class SimulatedCiA402Drive:
         od[0x1006].value = round(dt_s * 1e6)
         self.state = S.NOT_READY_TO_SWITCH_ON
         self._cw = 0
+        self._qs_cycles = 0  # SYNCs since Quick stop active was entered
         self._limit_active = False
         self._torque_acts = False
         self._fault_cause: int | None = None  # the active fault's error code
@@ -298,6 +300,7 @@ class SimulatedCiA402Drive:
                 self._pending_rpdo.clear()
                 if self.state is S.OPERATION_ENABLED:  # communication lost: quick stop, zero torque
                     self.state = S.QUICK_STOP_ACTIVE
+                    self._qs_cycles = 0
                     self._store_status()
 
     def _configure_pdos(self) -> None:
@@ -455,6 +458,7 @@ class SimulatedCiA402Drive:
                 st = S.SWITCH_ON_DISABLED  # 9
             elif cmd == "quick_stop":
                 st = S.QUICK_STOP_ACTIVE  # 11
+                self._qs_cycles = 0
         elif st is S.QUICK_STOP_ACTIVE:
             if cmd == "disable_voltage":
                 st = S.SWITCH_ON_DISABLED  # 12
@@ -550,7 +554,9 @@ class SimulatedCiA402Drive:
         (per mille of 0x6076) limited by 0x6072, divided by K_t; zero unless Operation enabled
         in cst, NMT OPERATIONAL and no halt. Quick stop active ends (option codes 0-4) here."""
         if self.state is S.QUICK_STOP_ACTIVE and self.read_od(0x605A) in (0, 1, 2, 3, 4):
-            self.state = S.SWITCH_ON_DISABLED  # transition 12: the torque is zero, quick stop done
+            if self._qs_cycles >= 1:  # one cycle at zero torque (visible in its TPDOs), then 12
+                self.state = S.SWITCH_ON_DISABLED
+            self._qs_cycles += 1
         self._torque_acts = (self.state is S.OPERATION_ENABLED and self.read_od(0x6061) == MODE_CST
                              and self.node.nmt.state == "OPERATIONAL" and not self._cw & CW_HALT)
         self._limit_active = False
