@@ -281,11 +281,13 @@ def test_pdo_contents_and_scaling(rig):
     for _ in range(30):
         f = rig.cycle([(ENABLE, targets[0]), (ENABLE, targets[1])])
         y = rig.pair.device.outputs
-        for n, (cob1, cob2, yp, yv) in enumerate(((0x181, 0x281, layout.Y_MR, layout.Y_DMR),
-                                                   (0x182, 0x282, layout.Y_ML, layout.Y_DML))):
+        for n, (cob1, cob2, yp, yv, yt) in enumerate(((0x181, 0x281, layout.Y_MR, layout.Y_DMR, layout.Y_TMR),
+                                                       (0x182, 0x282, layout.Y_ML, layout.Y_DML, layout.Y_TML))):
             # motor current = per mille * rated torque / K_t, an independent computation
             expect_a = targets[n] / 1000 * rated_nm[n] / kt
             assert rig.pair.current_a[n] == pytest.approx(expect_a, rel=1e-9)
+            # and the plant's motor torque over the step is the commanded share of rated torque
+            assert y[yt] == pytest.approx(targets[n] / 1000 * rated_nm[n], rel=1e-9)
             sw, torque_pm = tpdo1(f[cob1])
             assert sw == OP_ENABLED | FOLLOWS
             # torque actual: measured current * K_t in per mille of rated (noise 0.02 A)
@@ -295,7 +297,7 @@ def test_pdo_contents_and_scaling(rig):
             assert vel == round(y[yv] * k_counts)
         moved.append(tpdo2(f[0x281])[0])
     assert moved[-1] != moved[0]  # the plant moved under the torque
-    # the two drives share one plant: the motors are coupled through the differential
+    # the two drives share one plant: one step per SYNC (not one per drive)
     assert rig.pair.device.steps == rig.pair.syncs
     # max torque (0x6072, per mille) limits the target; statusword bit 11 internal limit active
     f = rig.cycle([(ENABLE, 30000), (ENABLE, 0)])
