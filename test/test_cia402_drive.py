@@ -155,6 +155,7 @@ def test_eds_loads_with_the_cia402_objects_and_default_mapping():
 
 
 def test_boot_sdo_identity_and_scaling_objects(rig):
+    rig.frames.wait(0x702, rig.boot_mark)
     boots = [(c, d) for _, c, d in rig.frames.log[rig.boot_mark:] if c in (0x701, 0x702)]
     assert boots == [(0x701, b"\x00"), (0x702, b"\x00")]
     motor = load_model(MODEL).robot.motor
@@ -436,6 +437,7 @@ def test_reset_node_keeps_actuals_and_a_persistent_fault(rig):
     mark = rig.frames.mark()
     rig.right.nmt.send_command(0x81)
     rig.frames.wait(0x701, mark)
+    assert struct.unpack_from("<HB", rig.frames.wait(0x81, mark)) == (0x2310, 0x03)  # again
     assert rig.right.sdo[0x6064].raw == pos  # the encoder kept its count
     assert rig.right.sdo[0x6041].raw == FAULT and rig.right.sdo[0x603F].raw == 0x2310
     assert rig.right.sdo[0x1001].raw == 0x03
@@ -462,6 +464,16 @@ def test_canopen_402_profile_master_drives_it():
     try:
         node = BaseNode402(1, CIA402_EDS)
         net.add_node(node)
+
+        def until(state: str, timeout_s: float = 2.0) -> bool:
+            """The statusword TPDOs reach ``state`` (a TPDO sent before the change may still be
+            on its way when the wait starts)."""
+            end = time.monotonic() + timeout_s
+            while time.monotonic() < end:
+                node.check_statusword()
+                if node.state == state:
+                    return True
+            return False
         for name, t in (("TIMEOUT_SWITCH_STATE_FINAL", 4.0), ("TIMEOUT_SWITCH_STATE_SINGLE", 2.0),
                         ("TIMEOUT_CHECK_TPDO", 1.0), ("TIMEOUT_SWITCH_OP_MODE", 2.0)):
             setattr(node, name, t)  # generous under load; the drive answers within one SYNC
@@ -479,15 +491,12 @@ def test_canopen_402_profile_master_drives_it():
         assert pair.wait_syncs(n + 2)
         assert pair.current_a[0] == pytest.approx(0.1 * pair.right.rated_torque_nm / pair.right.kt)
         pair.right.inject_overcurrent()
-        node.check_statusword()
-        assert node.state == "FAULT" and node.is_faulted()
+        assert until("FAULT") and node.is_faulted()
         node.reset_from_fault()  # canopen waits TIMEOUT_RESET_FAULT (0.4 s), then the fault reset edge
         assert node.state == "OPERATION ENABLED"
         node.state = "QUICK STOP ACTIVE"
         assert pair.current_a[0] == 0.0
-        node.check_statusword()
-        node.check_statusword()
-        assert node.state == "SWITCH ON DISABLED"
+        assert until("SWITCH ON DISABLED")
     finally:
         net.sync.stop()
         pair.close()

@@ -268,6 +268,8 @@ class SimulatedCiA402Drive:
                 self.node.nmt.stop_heartbeat()
             self.state = S.FAULT if self._fault_cause is not None else S.SWITCH_ON_DISABLED  # transition 1
             self._store_status()
+            if self._fault_cause is not None:  # the cause outlived the reset: announced again
+                self.node.emcy.send(self._fault_cause, self._fault_register)
 
     @property
     def nmt_state(self) -> str:
