@@ -20,7 +20,9 @@ Lifecycle (:class:`~shoulder_ros.control.backend.MotorBackend`):
   transition table: Switch on disabled -> Ready to switch on -> Switched on -> Operation enabled,
   each confirmed by the statusword of the next TPDO; a drive in *Fault* gets the fault reset,
   controlword bit 7, first).
-- cycle (a thread, every ``canopen_sync_period_s``, default 1 ms): check the deadlines (the TPDOs
+- cycle (a thread, every ``canopen_sync_period_s``, default 1 ms; or, with
+  :attr:`CanopenSettings.sync_thread` off, *lockstep*: each ``write`` runs one cycle and waits for
+  its sample, as the emulator's lockstep; the virtual experiments and tests): check the deadlines (the TPDOs
   of the previous SYNC, the heartbeats, the receive thread), send each drive's RPDO1, then SYNC.
   ``write`` only puts the set-point into the RPDO: target torque = current (A) * K_t / rated torque
   * 1000 (per mille, rounded, int16), the controlword *enable operation* (0x000F) or, with the
@@ -42,7 +44,9 @@ system time (ns) of the first SYNC. A SYNC the cycle thread sends late does not 
 (one SYNC, one period); one later than ``period + canopen_sync_timeout_s`` is a stale-SYNC fault
 and the span is logged as a gap (:meth:`take_gaps`).
 
-Faults, never a runaway: an EMCY (code other than 0x00xx) from a drive, the statusword fault bit
+Faults, never a runaway: an EMCY (code other than 0x00xx) from a drive (once NMT operational;
+while configuring it is logged, and the fault reset of ``activate`` clears it or fails with its
+code), the statusword fault bit
 (bit 3), a heartbeat older than ``canopen_heartbeat_timeout_s`` or an NMT state other than
 operational while active, a TPDO missing for longer than ``canopen_pdo_timeout_s`` after its SYNC,
 a bus error (a send that raises :class:`can.CanError`, an error frame of the bus-off / controller
@@ -294,8 +298,11 @@ class CanopenBackend(MotorBackend):
         self._period_ns = round(settings.sync_period_s * 1e9)
         self._origin_ns: int | None = None
         self._sync_sent = 0  # SYNCs sent so far (the next one's index)
+        self._sync_seen = 0  # SYNCs seen back on the bus (own messages received), in bus order
+        self._echo = False  # the bus gives our own frames back (then TPDOs are placed by it)
         self._last_sync_mono: float | None = None
         self._armed = False  # TPDO deadlines and NMT state monitored (after NMT start)
+        self._sw_armed = False  # the statusword fault bit trips (once Operation enabled was reached)
         self._hb_armed = False
         self._sm_owns_cw = False  # canopen's state machine writes the controlword (a transition)
         self._fault: DriveFault | None = None
@@ -319,7 +326,7 @@ class CanopenBackend(MotorBackend):
         try:
             if self.network is None:
                 self._connect()
-            self._armed = self._hb_armed = False
+            self._armed = self._hb_armed = self._sw_armed = False
             with self._tx_lock:
                 self._fault = None
                 self._target_pm = [0, 0]
@@ -327,6 +334,7 @@ class CanopenBackend(MotorBackend):
             for d in self.drives:
                 self._configure_drive(d)
             self._hb_armed = self.settings.heartbeat_period_ms > 0
+            self._check_fault("configure")  # e.g. a bus error meanwhile (EMCYs are only logged here)
         except BackendError:
             raise
         except Exception as exc:  # noqa: BLE001 - SDO abort/timeout, NMT, bus: one error with its cause
@@ -342,13 +350,17 @@ class CanopenBackend(MotorBackend):
                 d.rx_sync = [self._sync_sent - 1] * 2  # deadlines from the next SYNC on
                 d.missing_since = None
             self._armed = True
-            for d in self.drives:
+            for d in self.drives:  # a drive in Fault gets the fault reset on the way (canopen's table)
                 self._set_state(d, "OPERATION ENABLED")
             with self._tx_lock:
                 self._controlword = [CW.ENABLE_OPERATION, CW.ENABLE_OPERATION]
+            self._sw_armed = True
         except Exception as exc:  # noqa: BLE001
-            self._trip(DriveFault("activate", None, None, f"{type(exc).__name__}: {exc}", time.monotonic()))
-            raise BackendError(f"canopen activate: {type(exc).__name__}: {exc}") from exc
+            emcys = "; ".join(f"node {d.id} last EMCY 0x{d.last_emcy[0]:04X} ({emcy_text(d.last_emcy[0])})"
+                              for d in self.drives if d.last_emcy is not None)
+            why = f"{type(exc).__name__}: {exc}" + (f" ({emcys})" if emcys else "")
+            self._trip(DriveFault("activate", None, None, why, time.monotonic()))
+            raise BackendError(f"canopen activate: {why}") from exc
         self._check_fault("activate")
 
     def on_deactivate(self) -> None:
@@ -372,7 +384,7 @@ class CanopenBackend(MotorBackend):
                     except Exception as exc:  # noqa: BLE001 - best effort: the drive is told below anyway
                         logger.warning("canopen close: node %d: %s", d.id, exc)
             self._pass_cycles(3)  # the disable-voltage RPDOs go out with SYNCs
-            self._armed = self._hb_armed = False
+            self._armed = self._hb_armed = self._sw_armed = False
             for d in self.drives:
                 try:
                     d.node.nmt.state = "PRE-OPERATIONAL"
@@ -392,6 +404,11 @@ class CanopenBackend(MotorBackend):
 
     # --- command and state interfaces -----------------------------------------------------------
     def on_write(self, current_setpoint_a: np.ndarray, enabled: bool) -> None:
+        self._put_setpoint(current_setpoint_a, enabled)
+        if not self.settings.sync_thread and self.network is not None and not self._sm_owns_cw:
+            self.step()  # lockstep: this write's SYNC, then its sample
+
+    def _put_setpoint(self, current_setpoint_a: np.ndarray, enabled: bool) -> None:
         with self._tx_lock:
             if self._fault is not None:
                 return
@@ -496,8 +513,9 @@ class CanopenBackend(MotorBackend):
             node.nmt.add_heartbeat_callback(lambda state, d=d: self._on_heartbeat(d, state))
             node.emcy.add_callback(lambda e, d=d: self._on_emcy(d, e))
             self.drives.append(d)
+        net.subscribe(0x80, self._on_sync_echo)
         if self._bus_given is None:
-            kwargs = {"interface": s.interface, "channel": s.channel}
+            kwargs = {"interface": s.interface, "channel": s.channel, "receive_own_messages": True}
             if s.interface != "socketcan":
                 kwargs["bitrate"] = s.bitrate
             try:
@@ -517,6 +535,7 @@ class CanopenBackend(MotorBackend):
     def _configure_drive(self, d: _Drive) -> None:
         s = self.settings
         node = d.node
+        d.last_emcy = None
         d.boot.clear()
         node.nmt.state = "RESET"
         if not d.boot.wait(s.boot_timeout_s):
@@ -545,6 +564,9 @@ class CanopenBackend(MotorBackend):
         d.scaling = DriveScaling(rated, s.torque_constant_nm_per_a, cpr, s.driver_counts_per_rev, s.polarity[d.index])
         self._map_pdos(d)
         node.setup_402_state_machine(read_pdos=False)
+        # canopen subscribes a saved RPDO too (save, and the state machine's set-up): the echo of
+        # our own frame would overwrite its data between the cycle's raw writes and its transmit
+        self.network.unsubscribe(d.rpdo.cob_id, d.rpdo.on_message)
         d.heartbeat_mono = time.monotonic()
 
     def _map_pdos(self, d: _Drive) -> None:
@@ -600,6 +622,7 @@ class CanopenBackend(MotorBackend):
         with self._tx_lock:
             self._controlword[d.index] = CW.DISABLE_VOLTAGE
         self._await_state(d, ("SWITCH ON DISABLED", "FAULT"))
+        self._pass_cycles(2)  # disable voltage on the wire (the drive may have got there by itself)
 
     def _await_state(self, d: _Drive, states: Sequence[str]) -> bool:
         """Until drive ``d``'s statusword shows one of ``states`` (SYNCs sent meanwhile when the
@@ -614,7 +637,10 @@ class CanopenBackend(MotorBackend):
     def _pass_cycles(self, n: int) -> None:
         """Let ``n`` SYNC periods pass (cycled here when the caller cycles the bus)."""
         if self.settings.sync_thread:
-            time.sleep(n * self.settings.sync_period_s)
+            end = self._sync_sent + n
+            deadline = time.monotonic() + self.settings.boot_timeout_s
+            while self._sync_sent < end and time.monotonic() < deadline and not self._stop.is_set():
+                time.sleep(self.settings.sync_period_s / 2)
         else:
             for _ in range(n):
                 self.step()
@@ -677,16 +703,6 @@ class CanopenBackend(MotorBackend):
         if net.notifier is not None and net.notifier.exception is not None:
             self._trip(DriveFault("bus_error", None, None, f"receive thread stopped: {net.notifier.exception}", now))
         last = self._last_sync_mono
-        if last is not None and s.sync_thread:
-            interval = now - last
-            self.max_sync_interval_s = max(self.max_sync_interval_s, interval)
-            if interval > s.sync_period_s + s.sync_timeout_s:
-                self.late_syncs += 1
-                t = self.device_time_ns() * 1e-9
-                self._gaps.append(_Gap(t, t + s.sync_period_s, f"stale_sync:{interval * 1e3:.0f}ms"))
-                if self._armed:
-                    self._trip(DriveFault("sync_stale", None, None,
-                                          f"SYNC {interval * 1e3:.1f} ms after the previous (period {s.sync_period_s * 1e3:g} ms)", now))
         k = self._sync_sent - 1  # the SYNC whose TPDOs are due now
         for d in self.drives:
             if self._hb_armed and d.heartbeat_mono is not None and now - d.heartbeat_mono > s.heartbeat_timeout_s:
@@ -716,20 +732,40 @@ class CanopenBackend(MotorBackend):
                         d.rpdo.transmit()
                 if self._origin_ns is None:
                     self._origin_ns = self._time_ns()
+                sent = time.monotonic()
                 net.sync.transmit()
                 self._sync_sent += 1
-                self._last_sync_mono = time.monotonic()
+                self._last_sync_mono = sent
         except can.CanError as exc:
             self._trip(DriveFault("bus_error", None, None, f"send failed: {exc}", time.monotonic()))
+            return
+        if last is not None and s.sync_thread:  # the interval as it was on the bus
+            interval = sent - last
+            self.max_sync_interval_s = max(self.max_sync_interval_s, interval)
+            if interval > s.sync_period_s + s.sync_timeout_s:
+                self.late_syncs += 1
+                t = (self.device_time_ns() - self._period_ns) * 1e-9
+                self._gaps.append(_Gap(t, t + s.sync_period_s, f"stale_sync:{interval * 1e3:.0f}ms"))
+                if self._armed:
+                    self._trip(DriveFault("sync_stale", None, None,
+                                          f"SYNC {interval * 1e3:.1f} ms after the previous (period {s.sync_period_s * 1e3:g} ms)",
+                                          sent))
 
     # --- receive callbacks (python-can's notifier thread) ---------------------------------------
+    def _on_sync_echo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self._echo = True
+        self._sync_seen += 1
+
     def _on_tpdo(self, d: _Drive, which: int, m: Any) -> None:
-        k = self._sync_sent - 1
+        # the SYNC this TPDO answers: the last one seen before it on the bus (our own frames come
+        # back in bus order); without the echo, the last one sent (a TPDO later than the next SYNC
+        # is then placed one period late)
+        k = (self._sync_seen if self._echo else self._sync_sent) - 1
         if which == 0:
             sw = int(m[0x6041].raw)
             d.statusword = sw
             d.torque_pm = int(m[0x6077].raw)
-            if sw & SW_FAULT and self._fault is None and self._armed:
+            if sw & SW_FAULT and self._fault is None and self._sw_armed:
                 code = d.last_emcy[0] if d.last_emcy is not None else None
                 self._trip(DriveFault("drive_fault", d.id, code, f"statusword 0x{sw:04X} (Fault)", time.monotonic()))
                 if code is None:
@@ -801,6 +837,9 @@ class CanopenBackend(MotorBackend):
         if e.code & 0xFF00 == 0:  # error reset / no error
             return
         d.last_emcy = (int(e.code), int(e.register), now)
+        if not self._armed:  # configuring (a drive booting into Fault): logged; activate resets it or fails
+            logger.warning("canopen node %d: EMCY 0x%04X (%s) while configuring", d.id, e.code, emcy_text(e.code))
+            return
         self._trip(DriveFault("emcy", d.id, int(e.code), f"EMCY register 0x{e.register:02X}", now))
 
     def on_error_frame(self, msg: Any) -> None:
