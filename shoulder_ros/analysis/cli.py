@@ -344,6 +344,14 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_suggest(args) -> int:
+    """Propose a sparse physical law for the residual and write it as a user effect
+    (:mod:`shoulder_ros.analysis.suggest`)."""
+    from shoulder_ros.analysis.suggest import run_cli
+
+    return run_cli(args, _setup, _write_json)
+
+
 def cmd_export(args) -> int:
     from shoulder_ros.io.bag_io import export_bag_csv
 
@@ -405,6 +413,13 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, help="CSV file")
     sp.add_argument("--rate", type=float, help="grid rate (Hz); default: the joint_states median rate")
     sp.set_defaults(func=cmd_export)
+    sp = sub.add_parser("suggest", help="propose a sparse physical law for the residual, write it as a user effect")
+    common(sp)
+    sp.add_argument("-o", "--out", metavar="EFFECT.py", help="write the proposed law as a user-effect file")
+    sp.add_argument("--name", default="suggested_law", help="the effect's name in that file")
+    sp.add_argument("--max-terms", type=int, default=8, help="most terms in the law")
+    sp.add_argument("--min-gain", type=float, default=0.05, help="least held-out gain of a proposed law")
+    sp.set_defaults(func=cmd_suggest)
     return p
 
 
