@@ -31,12 +31,20 @@ import traceback
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-__all__ = ["main", "TOLERANCES", "Check", "demo_checks", "expected_teleop_motion"]
+__all__ = ["main", "TOLERANCES", "Check", "demo_checks", "expected_teleop_motion", "offline_step_error_deg"]
 
 #: What the demo promises, and checks. Angles in deg, rates in Hz, friction in N m.
 TOLERANCES: dict[str, float] = {
-    "step_error_deg": 1.0,  # max |link angle - target| over both joints at the end of the 2 s step
-    "teleop_pitch_rel": 0.25,  # |pitch change / expected - 1|
+    # max |link angle - target| over both joints at the end of the 2 s step. The same loop offline
+    # (offline_step_error_deg: ClosedLoop over the emulator, nominal plant) is within 1 deg from
+    # 0.30 s on and ends at 0.30 deg: 1 deg admits 1.7 s of start-up and DDS latency, not a
+    # step that never arrived or a loop that cannot hold the target
+    "step_error_deg": 1.0,
+    # |pitch change / expected - 1|: the twist is timed on the operator's clock (1.5 s, published
+    # every 0.05 s, then 0.5 s for the PD to catch up); 25 % admits 0.37 s of delay between the
+    # operator and the kinematics node at the start or end of the twist, not a teleop that did
+    # not move (0.35 deg of 13 was seen) or moved twice as long
+    "teleop_pitch_rel": 0.25,
     "teleop_yaw_deg": 1.0,  # |yaw change - expected yaw change|
     "bag_rate_min_hz": 900.0,  # joint_states, motor_driver/applied, motor_commands (1 kHz loops)
     "bag_teleop_commands_min": 75,  # joint_command messages besides the step: half of 1.5 s at 100 Hz
@@ -95,6 +103,41 @@ def expected_teleop_motion(pitch_rad: float, yaw_rad: float, vy_m_s: float, dura
     return float(q[0] - pitch_rad), float(q[1] - yaw_rad)
 
 
+def offline_step_error_deg(times_s: tuple[float, ...], target_deg: tuple[float, float] = STEP_TARGET_DEG,
+                           hold_s: float = 0.2, seed: int = 0) -> list[float]:
+    """Max |link angle - target| (deg) at ``times_s`` after a step to ``target_deg`` from rest,
+    for the demo's loop run offline: the joint controller's defaults (node parameters) and the
+    driver over the emulated nominal plant, cycled by :class:`~shoulder_ros.control.closed_loop.ClosedLoop`
+    at 1 kHz (no DDS, no latency): what stage 2 can at best show."""
+    from .control.closed_loop import ClosedLoop
+    from .control.driver import DriverCore, DriverSettings
+    from .control.joint_loop import JointControlLoop
+    from .control.joint_pd import JointPDController
+    from .model import load_model
+    from .nodes.joint_controller import DEFAULTS as C
+    from .sim.emulator import EmulatorBackend
+
+    cfg = load_model("nominal")
+    backend = EmulatorBackend(cfg, dt_s=1e-3, seed=seed, stepping="lockstep")
+    backend.configure()
+    pd = JointPDController(cfg.robot, kp_nm_per_rad=tuple(C["kp_nm_per_rad"]), kd_nm_s_per_rad=tuple(C["kd_nm_s_per_rad"]),
+                           limit_margin_rad=math.radians(C["limit_margin_deg"]))
+    ctl = JointControlLoop(pd, excitation=None)
+    dev = backend.device
+    loop = ClosedLoop(ctl, DriverCore(cfg.robot, backend, DriverSettings()), lambda: dev.device_time_ns)
+    for _ in range(int(round(hold_s * 1000))):
+        loop.step()
+    target = [math.radians(a) for a in target_deg]
+    ctl.on_command({"shoulder_pitch": (target[0], None, None), "shoulder_yaw": (target[1], None, None)})
+    want = sorted(int(round(t * 1000)) for t in times_s)
+    out: dict[int, float] = {}
+    for k in range(1, want[-1] + 1):
+        q = loop.step().estimate.link_position_rad
+        if k in want:
+            out[k] = math.degrees(max(abs(q[0] - target[0]), abs(q[1] - target[1])))
+    return [out[int(round(t * 1000))] for t in times_s]
+
+
 def _ros_checks(ros: Mapping[str, Any], tol: Mapping[str, float]) -> list[Check]:
     out = []
     st = ros["step"]
@@ -103,12 +146,18 @@ def _ros_checks(ros: Mapping[str, Any], tol: Mapping[str, float]) -> list[Check]
     tp = ros["teleop"]
     exp_p, exp_y = tp["expected_pitch_change_deg"], tp["expected_yaw_change_deg"]
     rel = tol["teleop_pitch_rel"]
+    # the twist starts where the step ended: if the step had not settled, the motion during the
+    # twist is partly the step's (a step arriving 2.7 s late moved the pitch by 11 deg while teleop
+    # did nothing, inside 13.5 deg +- 25 %), so the teleop motion is not judged a pass
+    settled = st["error_deg"] <= tol["step_error_deg"]
+    after = "" if settled else (f" after a settled step (the step's error was {st['error_deg']:.3g} deg: the motion "
+                                "during the twist is not the teleop's alone)")
     out.append(Check("teleop pitch change (deg)", tp["pitch_change_deg"],
-                     f"{exp_p:.2f} deg +- {100 * rel:.0f} %",
-                     abs(tp["pitch_change_deg"] - exp_p) <= rel * abs(exp_p)))
+                     f"{exp_p:.2f} deg +- {100 * rel:.0f} %" + after,
+                     settled and abs(tp["pitch_change_deg"] - exp_p) <= rel * abs(exp_p)))
     out.append(Check("teleop yaw change (deg)", tp["yaw_change_deg"],
-                     f"{exp_y:.2f} +- {tol['teleop_yaw_deg']:g} deg",
-                     abs(tp["yaw_change_deg"] - exp_y) <= tol["teleop_yaw_deg"]))
+                     f"{exp_y:.2f} +- {tol['teleop_yaw_deg']:g} deg" + after,
+                     settled and abs(tp["yaw_change_deg"] - exp_y) <= tol["teleop_yaw_deg"]))
     bag = ros["bag"]
     counts, rates = bag["counts"], bag["rates_hz"]
     missing = [t for t in bag["expected_topics"] if counts.get(t, 0) == 0]
@@ -239,6 +288,9 @@ def stage_ros(out_dir: str, domain_id: int, layout: str = "one_process") -> dict
               f"closed loop)", file=sys.stderr)
         print("node health at the end (from their diagnostics; counters since start):", file=sys.stderr)
         print("\n".join(monitor.report()), file=sys.stderr)
+    (offline,) = offline_step_error_deg((STEP_WAIT_S,))
+    summary["step"]["offline_error_deg"] = offline
+    print(f"the same loop offline (no DDS): step error {offline:.3f} deg after {STEP_WAIT_S:g} s", file=sys.stderr)
     bag = read_bag(bag_path)
     expected = [t.lstrip("/") for t in load_contract().get("record", [])]
     counts = {t.lstrip("/"): n for t, n in bag.counts().items()}

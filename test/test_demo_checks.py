@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from shoulder_ros.demo import TOLERANCES, demo_checks, expected_teleop_motion
+from shoulder_ros.demo import STEP_WAIT_S, TOLERANCES, demo_checks, expected_teleop_motion, offline_step_error_deg
 
 L_O = 0.315
 
@@ -67,6 +67,8 @@ def test_each_check_fails_alone_with_a_clear_line(path, value, expect):
         d = d[k]
     d[path[-1]] = value
     failed = _failed(s)
+    if path[-1] == "error_deg":  # an unsettled step also leaves the teleop motion unjudged (see below)
+        failed = [ln for ln in failed if "teleop" not in ln]
     assert len(failed) == 1, failed
     assert failed[0].startswith("demo check failed: ") and expect in failed[0], failed[0]
 
@@ -101,3 +103,24 @@ def test_expected_teleop_motion_against_hand_derived_rates():
     dp, dy = expected_teleop_motion(q0[0], q0[1], v, 1.5, L_O)
     np.testing.assert_allclose([dp, dy], sol.y[:, -1] - q0, atol=1e-9)
     assert math.degrees(dp) == pytest.approx(13.0, abs=1.0)  # the issue's "expected about 13"
+
+
+def test_teleop_motion_of_an_unsettled_step_is_not_a_pass():
+    """The twist starts where the step ended; a step that had not settled moves the link during
+    the twist by itself (a late step: 11 deg of pitch while teleop did nothing, inside the band)."""
+    s = _good()
+    s["ros"]["step"]["error_deg"] = 20.25
+    lines = _failed(s)
+    assert any(ln.startswith("demo check failed: teleop pitch change (deg) = 12.9, expected 13.00 deg +- 25 % after a "
+                             "settled step (the step's error was 20.2 deg") for ln in lines), lines
+    assert any(ln.startswith("demo check failed: teleop yaw change (deg)") for ln in lines), lines
+
+
+def test_step_tolerance_against_the_same_loop_offline():
+    """The step tolerance is attainable and not slack: the demo's loop offline (no DDS) is well
+    inside it at the end of the wait, and a step arriving more than 1.75 s late (0.25 s of
+    response left) is outside it."""
+    at_end, late = offline_step_error_deg((STEP_WAIT_S, 0.25))
+    assert at_end <= 0.5 * TOLERANCES["step_error_deg"], at_end
+    assert late > 2.0 * TOLERANCES["step_error_deg"], late
+
