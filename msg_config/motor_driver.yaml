@@ -1,5 +1,6 @@
 # Parameters of motor_driver: hardware access (backend: a name of the shoulder_ros.backends entry
-# points, sim | emulator | a third party's), limits, watchdog.
+# points, sim | emulator | canopen | a third party's), limits, watchdog; canopen_*: the canopen
+# backend's bus, drives and fault timeouts (shoulder_ros/control/canopen_backend.py).
 # Defaults of shoulder_ros/nodes/motor_driver.py DEFAULTS; `/**` matches any node name.
 /**:
   ros__parameters:
@@ -19,6 +20,22 @@
     use_link_encoders: true
     write_on_command: true
     hardware_timeout_s: 0.1
+    canopen_interface: "socketcan"
+    canopen_channel: "can0"
+    canopen_bitrate: 1000000
+    canopen_node_ids: [1, 2]
+    canopen_eds: ["", ""]
+    canopen_sync_period_s: 0.001
+    canopen_rated_torque_nm: 0.0
+    canopen_torque_constant_nm_per_a: 0.0
+    canopen_counts_per_rev: 0.0
+    canopen_polarity: [1.0, 1.0]
+    canopen_heartbeat_period_ms: 10
+    canopen_heartbeat_timeout_s: 0.1
+    canopen_pdo_timeout_s: 0.02
+    canopen_sync_timeout_s: 0.02
+    canopen_boot_timeout_s: 2.0
+    canopen_sdo_timeout_s: 1.0
     diagnostics_period_s: 1.0
     loop_stats_window_s: 10.0
     realtime_priority: 0

@@ -64,8 +64,8 @@ def test_builtin_backends_by_name():
     assert emu.name == "emulator" and emu.state == "inactive" and emu.dt_s == pytest.approx(2e-3)
     with pytest.raises(ValueError, match="sim backend .* needs the driver's rclpy node"):
         make_backend("sim", {})
-    with pytest.raises(ValueError, match="unknown backend 'canopen'.*emulator.*sim"):
-        make_backend("canopen", {})
+    with pytest.raises(ValueError, match="unknown backend 'ethercat'.*canopen.*emulator.*sim"):
+        make_backend("ethercat", {})
 
 
 def test_a_third_party_backend_is_found_through_its_entry_point(tmp_path, monkeypatch):

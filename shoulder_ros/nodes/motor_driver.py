@@ -24,14 +24,17 @@ Each loop tick (``rate_hz``, default 1 kHz, see :class:`~shoulder_ros.nodes.loop
 Commands: ``motor_commands`` (JointState effort, names motor_right, motor_left in any order) and
 ``effort_controller/commands`` (Float64MultiArray [motor_right, motor_left]). NaN/inf, unknown or
 missing names and wrong sizes are refused with a throttled warning and counted; they never reach
-the hardware and do not feed the watchdog. Service ``motor_driver/enable`` (std_srvs/SetBool).
+the hardware and do not feed the watchdog. Service ``motor_driver/enable`` (std_srvs/SetBool);
+``motor_driver/recover`` (std_srvs/Trigger, as ros2_canopen's ``recover``): a backend in ``error``
+(a drive fault, heartbeat loss, ...) is configured again and, when the driver is enabled, activated.
 
 The loop itself is :class:`shoulder_ros.control.driver.DriverCore` (supervisor, estimator,
 backend; the virtual experiments run the same object). Backends (parameter ``backend``) are found
 by name through the ``shoulder_ros.backends`` entry points
 (:func:`shoulder_ros.control.backend.make_backend`): ``sim`` (hardware topics to plant_sim),
 ``emulator`` (an in-process device running the plant model ``emulator_model``, default ``full``,
-stepping ``emulator_stepping`` = clock | lockstep), or a third party's. The backend's lifecycle
+stepping ``emulator_stepping`` = clock | lockstep), ``canopen`` (CiA 402 torque drives on a CAN
+bus, the ``canopen_*`` parameters, :mod:`shoulder_ros.control.canopen_backend`), or a third party's. The backend's lifecycle
 follows the enable state: ``activate`` when enabled, ``deactivate`` when disabled; the driver
 destroys it closed (amplifiers disabled).
 
@@ -50,9 +53,10 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-from std_srvs.srv import SetBool
+from std_srvs.srv import SetBool, Trigger
 
-from shoulder_ros.control.backend import make_backend
+from shoulder_ros.control.backend import BackendError, make_backend
+from shoulder_ros.control.canopen_backend import CANOPEN_DEFAULTS
 from shoulder_ros.control.driver import DriverCore, DriverSettings
 from shoulder_ros.control.safety import CommandRejected, validate_array_command, validate_named_command
 from shoulder_ros.model.parameters import load_robot_parameters
@@ -84,6 +88,7 @@ class MotorDriver(LoopNode):
         "use_link_encoders": True,
         "write_on_command": True,  # apply a valid command at once (the next tick then skips its write)
         "hardware_timeout_s": 0.1,  # no sample for this long -> diagnostics ERROR
+        **CANOPEN_DEFAULTS,  # backend canopen: bus, node ids, EDS, SYNC period, scaling, fault timeouts
     }
     # applied: each hardware write (send time on the node clock, torques); reading: each raw sample
     # (arrival, sample stamp, publish time of its joint_states)
@@ -106,8 +111,6 @@ class MotorDriver(LoopNode):
         self._warn = ThrottledLog(self)
         # stepped (lockstep): a pushed sample waits for the tick (the cycle's read phase)
         self._held = None
-        self._push = self.backend.set_reading_callback(self.guarded(self._hold_reading if self.stepped
-                                                                    else self._publish_reading))
         self.pub_states = self.create_publisher(JointState, topic("joint_states"), PUB_QOS)
         self.pub_applied = self.create_publisher(JointState, topic("motor_driver/applied"), PUB_QOS)
         self.create_subscription(JointState, topic("motor_commands"), self.guarded(self._on_motor_commands),
@@ -115,6 +118,7 @@ class MotorDriver(LoopNode):
         self.create_subscription(Float64MultiArray, topic("effort_controller/commands"),
                                  self.guarded(self._on_array_commands), LATEST_SUB_QOS)
         self.create_service(SetBool, "motor_driver/enable", self.guarded(self._on_enable))
+        self.create_service(Trigger, "motor_driver/recover", self.guarded(self._on_recover))
         self._states_msg = JointState(name=list(JOINT_STATE_NAMES))
         self._applied_msg = JointState(name=list(MOTOR_JOINTS), position=[math.nan] * 2, velocity=[math.nan] * 2)
         self.last_reading_t: float | None = None
@@ -124,6 +128,9 @@ class MotorDriver(LoopNode):
         self.readings_held = 0
         self._last_command_write = -math.inf  # monotonic s of the last write on command arrival
         self._now = 0.0
+        # last: a backend may push samples from its own thread at once (canopen)
+        self._push = self.backend.set_reading_callback(self.guarded(self._hold_reading if self.stepped
+                                                                    else self._publish_reading))
         self.start_loop(self._tick)
 
     @property
@@ -157,10 +164,28 @@ class MotorDriver(LoopNode):
         self._accept(lambda: validate_array_command(msg.data, 2, "effort_controller/commands"))
 
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
-        self.core.set_enabled(request.data)
+        try:
+            self.core.set_enabled(request.data)
+        except BackendError as exc:  # e.g. enable while the backend is in error: recover first
+            response.success, response.message = False, str(exc)
+            self.get_logger().error(f"enable: {exc}")
+            return response
         response.success = True
         response.message = "enabled" if request.data else "disabled"
         self.get_logger().info(f"amplifiers {response.message}")
+        return response
+
+    def _on_recover(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """A backend in error configured again, then activated when the driver is enabled."""
+        try:
+            if self.backend.state == "error":
+                self.backend.configure()
+            self.core.set_enabled(self.supervisor.enabled)
+            response.success, response.message = True, f"backend {self.backend.state}"
+            self.get_logger().info(f"recover: {response.message}")
+        except BackendError as exc:
+            response.success, response.message = False, f"recover failed: {exc}"
+            self.get_logger().error(response.message)
         return response
 
     # --- loop -----------------------------------------------------------------------------------
