@@ -179,6 +179,7 @@ def test_nmt_states_heartbeat_and_resets(rig):
     assert r.nmt.wait_for_heartbeat(1.0) == "PRE-OPERATIONAL"
     assert not set(rig.cycle()) & {0x181, 0x281, 0x182, 0x282}  # no PDO in pre-operational
     r.sdo[0x6060].raw = 10
+    rig.left.sdo[0x6060].raw = 10
     r.nmt.state = "OPERATIONAL"
     assert r.nmt.wait_for_heartbeat(1.0) == "OPERATIONAL"
     assert 0x181 in rig.cycle() and 0x281 in rig.cycle()
@@ -201,8 +202,8 @@ def test_nmt_states_heartbeat_and_resets(rig):
     r.nmt.send_command(0x81)
     assert rig.frames.wait(0x701, mark) == b"\x00"
     assert r.sdo[0x6060].raw == 0 and r.sdo[0x6061].raw == 0
-    assert rig.left.sdo[0x6060].raw == 0 and rig.left.nmt.state != "OPERATIONAL"
-    assert rig.pair.left.nmt_state == "PRE-OPERATIONAL"
+    assert rig.left.sdo[0x6060].raw == 10  # node 2 was not addressed
+    assert rig.pair.right.nmt_state == "PRE-OPERATIONAL" and rig.pair.left.nmt_state == "PRE-OPERATIONAL"
 
 
 def test_state_machine_transitions_and_statuswords(rig):
