@@ -120,9 +120,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 NODES = ["plant_sim", "motor_driver", "joint_controller"]  # the loop nodes
-#: the stack run: the loop nodes and kinematics, whose 100 Hz teleop timer has to keep its rate
-#: beside three 1 kHz loops (issue 10: in one process it never fired)
-STACK_NODES = NODES + ["kinematics"]
+#: the stack run: the loop nodes, kinematics (whose 100 Hz teleop timer has to keep its rate beside
+#: three 1 kHz loops; issue 10: in one process it never fired) and teleop_keyboard (no keys: its
+#: 20 Hz timer publishes a zero twist, remapped to TELEOP_KEYBOARD_TWIST so that it does not
+#: override the probe's teleop twists; its rate is measured there), the stack of issue 10
+STACK_NODES = NODES + ["kinematics", "teleop_keyboard"]
+TELEOP_KEYBOARD_TWIST = "bench/teleop_keyboard_twist"
+TELEOP_KEYBOARD_REMAP = ["-r", f"teleop/twist:={TELEOP_KEYBOARD_TWIST}"]
 TELEOP_BURST_S, TELEOP_PERIOD_S, TELEOP_TWIST_HZ = 0.5, 1.0, 50.0
 #: layout -> processes ("one": the three nodes in one process, "multi": one process each) and whether
 #: the real-time settings (--realtime-priority, --cpu-dma-latency-us) apply
@@ -147,7 +151,7 @@ def exact_current_model() -> str:
     (d / "nominal_exact_current.yaml").write_text(model.replace("model: shoulder", "model: shoulder\nrobot: robot.yaml", 1))
     return str(d / "nominal_exact_current.yaml")
 CLASSES = {"plant_sim": "PlantSim", "motor_driver": "MotorDriver", "joint_controller": "JointController",
-           "kinematics": "Kinematics"}
+           "kinematics": "Kinematics", "teleop_keyboard": "TeleopKeyboard"}
 TARGETS = {"rate_hz_min": 990.0, "period_p99_ms_max": 2.5, "latency_p50_ms_max": 1.0}
 
 
@@ -174,6 +178,7 @@ def node_params(seconds: float, loop_mode: str | None = None, write_on_command: 
         for p in params.values():
             p["loop_mode"] = loop_mode
     params["kinematics"] = {"teleop_rate_hz": 100.0}
+    params["teleop_keyboard"] = {"rate_hz": 20.0}
     if plant_sync is not None:
         params["plant_sim"]["sync"] = plant_sync
     for name in NODES:
@@ -205,9 +210,11 @@ def child_one_process(params: dict[str, dict], threaded: bool | None = None) -> 
     try:
         for name in STACK_NODES:
             cls = getattr(importlib.import_module(f"shoulder_ros.nodes.{name}"), CLASSES[name])
-            nodes.append(cls(parameter_overrides=params[name]))
+            extra = ({"key_source": lambda: [], "cli_args": ["--ros-args", *TELEOP_KEYBOARD_REMAP]}
+                     if name == "teleop_keyboard" else {})
+            nodes.append(cls(parameter_overrides=params[name], **extra))
         ex = make_executor(nodes)
-        spin_executor(ex, nodes=nodes, threaded=threaded)  # default as the one-process stack: a loop thread
+        spin_executor(ex, nodes=nodes, threaded=threaded)  # default as the one-process stack: the round robin
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -390,6 +397,17 @@ def _check_stamp_effort_parser(JointState) -> None:
 JOINT_STATE_NAMES_FOR_CHECK = ("shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left")
 
 
+def _fifo_preexec(priority: int):
+    """A ``preexec_fn`` putting the child under SCHED_FIFO ``priority`` before it starts (every
+    thread it starts inherits it); a refusal leaves it as it is (reported by ``scheduling``)."""
+    def pre() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError:
+            pass
+    return pre
+
+
 def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str | None = None,
                write_on_command: bool = True, plant_sync: str | None = None, realtime_priority: int = 0,
                cpu_dma_latency_us: int = -1, latency_from: str = "trace", one_process_loops: str = "auto") -> dict:
@@ -421,8 +439,16 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
             cmd = [sys.executable, "-m", f"shoulder_ros.nodes.{name}", "--ros-args"]
             for k, v in params[name].items():
                 cmd += ["-p", f"{k}:={fmt(v)}"]
+            if name == "teleop_keyboard":
+                cmd += TELEOP_KEYBOARD_REMAP
             logs[name] = open(ROOT / "out" / f"bench_{layout}_{name}.log", "w")
-            procs[name] = subprocess.Popen(cmd, env=env, stdout=logs[name], stderr=subprocess.STDOUT)
+            # kinematics and teleop_keyboard have no real-time parameters: with them, they run under
+            # SCHED_FIFO below the loops (one process gives every node the loops' policy anyway)
+            pre = (_fifo_preexec(max(1, realtime_priority - 10))
+                   if realtime_priority and name not in NODES else None)
+            procs[name] = subprocess.Popen(cmd, env=env, stdout=logs[name], stderr=subprocess.STDOUT,
+                                           stdin=subprocess.DEVNULL,  # teleop_keyboard: no tty, no keys
+                                           preexec_fn=pre)
 
     from shoulder_ros.nodes.realtime import scheduling_summary, set_process_fifo_priority, set_process_scheduling
 
@@ -463,9 +489,19 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
             t, eff = joint_state_stamp_effort(data)
             states_append((t, arrival, eff[2], eff[3]))
 
+    # every node's achieved rates, beside the loops' own statistics: diagnostics publications per
+    # node (1 Hz timers), kinematics' pose rate (its joint_states callback, at most max_rate_hz) and
+    # teleop_keyboard's twist rate (its 20 Hz timer), arrivals here during the window
+    diag_arrivals: dict[str, list[float]] = {}
+    rates = {"pose": [], "keyboard_twist": []}
+
     def on_diag(m):
+        now = time.monotonic()
         for s in m.status:
-            diags[s.name.split(":")[0]] = (time.monotonic(), {v.key: v.value for v in s.values})
+            name = s.name.split(":")[0]
+            diags[name] = (now, {v.key: v.value for v in s.values})
+            if recording["on"]:
+                diag_arrivals.setdefault(name, []).append(now)
 
     # teleop: bursts of a constant tip twist (TELEOP_BURST_S every TELEOP_PERIOD_S, published at
     # TELEOP_TWIST_HZ); kinematics answers each with joint_command at its teleop rate and stops
@@ -493,6 +529,13 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
 
     probe.create_timer(1.0 / TELEOP_TWIST_HZ, on_twist_timer)
     probe.create_subscription(JointState, "joint_command", on_joint_command, qos)
+    from geometry_msgs.msg import PoseStamped
+
+    probe.create_subscription(PoseStamped, "end_effector/pose",
+                              lambda m: rates["pose"].append(time.monotonic()) if recording["on"] else None, qos)
+    probe.create_subscription(TwistStamped, TELEOP_KEYBOARD_TWIST,
+                              lambda m: rates["keyboard_twist"].append(time.monotonic()) if recording["on"] else None,
+                              qos)
     if not traced:
         probe.create_subscription(JointState, "motor_commands", on_cmd, qos, raw=True)
         probe.create_subscription(JointState, "motor_driver/applied", on_applied, qos, raw=True)
@@ -563,7 +606,37 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     out["probe_scheduling"] = probe_scheduling
     out["idle_polling_cpu_percent"] = idle_poll
     out["teleop"] = teleop_summary(teleop["bursts"], teleop["arrivals"])
+    out["all_nodes"] = all_node_rates(out, diag_arrivals, rates, params, span)
     return out
+
+
+def arrival_rate_hz(times: list[float]) -> float:
+    """Mean rate (Hz) of arrival times (s): (n - 1) / span; NaN for fewer than two."""
+    t = np.sort(np.asarray(times, dtype=float))
+    return float((t.size - 1) / (t[-1] - t[0])) if t.size > 1 and t[-1] > t[0] else float("nan")
+
+
+def all_node_rates(out: dict, diag_arrivals: dict[str, list[float]], rates: dict[str, list[float]],
+                   params: dict[str, dict], span_s: float) -> dict:
+    """Every node of the stack with what it achieved against its nominal rate (ratio = achieved /
+    nominal): the loop nodes' ticks (their own statistics), kinematics' teleop commands (during
+    bursts) and poses, teleop_keyboard's twists, and each node's diagnostics publications (1 Hz
+    timers; teleop_keyboard has none) received during the window."""
+    res: dict[str, dict] = {}
+
+    def entry(name: str, what: str, achieved: float, nominal: float) -> None:
+        res.setdefault(name, {})[what] = {"achieved_hz": achieved, "nominal_hz": nominal,
+                                          "ratio": achieved / nominal if nominal else float("nan")}
+
+    for name in NODES:
+        entry(name, "loop", out["nodes"][name]["rate_hz"], 1000.0)
+    entry("kinematics", "teleop_commands", out["teleop"]["command_rate_hz"], params["kinematics"]["teleop_rate_hz"])
+    entry("kinematics", "poses", arrival_rate_hz(rates["pose"]), 200.0)  # max_rate_hz default, joint_states at 1 kHz
+    entry("teleop_keyboard", "twists", arrival_rate_hz(rates["keyboard_twist"]), params["teleop_keyboard"]["rate_hz"])
+    for name in NODES + ["kinematics"]:
+        n = len(diag_arrivals.get(name, []))
+        entry(name, "diagnostics", n / span_s, 1.0)
+    return res
 
 
 def teleop_summary(bursts: list[float], arrivals: list[float]) -> dict:
@@ -871,6 +944,9 @@ def main(argv=None) -> int:
         print(f"  teleop: twist -> joint_command p50 {tp['latency_p50_ms']:.1f} ms, p99 {tp['latency_p99_ms']:.1f} ms, "
               f"max {tp['latency_max_ms']:.1f} ms; kinematics teleop rate {tp['command_rate_hz']:.1f} Hz "
               f"(min {tp['command_rate_min_hz']:.1f}); {tp['bursts_unanswered']} of {tp['bursts']} bursts unanswered")
+        print("  every node (achieved / nominal Hz): " + "; ".join(
+            f"{n} " + ", ".join(f"{w} {v['achieved_hz']:.1f}/{v['nominal_hz']:g}" for w, v in d.items())
+            for n, d in r["all_nodes"].items()))
         print(f"  targets met: {r['meets_targets']}", flush=True)
     result["machine"]["loadavg_end"] = os.getloadavg()
     Path(a.output).parent.mkdir(parents=True, exist_ok=True)

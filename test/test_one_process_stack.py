@@ -126,7 +126,9 @@ def test_one_process_stack_teleop_moves_the_joints(ros_domain_id):
         tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z = map(float, v)
         t_first = ctl.loop.ticks
         last_pub = -10**9
-        while ctl.loop.ticks - t_first < 500:  # 0.5 s of loop time: a twist every 10 ticks
+        # 0.5 s of loop time (a twist every 10 ticks), or 60 teleop commands where the loops run
+        # slower than wall time (a starved process: kinematics' timer is on wall time)
+        while ctl.loop.ticks - t_first < 500 and len(cmds) < 60:
             if ctl.loop.ticks - last_pub >= 10:
                 pub.publish(tw)
                 last_pub = ctl.loop.ticks
@@ -144,8 +146,9 @@ def test_one_process_stack_teleop_moves_the_joints(ros_domain_id):
     moving = [m for _, m in cmds if any(m.velocity)]
     assert np.allclose(moving[0].velocity, rate, atol=0.02), moving[0].velocity
     target = np.array(moving[-1].position)
-    steps = len(moving)
-    assert target - np.array(moving[0].position) == pytest.approx(rate * (steps - 1) / teleop_hz, abs=0.01)
+    # the target integrates the commanded rates (the rate for a fixed tip velocity changes with the posture)
+    integrated = sum(np.array(m.velocity) for m in moving[1:]) / teleop_hz
+    assert target - np.array(moving[0].position) == pytest.approx(integrated, abs=1e-6)
     # the measured posture followed the command: yaw moved most of the way, pitch stayed
     commanded = target[1] - q0[1]
     assert commanded > 0.05, commanded

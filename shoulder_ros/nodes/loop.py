@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import random
 import sys
 import threading
 import time
@@ -85,13 +86,20 @@ class RateLoop:
     MAX_CATCH_UP = 5  # default backlog (periods) run late back to back in deadline mode
 
     def __init__(self, node: Node, rate_hz: float, tick: Callable[[float, int], None], mode: str = "deadline",
-                 max_catch_up: int = MAX_CATCH_UP, lock: ContextManager[Any] | None = None) -> None:
+                 max_catch_up: int = MAX_CATCH_UP, lock: ContextManager[Any] | None = None,
+                 cpu_sample_fraction: float = 1.0) -> None:
         if not rate_hz > 0:
             raise ValueError("rate_hz must be positive")
         if mode not in LOOP_MODES:
             raise ValueError(f"loop_mode must be one of {LOOP_MODES}, got {mode!r}")
         if not 0 <= max_catch_up <= self.RESYNC_PERIODS:
             raise ValueError(f"loop_max_catch_up must be in [0, {self.RESYNC_PERIODS}], got {max_catch_up!r}")
+        if not 0.0 < cpu_sample_fraction <= 1.0:
+            raise ValueError(f"cpu_sample_fraction must be in (0, 1], got {cpu_sample_fraction!r}")
+        # the share of ticks whose thread CPU is timed (random; the others NaN in the ring, the
+        # window's tick CPU is the timed ticks' mean times all ticks): thread_time() costs 3 us
+        self.cpu_sample_fraction = float(cpu_sample_fraction)
+        self._random = random.Random(0x71C).random
         self.node = node
         self.period_s = 1.0 / rate_hz
         self.mode = mode
@@ -227,6 +235,14 @@ class RateLoop:
         i = self._n % self.RING
         self._ring_t[i] = time.monotonic()
         self._ring_late[i] = lateness_s
+        if self.cpu_sample_fraction < 1.0 and self._random() >= self.cpu_sample_fraction:
+            self._ring_cpu[i] = math.nan  # not timed (see cpu_sample_fraction)
+            try:
+                with self.lock:
+                    self._tick(now, n)
+            finally:
+                self._n += 1
+            return
         c0 = time.thread_time()
         try:
             with self.lock:
@@ -254,12 +270,20 @@ class RateLoop:
         out = {"window_s": span, "window_ticks": int(t.size), "rate_hz": (t.size - 1) / span,
                "period_p50_ms": 1e3 * float(np.percentile(per, 50)), "period_p99_ms": 1e3 * float(np.percentile(per, 99)),
                "period_max_ms": 1e3 * float(per.max()), "stalls_over_10ms": int(np.sum(per > stall_s)),
-               "tick_cpu_percent": 100.0 * float(cpu.sum()) / span}
+               "tick_cpu_percent": 100.0 * self._cpu_total(cpu) / span}
         late = late[np.isfinite(late)]
         if late.size:
             out["lateness_p50_ms"] = 1e3 * float(np.percentile(late, 50))
             out["lateness_p99_ms"] = 1e3 * float(np.percentile(late, 99))
         return out
+
+    @staticmethod
+    def _cpu_total(cpu: np.ndarray) -> float:
+        """Thread CPU of all the ticks of ``cpu`` (s): the timed ones' mean times their number."""
+        timed = cpu[np.isfinite(cpu)]
+        if timed.size == cpu.size:
+            return float(cpu.sum())
+        return float(timed.mean()) * cpu.size if timed.size else math.nan
 
     def stats(self) -> dict[str, Any]:
         return {"loop_mode": self.mode + (" (driven)" if self.driven else ""), "loop_ticks": self.ticks,
@@ -278,29 +302,79 @@ class CallbackCpu:
     """Thread CPU time spent in a node's hot subscription callbacks (s, cumulative,
     :attr:`seconds`): with the loop's tick CPU it is the node's own work when several nodes share
     one process and thread, where process CPU cannot be split (rclpy's take and deserialization
-    before a callback are not included). Nested wrapped calls count once."""
+    before a callback are not included). Nested wrapped calls count once.
 
-    def __init__(self) -> None:
-        self.seconds = 0.0
+    ``sample_fraction`` < 1: only a random share of the (outermost) calls is timed and
+    :attr:`seconds` is their CPU scaled to every call (an unbiased estimate: which call is timed
+    does not depend on the call). ``time.thread_time()`` is a system call, 3 us on this VM, twice
+    per call; the loop nodes' callbacks run thousands of times a second (:class:`LoopNode
+    <shoulder_ros.nodes.loop_node.LoopNode>` samples a quarter)."""
+
+    def __init__(self, sample_fraction: float = 1.0) -> None:
+        if not 0.0 < sample_fraction <= 1.0:
+            raise ValueError(f"sample_fraction must be in (0, 1], got {sample_fraction!r}")
+        self.sample_fraction = float(sample_fraction)
+        self.calls = 0  # outermost calls
+        self.timed_calls = 0
+        self.timed_seconds = 0.0
         self._depth = 0
+        self._random = random.Random(0x5EED).random
 
-    def wrap(self, callback: Callable[..., Any]) -> Callable[..., Any]:
-        """``callback`` with its thread CPU time added to :attr:`seconds`."""
+    @property
+    def seconds(self) -> float:
+        """Thread CPU of every call so far (s; estimated from the timed ones when sampling)."""
+        if self.sample_fraction >= 1.0 or not self.timed_calls:
+            return self.timed_seconds
+        return self.timed_seconds * self.calls / self.timed_calls
+
+    def wrap(self, callback: Callable[..., Any], lock: ContextManager[Any] | None = None) -> Callable[..., Any]:
+        """``callback`` with its thread CPU time added to :attr:`seconds`, holding ``lock``
+        (if given) around it: one wrapper, not two (a Python call layer costs 1 us here)."""
+        lock = lock if lock is not None else contextlib.nullcontext()
+        thread_time = time.thread_time
+        rnd = self._random
+        everything = self.sample_fraction >= 1.0
+        fraction = self.sample_fraction
+
         def charged(*args: Any) -> Any:
-            self._depth += 1
-            c0 = time.thread_time() if self._depth == 1 else 0.0
-            try:
-                return callback(*args)
-            finally:
-                if self._depth == 1:
-                    self.seconds += time.thread_time() - c0
-                self._depth -= 1
+            with lock:
+                if self._depth:  # nested: counted by the outer call
+                    return callback(*args)
+                self.calls += 1
+                if not everything and rnd() >= fraction:
+                    self._depth = 1
+                    try:
+                        return callback(*args)
+                    finally:
+                        self._depth = 0
+                self._depth = 1
+                c0 = thread_time()
+                try:
+                    return callback(*args)
+                finally:
+                    self.timed_seconds += thread_time() - c0
+                    self.timed_calls += 1
+                    self._depth = 0
         return charged
 
 
 def rate_loops(nodes: Iterable[Node]) -> list[RateLoop]:
     """The :class:`RateLoop` attributes of ``nodes`` (in node order)."""
     return [v for n in nodes for v in vars(n).values() if isinstance(v, RateLoop)]
+
+
+class _NeverDone:
+    """A future that never completes and keeps no done callbacks (the EventsExecutor's
+    ``spin_until_future_complete`` adds one per call and, in this rclpy, never removes it)."""
+
+    def done(self) -> bool:
+        return False
+
+    def add_done_callback(self, callback: Callable[..., Any]) -> None:
+        """Never called back: nothing to keep."""
+
+    def remove_done_callback(self, callback: Callable[..., Any]) -> bool:
+        return False
 
 
 def event_runner(executor) -> Callable[[float], None]:
@@ -311,16 +385,16 @@ def event_runner(executor) -> Callable[[float], None]:
     (a timeout of 0 drains what is ready); its ``spin_once`` runs exactly one event per call, and
     a call costs 17 us of CPU and, under the default 50 us timer slack, 50-150 us of wall time
     even when an event is ready (measured on this VM), so one call per event could not keep up
-    with three 1 kHz loops. A fresh future per call: this rclpy adds a done callback per call and
-    never removes it. Any other executor (``SingleThreadedExecutor``, a test's wrapper): one
-    ``spin_once`` with the timeout."""
+    with three 1 kHz loops. This rclpy adds a done callback per call and
+    never removes it: the future is :class:`_NeverDone`, which keeps no callbacks (one object for
+    every call; a new rclpy Future per call cost 3 us). Any other executor
+    (``SingleThreadedExecutor``, a test's wrapper): one ``spin_once`` with the timeout."""
     if type(executor).__name__ == "EventsExecutor" and hasattr(executor, "spin_until_future_complete"):
-        from rclpy.task import Future
-
         spin = executor.spin_until_future_complete
+        never = _NeverDone()
 
         def run_events(timeout_s: float) -> None:
-            spin(Future(), timeout_sec=max(0.0, timeout_s))
+            spin(never, timeout_sec=max(0.0, timeout_s))
         return run_events
     spin_once = executor.spin_once
     return lambda timeout_s: spin_once(timeout_sec=max(0.0, timeout_s))

@@ -49,6 +49,9 @@ class LoopNode(Node):
     TRACE_CHANNELS: ClassVar[Mapping[str, Sequence[str]]] = {}
     #: the DiagnosticStatus name suffix (``<node>: <kind>``)
     DIAGNOSTICS_KIND: ClassVar[str] = "loop"
+    #: share of the ticks and hot callbacks whose thread CPU is timed (the rest estimated from them;
+    #: :class:`~shoulder_ros.nodes.loop.CallbackCpu`): a timing costs two 3 us system calls here
+    CPU_SAMPLE_FRACTION: ClassVar[float] = 0.25
 
     @classmethod
     def defaults(cls) -> dict[str, Any]:
@@ -60,7 +63,7 @@ class LoopNode(Node):
                          **kwargs)
         self.params = declare_parameters(self, self.defaults())
         self.lock = threading.RLock()
-        self.callback_cpu = CallbackCpu()
+        self.callback_cpu = CallbackCpu(self.CPU_SAMPLE_FRACTION)
         self.trace = make_timing_trace(self, self.params["timing_trace_file"], self.TRACE_CHANNELS)
         self.loop: RateLoop | None = None
         self.diagnostics: DiagnosticsPublisher | None = None
@@ -70,13 +73,7 @@ class LoopNode(Node):
 
     def guarded(self, callback: Callable[..., Any]) -> Callable[..., Any]:
         """``callback`` holding the node's lock, its thread CPU counted in ``callback_cpu_s``."""
-        charged = self.callback_cpu.wrap(callback)
-        lock = self.lock
-
-        def locked(*args: Any) -> Any:
-            with lock:
-                return charged(*args)
-        return locked
+        return self.callback_cpu.wrap(callback, self.lock)
 
     def start_loop(self, tick: Callable[[float, int], None], rate_hz: float | None = None) -> None:
         """Create the loop (``rate_hz``, default the parameter), the diagnostics publisher and,
@@ -84,7 +81,7 @@ class LoopNode(Node):
         alone; threads started later inherit SCHED_FIFO, in one process for every node in it)."""
         p = self.params
         self.loop = RateLoop(self, p["rate_hz"] if rate_hz is None else rate_hz, tick, p["loop_mode"],
-                             p["loop_max_catch_up"], lock=self.lock)
+                             p["loop_max_catch_up"], lock=self.lock, cpu_sample_fraction=self.CPU_SAMPLE_FRACTION)
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
         self.realtime_setup, self._cpu_latency = configure_realtime(self, p["realtime_priority"], p["cpu_dma_latency_us"])
 
