@@ -580,3 +580,27 @@ def test_recording_through_bus_diagnosed_hidden_payload(rig, tmp_path, capsys):
     assert top["effect"] == "payload"
     est = {p["name"]: p["value"] for p in top["params"]}["payload_kg"]
     assert abs(est - 1.0) <= 0.25, est
+
+
+# --- the benchmark's bus-load arithmetic ---------------------------------------------------------
+def test_bus_load_arithmetic():
+    """Frame lengths against a bit-by-bit count, and the cycle's share of 1 Mbit/s."""
+    import importlib.util
+    import os
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    spec = importlib.util.spec_from_file_location("canopen_loop_bench", os.path.join(root, "benchmarks", "canopen_loop.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for n in range(9):
+        stuffed_region = 1 + 11 + 1 + 1 + 1 + 4 + 8 * n + 15  # SOF, ID, RTR, IDE, r0, DLC, data, CRC
+        fixed = 1 + 1 + 1 + 7 + 3  # CRC delimiter, ACK slot, ACK delimiter, EOF, intermission
+        assert mod.frame_bits(n, False) == stuffed_region + fixed
+        # worst case: a stuff bit after the first 5 equal bits, then after every 4 more
+        assert mod.frame_bits(n, True) == stuffed_region + fixed + (stuffed_region - 1) // 4
+    assert (mod.frame_bits(0), mod.frame_bits(4), mod.frame_bits(8)) == (55, 95, 135)
+    bl = mod.bus_load(1000.0, 1e6)
+    # SYNC + 2 x RPDO1 (4 B) + 2 x TPDO1 (4 B) + 2 x TPDO2 (8 B) per ms, 2 heartbeats (1 B) per 10 ms
+    assert bl["cycle_bits_worst_case"] == 55 + 4 * 95 + 2 * 135
+    assert bl["load_worst_case"] == pytest.approx((705 * 1000 + 2 * 65 * 100) / 1e6)
+    assert bl["fits"] and not mod.bus_load(1000.0, 5e5)["fits"]

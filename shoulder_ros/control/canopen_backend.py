@@ -563,7 +563,13 @@ class CanopenBackend(MotorBackend):
             raise BackendError(f"canopen node {d.id}: rated torque {rated} N m and {cpr} counts/rev must be positive")
         d.scaling = DriveScaling(rated, s.torque_constant_nm_per_a, cpr, s.driver_counts_per_rev, s.polarity[d.index])
         self._map_pdos(d)
-        node.setup_402_state_machine(read_pdos=False)
+        p402 = logging.getLogger("canopen.profiles.p402")
+        level = p402.level
+        p402.setLevel(logging.ERROR)  # "operation mode not in PDOs": by design (set once by SDO)
+        try:
+            node.setup_402_state_machine(read_pdos=False)
+        finally:
+            p402.setLevel(level)
         # canopen subscribes a saved RPDO too (save, and the state machine's set-up): the echo of
         # our own frame would overwrite its data between the cycle's raw writes and its transmit
         self.network.unsubscribe(d.rpdo.cob_id, d.rpdo.on_message)
