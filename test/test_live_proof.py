@@ -18,6 +18,20 @@ a process of its own, as a user runs it) starts from the nominal model:
 The hogs load the recording, not the analysis (its speed is not under test here). Each is a
 process of its own, killed by its PID in a ``finally``. Long (4 recordings of ~30 s, 4 analyses):
 ``-m slow``.
+
+State on 2026-12-17 (2 cores, two hogs, other work at load 3-9): FAILS in both layouts.
+- multi_process, default scheduling: the plant dropped 6,553 steps (device clock 78 % of real
+  time, consistent), but the driver's latest-value hardware link and the SCHED_OTHER recorder
+  lost 85 % of the device samples (joint_states 3,422 of 22,682 periods): refused, the holes named.
+- multi_process, loops SCHED_FIFO 50, recorder 40: 80-815 dropped steps, 55-60 stalls of 6-100 ms
+  (1.6 % of the rows) spread over the run, so the single clean segment the check keeps is 12 %:
+  refused. On that segment (--min-keep 0.1) a nominal plant scores 'unexplained residual' (74x
+  floor on pitch, 18x larger at speed): the applied torques are misaligned in 18 % of the periods
+  (the sensed current at t_k+1 does not match motor_driver/applied stamped t_k; 2,580 of 23,197
+  applied stamps carry two or more set-points: the driver wrote again before it had the device's
+  next sample, and which one the device used is not recorded).
+- one_process: the plant ran 2 s of device time in 27 s (24,811 dropped steps): the one-process
+  scheduling (issue 10, deliverable 4).
 """
 from __future__ import annotations
 
@@ -45,7 +59,9 @@ FIT_REL = 0.10  # |fitted / hidden - 1| (the deliverable's 10 %)
 HOGS = 2  # one per core of this 2-core machine
 TOPICS = ("joint_states", "motor_driver/applied", "diagnostics")
 PROJECT = Path(__file__).resolve().parents[1]
-REALTIME_PRIORITY = int(os.environ.get("LIVE_PROOF_RT", "0"))
+#: SCHED_FIFO priority of the loop nodes (the recorder 10 below), the README's real-time settings;
+#: LIVE_PROOF_RT=0 runs them under the default scheduler (see the module docstring for both)
+REALTIME_PRIORITY = int(os.environ.get("LIVE_PROOF_RT", "50"))
 
 
 @contextmanager
