@@ -229,6 +229,16 @@ def _print_diagnosis(d) -> None:
     for n in d.notes:
         if "noise floor" in n or "not scored" in n:
             print(f"  {n}")
+    _print_clues(getattr(d, "clues", None) or {})
+
+
+def _print_clues(c: dict, indent: str = "  ") -> None:
+    from shoulder_ros.analysis.clues import clue_lines
+
+    if c:
+        print(f"{indent}clues:")
+        for line in clue_lines(c, indent + "  "):
+            print(line)
 
 
 def cmd_diagnose(args) -> int:
@@ -260,6 +270,7 @@ def _improve(args):
     out["first_ranking"] = [c.as_dict() for c in res.diagnoses[0].candidates]
     out["metrics"] = {"before": res.steps[0]["metrics"], "after": res.steps[-1]["metrics"]}
     out["steps"] = res.steps
+    out["clues"] = res.diagnoses[-1].clues  # the final model's (each step's are in steps[i]["clues"])
     out["model"] = res.family.to_config()
     if args.validate:
         val = load_recording(args.validate, parse_remap(args.remap))
@@ -295,6 +306,7 @@ def cmd_improve(args) -> int:
                           for ch, m in s["metrics"]["channels"].items())
         print(f"step {s['step']}: {s['effect'] or 'start'} -> {chans}")
         _print_params(s["params"], indent="    ")
+        _print_clues(s.get("clues") or {}, indent="    ")
     print(f"final verdict: {out['verdict']}")
     if "validation" in out:
         for ch, m in out["validation"]["metrics"]["channels"].items():
@@ -341,6 +353,32 @@ def cmd_report(args) -> int:
     print(f"final verdict: {out['verdict']}")
     _report(args, fam, rec, res, out)
     _write_json(args.json, out)
+    return 0
+
+
+def cmd_locate(args) -> int:
+    """Where and when the model fails, and the clues (no candidate search): worst windows, the
+    residual's spectral peaks, and the clue sentences of :mod:`shoulder_ros.analysis.clues`."""
+    from shoulder_ros.analysis.clues import clues
+    from shoulder_ros.analysis.compare import compare_mode
+    from shoulder_ros.analysis.locate import locate
+
+    if _refuse_mode(args):
+        return 2
+    fam, rec, mode = _setup(args)
+    fam, params = _fit_base(fam, rec, mode, args)
+    cmp = compare_mode(fam, rec, mode, args.horizon, tests=False)
+    loc = locate(fam, rec, cmp.residual)
+    c = clues(fam, rec, mode, cmp.residual, horizon_s=args.horizon)
+    print(f"mode {mode}")
+    for ch, info in loc.items():
+        ww = info["worst_windows"][:3]
+        peaks = ", ".join(f"{f:.3g} Hz" for f in info["spectrum"]["peaks_hz"][:3])
+        print(f"  {ch}: worst windows " + ", ".join(f"{w['start_s']:.2f}-{w['stop_s']:.2f} s "
+                                                   f"({w['ratio_to_overall']:.2g}x)" for w in ww)
+              + (f"; spectral peaks {peaks}" if peaks else ""))
+    _print_clues(c)
+    _write_json(args.json, {"mode": mode, "params": params, "locate": loc, "clues": c})
     return 0
 
 
@@ -400,6 +438,9 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, help="HTML file (one self-contained page, images embedded)")
     sp.add_argument("--max-steps", type=int, default=6)
     sp.set_defaults(func=cmd_report)
+    sp = sub.add_parser("locate", help="where and when the model fails, and the clues to what is missing")
+    common(sp)
+    sp.set_defaults(func=cmd_locate)
     sp = sub.add_parser("check", help="check the recording (NaN, gaps, units, seams, standstills...); exit 2 if refused")
     common(sp, model=False)
     sp.add_argument("--model", help="model configuration YAML (only its channels count)")

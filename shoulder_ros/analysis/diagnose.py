@@ -148,6 +148,7 @@ class Diagnosis:
     rule: dict = field(default_factory=dict)
     rival: Candidate | None = None
     flags: list[str] = field(default_factory=list)
+    clues: dict = field(default_factory=dict)  # clues.clues() of the base model (empty if not computed)
 
     @property
     def base_family(self) -> ModelFamily:
@@ -170,7 +171,8 @@ class Diagnosis:
                "held_fixed": self.held, "significance": self.rule, "flags": list(self.flags),
                "noise_floor": self.noise, "floor_ratio": self.floor_ratio, "at_noise_floor": self.at_noise_floor,
                "notes": self.notes, "n_samples": self.base.n, "seconds": self.seconds,
-               "ambiguous_with": self.rival.effect if self.rival is not None else None}
+               "ambiguous_with": self.rival.effect if self.rival is not None else None,
+               "clues": self.clues}
         if rec is not None:
             out["metrics"] = {"before": metrics_summary(self.base_family, rec, self.mode, horizon_s),
                               "after": metrics_summary(self.improved_family, rec, self.mode, horizon_s)}
@@ -252,7 +254,7 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
              refit: Sequence[str] = (), candidates: Sequence[str] | None = None, horizon_s: float = 0.2,
              stride: int = 1, max_nfev: int = 12, min_fraction: float = 0.05, alpha: float = 0.05,
              floor_factor: float = 1.5, unexplained_factor: float = UNEXPLAINED_FACTOR, screen: bool = True,
-             refine_top: int = 3,
+             refine_top: int = 3, with_clues: bool = True,
              progress: Callable[[str], None] | None = None, **_ignored) -> Diagnosis:
     """Rank the candidate effects (default: every library effect not in the model) and decide.
 
@@ -393,9 +395,24 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
     for c in ranking:
         if c.note:
             notes.append(f"{c.effect}: {c.note}")
+    found_clues = _clues(base.family, rec, mode, scorer, noise, horizon_s, notes) if with_clues else {}
     say(f"diagnose: {verdict} ({time.perf_counter() - t0:.2f} s)")
     return Diagnosis(mode, base, ranking, verdict, best, at_floor, noise, notes, time.perf_counter() - t0,
-                     held, significance_rule(min_fraction, alpha, floor_factor, unexplained_factor), rival, flags)
+                     held, significance_rule(min_fraction, alpha, floor_factor, unexplained_factor), rival, flags,
+                     found_clues)
+
+
+def _clues(family: ModelFamily, rec: Recording, mode: str, scorer: Scorer, noise: dict, horizon_s: float,
+           notes: list[str]) -> dict:
+    """The clues of the base model's residual (``clues.py``); a failure is a note, not an error."""
+    from shoulder_ros.analysis.clues import clues
+
+    try:
+        return clues(family, rec, mode, scorer.residual_series(family),
+                     {c: v["noise_floor"] for c, v in noise.items()}, horizon_s)
+    except Exception as exc:  # noqa: BLE001 - the clues inform, the verdict stands without them
+        notes.append(f"clues not computed: {exc!r}")
+        return {}
 
 
 def _n_own(c: Candidate) -> int:
@@ -563,10 +580,11 @@ def improve(family: ModelFamily, rec: Recording, mode: str | None = None, *, fit
             steps.append({"step": 0, "effect": None, "params": [p.as_dict() for p in d.base.params],
                           "held_fixed": d.held, "verdict": d.verdict,
                           "metrics": metrics_summary(d.base_family, rec, mode, horizon_s),
-                          "floor_ratio": d.floor_ratio})
+                          "floor_ratio": d.floor_ratio, "clues": d.clues})
         else:  # this diagnosis's base is the previous step's model, refitted
             steps[-1]["verdict_after"] = d.verdict
             steps[-1]["floor_ratio"] = d.floor_ratio
+            steps[-1]["clues"] = d.clues  # the clues of the model this step made (refitted)
         if d.best is None or i == max_steps:
             current = d.base_family
             break

@@ -22,7 +22,8 @@ import numpy as np
 from ..io.recording import Recording  # one container for io and analysis
 from ..model.effects.base import ParamSpec  # one definition for model and analysis
 
-__all__ = ["ParamSpec", "EffectInfo", "Recording", "ModelFamily", "MODES", "EffectValues"]
+__all__ = ["ParamSpec", "EffectInfo", "Recording", "ModelFamily", "MODES", "EffectValues", "AxisSignals",
+           "ClueSignals"]
 
 MODES = ("free_run", "short_horizon", "inverse_dynamics")
 
@@ -45,6 +46,32 @@ class EffectInfo:
 
     def fit_params(self) -> tuple[ParamSpec, ...]:
         return tuple(p for p in self.params if p.fit)
+
+
+@dataclass
+class AxisSignals:
+    """One joint or motor as the clues see it (:mod:`shoulder_ros.analysis.clues`): measured
+    ``position`` (rad or m) and ``velocity`` (rad/s or m/s) on the recording's samples; ``rotary``
+    (periodicity searched per revolution); ``limits`` (lo, hi) of the position where the model
+    knows them (joint stops), else None (the recorded range is used)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    rotary: bool = True
+    limits: tuple[float, float] | None = None
+
+
+@dataclass
+class ClueSignals:
+    """What a family gives the clues (optional ``ModelFamily.clue_signals(rec)``): ``axes`` by name
+    (joints and motors), ``commands`` by input channel (N m or N, as recorded), and
+    ``combinations``: label -> {input channel: weight}, linear combinations of the input channels'
+    torque residuals worth analysing on their own (the shoulder's joint torques
+    9 (tau_right +- tau_left))."""
+
+    axes: dict[str, AxisSignals]
+    commands: dict[str, np.ndarray]
+    combinations: dict[str, dict[str, float]] = field(default_factory=dict)
 
 
 class ModelFamily(Protocol):
@@ -72,6 +99,9 @@ class ModelFamily(Protocol):
 
     def noise_floor(self, rec: Recording, channel: str) -> float:
         """Expected RMS of a perfect model's residual on ``channel`` (quantisation, sensor noise)."""
+
+    # optional: ``clue_signals(rec) -> ClueSignals`` (the clues' axes, commands and combinations);
+    # ``locate_signals(rec)`` (signals to bin the residual against); ``modes()``
 
     def to_config(self) -> dict[str, Any]:
         """A YAML-able model configuration (``model:``, ``effects:`` ...) that reloads to this model."""

@@ -3,6 +3,7 @@ binned against state signals (velocity: reversals; transmitted torque/force; pos
 and the residual spectrum with its peaks."""
 from __future__ import annotations
 
+import warnings
 from typing import Mapping
 
 import numpy as np
@@ -23,7 +24,8 @@ def worst_windows(t: np.ndarray, e: np.ndarray, window_s: float = 0.5, top: int 
     if n == 0:
         return []
     blocks = np.where(np.isfinite(e[: n * w]), e[: n * w], np.nan).reshape(n, w)
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a window with no scored sample (standstill)
         rms = np.sqrt(np.nanmean(blocks ** 2, axis=1))
     rms = np.nan_to_num(rms, nan=-1.0)
     order = np.argsort(rms)[::-1][:top]

@@ -57,9 +57,9 @@ MODE_TITLE = {"free_run": "free run", "short_horizon": "short-horizon prediction
 # result keys the report lays out itself; every other key is rendered generically
 _KNOWN_KEYS = {"verdict", "mode", "ranking", "first_ranking", "steps", "model", "validation", "notes",
                "metrics", "base_params", "noise_floor", "at_noise_floor", "n_samples", "n_eff", "seconds",
-               "flags", "held_fixed"}
+               "flags", "held_fixed", "clues"}
 # generic sections placed near the top (in this order); the rest follow the step table
-_TOP_KEYS = ("significance", "check", "clues")
+_TOP_KEYS = ("significance", "check")
 
 
 # -- units -------------------------------------------------------------------------------------------
@@ -664,6 +664,42 @@ def _step_table(steps: Sequence[Mapping], validation: Mapping | None) -> str:
     return _table(rows, head, raw=True, cls="steps")
 
 
+def _clue_section(steps: Sequence[Mapping], final: Mapping | None) -> str:
+    """The clues of the starting model and of the model after each improve step
+    (``steps[i]["clues"]``; ``final``: the last diagnosis's when the steps carry none): the sentences,
+    then the strong clues' numbers in a table."""
+    blocks: list[tuple[str, Mapping]] = []
+    for s in steps:
+        c = s.get("clues")
+        if isinstance(c, Mapping) and c:
+            label = "starting model" if not s.get("effect") else f"after step {s.get('step')}: {s.get('effect')} added"
+            blocks.append((label, c))
+    if not blocks and isinstance(final, Mapping) and final:
+        blocks.append(("final model", final))
+    if not blocks:
+        return ""
+    out = ["<h2>Clues</h2><p class='small'>what the residual looks like (clues.py): the channel carrying the "
+           "excess (ratio to its noise floor), the regime, periodicity in an angle, proportionality to the "
+           "command, spectral peaks that are not excitation lines; a clue is strong when its residual is at "
+           "least 3x its floor and it accounts for at least 30 % of the residual's square sum</p>"]
+    for label, c in blocks:
+        an = c.get("analysed") or {}
+        out.append(f"<h3>{html.escape(label)}</h3>")
+        if an.get("note"):
+            out.append(f"<p class='small'>analysed: {html.escape(str(an['note']))}</p>")
+        out.append("<ul>" + "".join(f"<li>{html.escape(str(x))}</li>" for x in c.get("sentences") or []) + "</ul>")
+        strong = [x for x in c.get("strong") or [] if isinstance(x, Mapping)]
+        if strong:
+            keys = ("order", "resolution", "amplitude", "regime", "ratio", "coverage", "exponent", "direction",
+                    "coefficient_positive", "coefficient_negative", "gain", "r2", "r2_predicted", "slope", "freq_hz")
+            rows = [[x.get("kind"), x.get("target"), x.get("axis", ""), _pct(x.get("score")),
+                     "; ".join(f"{k} {_fmt(x[k]) if not isinstance(x[k], str) else x[k]}" for k in keys
+                               if x.get(k) is not None)] for x in strong[:12]]
+            out.append("<details><summary>strong clues and their numbers</summary>"
+                       + _table(rows, ["clue", "residual", "axis", "accounts for", "numbers"]) + "</details>")
+    return "".join(out)
+
+
 def build_report(rec: Recording, before: Mapping[str, ModeComparison],
                  after: Mapping[str, ModeComparison] | None = None, *, result: Mapping[str, Any] | None = None,
                  located: Mapping[str, Mapping] | None = None, located_after: Mapping[str, Mapping] | None = None,
@@ -725,6 +761,9 @@ def build_report(rec: Recording, before: Mapping[str, ModeComparison],
         mode = str(result.get("mode", ""))
         parts.append(f"<h2>Error per step ({html.escape(MODE_TITLE.get(mode, mode))})</h2>"
                      + _step_table(steps, result.get("validation") if isinstance(result.get("validation"), Mapping) else None))
+    clue_html = _clue_section(steps, result.get("clues") if isinstance(result.get("clues"), Mapping) else None)
+    if clue_html:
+        parts.append(clue_html)
     notes: list[str] = []
     by_reason: dict[tuple[str, str], list[str]] = {}
     for label, sk in (skipped or {}).items():

@@ -55,7 +55,7 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.signal import butter, filtfilt, savgol_coeffs, savgol_filter
 
-from shoulder_ros.analysis.family import MODES, EffectInfo, EffectValues, Recording
+from shoulder_ros.analysis.family import MODES, AxisSignals, ClueSignals, EffectInfo, EffectValues, Recording
 from shoulder_ros.model import ModelConfig, Plant, load_model, model_from_dict
 from shoulder_ros.model import layout as L
 from shoulder_ros.model.kinematics import MOTOR_TO_PULLEY
@@ -518,6 +518,20 @@ class ShoulderFamily:
                 "motor_right_velocity": s["motor_right/velocity"], "motor_left_velocity": s["motor_left/velocity"],
                 "pitch_transmitted_torque": s["shoulder_pitch/effort"],
                 "yaw_transmitted_torque": s["shoulder_yaw/effort"]}
+
+    def clue_signals(self, rec: Recording) -> ClueSignals:
+        """The clues' axes (pitch and yaw with the joint stops +-``joint_limit_rad``, the two motor
+        shafts), the applied motor torques as commands, and the joint torques
+        9 (tau_right + tau_left) (pitch) and 9 (tau_right - tau_left) (yaw) as combinations."""
+        s = self._signals(rec)
+        lim = float(self.cfg.robot.geometry.joint_limit_rad)
+        axes = {"pitch": AxisSignals(s["shoulder_pitch/position"], s["shoulder_pitch/velocity"], True, (-lim, lim)),
+                "yaw": AxisSignals(s["shoulder_yaw/position"], s["shoulder_yaw/velocity"], True, (-lim, lim)),
+                "motor_right": AxisSignals(s["motor_right/position"], s["motor_right/velocity"], True),
+                "motor_left": AxisSignals(s["motor_left/position"], s["motor_left/velocity"], True)}
+        cr, cl = input_channel("motor_right"), input_channel("motor_left")
+        return ClueSignals(axes, {cr: s["motor_right/effort"], cl: s["motor_left/effort"]},
+                           {"pitch joint torque": {cr: MOTOR_TO_PULLEY, cl: MOTOR_TO_PULLEY}, "yaw joint torque": {cr: MOTOR_TO_PULLEY, cl: -MOTOR_TO_PULLEY}})
 
     def effort_lag(self, rec: Recording) -> int:
         """0 or 1: whether the sensed motor current at t_k follows the set-point of sample k or of
