@@ -64,7 +64,7 @@ from scipy.optimize import minimize_scalar
 from scipy.signal import butter, filtfilt
 
 from shoulder_ros.analysis.family import ModelFamily, Recording
-from shoulder_ros.analysis.significance import N_FOLDS, fold_ids, sign_test_p
+from shoulder_ros.analysis.significance import EXCITED, INFORMATIVE, MIN_INFORMATIVE, N_FOLDS, fold_ids, sign_test_p
 
 __all__ = ["Feature", "Term", "ResidualData", "Suggestion", "residual_data", "build_features", "sparse_fit",
            "suggest", "effect_source", "write_effect", "MIN_GAIN", "MAX_TERMS"]
@@ -77,7 +77,7 @@ COLLINEAR = 1e-3  # a column explained to 99.9 % by the selected ones adds nothi
 MIN_TERM_GAIN = 0.01  # a further term must lower the held-out sum of squares by this share of "no law"
 SIGN_EPS_SHARE = 0.01  # v_e of the smooth sign, share of the site's RMS rate (shoulder: the plant integrates it)
 SIGN_EPS_SHARE_AXIS = 1e-3  # single axis: nearly sign(v) like the family's friction (v_eps smooths in simulation)
-N_STRIBECK = 6  # Stribeck speeds on the grid
+N_STRIBECK = 10  # Stribeck speeds on the grid (geometric, 2 % to 30 % of the 95th-percentile rate)
 MOTOR_HARMONICS = 12  # per motor revolution
 LINK_HARMONICS = 24  # per link revolution (and per revolution of a single rotary axis)
 MOTORS = ("motor_right", "motor_left")
@@ -383,12 +383,13 @@ def build_features(data: ResidualData, command: bool | None = None) -> list[Feat
         vrms = float(np.sqrt(np.mean(vv ** 2))) if len(vv) else 1.0
         ve = max((SIGN_EPS_SHARE if data.family == "shoulder" else SIGN_EPS_SHARE_AXIS) * vrms, 1e-12)
         vmax = float(np.percentile(np.abs(vv), 95)) if len(vv) else 1.0
-        feats.append(Feature("offset", site))
+        if site in MOTORS or data.family != "shoulder":
+            feats.append(Feature("offset", site))
         for kd in ("coulomb", "coulomb_pos", "coulomb_neg"):
             feats.append(Feature(kd, site, ve=ve))
         for kd in ("viscous", "viscous_pos", "viscous_neg", "drag"):
             feats.append(Feature(kd, site))
-        for vs in np.geomspace(max(0.02 * vmax, 2 * ve), 0.5 * vmax, N_STRIBECK):
+        for vs in np.geomspace(max(0.02 * vmax, 2 * ve), 0.3 * vmax, N_STRIBECK):
             for kd in ("stribeck", "stribeck_pos", "stribeck_neg"):
                 feats.append(Feature(kd, site, ve=ve, vs=float(vs)))
         is_motor = site in MOTORS
@@ -402,6 +403,8 @@ def build_features(data: ResidualData, command: bool | None = None) -> list[Feat
                 feats.append(Feature("cos", site, k=float(k)))
         if not is_motor:
             feats.append(Feature("spring", site))
+            if data.family == "shoulder":  # a joint spring with its rest angle: -k (q - q0) = -k q + k q0
+                feats.append(Feature("offset", site))
         want_cmd = is_motor if command is None else command
         if data.family == "single_axis" and command is None:
             want_cmd = any("inertia fixed" in nt for nt in data.notes)
@@ -410,7 +413,7 @@ def build_features(data: ResidualData, command: bool | None = None) -> list[Feat
         if data.family == "shoulder":  # an AxisEffect's force does not see the recorded force
             feats.append(Feature("load_friction", site, ve=ve))
     if all(m in data.sites for m in MOTORS):  # identical drives: one law on both motors
-        per = [f for f in feats if f.site == MOTORS[0] and f.kind not in ("sin", "cos", "offset")]
+        per = [f for f in feats if f.site == MOTORS[0] and f.kind not in ("sin", "cos")]
         ve_m = float(np.mean([f.ve for f in feats if f.site in MOTORS and f.ve > 0]))
         for f in per:
             feats.append(Feature(f.kind, "motors", ve=ve_m if f.ve > 0 else 0.0, vs=f.vs, k=f.k))
@@ -649,6 +652,7 @@ class Suggestion:
     explained_fraction: float  # in sample: 1 - RSS(law) / RSS(0)
     heldout_gain: float  # blocked CV: 1 - RSS_cv(law) / RSS_cv(0)
     folds: int
+    informative_folds: int
     improved_folds: int
     sign_p: float
     n_samples: int
@@ -675,7 +679,8 @@ class Suggestion:
         return {"family": self.family, "verdict": self.verdict, "significant": self.significant,
                 "law": self.law_text(), "convention": self.convention,
                 "terms": [t.as_dict() for t in self.terms], "explained_fraction": self.explained_fraction,
-                "heldout_gain": self.heldout_gain, "folds": self.folds, "improved_folds": self.improved_folds,
+                "heldout_gain": self.heldout_gain, "folds": self.folds,
+                "informative_folds": self.informative_folds, "improved_folds": self.improved_folds,
                 "sign_p": self.sign_p, "n_samples": self.n_samples, "residual_rms": self.residual_rms,
                 "residual_rms_after": self.residual_rms_after, "noise_floor": self.noise_floor,
                 "cv_curve": self.cv_curve, "notes": self.notes,
@@ -688,7 +693,8 @@ def _refine_stribeck(data: ResidualData, feats: list[Feature], S: list[int], row
                      y: np.ndarray, X: np.ndarray, project: Callable[[np.ndarray], np.ndarray]
                      ) -> tuple[list[Feature], np.ndarray]:
     """Refine the Stribeck speed of each selected Stribeck term (bounded 1-D least squares in
-    log v_s, within a factor 3 of the grid value), the other terms refitted with it."""
+    log v_s, within a factor 3 of the grid value and inside the grid), the other terms refitted
+    with it."""
     feats = list(feats)
     Xs = X[:, S].copy()
     for pos, i in enumerate(S):
@@ -705,7 +711,14 @@ def _refine_stribeck(data: ResidualData, feats: list[Feature], S: list[int], row
             return float(e @ e)
 
         lv0 = math.log(f.vs)
-        res = minimize_scalar(rss_of, bounds=(lv0 - math.log(3.0), lv0 + math.log(3.0)), method="bounded",
+        grid = [g.vs for g in feats if g.kind == f.kind and g.site == f.site and g.vs > 0]
+        # within a factor 3 of the grid value and inside the grid: a Stribeck speed near the
+        # highest rates seen is a slope, not a Stribeck effect (Coulomb and viscous tell that apart)
+        lo = max(lv0 - math.log(3.0), math.log(min(grid)))
+        hi = min(lv0 + math.log(3.0), math.log(max(grid)))
+        if hi - lo < 1e-6:
+            continue
+        res = minimize_scalar(rss_of, bounds=(lo, hi), method="bounded",
                               options={"xatol": 0.01})
         if res.fun < rss_of(lv0):
             nf = Feature(f.kind, f.site, ve=f.ve, vs=float(math.exp(res.x)))
@@ -798,7 +811,10 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
         guard.append(np.tile(g, C))
     pair: dict[tuple, list[int]] = {}
     for i, f in enumerate(feats):
-        key = (f.site, f.k) if f.kind in ("sin", "cos") else (i,)
+        # a harmonic with its phase, a joint spring with its rest angle: selected as one term
+        key = (f.site, "harmonic", f.k) if f.kind in ("sin", "cos") else (
+            (f.site, "spring") if data.family == "shoulder" and f.site in JOINTS and f.kind in ("spring", "offset")
+            else (i,))
         pair.setdefault(key, []).append(i)
     groups = [tuple(g) for g in pair.values()]
     fit = sparse_fit(Xs, y, folds, guard, max_terms, groups)
@@ -807,9 +823,18 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
     cv0 = float(fit.cv_curve[0])
     cvk = float(fit.cv_curve[fit.chosen])
     gain = 1.0 - cvk / cv0 if cv0 > 0 else 0.0
-    improved = int(np.sum(fit.fold_rss[:, fit.chosen] < fit.fold_rss[:, 0])) if fit.chosen else 0
-    p = sign_test_p(improved, N_FOLDS) if fit.chosen else 1.0
-    significant = bool(S) and gain >= min_gain and p <= alpha
+    # sign test over the informative folds (as in the diagnosis, significance.compare_cv): a fold
+    # is judged where the held-out error changes materially and the law acts (its prediction
+    # carries EXCITED of the mean per-fold share); a fold without the law's excitation is a tie
+    improved = n_inf = 0
+    if fit.chosen:
+        d = fit.fold_rss[:, 0] - fit.fold_rss[:, fit.chosen]
+        pred = Xs[:, S] @ fit.coef
+        act = np.bincount(folds, weights=pred ** 2, minlength=N_FOLDS)
+        inf = (np.abs(d) > INFORMATIVE * float(np.mean(fit.fold_rss[:, 0]))) & (act >= EXCITED * float(np.mean(act)))
+        n_inf, improved = int(inf.sum()), int((d[inf] > 0).sum())
+    p = sign_test_p(improved, n_inf) if fit.chosen else 1.0
+    significant = bool(S) and gain >= min_gain and p <= alpha and n_inf >= MIN_INFORMATIVE
     terms: list[Term] = []
     after = dict.fromkeys(data.channels, 0.0)
     explained = 0.0
@@ -837,9 +862,9 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
     else:
         verdict = ("nothing significant to propose: " +
                    (f"the best law ({fit.chosen} term(s)) gains {100 * gain:.1f} % held out, improving "
-                    f"{improved}/{N_FOLDS} folds" if S else "no feature improves the held-out folds"))
+                    f"{improved} of {n_inf} informative folds" if S else "no feature improves the held-out folds"))
     return Suggestion(data.family, data.channels, terms if significant else [], significant, explained, gain,
-                      N_FOLDS, improved, p, int(len(rows)), before, after if significant else before,
+                      N_FOLDS, n_inf, improved, p, int(len(rows)), before, after if significant else before,
                       data.floor, [float(x) for x in fit.cv_curve / cv0] if cv0 > 0 else [], notes, conv,
                       verdict)
 
@@ -870,7 +895,7 @@ def effect_source(sug: Suggestion, name: str = "suggested_law") -> str:
         params.append((_param_name(t, i), t, lo, hi))
     sites = sorted({t.feature.site for t in sug.terms})
     head = (f'"""Suggested by shoulder-analyze suggest ({sug.family}): a sparse law fitted to the residual\n'
-            f'generalised force, held-out gain {100 * sug.heldout_gain:.1f} % ({sug.improved_folds}/{sug.folds} folds),\n'
+            f'generalised force, held-out gain {100 * sug.heldout_gain:.1f} % ({sug.improved_folds} of {sug.informative_folds} folds),\n'
             f'in-sample explained fraction {100 * sug.explained_fraction:.1f} %.\n\n'
             f'{sug.convention}:\n{law}\n\n'
             f'q, v, u: the site\'s angle or position, its rate and the torque it transmits. Each coefficient\n'
@@ -942,7 +967,8 @@ def print_suggestion(sug: Suggestion) -> None:
         for line in sug.law_text().splitlines():
             print(f"  {line}")
         print(f"  explained fraction {100 * sug.explained_fraction:.1f} % in sample, held-out gain "
-              f"{100 * sug.heldout_gain:.1f} % ({sug.improved_folds}/{sug.folds} time folds improved, "
+              f"{100 * sug.heldout_gain:.1f} % ({sug.improved_folds} of {sug.informative_folds} informative time folds of "
+              f"{sug.folds} improved, "
               f"sign test p {sug.sign_p:.3g})")
         for t in sug.terms:
             print(f"    {t.feature.name:36s} {t.coef:+.5g} {t.unit} (+-{t.se:.2g}), alone explains "
