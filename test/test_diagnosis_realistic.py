@@ -40,14 +40,18 @@ def test_pd_servo_with_standstill_finds_viscous_and_coulomb(seed):
     assert res.verdict != UNEXPLAINED or max(res.diagnoses[-1].floor_ratio.values()) >= 3.0
 
 
+def _true_model(law) -> dict:
+    """The single-axis model of a friction law's own terms and values."""
+    t = law.describe()
+    return {"inertia": {"mass_or_inertia": t["mass_or_inertia"]}, "offset": {"offset": t["offset"]["offset"]},
+            "viscous_friction": {"Fv": t["viscous"]["Fv"]}, "coulomb_friction": {"Fc": t["coulomb"]["Fc"]}}
+
+
 def test_clean_single_axis_data_no_false_positive():
     for seed in (3, 4, 6):
         law = R.random_truth_law(seed, ("viscous", "coulomb", "offset"))
         rec = R.pd_servo(law, 15.0, seed=seed)
-        t = law.describe()
-        model = {"inertia": {"mass_or_inertia": t["mass_or_inertia"]}, "offset": {"offset": t["offset"]["offset"]},
-                 "viscous_friction": {"Fv": t["viscous"]["Fv"]}, "coulomb_friction": {"Fc": t["coulomb"]["Fc"]}}
-        d = diagnose(SingleAxisFamily(model), rec, fit_base=True)
+        d = diagnose(SingleAxisFamily(_true_model(law)), rec, fit_base=True)
         assert d.verdict == NO_MISSING, (seed, d.verdict, d.floor_ratio, [(c.effect, c.heldout_gain) for c in d.candidates[:3]])
         assert not any(c.found for c in d.candidates)
 
@@ -60,10 +64,7 @@ def test_true_model_is_at_the_noise_floor_next_to_standstills(seed):
     # sensor delay and a Stribeck term look significant
     law = R.random_truth_law(seed, ("viscous", "coulomb", "offset"))
     rec = R.pd_servo(law, 15.0, seed=seed)
-    t = law.describe()
-    model = {"inertia": {"mass_or_inertia": t["mass_or_inertia"]}, "offset": {"offset": t["offset"]["offset"]},
-             "viscous_friction": {"Fv": t["viscous"]["Fv"]}, "coulomb_friction": {"Fc": t["coulomb"]["Fc"]}}
-    d = diagnose(SingleAxisFamily(model), rec, fit_base=True)
+    d = diagnose(SingleAxisFamily(_true_model(law)), rec, fit_base=True)
     assert d.verdict == NO_MISSING
     assert max(d.floor_ratio.values()) < 1.5, d.floor_ratio
 
