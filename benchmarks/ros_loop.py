@@ -94,11 +94,16 @@ first sample after the command often had not used it yet); multi process 1.7-4.9
 Also measured in the same run (issue 10): ``raw_round_trip``, a bare rclpy round trip between two
 processes (two DDS hops, nothing done at either end; the loop's four hops are compared with it:
 ``latency_over_raw_round_trip``, target <= 2); ``teleop``, with ``kinematics`` in the stack
-(its own process, or the fourth node of the one process): bursts of ``teleop/twist`` from this
-process and the ``joint_command`` answers of kinematics' 100 Hz teleop timer: latency from the first
-twist of a burst to the first command (arrival here) and the command rate (it starved in one
-process beside three 1 kHz loops until the loops got a thread of their own,
-:class:`shoulder_ros.nodes.loop.LoopDriver`).
+(its own process, or a node of the one process): bursts of ``teleop/twist`` from this process and
+the ``joint_command`` answers of kinematics' 100 Hz teleop timer: the teleop command latency, from
+the first twist of a burst to the first ``joint_command`` that reflects it (non-zero joint rate;
+arrival here), and the command rate over the burst (it starved in one process beside three 1 kHz
+loops while :class:`shoulder_ros.nodes.loop.LoopDriver` ran one executor event per round; its round
+robin now runs every ready event between the loops' deadlines). ``all_nodes``: every node of the
+stack (the three loops, kinematics, teleop_keyboard) with what it achieved against its nominal
+rate: loop ticks, teleop commands, poses (kinematics' joint_states callback, at most its
+``max_rate_hz`` 200), teleop_keyboard's twists (20 Hz, remapped to ``bench/teleop_keyboard_twist``
+so that its zero twist does not override the probe's), and each node's 1 Hz diagnostics.
 
 Writes ``benchmarks/results/ros_loop.json`` and prints it. Runs with no arguments in about 3.5 minutes.
 """
@@ -197,7 +202,7 @@ def fmt(v) -> str:
 
 
 # ---------------------------------------------------------------- child: all nodes in one process --
-def child_one_process(params: dict[str, dict], threaded: bool | None = None) -> None:
+def child_one_process(params: dict[str, dict], threaded: bool | None = None, stagger: bool = True) -> None:
     import importlib
 
     import rclpy
@@ -214,7 +219,7 @@ def child_one_process(params: dict[str, dict], threaded: bool | None = None) -> 
                      if name == "teleop_keyboard" else {})
             nodes.append(cls(parameter_overrides=params[name], **extra))
         ex = make_executor(nodes)
-        spin_executor(ex, nodes=nodes, threaded=threaded)  # default as the one-process stack: the round robin
+        spin_executor(ex, nodes=nodes, threaded=threaded, stagger=stagger)  # default: as the one-process stack
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -397,20 +402,10 @@ def _check_stamp_effort_parser(JointState) -> None:
 JOINT_STATE_NAMES_FOR_CHECK = ("shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left")
 
 
-def _fifo_preexec(priority: int):
-    """A ``preexec_fn`` putting the child under SCHED_FIFO ``priority`` before it starts (every
-    thread it starts inherits it); a refusal leaves it as it is (reported by ``scheduling``)."""
-    def pre() -> None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        except OSError:
-            pass
-    return pre
-
-
 def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str | None = None,
                write_on_command: bool = True, plant_sync: str | None = None, realtime_priority: int = 0,
-               cpu_dma_latency_us: int = -1, latency_from: str = "trace", one_process_loops: str = "auto") -> dict:
+               cpu_dma_latency_us: int = -1, latency_from: str = "trace", one_process_loops: str = "auto",
+               one_process_stagger: str = "on") -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
@@ -432,7 +427,8 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
     if LAYOUTS[layout][0] == "one":
         logs["stack"] = open(ROOT / "out" / f"bench_{layout}.log", "w")
         procs["stack"] = subprocess.Popen([sys.executable, __file__, "--child", json.dumps(params),
-                                           "--one-process-loops", one_process_loops], env=env,
+                                           "--one-process-loops", one_process_loops,
+                                           "--one-process-stagger", one_process_stagger], env=env,
                                           stdout=logs["stack"], stderr=subprocess.STDOUT)
     else:
         for name in STACK_NODES:
@@ -442,13 +438,11 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
             if name == "teleop_keyboard":
                 cmd += TELEOP_KEYBOARD_REMAP
             logs[name] = open(ROOT / "out" / f"bench_{layout}_{name}.log", "w")
-            # kinematics and teleop_keyboard have no real-time parameters: with them, they run under
-            # SCHED_FIFO below the loops (one process gives every node the loops' policy anyway)
-            pre = (_fifo_preexec(max(1, realtime_priority - 10))
-                   if realtime_priority and name not in NODES else None)
+            # kinematics and teleop_keyboard have no real-time parameters and run SCHED_OTHER here
+            # (under SCHED_FIFO 40 beside the loops the FIFO processes needed more than the two
+            # cores: the loops stalled 93 times over 10 ms in 30 s, 950 Hz)
             procs[name] = subprocess.Popen(cmd, env=env, stdout=logs[name], stderr=subprocess.STDOUT,
-                                           stdin=subprocess.DEVNULL,  # teleop_keyboard: no tty, no keys
-                                           preexec_fn=pre)
+                                           stdin=subprocess.DEVNULL)  # teleop_keyboard: no tty, no keys
 
     from shoulder_ros.nodes.realtime import scheduling_summary, set_process_fifo_priority, set_process_scheduling
 
@@ -844,14 +838,17 @@ def main(argv=None) -> int:
                          "process subscribes to the three 1 kHz streams (arrival at the probe)")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)  # one_process child: the nodes' parameters (JSON)
     ap.add_argument("--one-process-loops", default="auto", choices=["auto", "thread", "spin"],
-                    help="one_process: the loops tick in a thread of their own, in the spinning thread, or (auto, "
-                         "default, as shoulder-stack) a thread unless the nodes run SCHED_FIFO (LoopDriver.auto_threaded)")
+                    help="one_process: the loops tick in a thread of their own, in the spinning thread's round robin "
+                         "(spin), or as shoulder-stack does (auto, default: LoopDriver.auto_threaded, the round robin)")
+    ap.add_argument("--one-process-stagger", default="on", choices=["on", "off"],
+                    help="one_process: the loops' deadlines staggered over the period (on, default) or together")
     ap.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)  # the raw round trip's echo process
     ap.add_argument("--round-trip-seconds", type=float, default=10.0,
                     help="window of the raw rclpy round trip between two processes (the latency reference)")
     a = ap.parse_args(argv)
     if a.child is not None:
-        child_one_process(json.loads(a.child), {"thread": True, "spin": False, "auto": None}[a.one_process_loops])
+        child_one_process(json.loads(a.child), {"thread": True, "spin": False, "auto": None}[a.one_process_loops],
+                          a.one_process_stagger == "on")
         return 0
     if a.echo:
         child_echo()
@@ -890,9 +887,10 @@ def main(argv=None) -> int:
         print(f"[ros_loop] {layout}: {a.seconds:.0f} s ...", flush=True)
         load0 = os.getloadavg()
         result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode, not a.no_write_on_command,
-                                    a.plant_sync, prio, lat, a.latency_from, a.one_process_loops)
+                                    a.plant_sync, prio, lat, a.latency_from, a.one_process_loops, a.one_process_stagger)
         if LAYOUTS[layout][0] == "one":
             result[layout]["one_process_loops"] = a.one_process_loops
+            result[layout]["one_process_stagger"] = a.one_process_stagger
         result[layout]["realtime_priority"], result[layout]["cpu_dma_latency_us"] = prio, lat
         nodes = result[layout]["nodes"].values()
         result[layout]["realtime_applied"] = all(

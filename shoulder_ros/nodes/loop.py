@@ -512,7 +512,7 @@ class LoopDriver:
             if self._error is not None:
                 err, self._error = self._error, None
                 raise err
-            self.executor.spin_once(timeout_sec=timeout_sec)
+            self._run_events(timeout_sec)  # every event until the timeout (the loops tick in their thread)
             return
         now = time.monotonic()
         nxt = min(now + timeout_sec, self._run_due(now))
