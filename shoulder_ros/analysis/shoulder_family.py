@@ -468,20 +468,10 @@ class ShoulderFamily:
             kin = self._cache.put(rec, key, (qf, v, a))
         qf, v, a = kin
         n = len(rec)
-        tau = np.full((n, 2), np.nan)
         edge = int(round(float(self.options["edge_s"]) / dt))
-        u = m["u"]
-        for k in range(edge, n - edge):
-            x = plant.rest_state(qf[k, 0], qf[k, 1], v[k, 0], v[k, 1])
-            guess = u[k]
-            f0 = plant.derivative(x, guess)[2:4]
-            f1 = plant.derivative(x, guess + np.array([1e-3, 0.0]))[2:4]
-            f2 = plant.derivative(x, guess + np.array([0.0, 1e-3]))[2:4]
-            B = np.column_stack([f1 - f0, f2 - f0]) / 1e-3
-            try:
-                tau[k] = guess + np.linalg.solve(B, a[k] - f0)
-            except np.linalg.LinAlgError:
-                pass
+        # per sample: qdd = a(x) + B(x) tau linearised at the applied torque, solved for tau (one
+        # compiled loop; a singular B leaves NaN)
+        tau = plant.inverse_dynamics(qf, v, a, m["u"], edge, n - edge, du_nm=1e-3)
         out = {}
         for j, mo in enumerate(MOTORS):
             c = input_channel(mo)

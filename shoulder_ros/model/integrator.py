@@ -23,12 +23,13 @@ import numpy as np
 from numba import njit
 
 from .dynamics import rhs_flexible, rhs_rigid
-from .layout import (EA, GAIN_R, IA, IMAX, IND, IYY, IZZ, JM, JPL, JW, KII, KPI, KT, LS1, LS2, LSD, NY, R1A, R1B,
+from .layout import (EA, GAIN_R, NU, NX_RIGID, R_DPITCH, R_DYAW, R_PITCH, R_YAW, U_CMD_L, U_CMD_R,
+                     IA, IMAX, IND, IYY, IZZ, JM, JPL, JW, KII, KPI, KT, LS1, LS2, LSD, NY, R1A, R1B,
                      R2A, R2B,
                      RD, RES, KE, VBUS,
                      U_ENABLED, X_I_FLEX, X_I_RIGID, X_Z_FLEX, X_Z_RIGID)
 
-__all__ = ["simulate_kernel", "substep_s"]
+__all__ = ["simulate_kernel", "substep_s", "inverse_dynamics_kernel"]
 
 
 def substep_s(flexible: bool, electrical: bool, P: np.ndarray | None = None) -> float:
@@ -359,6 +360,56 @@ def derivative_kernel(x, u, P, tab, flex):
     dx = np.empty(x.shape[0])
     (rhs_flexible if flex else rhs_rigid)(x, u, P, tab, dx, np.empty(0))
     return dx
+
+
+@njit(cache=True, error_model="numpy")
+def inverse_dynamics_kernel(Q, V, A, U, P, tab, k0, k1, du, tau):
+    """Motor torques the rigid plant needs for the link motion, per sample (rigid structure only).
+
+    For samples k0 <= k < k1: the rigid state at link angles ``Q[k]`` (rad) and rates ``V[k]``
+    (rad/s) with no current (``Plant.rest_state``), the plant's derivative qdd = a(x) + B(x) tau
+    linearised at the guess ``U[k]`` (N m, right/left) by forward differences of ``du`` (N m),
+    and tau[k] = U[k] + B^-1 (A[k] - qdd(U[k])) for the link accelerations ``A[k]`` (rad/s^2).
+    A singular B leaves tau[k] as it is (NaN from the caller). The per-sample loop of
+    ``ShoulderFamily._inverse_dynamics`` compiled: the same three derivative evaluations.
+    """
+    x = np.zeros(NX_RIGID)
+    u = np.zeros(NU)
+    f0 = np.empty(NX_RIGID)
+    f1 = np.empty(NX_RIGID)
+    f2 = np.empty(NX_RIGID)
+    noy = np.empty(0)
+    for k in range(k0, k1):
+        for j in range(NX_RIGID):
+            x[j] = 0.0
+        x[R_PITCH] = Q[k, 0]
+        x[R_YAW] = Q[k, 1]
+        x[R_DPITCH] = V[k, 0]
+        x[R_DYAW] = V[k, 1]
+        for j in range(NU):
+            u[j] = 0.0
+        u[U_ENABLED] = 1.0
+        g0 = U[k, 0]
+        g1 = U[k, 1]
+        u[U_CMD_R] = g0
+        u[U_CMD_L] = g1
+        rhs_rigid(x, u, P, tab, f0, noy)
+        u[U_CMD_R] = g0 + du
+        rhs_rigid(x, u, P, tab, f1, noy)
+        u[U_CMD_R] = g0
+        u[U_CMD_L] = g1 + du
+        rhs_rigid(x, u, P, tab, f2, noy)
+        b00 = (f1[2] - f0[2]) / du
+        b10 = (f1[3] - f0[3]) / du
+        b01 = (f2[2] - f0[2]) / du
+        b11 = (f2[3] - f0[3]) / du
+        det = b00 * b11 - b01 * b10
+        if det == 0.0 or not np.isfinite(det):
+            continue
+        r0 = A[k, 0] - f0[2]
+        r1 = A[k, 1] - f0[3]
+        tau[k, 0] = g0 + (b11 * r0 - b01 * r1) / det
+        tau[k, 1] = g1 + (b00 * r1 - b10 * r0) / det
 
 
 _ = NY  # re-exported size, used by plant.py

@@ -14,7 +14,8 @@ import numpy as np
 
 from . import layout as L
 from .config import ModelConfig, load_model, parameter_vector
-from .integrator import derivative_kernel, lawson_matrices, outputs_kernel, simulate_kernel, substep_s
+from .integrator import (derivative_kernel, inverse_dynamics_kernel, lawson_matrices, outputs_kernel,
+                         simulate_kernel, substep_s)
 from .kinematics import joint_to_pulley
 
 __all__ = ["Plant", "PlantStream", "SimResult"]
@@ -156,6 +157,26 @@ class Plant:
         """dx/dt at one state under a command (for equilibria and tests)."""
         U = self.input_rows(np.asarray(motor_torque_nm, dtype=float).reshape(1, 2), bool(enabled))
         return derivative_kernel(np.asarray(x, dtype=float), U[0], self.P, self.tab, self.flexible)
+
+    def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, guess_nm: np.ndarray,
+                         first: int = 0, stop: int | None = None, du_nm: float = 1e-3) -> np.ndarray:
+        """(N, 2) motor torques (N m) the rigid plant needs for link angles ``q`` (rad), rates ``v``
+        (rad/s) and accelerations ``a`` (rad/s^2), each (N, 2) pitch/yaw, at samples
+        ``first <= k < stop`` (NaN elsewhere and where the torque-to-acceleration map is singular).
+
+        Per sample: the rest state at (q, v) with no current, qdd = a(x) + B(x) tau linearised
+        at ``guess_nm`` (N, 2) by forward differences of ``du_nm``, solved for tau (one compiled
+        loop: :func:`integrator.inverse_dynamics_kernel`). Rigid structure with an ideal drive
+        only (the motor angle is a function of the link angle there)."""
+        if self.flexible:
+            raise ValueError("inverse dynamics applies to the rigid structure only")
+        n = len(q)
+        stop = n if stop is None else min(int(stop), n)
+        tau = np.full((n, 2), np.nan)
+        f = lambda z: np.ascontiguousarray(z, dtype=float)  # noqa: E731
+        inverse_dynamics_kernel(f(q), f(v), f(a), f(guess_nm), self.P, self.tab, max(int(first), 0), stop,
+                                float(du_nm), tau)
+        return tau
 
     def stream(self, dt_s: float) -> PlantStream:
         """A :class:`PlantStream`: one-sample steps of ``dt_s`` (s) with preallocated buffers."""
