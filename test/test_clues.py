@@ -143,6 +143,33 @@ def test_velocity_squared_drag_on_yaw_points_at_yaw_speed(fx, cd, seed):
     assert law["coefficient"] == pytest.approx(cd, rel=0.1)  # residual = -tau = cd v|v|
 
 
+@pytest.mark.parametrize("amp,hz,seed", [(0.3, 7.3, 2), (0.1, 11.7, 5)])
+def test_time_periodic_disturbance_is_a_spectral_peak_not_in_the_excitation(fx, amp, hz, seed):
+    # a vibration (a pump, a fan) acting on pitch at a fixed frequency: no angle, no command
+    f = _user_torque(fx / f"vibration_{seed}.py", f"(-values['damping_nm_s'] * math.sin(2 * math.pi * {hz} * t_s), "
+                                                   f"0.0, 0.0, 0.0)")
+    c, _ = _shoulder_clues([f], seed, amp)
+    top = _top(c)
+    assert (top["kind"], top["target"]) == ("spectral", "pitch joint torque"), c["sentences"]
+    assert top["freq_hz"] == pytest.approx(hz, abs=0.05)
+    assert top["amplitude"] == pytest.approx(amp, rel=0.2)
+    assert top["excitation_share"] < 0.3 * top["score"]
+
+
+@pytest.mark.parametrize("fs,seed", [(0.3, 2), (0.6, 5)])
+def test_link_friction_near_zero_speed_points_at_standstill_on_pitch(fx, fs, seed):
+    # a link-side friction that acts only near zero pitch speed (|v| < 0.03 rad/s): the residual
+    # is the torque that holds the link at rest
+    f = _user_torque(fx / f"link_stiction_{seed}.py",
+                     "(-values['damping_nm_s'] * math.exp(-(signals['shoulder_pitch/velocity'] / 0.03) ** 2)"
+                     " * math.tanh(signals['shoulder_pitch/velocity'] / 0.002), 0.0, 0.0, 0.0)")
+    c, _ = _shoulder_clues([f], seed, fs)
+    top = _top(c)
+    assert (top["kind"], top["regime"], top["target"]) == ("regime", "standstill", "pitch joint torque"), \
+        c["sentences"]
+    assert top["ratio"] >= 2.0
+
+
 def test_regime_masks_against_a_hand_made_motion():
     dt = 1e-3
     t = np.arange(0, 4, dt)

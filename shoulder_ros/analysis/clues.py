@@ -53,11 +53,12 @@ Clues (``score``: the share of the torque residual's sum of squares the clue acc
   fights shows in the command alone), the score the smaller R^2;
 - spectral peaks: Welch PSD of the residual; a peak holding at least ``PEAK_SHARE`` of the
   residual's power within +-2 bins is "not an excitation line" when the commands' and the
-  positions' normalised spectra hold less than ``EXCITATION_RATIO`` times that share there.
+  positions' normalised spectra hold less than ``EXCITATION_RATIO`` times that share there (a
+  short-horizon residual's harmonics of the re-set rate 1 / horizon are marked and never a clue).
 
 A clue is *strong* when the target carries excess residual (its RMS at least
 ``UNEXPLAINED_FACTOR`` (3) x its noise floor, the verdict's factor) and the clue passes its own
-bar: a regime with an RMS ratio >= ``REGIME_RATIO`` (2) covering 1-60 % of the samples in at least
+bar: a regime with an RMS ratio >= ``REGIME_RATIO`` (2) covering 1-80 % (``MAX_COVERAGE``) of the samples in at least
 ``MIN_EVENTS`` separate stretches with a score >= ``STRONG_SCORE``; a periodicity, position
 dependence, speed law or proportionality with a score >= ``STRONG_SCORE`` (0.3); a spectral peak holding at
 least ``PEAK_SHARE`` (0.2) that is not an excitation line. Strong clues are ranked by score.
@@ -82,6 +83,7 @@ UNEXPLAINED_FACTOR = 3.0  # a target below this x its floor gives no strong clue
 STRONG_SCORE = 0.3  # share of the residual's sum of squares a strong clue accounts for
 REGIME_RATIO = 2.0  # RMS inside / outside a regime mask for a strong regime clue
 MIN_EVENTS = 3  # separate stretches a regime mask needs to be a strong clue
+MAX_COVERAGE = 0.8  # a regime covering more of the samples is "everywhere" (the rest is the exception)
 REVERSAL_S = 0.05  # half-width of the reversal mask (s)
 REVERSAL_GAP_S = 0.2  # a sign change of the moving velocity within this gap is a reversal, longer is a stop
 MOVING_FRACTION = 0.05  # |v| below this share of the 95th percentile of |v| is standstill
@@ -443,11 +445,13 @@ def _psd(x: np.ndarray, dt: float, nper: int) -> tuple[np.ndarray, np.ndarray]:
     return welch(x, fs=1.0 / dt, nperseg=nper)
 
 
-def spectral_peaks(e: np.ndarray, dt: float, excitation: Mapping[str, np.ndarray], n_peaks: int = 5) -> list[dict]:
+def spectral_peaks(e: np.ndarray, dt: float, excitation: Mapping[str, np.ndarray], n_peaks: int = 5,
+                   reset_hz: float | None = None) -> list[dict]:
     """The residual's largest spectral peaks with their share of its power (+-2 bins) and the
     largest share any excitation signal has there; ``excitation_line`` when that is at least
     ``EXCITATION_RATIO`` x the residual's share. Frequencies below two cycles per record are left
-    out (the mean and drift)."""
+    out (the mean and drift). ``reset_hz``: the re-set rate of a short-horizon residual, whose
+    harmonics every such residual carries (``reset_line``: within 1.5 bins of one)."""
     n = len(e)
     if n < 256:
         return []
@@ -467,12 +471,21 @@ def spectral_peaks(e: np.ndarray, dt: float, excitation: Mapping[str, np.ndarray
     pk = [i for i in pk if f[i] >= f_min]
     pk = sorted(pk, key=lambda i: -p[i])[:n_peaks]
     out = []
+    x = np.nan_to_num(np.asarray(e, float) - np.nanmean(e), nan=0.0)
+    tt = np.arange(n) * dt
+    df = float(f[1] - f[0]) if len(f) > 1 else 0.0
     for i in pk:
         band = slice(max(0, i - 2), i + 3)
         share = float(p[band].sum()) / tot
         ex = max((float(px[band].sum()) for px in exc), default=0.0)
-        out.append({"freq_hz": float(f[i]), "share": share, "excitation_share": ex,
-                    "excitation_line": bool(ex >= EXCITATION_RATIO * share), "score": share})
+        # the line's frequency to a fraction of the Welch bin: the full record's periodogram near it
+        fz = np.linspace(max(f[i] - df, 0.0), f[i] + df, 41)
+        amp = np.abs(np.exp(-2j * np.pi * np.outer(fz, tt)) @ x) * 2.0 / n
+        k = int(np.argmax(amp))
+        reset = bool(reset_hz and reset_hz > 0 and
+                     abs(fz[k] - reset_hz * round(fz[k] / reset_hz)) <= 1.5 * df and round(fz[k] / reset_hz) >= 1)
+        out.append({"freq_hz": float(fz[k]), "amplitude": float(amp[k]), "share": share, "excitation_share": ex,
+                    "excitation_line": bool(ex >= EXCITATION_RATIO * share), "reset_line": reset, "score": share})
     return out
 
 
@@ -559,7 +572,7 @@ def clues(family: ModelFamily, rec: Recording, mode: str, residual: Mapping[str,
     masks = {a: regime_masks(ax, rec.dt) for a, ax in sig.axes.items()}
     out_t, strong = [], []
     for tg_ in targets:
-        d = _analyse(tg_, sig, masks, rec, excitation)
+        d = _analyse(tg_, sig, masks, rec, excitation, 1.0 / horizon_s if used == "short_horizon" else None)
         out_t.append(d)
         strong.extend(d.pop("_strong"))
     sentences = []
@@ -610,7 +623,7 @@ def _floor(family: ModelFamily, rec: Recording, channel: str) -> float:
 
 
 def _analyse(tg: _Target, sig: ClueSignals, masks: Mapping[str, Mapping[str, np.ndarray]], rec: Recording,
-             excitation: Mapping[str, np.ndarray]) -> dict:
+             excitation: Mapping[str, np.ndarray], reset_hz: float | None = None) -> dict:
     e = np.nan_to_num(tg.e, nan=0.0)
     ok = np.isfinite(tg.e)
     rms = float(np.sqrt(np.mean(tg.e[ok] ** 2))) if ok.any() else math.nan
@@ -628,7 +641,7 @@ def _analyse(tg: _Target, sig: ClueSignals, masks: Mapping[str, Mapping[str, np.
                 continue
             r.update(axis=a, regime=name)
             regimes.append(r)
-            if above and r["ratio"] >= REGIME_RATIO and 0.01 <= r["coverage"] <= 0.6 and r["events"] >= MIN_EVENTS \
+            if above and r["ratio"] >= REGIME_RATIO and 0.01 <= r["coverage"] <= MAX_COVERAGE and r["events"] >= MIN_EVENTS \
                     and r["score"] >= STRONG_SCORE:
                 strong.append({"kind": "regime", "target": tg.name, "axis": a, "regime": name, "score": r["score"],
                                "ratio": r["ratio"], "coverage": r["coverage"],
@@ -706,13 +719,14 @@ def _analyse(tg: _Target, sig: ClueSignals, masks: Mapping[str, Mapping[str, np.
                                        + (f", {prop['r2_predicted']:.2f} against the model's torque"
                                           if prop.get("r2_predicted") is not None else "")
                                        + "): a drive-gain (torque-constant) error clue"})
-    peaks = spectral_peaks(e, rec.dt, excitation)
+    peaks = spectral_peaks(e, rec.dt, excitation, reset_hz=reset_hz)
     for pk in peaks:
-        if above and pk["share"] >= PEAK_SHARE and not pk["excitation_line"]:
+        if above and pk["share"] >= PEAK_SHARE and not pk["excitation_line"] and not pk["reset_line"]:
             strong.append({"kind": "spectral", "target": tg.name, "freq_hz": pk["freq_hz"], "score": pk["share"],
-                           "sentence": f"{head}; spectral peak at {_fmt(pk['freq_hz'], 3)} Hz holds "
-                                       f"{100 * pk['share']:.0f} % of the residual power, not a line of the "
-                                       f"command or the motion"})
+                           "amplitude": pk["amplitude"], "excitation_share": pk["excitation_share"],
+                           "sentence": f"{head}; spectral peak at {_fmt(pk['freq_hz'], 3)} Hz (amplitude "
+                                       f"{_fmt(pk['amplitude'], 3)}) holds {100 * pk['share']:.0f} % of the residual "
+                                       f"power, not a line of the command or the motion"})
     return {"target": tg.name, "rms": rms, "noise_floor": tg.floor, "ratio": ratio, "above_floor": above,
             "regimes": regimes[:8], "speed_law": sorted(laws, key=lambda x: -x["score"]), "periodicity": [{k: v for k, v in p.items() if k != "orders"} for p in per],
             "orders": {p["axis"]: p.get("orders", []) for p in per}, "position": posd,

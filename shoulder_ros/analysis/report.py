@@ -57,9 +57,10 @@ MODE_TITLE = {"free_run": "free run", "short_horizon": "short-horizon prediction
 # result keys the report lays out itself; every other key is rendered generically
 _KNOWN_KEYS = {"verdict", "mode", "ranking", "first_ranking", "steps", "model", "validation", "notes",
                "metrics", "base_params", "noise_floor", "at_noise_floor", "n_samples", "n_eff", "seconds",
-               "flags", "held_fixed", "clues"}
-# generic sections placed near the top (in this order); the rest follow the step table
-_TOP_KEYS = ("significance", "check")
+               "flags", "held_fixed"}
+# generic sections placed near the top (in this order); the rest follow the step table ("clues" in
+# the shape of clues.clues() has its own section, any other shape is rendered generically)
+_TOP_KEYS = ("significance", "check", "clues")
 
 
 # -- units -------------------------------------------------------------------------------------------
@@ -761,7 +762,8 @@ def build_report(rec: Recording, before: Mapping[str, ModeComparison],
         mode = str(result.get("mode", ""))
         parts.append(f"<h2>Error per step ({html.escape(MODE_TITLE.get(mode, mode))})</h2>"
                      + _step_table(steps, result.get("validation") if isinstance(result.get("validation"), Mapping) else None))
-    clue_html = _clue_section(steps, result.get("clues") if isinstance(result.get("clues"), Mapping) else None)
+    clue_html = _clue_section(steps, result.get("clues") if isinstance(result.get("clues"), Mapping)
+                              and "sentences" in result["clues"] else None)
     if clue_html:
         parts.append(clue_html)
     notes: list[str] = []
@@ -788,6 +790,8 @@ def build_report(rec: Recording, before: Mapping[str, ModeComparison],
                          + "</ul></details>")
     # 2. generic sections
     for key in _TOP_KEYS:
+        if key == "clues" and clue_html:
+            continue
         if key in result:
             parts.append(f"<h2>{html.escape(_title(key))}</h2>" + render_generic(key, result[key]))
     for key, val in result.items():
