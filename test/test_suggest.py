@@ -98,7 +98,7 @@ def test_axis_position_spring_found_and_fitted_by_improve(tmp_path):
     err = [list(s["metrics"]["channels"].values())[0]["relative_error"] for s in res.steps]
     assert err[-1] < 0.2 * err[0]
     ratio = max(res.diagnoses[-1].floor_ratio.values())
-    assert ratio < 1.3, ratio  # measured 0.9-1.0x the floor
+    assert ratio < 1.3, ratio  # measured 40x -> 0.81x the floor (seed 9, k 170 N/m: 29x -> 0.96x)
     assert res.verdict == NO_MISSING
 
 
@@ -264,6 +264,31 @@ def test_shoulder_pitch_spring_found(tmp_path, seed, k, q0):
     assert set(t) == {("spring", "shoulder_pitch"), ("offset", "shoulder_pitch")}, sug.law_text()
     assert t["spring", "shoulder_pitch"].coef == pytest.approx(-k, rel=0.03)
     assert t["offset", "shoulder_pitch"].coef == pytest.approx(k * q0, abs=0.05 * k * abs(q0) + 2e-3)
+
+
+# two effects the library also has, as checks of the command and motor-harmonic features
+def test_shoulder_gain_error_reads_as_a_command_law(tmp_path):
+    # a drive gain g gives (g - 1) u on both drives
+    import effect_helpers as E
+
+    sug = suggest(_nominal(), _shoulder_rec([E.write_drive_gain(tmp_path / "gain.py", 0.93)], 2))
+    t = _terms(sug)
+    assert set(t) == {("command", "motors")}, sug.law_text()
+    assert t["command", "motors"].coef == pytest.approx(0.93 - 1.0, abs=0.003)
+
+
+def test_shoulder_cogging_reads_as_motor_harmonics(tmp_path):
+    # cogging -(a sin 6 theta + b cos 6 theta) on each motor, a = A cos(phase), b = A sin(phase)
+    import effect_helpers as E
+
+    amp, ph = 0.0113, 0.7
+    sug = suggest(_nominal(), _shoulder_rec([E.write_motor_cogging(tmp_path / "cog.py", amp, 6, ph)], 2))
+    t = _terms(sug)
+    assert set(t) == {(k, m) for k in ("sin", "cos") for m in ("motor_right", "motor_left")}, sug.law_text()
+    for m in ("motor_right", "motor_left"):
+        assert t["sin", m].feature.k == 6
+        assert t["sin", m].coef == pytest.approx(-amp * math.cos(ph), rel=0.05)
+        assert t["cos", m].coef == pytest.approx(-amp * math.sin(ph), rel=0.05)
 
 
 def test_shoulder_nominal_nothing_proposed():
