@@ -118,10 +118,18 @@ def input_channel(motor: str) -> str:
 
 
 class _Cache:
-    """Per-recording derived signals shared by copies of a family (keyed by recording identity)."""
+    """Per-recording derived signals shared by copies of a family (keyed by recording identity).
+
+    ``get``/``put``: the recording's derived signals (a few per recording and mode). ``memo_get``/
+    ``memo_put``: items that also depend on the parameter vector (the windows' re-set states),
+    many per recording, kept apart (at most ``MEMO_SIZE``, oldest first out) so that they never
+    evict the derived signals."""
+
+    MEMO_SIZE = 64
 
     def __init__(self) -> None:
         self.items: list[tuple[Recording, tuple, Any]] = []
+        self.memo: dict[tuple, tuple[Recording, Any]] = {}
 
     def get(self, rec: Recording, key: tuple) -> Any:
         for r, k, v in self.items:
@@ -131,7 +139,17 @@ class _Cache:
 
     def put(self, rec: Recording, key: tuple, value: Any) -> Any:
         self.items.append((rec, key, value))
-        del self.items[:-16]
+        del self.items[:-32]
+        return value
+
+    def memo_get(self, rec: Recording, key: tuple) -> Any:
+        hit = self.memo.get((id(rec),) + key)
+        return hit[1] if hit is not None and hit[0] is rec else None
+
+    def memo_put(self, rec: Recording, key: tuple, value: Any) -> Any:
+        self.memo[(id(rec),) + key] = (rec, value)
+        while len(self.memo) > self.MEMO_SIZE:
+            del self.memo[next(iter(self.memo))]
         return value
 
 
@@ -205,11 +223,15 @@ class ShoulderFamily:
         return [input_channel(m) for m in MOTORS]
 
     def output_channels(self, rec: Recording, mode: str) -> list[str]:
+        hit = self._cache.get(rec, ("outputs", mode))
+        if hit is not None:
+            return list(hit)
         if mode == "inverse_dynamics":
             ch = [input_channel(m) for m in MOTORS]
         else:
             ch = [position_channel(j) for j in JOINTS] + [effort_channel(m) for m in MOTORS]
-        return [c for c in ch if c in rec.channels and np.isfinite(rec.channels[c]).any()]
+        out = [c for c in ch if c in rec.channels and np.isfinite(rec.channels[c]).any()]
+        return list(self._cache.put(rec, ("outputs", mode), out))
 
     # -- measured quantities (cached) -------------------------------------------------------------
     def _meas(self, rec: Recording) -> dict[str, np.ndarray]:
@@ -323,7 +345,7 @@ class ShoulderFamily:
         if d > 0:
             tt = rec.t
             u = np.column_stack([np.interp(tt - d, tt, u[:, j], left=u[0, j]) for j in range(2)])
-        X = np.array([self._state_at(m, int(idx[s])) for s in starts])
+        X = self._reset_states(rec, m, idx, starts, (mode, round(horizon_s, 9)))
         tsim = np.arange(len(idx)) * dt
         res = self.plant.simulate(tsim, u[idx], X[0], reset_index=starts[1:], reset_states=X[1:])
         sig = res.signals
@@ -353,11 +375,12 @@ class ShoulderFamily:
         fc = float(self.options["effort_filter_hz"])
         bounds = np.append(starts, len(idx))
         lens = np.diff(bounds)
+        sensed = self._sensed_setpoint(rec)
         for j, mo in enumerate(MOTORS):
             c = effort_channel(mo)
             if c not in out:
                 continue
-            ua = self._sensed_setpoint(rec)[idx, j]
+            ua = sensed[idx, j]
             dev = out[c][idx] - ua
             filt = dev.copy()
             for ln in np.unique(lens[lens > 30]):  # windows of one length filtered in one call
@@ -366,6 +389,22 @@ class ShoulderFamily:
                 filt[rows] = self._lowpass(rec, dev[rows], fc, axis=1)
             out[c][idx] = ua + filt
         return out
+
+    def _reset_states(self, rec: Recording, m: dict, idx: np.ndarray, starts: np.ndarray, wkey: tuple) -> np.ndarray:
+        """(windows, nx) the state each window is re-set to (``_state_at`` at its first sample).
+
+        Memoised per recording and windowing (``wkey``): a rigid model with an ideal drive re-sets
+        from the measured angles and rates alone; a flexible model (stage compliances) or a
+        simulated drive (loop gains, bus) also from the parameter vector, which is then part of the
+        key. The kernel copies the re-set rows, so the memoised array is shared read-only."""
+        plant = self.plant
+        uses_p = plant.flexible or (self.cfg.electrical and m["cur"] is not None)
+        key = ("reset_states", wkey, float(self.options["max_scored_s"]), plant.flexible,
+               bool(self.cfg.electrical), plant.P.tobytes() if uses_p else b"")
+        X = self._cache.memo_get(rec, key)
+        if X is None:
+            X = self._cache.memo_put(rec, key, np.array([self._state_at(m, int(idx[s])) for s in starts]))
+        return X
 
     def _measured_signals(self, rec: Recording, m: dict, idx: np.ndarray) -> dict[str, np.ndarray]:
         """The measured signals on the samples ``idx``, named like the true signals, for an output
@@ -407,39 +446,54 @@ class ShoulderFamily:
             return
         ch = rec.channels
         nw = len(idx)
-        bounds = np.append(starts, nw)
-        win = np.repeat(np.arange(len(starts)), np.diff(bounds))
-        tau = (np.arange(nw) - starts[win]) * rec.dt  # time since the window's re-set (s)
-        early = (np.arange(nw) - starts[win]) < n_fit
+        nwin = len(starts)
+        # the windows' time bases and the sums over them that do not depend on the prediction
+        # (the same arrays every call for one windowing: computed once per recording)
+        gkey = ("rate_fit", nw, starts.tobytes(), n_fit)
+        geo = self._cache.memo_get(rec, gkey)
+        if geo is None:
+            bounds = np.append(starts, nw)
+            win = np.repeat(np.arange(nwin), np.diff(bounds))
+            tau = (np.arange(nw) - starts[win]) * rec.dt  # time since the window's re-set (s)
+            early = (np.arange(nw) - starts[win]) < n_fit
+            full = {p: np.bincount(win, weights=np.where(early, tau**p, 0.0), minlength=nwin) for p in (2, 3, 4)}
+            geo = self._cache.memo_put(rec, gkey, (win, tau, early, full, {}))
+        win, tau, early, full, measured = geo
         pc, yc = position_channel("shoulder_pitch"), position_channel("shoulder_yaw")
         mrc, mlc = position_channel("motor_right"), position_channel("motor_left")
         have_link = bool(m["have_link"]) and pc in out and yc in out
 
         quad = bool(self.options.get("rate_fit_quadratic", True))
-        nwin = len(starts)
 
         def wsum(x: np.ndarray, w: np.ndarray) -> np.ndarray:
             return np.bincount(win, weights=np.where(w, x, 0.0), minlength=nwin)
 
-        def slopes(meas: np.ndarray, pred: np.ndarray) -> np.ndarray:
-            e = meas[idx] - pred[idx]
-            w = early & np.isfinite(e)
-            s2, et = wsum(tau * tau, w), wsum(e * tau, w)
+        def moment(p: int, w: np.ndarray, all_early: bool) -> np.ndarray:
+            return full[p] if all_early else wsum(tau**p, w)
+
+        def slopes(c: str, pred: np.ndarray) -> np.ndarray:
+            if c not in measured:
+                measured[c] = np.asarray(ch[c], float)[idx]
+            e = measured[c] - pred[idx]
+            fin = np.isfinite(e)
+            all_early = bool(fin[early].all())  # every early sample scored: the sums of the windowing
+            w = early if all_early else early & fin
+            s2, et = moment(2, w, all_early), wsum(e * tau, w)
             if not quad:
                 return np.where(s2 > 0, et / np.where(s2 > 0, s2, 1.0), 0.0)
             # e ~ dv t + c t^2: the slope is estimated jointly with a curvature term, so the
             # t^2 start of a missing effect's error does not leak into the rate
-            s3, s4, et2 = wsum(tau**3, w), wsum(tau**4, w), wsum(e * tau * tau, w)
+            s3, s4, et2 = moment(3, w, all_early), moment(4, w, all_early), wsum(e * tau * tau, w)
             det = s2 * s4 - s3 * s3
             ok = det > 0
             return np.where(ok, (et * s4 - et2 * s3) / np.where(ok, det, 1.0), 0.0)
 
         if have_link:
-            dvp = slopes(np.asarray(ch[pc], float), out[pc])
-            dvy = slopes(np.asarray(ch[yc], float), out[yc])
+            dvp = slopes(pc, out[pc])
+            dvy = slopes(yc, out[yc])
         elif mrc in out and mlc in out:
-            dr = slopes(np.asarray(ch[mrc], float), out[mrc])
-            dl = slopes(np.asarray(ch[mlc], float), out[mlc])
+            dr = slopes(mrc, out[mrc])
+            dl = slopes(mlc, out[mlc])
             dvp, dvy = (dr + dl) / 18.0, (dr - dl) / 18.0
         else:
             return
@@ -545,8 +599,11 @@ class ShoulderFamily:
 
     def _sensed_setpoint(self, rec: Recording) -> np.ndarray:
         """(N, 2) the set-point torque the sensed current follows at each sample (see effort_lag)."""
+        hit = self._cache.get(rec, ("sensed_setpoint",))
+        if hit is not None:
+            return hit
         u = self._meas(rec)["u"]
-        return np.concatenate([u[:1], u[:-1]]) if self.effort_lag(rec) else u
+        return self._cache.put(rec, ("sensed_setpoint",), np.concatenate([u[:1], u[:-1]]) if self.effort_lag(rec) else u)
 
     def current_noise_nm(self, rec: Recording) -> float:
         """Current-sensor noise (1 sigma) in N m, from the data: robust second difference of the
