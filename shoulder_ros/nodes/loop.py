@@ -253,29 +253,40 @@ class RateLoop:
 
     def window_stats(self, window_s: float, stall_s: float = 0.010) -> dict[str, float]:
         """Achieved rate, period p50/p99/max (ms), stalls (periods > stall_s), tick CPU % and (when
-        driven) tick lateness p50/p99 (ms) over the last ``window_s`` seconds of wall time."""
+        driven) tick lateness p50/p99 (ms) over the last ``window_s`` seconds of wall time.
+
+        Runs in the loop's own thread (the diagnostics timer) and so delays the next tick: the
+        ring is read as slices (no gather), the window's start found by bisection (the tick times
+        are in order) and each quantile pair taken in one partition (with a gather, a mask and four
+        percentile calls it took 13-21 ms over 10-30 s windows on this VM, a loop stall each time)."""
         n = min(self._n, self.RING, int(1.5 * window_s / self.period_s) + 10)
         if n < 3:
             return {"window_ticks": n}
-        order = np.arange(self._n - n, self._n) % self.RING
-        t = self._ring_t[order]
-        cpu = self._ring_cpu[order]
-        late = self._ring_late[order]
-        keep = t >= time.monotonic() - window_s
-        t, cpu, late = t[keep], cpu[keep], late[keep]
+        t, cpu, late = (self._ring_slice(r, n) for r in (self._ring_t, self._ring_cpu, self._ring_late))
+        i0 = int(np.searchsorted(t, time.monotonic() - window_s, side="left"))
+        t, cpu, late = t[i0:], cpu[i0:], late[i0:]
         if t.size < 3:
             return {"window_ticks": int(t.size)}
         per = np.diff(t)
         span = float(t[-1] - t[0])
+        p50, p99 = np.percentile(per, [50, 99])
         out = {"window_s": span, "window_ticks": int(t.size), "rate_hz": (t.size - 1) / span,
-               "period_p50_ms": 1e3 * float(np.percentile(per, 50)), "period_p99_ms": 1e3 * float(np.percentile(per, 99)),
-               "period_max_ms": 1e3 * float(per.max()), "stalls_over_10ms": int(np.sum(per > stall_s)),
+               "period_p50_ms": 1e3 * float(p50), "period_p99_ms": 1e3 * float(p99),
+               "period_max_ms": 1e3 * float(per.max()), "stalls_over_10ms": int(np.count_nonzero(per > stall_s)),
                "tick_cpu_percent": 100.0 * self._cpu_total(cpu) / span}
         late = late[np.isfinite(late)]
         if late.size:
-            out["lateness_p50_ms"] = 1e3 * float(np.percentile(late, 50))
-            out["lateness_p99_ms"] = 1e3 * float(np.percentile(late, 99))
+            l50, l99 = np.percentile(late, [50, 99])
+            out["lateness_p50_ms"] = 1e3 * float(l50)
+            out["lateness_p99_ms"] = 1e3 * float(l99)
         return out
+
+    def _ring_slice(self, ring: np.ndarray, n: int) -> np.ndarray:
+        """The last ``n`` entries of ``ring`` in order: a view, or two views joined when they wrap."""
+        start = (self._n - n) % self.RING
+        if start + n <= self.RING:
+            return ring[start:start + n]
+        return np.concatenate((ring[start:], ring[:start + n - self.RING]))
 
     @staticmethod
     def _cpu_total(cpu: np.ndarray) -> float:
