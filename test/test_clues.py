@@ -211,6 +211,25 @@ def test_single_axis_position_periodic_force_finds_its_period(amp, period, seed)
     assert top["kind"] == "periodicity", c["sentences"]
     assert top["period"] == pytest.approx(period, rel=0.03)
     assert top["amplitude"] == pytest.approx(amp, rel=0.25)
+    assert not top["constant_speed"]  # point-to-point moves: the speed varies, angle and time differ
+
+
+@pytest.mark.parametrize("period,seed", [(0.01, 3), (0.05, 4)])
+def test_constant_speed_run_says_the_order_is_also_a_time_frequency(period, seed):
+    # back and forth at 0.1 m/s (a triangle reference): a period P in position is the time frequency
+    # 0.1 / P; the clue finds P and says that an excitation at that frequency would look the same
+    def triangle(t):
+        ph = (np.asarray(t) % 4.0) / 4.0
+        return 0.1 * np.where(ph < 0.5, 4 * ph - 1, 3 - 4 * ph)
+
+    law = R.truth_law(mass=40.0, viscous=120.0, coulomb=15.0,
+                      extra=lambda q, v: 20.0 * np.sin(2 * np.pi * np.asarray(q) / period))
+    rec = R.pd_servo(law, 12.0, seed=seed, reference=triangle)
+    top = _top(clues(SingleAxisFamily(SA_MODEL), rec, "inverse_dynamics"))
+    assert top["kind"] == "periodicity" and top["period"] == pytest.approx(period, rel=0.05)
+    assert top["constant_speed"] and top["ambiguous_with_time"]
+    assert top["equivalent_hz"] == pytest.approx(0.1 / period, rel=0.05)
+    assert "in time" in top["sentence"]
 
 
 def test_single_axis_nominal_no_strong_clue():
@@ -290,3 +309,4 @@ def test_improve_names_the_builtin_gain_and_its_clue_goes_away(fx):
     assert res.steps[1]["effect"] == "drive_gain_error", res.verdict
     after = res.steps[1]["clues"]
     assert not [s for s in after["strong"] if s["kind"] == "proportionality"], after["sentences"]
+    assert res.clues is res.diagnoses[-1].clues and res.steps[-1]["clues"] is res.clues

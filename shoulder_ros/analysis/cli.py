@@ -270,7 +270,7 @@ def _improve(args):
     out["first_ranking"] = [c.as_dict() for c in res.diagnoses[0].candidates]
     out["metrics"] = {"before": res.steps[0]["metrics"], "after": res.steps[-1]["metrics"]}
     out["steps"] = res.steps
-    out["clues"] = res.diagnoses[-1].clues  # the final model's (each step's are in steps[i]["clues"])
+    out["clues"] = res.clues  # the final model's (each step's are in steps[i]["clues"])
     out["model"] = res.family.to_config()
     if args.validate:
         val = load_recording(args.validate, parse_remap(args.remap))

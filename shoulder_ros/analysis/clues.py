@@ -689,6 +689,7 @@ def _analyse(tg: _Target, sig: ClueSignals, masks: Mapping[str, Mapping[str, np.
                            "period": p["period"], "score": p["score"], "cycles": p["cycles"],
                            "resolution": p["resolution"],
                            "amplitude": p["amplitude"], "ambiguous_with_time": p["ambiguous_with_time"],
+                           "constant_speed": p["constant_speed"], "equivalent_hz": p["equivalent_hz"],
                            "beyond_smooth": p["beyond_smooth"],
                            "sentence": f"{head}; {what} explains {100 * p['beyond_smooth']:.0f} % beyond a smooth "
                                        f"function of {a} ({100 * p['score']:.0f} % with it; amplitude "

@@ -47,6 +47,10 @@ local fit); the others keep their screened value and the note "screened only".
 A significant candidate whose principal parameter has no influence around its fit (a plateau of
 the screened RSS: a bus voltage the recording never saturates) is present but its value is not
 determined: the parameter's interval is the plateau, with a note.
+
+Clues (``clues.py``): every diagnosis also describes its base model's residual (the channel that
+carries the excess, regime, periodicity, proportionality to the command, spectral lines), in
+``Diagnosis.clues``; ``improve`` keeps them per step (``steps[i]["clues"]``).
 """
 from __future__ import annotations
 
@@ -558,6 +562,11 @@ class ImproveResult:
     def verdict(self) -> str:
         """The final verdict (the last diagnosis)."""
         return self.diagnoses[-1].verdict if self.diagnoses else ""
+
+    @property
+    def clues(self) -> dict:
+        """The final model's clues (the last diagnosis's; each step's are in ``steps[i]["clues"]``)."""
+        return self.diagnoses[-1].clues if self.diagnoses else {}
 
 
 def improve(family: ModelFamily, rec: Recording, mode: str | None = None, *, fit_base: bool = False,
