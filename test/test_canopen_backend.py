@@ -35,6 +35,7 @@ Claims:
 from __future__ import annotations
 
 import json
+import os
 import math
 import struct
 import threading
@@ -403,6 +404,24 @@ def test_fault_stale_sync(rig):
     assert frames and all(f == (CW.QUICK_STOP, 0) for f in frames)
 
 
+def test_close_after_fault_leaves_drives_disabled(rig):
+    """A drive whose quick stop stays in *Quick stop active* (0x605A = 6, written here by SDO) is
+    left *Switch on disabled* by close after a trip (disable voltage, transition 12)."""
+    pair, b, sn = rig()
+    b.configure()
+    b.drives[1].node.sdo[0x605A].raw = 6
+    b.activate()
+    b.write(np.array([1.0, 1.0]), True)
+    assert _wait(lambda: pair.current_a == pytest.approx((1.0, 1.0)), 2.0)
+    sn.bus.send(can.Message(arbitration_id=0x40, is_error_frame=True, is_extended_id=False, data=bytes(8)))
+    assert _wait(lambda: pair.left.state is Cia402State.QUICK_STOP_ACTIVE, 2.0), pair.left.state
+    assert pair.current_a == (0.0, 0.0)
+    b.close()
+    assert _wait(lambda: all(d.state is Cia402State.SWITCH_ON_DISABLED for d in pair.drives), 2.0), \
+        [d.state for d in pair.drives]
+    assert _wait(lambda: all(d.nmt_state == "PRE-OPERATIONAL" for d in pair.drives), 2.0)
+
+
 def test_recover_after_fault_and_refused_while_cause_persists(rig):
     pair, b, sn = _running(rig)
     pair.right.inject_overcurrent(persistent=True)
@@ -539,7 +558,7 @@ def test_recording_through_bus_diagnosed_hidden_payload(rig, tmp_path, capsys):
     truth = nominal.added("payload", {"payload_kg": 1.0})
     truth_path = tmp_path / "truth.yaml"
     truth_path.write_text(__import__("yaml").safe_dump(truth.to_dict()))
-    duration, seed = 20.0, 1
+    duration, seed = float(os.environ.get("CANOPEN_RECORDING_S", "20")), 1
     pair, b, sn = rig(str(truth_path), seed=seed, sync_thread=False)
     b.configure()
     core = DriverCore(truth.robot, b, NO_LINK)

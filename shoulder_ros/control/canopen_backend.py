@@ -33,8 +33,9 @@ Lifecycle (:class:`~shoulder_ros.control.backend.MotorBackend`):
   ``motor_counts_per_rev`` scale, current = torque actual / K_t) is pushed to the reading callback.
 - ``deactivate``: target torque 0 and *quick stop* (0x0002), then *disable voltage* (0x0000) to
   *Switch on disabled*; the drives stay NMT operational (measurements keep coming).
-- ``close``: deactivate when active, *disable voltage* once more, NMT pre-operational, stop the
-  cycle, disconnect: the drives are left disabled.
+- ``close``: deactivate when active, *disable voltage* on the next cycles (also after a fault,
+  instead of quick stop), NMT pre-operational, stop the cycle, disconnect: the drives are left
+  disabled.
 
 Device clock: SYNC k (0-based, counted by the backend that produces it) starts the step that
 acts from ``origin + k * period``; the sample that follows it is stamped ``origin + (k + 1) *
@@ -305,6 +306,7 @@ class CanopenBackend(MotorBackend):
         self._sw_armed = False  # the statusword fault bit trips (once Operation enabled was reached)
         self._hb_armed = False
         self._sm_owns_cw = False  # canopen's state machine writes the controlword (a transition)
+        self._closing = False  # close: disable voltage, also after a fault (not quick stop)
         self._fault: DriveFault | None = None
         self._faults: list[DriveFault] = []
         self._target_pm = [0, 0]
@@ -383,6 +385,7 @@ class CanopenBackend(MotorBackend):
                         self._set_state(d, "SWITCH ON DISABLED")
                     except Exception as exc:  # noqa: BLE001 - best effort: the drive is told below anyway
                         logger.warning("canopen close: node %d: %s", d.id, exc)
+            self._closing = True
             self._pass_cycles(3)  # the disable-voltage RPDOs go out with SYNCs
             self._armed = self._hb_armed = self._sw_armed = False
             for d in self.drives:
@@ -486,6 +489,7 @@ class CanopenBackend(MotorBackend):
             out[p + "cia402_state"] = self.drive_state(d.index)
             out[p + "tpdo_missed"] = str(d.missed)
             if d.scaling is not None:
+                out[p + "velocity_rad_s"] = f"{d.scaling.velocity_rad_s(d.velocity):.6g}"  # 0x606C
                 out[p + "rated_torque_nm"] = f"{d.scaling.rated_torque_nm:g}"
                 out[p + "counts_per_rev"] = f"{d.scaling.counts_per_rev:g}"
         f = self._fault
@@ -725,16 +729,19 @@ class CanopenBackend(MotorBackend):
                     d.missing_since = None
         try:
             with self._tx_lock:
-                if self._fault is not None:
+                if self._closing:
+                    self._target_pm = [0, 0]
+                    self._controlword = [CW.DISABLE_VOLTAGE, CW.DISABLE_VOLTAGE]
+                elif self._fault is not None:
                     self._target_pm = [0, 0]
                     self._controlword = [CW.QUICK_STOP, CW.QUICK_STOP]
                 for d in self.drives:
                     if d.rpdo is None:
                         continue
-                    if not self._sm_owns_cw or self._fault is not None:
+                    if not self._sm_owns_cw or self._fault is not None or self._closing:
                         d.rpdo[0x6040].raw = self._controlword[d.index]
                     d.rpdo[0x6071].raw = self._target_pm[d.index]
-                    if self._armed or self._fault is not None:
+                    if self._armed or self._fault is not None or self._closing:
                         d.rpdo.transmit()
                 if self._origin_ns is None:
                     self._origin_ns = self._time_ns()
