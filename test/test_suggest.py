@@ -211,6 +211,18 @@ def test_shoulder_motor_drag_found(tmp_path, seed, c):
     t = _terms(sug)
     assert set(t) == {("drag", "motors")}, sug.law_text()  # one law on both drives
     assert t["drag", "motors"].coef == pytest.approx(-c, rel=0.05)
+    # the written effect imports and gives the truth's torque on both motor shafts
+    from shoulder_ros.model.effects import load_effect_file
+    from shoulder_ros.model.parameters import load_robot_parameters
+
+    (eff,) = load_effect_file(write_effect(sug, str(tmp_path / "law.py")))
+    specs = eff.param_specs(load_robot_parameters())
+    assert eff.has_torque and [s.neutral for s in specs] == [0.0] and specs[0].lower < 0 < specs[0].upper
+    sig = {f"{j}/{x}": 0.0 for j in ("shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left")
+           for x in ("position", "velocity", "effort")}
+    sig.update({"motor_right/velocity": 3.0, "motor_left/velocity": -5.0})
+    tau = eff.generalized_torque(0.0, sig, {specs[0].name: -c})
+    np.testing.assert_allclose(tau, (0.0, 0.0, -c * 9.0, c * 25.0), rtol=1e-12)
 
 
 @pytest.mark.parametrize("seed,k,amp,phase", [(2, 10, 0.37, 0.6), (3, 8, 0.21, -1.9)])
@@ -291,8 +303,9 @@ def test_shoulder_cogging_reads_as_motor_harmonics(tmp_path):
         assert t["cos", m].coef == pytest.approx(-amp * math.sin(ph), rel=0.05)
 
 
-def test_shoulder_nominal_nothing_proposed():
-    sug = suggest(_nominal(), _shoulder_rec([], 2))
+@pytest.mark.parametrize("seed", [2, 7])
+def test_shoulder_nominal_nothing_proposed(seed):
+    sug = suggest(_nominal(), _shoulder_rec([], seed))
     assert not sug.significant and sug.terms == [], sug.verdict
 
 
