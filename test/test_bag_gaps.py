@@ -61,3 +61,19 @@ def test_sparse_stamps_put_on_the_device_period(tmp_path):
     # a uniform 1 ms topic keeps its median period
     rec2 = recording_from_bag(_write(tmp_path / "dense", range(500)), topics=("joint_states", "motor_driver/applied"))
     assert abs(rec2.meta["grid_period_s"] - 1e-3) < 1e-12 and not rec2.meta["bad_spans"]
+
+
+def test_gap_ending_at_a_sample_that_never_arrived_snaps_to_the_grid(tmp_path):
+    """A one-period gap whose end, the device's next step, is missing from the bag (the driver never
+    had it): its end snaps to the grid point, so the span holds no grid sample."""
+    ks = [k for k in range(2000) if k % 10 != 5]  # every sample k = 10 i + 5 missing
+    gap_ks = list(range(4, 1990, 10))  # gaps from k = 10 i + 4 to the missing 10 i + 5
+    text = ";".join(f"{(ORIGIN_NS + k * 1_000_000) * 1e-9:.9f}:{(ORIGIN_NS + (k + 1) * 1_000_000) * 1e-9:.9f}"
+                    ":dropped_steps:2" for k in gap_ks)
+    rec = recording_from_bag(_write(tmp_path / "missing", ks, text), topics=("joint_states", "motor_driver/applied"))
+    assert abs(rec.meta["grid_period_s"] - 1e-3) < 1e-12
+    spans = [s for s in rec.meta["bad_spans"] if "dropped" in s[2]]
+    assert len(spans) == len(gap_ks)
+    t = rec.t
+    assert not any(((t > a) & (t < b)).any() for a, b, _r in spans)
+

@@ -642,7 +642,10 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     for t, tab in tables.items():
         spans += _stamp_spans(t, tab["time_ns"], period_ns, t0)
     t_end = float(grid_s[-1])
-    gaps, meta["diagnostics"] = _device_gaps(Path(path), remap, int(t0), int(grid_ns[-1]), np.unique(tb))
+    # snap targets: the samples received and the grid (a gap's end is the device's next step, whose
+    # sample may never have reached the bag)
+    gaps, meta["diagnostics"] = _device_gaps(Path(path), remap, int(t0), int(grid_ns[-1]),
+                                             np.unique(np.concatenate([tb, t0 + grid_ns])))
     spans += gaps
     meta["bad_spans"] = sorted((max(0.0, a), min(t_end, b), r) for a, b, r in spans if b >= 0.0 and a <= t_end)
     return Recording(grid_s, channels, source=str(path), meta=meta)
