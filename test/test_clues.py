@@ -89,6 +89,19 @@ def test_link_periodic_over_one_cycle_is_not_claimed_as_an_order(fx):
     assert not [s for s in c["strong"] if s["kind"] == "periodicity" and s["axis"] == "pitch"], c["sentences"]
 
 
+@pytest.mark.parametrize("amp,seed", [(0.01, 2), (0.004, 5)])
+def test_motor_cogging_points_at_the_motor_angle_and_its_order(fx, amp, seed):
+    # cogging 6 per motor revolution on both motors (a built-in exists; the clue must say it)
+    c, _ = _shoulder_clues([E.write_motor_cogging(fx / f"cogging_{seed}.py", amp, 6, 0.7)], seed)
+    top = _top(c)
+    assert top["kind"] == "periodicity" and top["order"] == 6 and top["axis"].startswith("motor_"), c["sentences"]
+    for m in ("motor_right", "motor_left"):  # each motor's own torque against its own angle: the amplitude
+        own = [s for s in c["strong"] if s["kind"] == "periodicity" and s["target"] == f"{m} torque"
+               and s["axis"] == m]
+        assert own and own[0]["order"] == 6, c["sentences"]
+        assert own[0]["amplitude"] == pytest.approx(amp, rel=0.2)
+
+
 @pytest.mark.parametrize("motor,gain,seed", [("motor_right", 0.92, 2), ("motor_left", 1.2, 5)])
 def test_gain_error_on_one_motor_points_at_that_motor_and_the_command(fx, motor, gain, seed):
     f = E.write_drive_gain(fx / f"gain_{motor}.py", gain, (motor,))
