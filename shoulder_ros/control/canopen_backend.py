@@ -697,10 +697,12 @@ class CanopenBackend(MotorBackend):
                 self._cycle()
             except Exception as exc:  # noqa: BLE001 - never let the cycle die silently
                 self._trip(DriveFault("bus_error", None, None, f"cycle: {type(exc).__name__}: {exc}", time.monotonic()))
+            # the next point of the period grid at least half a period ahead: a late SYNC is not
+            # followed by a burst (a drive needs the cycle to answer), the grid points passed are skipped
             next_t += period
-            now = time.monotonic()
-            if now - next_t > period:  # far behind (a stall): restart the schedule, no burst of SYNCs
-                next_t = now
+            ahead = time.monotonic() + 0.5 * period
+            if next_t < ahead:
+                next_t += math.ceil((ahead - next_t) / period) * period
 
     def _cycle(self) -> None:
         import can
