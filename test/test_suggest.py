@@ -79,6 +79,21 @@ def test_axis_one_direction_stribeck_found(seed, fs, vst):
     assert term.feature.vs == pytest.approx(vst, rel=0.15)
 
 
+@pytest.mark.parametrize("seed,amp,period,phase", [(3, 4.0, 0.0137, 0.4), (5, 2.5, 0.031, -1.2)])
+def test_axis_position_ripple_of_unknown_period_found(seed, amp, period, phase):
+    # a prismatic axis: no revolution to count harmonics in, the period is scanned
+    rng = np.random.default_rng(100 + seed)
+    law = R.truth_law(mass=float(rng.uniform(40, 80)), viscous=float(rng.uniform(100, 250)),
+                      coulomb=float(rng.uniform(8, 16)), offset=float(rng.uniform(-3, 3)), cogging=(amp, period, phase))
+    sug = suggest(_axis_family(), R.pd_servo(law, 20.0, seed=seed), fit_base=True)
+    t = _terms(sug)
+    assert set(t) == {("sin", "axis"), ("cos", "axis")}, sug.law_text()
+    assert 2 * math.pi / t["sin", "axis"].feature.k == pytest.approx(period, rel=0.005)
+    a, b = t["sin", "axis"].coef, t["cos", "axis"].coef  # A sin(2 pi q / P + phase)
+    assert math.hypot(a, b) == pytest.approx(amp, rel=0.05)
+    assert math.atan2(b, a) == pytest.approx(phase, abs=0.05)
+
+
 def test_axis_position_spring_found_and_fitted_by_improve(tmp_path):
     k = 310.0
     rec = R.pd_servo(_axis_law(lambda q, v: k * np.asarray(q), 4), 15.0, seed=4)

@@ -31,7 +31,8 @@ for a single axis, nearly the family's sign(v)):
 - ``stribeck(v_s)`` exp(-|v|/v_s) sigma(v) and its direction parts, v_s on a geometric grid over
   the site's rate range, refined after selection (one-dimensional least squares per term);
 - ``sin(k q)``/``cos(k q)``: harmonics of a motor angle (k = 1..12 per motor revolution) and of a
-  joint angle (k = 1..24 per link revolution; single rotary axis 1..24);
+  joint angle (k = 1..24 per link revolution; single rotary axis 1..24); a prismatic axis's
+  period is scanned (:func:`_scan_period`) and the best sin/cos pair added when it explains 2 %;
 - ``spring`` q (joints, single axis); ``command`` u (motors: a torque-constant error; single
   axis only with the inertia fixed, else it scales every force alike); ``load_friction``
   |u| sigma(v) (friction growing with the transmitted load).
@@ -727,6 +728,54 @@ def _refine_stribeck(data: ResidualData, feats: list[Feature], S: list[int], row
     return feats, Xs
 
 
+SCAN_MIN_SHARE = 0.02  # a scanned period must explain this share of the residual to enter the library
+
+
+def _scan_period(data: ResidualData, site: str, rows: np.ndarray, y: np.ndarray,
+                 project: Callable[[np.ndarray], np.ndarray]) -> float | None:
+    """Wavenumber k (rad per unit of q) of the sin/cos pair that explains most of the residual,
+    scanned from two periods over the stroke up to the highest one the band filter passes at the
+    typical speed (95th percentile |v|), spaced so that neighbours drift by an eighth of a period
+    over the stroke, then refined; None when the best explains less than ``SCAN_MIN_SHARE``."""
+    q, v, _u = data.sites[site]
+    span = float(np.ptp(q[rows]))
+    v95 = float(np.percentile(np.abs(v[rows]), 95))
+    if span <= 0 or v95 <= 0:
+        return None
+    fc = 2.0 / (data.guard * data.dt)  # the band filter's cut-off (guard = two filter lengths)
+    kmin, kmax = 2.0 * 2 * math.pi / span, 2 * math.pi * 0.5 * fc / v95
+    dk = math.pi / (4.0 * span)
+    if kmax <= kmin:
+        return None
+    ks = np.arange(kmin, kmax, dk)[:800]
+    yy = float(y @ y)
+    if yy <= 0:
+        return None
+
+    def gain(k: float) -> float:
+        Z = project(_columns(data, [Feature("sin", site, k=k), Feature("cos", site, k=k)], rows))
+        beta, *_ = np.linalg.lstsq(Z, y, rcond=None)
+        e = y - Z @ beta
+        return 1.0 - float(e @ e) / yy
+
+    g = np.empty(len(ks))
+    for a in range(0, len(ks), 64):  # in batches: one filter call per batch of pairs
+        kb = ks[a:a + 64]
+        Z = project(_columns(data, [Feature(kd, site, k=float(k)) for k in kb for kd in ("sin", "cos")], rows))
+        S_, C_ = Z[:, 0::2], Z[:, 1::2]
+        bs, bc = S_.T @ y, C_.T @ y
+        gss, gcc, gsc = np.einsum("ij,ij->j", S_, S_), np.einsum("ij,ij->j", C_, C_), np.einsum("ij,ij->j", S_, C_)
+        det = gss * gcc - gsc ** 2
+        ok = det > 1e-12 * np.maximum(gss * gcc, 1e-300)
+        g[a:a + len(kb)] = np.where(ok, (gcc * bs ** 2 - 2 * gsc * bs * bc + gss * bc ** 2)
+                                    / np.where(ok, det, 1.0), 0.0) / yy
+    j = int(np.argmax(g))
+    res = minimize_scalar(lambda k: -gain(k), bounds=(ks[j] - dk, ks[j] + dk), method="bounded",
+                          options={"xatol": 1e-4 * dk})
+    k_best, g_best = (float(res.x), -float(res.fun)) if -res.fun > g[j] else (float(ks[j]), float(g[j]))
+    return k_best if g_best >= SCAN_MIN_SHARE else None
+
+
 def _nuisance(family: ModelFamily, rec: Recording, data: ResidualData, free) -> list[np.ndarray]:
     """d residual / d theta (C, N) of each free parameter of the fitted base model (central
     differences, step 1e-3 of the value, at least 1e-6 of the bound range: a parameter at a bound,
@@ -790,6 +839,17 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
         project = lambda Z: Z - Q @ (Q.T @ Z)  # noqa: E731
         y = project(y)
         X = project(X)
+    for site, rot in data.rotary.items():  # a position-periodic law of unknown period (prismatic axis)
+        if rot or data.family == "shoulder":
+            continue
+        k = _scan_period(data, site, rows, y, project)
+        if k is not None:
+            extra = [Feature("sin", site, k=k), Feature("cos", site, k=k)]
+            Xe = _columns(data, extra, rows)
+            raw_scale = np.concatenate([raw_scale, np.sqrt(np.mean(Xe ** 2, axis=0))])
+            X = np.column_stack([X, project(Xe)])
+            feats = feats + extra
+            notes.append(f"{site}: a position period of {2 * math.pi / k:.5g} found by a scan of the residual")
     scale = np.sqrt(np.mean(X ** 2, axis=0))
     # a feature the model's own free parameters already span (its projected norm below
     # DUPLICATE_SHARE of its own) is that model effect again, not a new term
