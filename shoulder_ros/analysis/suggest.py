@@ -37,14 +37,21 @@ for a single axis, nearly the family's sign(v)):
   axis only with the inertia fixed, else it scales every force alike); ``load_friction``
   |u| sigma(v) (friction growing with the transmitted load).
 
-Selection (:func:`sparse_fit`): columns standardised; greedy forward selection (orthogonal least
-squares, the column that lowers the residual sum of squares most; exactly collinear columns are
-skipped) up to ``max_terms``. For each of K = 8 contiguous time folds (``significance.fold_ids``)
+Selection (:func:`sparse_fit`): columns standardised; greedy forward selection (the group of
+columns that lowers the residual sum of squares most; a group is one column, a harmonic's sin/cos
+pair or a joint spring with its rest angle; a column 99.9 % explained by the selected ones is
+skipped), each size improved by single exchanges (drop one group, add the best other) so that
+two motor-side terms can replace a joint-side first pick, up to ``max_terms``. A feature the
+base model's free parameters already span (under ``fit_base`` their sensitivities are projected
+out of the regression) is left out. For each of K = 8 contiguous time folds (``significance.fold_ids``)
 the path is recomputed on the other folds (a guard band of two filter lengths either side left
 out) and scored on the fold. The number of terms is the smallest within one standard error of the
-best held-out score (the one-standard-error rule). The law is proposed when its held-out gain
-over "no law" (1 - RSS_cv / RSS_cv(0)) is at least ``min_gain`` and it improves at least 7 of the
-8 folds (sign test p <= 0.05); otherwise "nothing significant". Coefficient uncertainties are the
+best held-out score (the one-standard-error rule), each further term worth ``MIN_TERM_GAIN``.
+The law is proposed when its held-out gain
+over "no law" (1 - RSS_cv / RSS_cv(0)) is at least ``min_gain`` and it improves the informative
+folds (those where the held-out error changes and the law acts, as in
+:func:`shoulder_ros.analysis.significance.compare_cv`; at least 5) with sign test p <= 0.05;
+otherwise "nothing significant". Coefficient uncertainties are the
 fold jackknife (autocorrelated samples make the ordinary least-squares errors too small).
 
 The proposed law is written as a user-effect file (:func:`effect_source`) for the family it came
@@ -58,7 +65,7 @@ from __future__ import annotations
 import math
 import textwrap
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -599,23 +606,19 @@ def sparse_fit(X: np.ndarray, y: np.ndarray, folds: np.ndarray, guard_rows: list
     del Xo, yo
     G, bvec, rr = Gf.sum(0), bf.sum(0), float(rf.sum())
     fold_rss = np.full((K, max_terms + 1), np.nan)
-    betas_by_fold: list[list[tuple[list[int], np.ndarray]]] = []
     for f in range(K):
         gr = guard_rows[f] & (folds != f)
         Gg, bg, rg = X[gr].T @ X[gr], X[gr].T @ y[gr], float(y[gr] @ y[gr])
         Gt, bt = G - Gf[f] - Gg, bvec - bf[f] - bg
         path = _path(Gt, bt, rf.sum() - rf[f] - rg, groups, max_terms)
         fold_rss[f, 0] = rf[f]
-        fb = []
         for kk, Sg in enumerate(path, start=1):
             S = _cols(groups, Sg)
             beta = _solve(Gt, bt, S)
             fold_rss[f, kk] = _rss(Gf[f], bf[f], rf[f], S, beta)
-            fb.append((S, beta))
         # a path that stopped early keeps its last model
         for kk in range(len(path) + 1, max_terms + 1):
             fold_rss[f, kk] = fold_rss[f, kk - 1]
-        betas_by_fold.append(fb)
     cv = fold_rss.sum(0)
     best = int(np.nanargmin(cv))
     diff = fold_rss - fold_rss[:, [best]]
