@@ -245,13 +245,22 @@ def test_shoulder_link_ripple_found(tmp_path, seed, k, amp, phase):
     # periodic in the pitch angle, k per link revolution, on pitch only
     f = _truth_effect(tmp_path / "ripple.py", "truth_ripple",
                       f"return ({amp!r} * math.sin({k} * s['shoulder_pitch/position'] + {phase!r}), 0.0, 0.0, 0.0)\n")
-    sug = suggest(_nominal(), _shoulder_rec([f], seed))
+    rec = _shoulder_rec([f], seed)
+    sug = suggest(_nominal(), rec)
     t = _terms(sug)
     assert set(t) == {("sin", "shoulder_pitch"), ("cos", "shoulder_pitch")}, sug.law_text()
     assert t["sin", "shoulder_pitch"].feature.k == k
     a, b = t["sin", "shoulder_pitch"].coef, t["cos", "shoulder_pitch"].coef
     assert math.hypot(a, b) == pytest.approx(amp, rel=0.05)
     assert math.atan2(b, a) == pytest.approx(phase, abs=0.05)
+    # with the proposed law in the model (a user torque effect, evaluated on the measured signals
+    # in the residual) nothing more is proposed
+    fam = load_family("nominal", extra_effects=[write_effect(sug, str(tmp_path / "law.py"))])
+    lib = fam.library()["suggested_law"]
+    with_law = fam.with_effects({**fam.effects(), "suggested_law": lib.defaults()})
+    again = suggest(with_law, rec)
+    assert not again.significant, again.law_text()
+    assert max(again.residual_rms.values()) < 0.15 * max(sug.residual_rms.values())
 
 
 @pytest.mark.parametrize("seed,fc,fs,vst", [(2, 0.011, 0.017, 1.7), (5, 0.007, 0.021, 2.6)])
