@@ -1057,8 +1057,8 @@ def run_cli(args: Any, setup: Callable[[Any], tuple], write_json: Callable[[str 
         if sug.terms:
             write_effect(sug, args.out, args.name)
             out["effect_file"] = str(args.out)
-            print(f"user effect {args.name!r} written to {args.out}: shoulder-analyze improve DATA --model "
-                  f"{args.model}{' --fit' if args.fit else ''} --effect {args.out}")
+            print(f"user effect {args.name!r} written to {args.out}; fit it with: shoulder-analyze improve "
+                  f"{args.data} --model {args.model}{' --fit' if args.fit else ''} --effect {args.out}")
         else:
             print(f"no effect file written ({args.out}): nothing significant to propose")
     write_json(args.json, out)
