@@ -17,6 +17,8 @@ Measured over ``--seconds`` after ``--warmup-s``:
   measurement that reflects it (``commands_unmeasured``: that sample never came, merged or lost);
 - ``latency_sync_to_reading_*``: a SYNC's send time to its sample's arrival (bus -> drive -> plant
   step -> 4 TPDOs -> master -> delivery thread);
+- ``process_cpu_ms_per_sync``: the process's CPU per cycle (everything above shares one GIL: when it
+  exceeds the period the SYNC rate drops below ``--rate-hz``, the schedule skipping grid points);
 - anchor, measured in the same run: ``anchor_round_trip_*``, a raw python-can virtual-bus round trip
   (one bus sends a frame every period, a second bus's Notifier answers each, the first receives the
   answer), the floor of one bus exchange between two threads in this process.
@@ -181,9 +183,11 @@ def run_loop(seconds: float, warmup_s: float, rate_hz: float, seed: int = 1) -> 
     t_start = time.monotonic()
     time.sleep(warmup_s)
     t0 = time.monotonic()
+    c0 = time.process_time()
     n_sync0 = len(syncs)
     time.sleep(seconds)
     t1 = time.monotonic()
+    c1 = time.process_time()
     n_sync1 = len(syncs)
     status = backend.status()
     state = backend.state
@@ -214,6 +218,9 @@ def run_loop(seconds: float, warmup_s: float, rate_hz: float, seed: int = 1) -> 
            "reading_rate_hz": len(reads) / (t1 - t0), "readings_per_sync": len(reads) / max(1, n_sync1 - n_sync0),
            "commands": len([1 for t_w, _ in writes if t0 <= t_w < t1]), "commands_unmeasured": unmeasured,
            "late_syncs_beyond_timeout": int(status.get("canopen_late_syncs", 0)),
+           # CPU of the whole process (master, both drives and the plant, controller, the recording bus)
+           "process_cpu_ms_per_sync": (c1 - c0) * 1e3 / max(1, n_sync1 - n_sync0),
+           "process_cpu_share": (c1 - c0) / (t1 - t0),
            "tpdo_missed": {k: v for k, v in status.items() if k.endswith("tpdo_missed")}}
     out.update(_stats(intervals, prefix="sync_interval_"))
     out.update(_stats(np.abs(intervals - period), prefix="jitter_"))
@@ -261,7 +268,8 @@ def main(argv=None) -> int:
                       "loadavg_start": load0, "loadavg_end": load1}
         print(f"[{name}] SYNC {loop['sync_rate_hz']:.1f} Hz, interval p50 {loop['sync_interval_p50_ms']:.3f} p99 "
               f"{loop['sync_interval_p99_ms']:.3f} max {loop['sync_interval_max_ms']:.2f} ms; jitter p99 "
-              f"{loop['jitter_p99_ms']:.3f} ms; readings {loop['readings_per_sync']:.3f}/SYNC")
+              f"{loop['jitter_p99_ms']:.3f} ms; readings {loop['readings_per_sync']:.3f}/SYNC; process CPU "
+              f"{loop['process_cpu_ms_per_sync']:.3f} ms/SYNC ({loop['process_cpu_share']:.2f} cores)")
         print(f"[{name}] command -> measurement p50 {loop['latency_command_to_measurement_p50_ms']:.3f} p99 "
               f"{loop['latency_command_to_measurement_p99_ms']:.3f} ms ({loop['commands_unmeasured']} of "
               f"{loop['commands']} unmeasured); SYNC -> reading p50 {loop['latency_sync_to_reading_p50_ms']:.3f} ms; "
