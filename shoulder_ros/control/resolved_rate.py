@@ -13,6 +13,15 @@ the smallest singular value falls below ``sigma_threshold`` the solution is damp
 Joint limits: rates are capped at ``max_joint_rate_rad_s`` (keeping direction), the integrated target
 is clamped to +-(limit - margin), and a joint at its bound whose solved rate points outward is frozen
 and the remaining joint re-solved alone, so the tip keeps sliding along the reachable direction.
+
+Starved schedules: :class:`TeleopIntegrator` is the teleop session a node runs at a fixed tick
+period P (s) on its own receiving clock. A twist is in force from its publication (receive time
+minus its stamp's age, when stamped) until ``twist_timeout_s`` later, or until a zero twist
+arrives; a twist already older than the timeout is refused. Each tick integrates one nominal period
+P only from a credit of in-force wall time (capped at 2 P, starting at one P), so late ticks, a
+burst of queued ticks or a stall never integrate more than the twist was in force plus one P, and a
+lost stop message ends the motion at the timeout. The session starts from the measured posture
+only when that posture is fresher than ``state_timeout_s``.
 """
 from __future__ import annotations
 
@@ -23,7 +32,7 @@ import numpy as np
 
 from shoulder_ros.model.kinematics import joint_jacobian
 
-__all__ = ["RateSolution", "damped_least_squares", "ResolvedRateController"]
+__all__ = ["RateSolution", "damped_least_squares", "ResolvedRateController", "TeleopCommand", "TeleopIntegrator"]
 
 
 @dataclass(frozen=True)
@@ -99,3 +108,109 @@ class ResolvedRateController:
             limited = True
             qd = (clipped - q) / dt_s if dt_s > 0 else np.zeros(2)
         return RateSolution(clipped, qd, smin, lam, limited)
+
+
+@dataclass(frozen=True)
+class TeleopCommand:
+    """What a teleop tick asks the node to publish on ``joint_command``."""
+
+    position_rad: np.ndarray  # joint target [pitch, yaw]
+    velocity_rad_s: np.ndarray  # the target's mean rate over the nominal period (zero for a hold)
+    hold: bool  # the session ended: hold the last target, no rate feed-forward
+    limited: bool  # a joint was frozen at a limit or the rate capped
+
+
+class TeleopIntegrator:
+    """A resolved-rate teleop session on a starved schedule; see the module docstring.
+
+    All times are on the receiving node's clock (s, e.g. ``time.monotonic()``). ``on_state`` takes
+    the measured posture, ``on_twist`` a tip velocity (m/s) with the age of its stamp (s, 0 when
+    unstamped), ``tick`` returns the command to publish or None (publish nothing).
+    """
+
+    def __init__(self, rr: ResolvedRateController, period_s: float, *, twist_timeout_s: float = 0.3,
+                 state_timeout_s: float = 0.1) -> None:
+        if not (period_s > 0.0 and twist_timeout_s > 0.0 and state_timeout_s > 0.0):
+            raise ValueError("period_s, twist_timeout_s and state_timeout_s must be positive")
+        self.rr = rr
+        self.period_s = float(period_s)
+        self.twist_timeout_s = float(twist_timeout_s)
+        self.state_timeout_s = float(state_timeout_s)
+        self.max_credit_s = 2.0 * self.period_s
+        self.q: np.ndarray | None = None
+        self.state_t = -math.inf
+        self.twist = np.zeros(3)
+        self.force_from = math.inf  # in-force window of the current twist session (receiving clock)
+        self.force_until = -math.inf
+        self.stop_stamp = -math.inf  # publication of the last zero twist (receiving clock)
+        self.target: np.ndarray | None = None
+        self._credit = 0.0
+        self._acc_t = -math.inf  # wall time up to which the in-force time is credited
+        self.refused_old = 0  # twists older than the timeout on arrival, or than the last stop
+        self.stale_state_starts = 0  # ticks that could not start: the measured posture too old
+        self.limited_steps = 0
+        self.integrated_s = 0.0  # motion time integrated (s, all sessions)
+
+    def on_state(self, t_s: float, q_rad: np.ndarray) -> None:
+        """Measured posture [pitch, yaw] (rad) received at ``t_s``."""
+        self.q = np.asarray(q_rad, dtype=float).copy()
+        self.state_t = float(t_s)
+
+    def on_twist(self, t_s: float, v_m_s: np.ndarray, age_s: float = 0.0) -> bool:
+        """A tip velocity received at ``t_s``, published ``age_s`` earlier; False when refused."""
+        v = np.asarray(v_m_s, dtype=float)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            return False
+        age = max(0.0, float(age_s)) if math.isfinite(age_s) else math.inf
+        start = t_s - age
+        if not np.any(v):  # stop now
+            self.twist = np.zeros(3)
+            self.force_until = min(self.force_until, t_s)
+            self.stop_stamp = max(self.stop_stamp, start)
+            return True
+        if age > self.twist_timeout_s or start < self.stop_stamp:  # too old, or published before a stop
+            self.refused_old += 1
+            return False
+        if start > self.force_until:  # a gap: a new in-force span begins
+            self.force_from = start
+        self.force_until = max(self.force_until, start + self.twist_timeout_s)
+        self.twist = v.copy()
+        return True
+
+    def in_force(self, t_s: float) -> bool:
+        """Whether a non-zero twist is in force at ``t_s``."""
+        return bool(np.any(self.twist)) and self.force_from <= t_s < self.force_until
+
+    def _accrue(self, t_s: float) -> None:
+        lo, hi = max(self._acc_t, self.force_from), min(t_s, self.force_until)
+        if hi > lo:
+            self._credit = min(self.max_credit_s, self._credit + (hi - lo))
+        self._acc_t = max(self._acc_t, t_s)
+
+    def tick(self, t_s: float) -> TeleopCommand | None:
+        """The command at tick time ``t_s``: a move, one hold when the session ends, else None."""
+        if not self.in_force(t_s):
+            if self.target is None:
+                return None
+            hold, self.target = self.target, None  # the session ended: hold where it is, once
+            return TeleopCommand(hold.copy(), np.zeros(2), True, False)
+        if self.target is None:  # (re)start from the measured posture, only a fresh one
+            if self.q is None or t_s - self.state_t > self.state_timeout_s:
+                self.stale_state_starts += 1
+                return None
+            self.target = self.q.copy()
+            self._credit = self.period_s  # the one-step slack
+            self._acc_t = self.force_from  # in-force time before this tick counts (capped at 2 P)
+        self._accrue(t_s)
+        dt = min(self.period_s, self._credit)
+        self._credit -= dt
+        prev = self.target
+        if dt <= 0.0:
+            return TeleopCommand(prev.copy(), np.zeros(2), False, False)
+        sol = self.rr.step(prev, self.twist, dt)
+        self.target = sol.target_rad
+        self.integrated_s += dt
+        if sol.limited:
+            self.limited_steps += 1
+        return TeleopCommand(sol.target_rad.copy(), (sol.target_rad - np.clip(prev, -self.rr.bound_rad, self.rr.bound_rad))
+                             / self.period_s, False, sol.limited)

@@ -11,10 +11,14 @@ Publishes, for each ``joint_states`` (at most ``max_rate_hz``):
 
 Teleop: ``teleop/twist`` (TwistStamped, linear part, m/s, base frame) is turned into joint targets
 by :class:`shoulder_ros.control.resolved_rate.ResolvedRateController` at ``teleop_rate_hz`` and
-published on ``joint_command`` (position = integrated target, velocity = joint rate). The target
-starts from the measured posture when teleop (re)starts; when the twist becomes zero or older
-than ``twist_timeout_s`` one hold command (last target, zero rate) is sent and then nothing, so an
-idle teleop does not override other ``joint_command`` sources.
+published on ``joint_command`` (position = integrated target, velocity = joint rate). The session
+is :class:`shoulder_ros.control.resolved_rate.TeleopIntegrator` on this node's monotonic clock: the
+target starts from the measured posture when teleop (re)starts, only if ``joint_states`` arrived
+within ``state_timeout_s``; a twist is in force for ``twist_timeout_s`` from its publication (its
+header stamp, when set, against this node's clock; one already older is refused) or until a zero
+twist; a tick integrates one period only from in-force time (late ticks, bursts and stalls never
+add motion). When the twist becomes zero or stale one hold command (last target, zero rate) is
+sent and then nothing, so an idle teleop does not override other ``joint_command`` sources.
 
 Queries at arbitrary configurations (ament_python cannot generate .srv types, so this uses standard
 messages): publish a JointState on ``kinematics/query`` with names shoulder_pitch, shoulder_yaw and
@@ -38,7 +42,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from shoulder_ros.control.pose import QUERY_FIELDS, link_quaternion, query_record
-from shoulder_ros.control.resolved_rate import ResolvedRateController
+from shoulder_ros.control.resolved_rate import ResolvedRateController, TeleopIntegrator
 from shoulder_ros.model.kinematics import motor_jacobian, rotation_matrix, tip_position, tip_velocity
 from shoulder_ros.model.parameters import load_robot_parameters
 
@@ -58,6 +62,7 @@ DEFAULTS: dict[str, Any] = {
     "max_rate_hz": 200.0,
     "teleop_rate_hz": 100.0,
     "twist_timeout_s": 0.3,
+    "state_timeout_s": 0.25,
     "max_joint_rate_rad_s": 1.5,
     "limit_margin_deg": 3.0,
     "diagnostics_period_s": 1.0,
@@ -88,10 +93,9 @@ class Kinematics(Node):
         self.q: np.ndarray | None = None
         self.qd = np.zeros(2)
         self._last_pub = -math.inf
-        self._twist = np.zeros(3)
-        self._twist_t = -math.inf
-        self.teleop_target: np.ndarray | None = None
-        self.teleop_limited = 0
+        self._twist_t = -math.inf  # arrival of the last twist (monotonic s)
+        self.teleop = TeleopIntegrator(self.rr, 1.0 / p["teleop_rate_hz"], twist_timeout_s=p["twist_timeout_s"],
+                                       state_timeout_s=p["state_timeout_s"])
         self.queries = 0
         self.bad_queries = 0
         self.create_timer(1.0 / p["teleop_rate_hz"], self._teleop_tick)
@@ -107,6 +111,7 @@ class Kinematics(Node):
             return
         self.q, self.qd = q, qd
         now = time.monotonic()
+        self.teleop.on_state(now, q)
         if now - self._last_pub < 1.0 / self.params["max_rate_hz"]:
             return
         self._last_pub = now
@@ -135,27 +140,34 @@ class Kinematics(Node):
         self.pub_jac.publish(jm)
 
     # --- teleop ---------------------------------------------------------------------------------
+    @property
+    def teleop_target(self) -> np.ndarray | None:
+        """The integrated teleop target [pitch, yaw] (rad); None when no session runs."""
+        return self.teleop.target
+
+    @property
+    def teleop_limited(self) -> int:
+        return self.teleop.limited_steps
+
     def _on_twist(self, msg: TwistStamped) -> None:
         v = np.array([msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z], dtype=float)
         if not np.all(np.isfinite(v)):
             self._warn.warn("refused teleop/twist with NaN/inf")
             return
-        self._twist, self._twist_t = v, time.monotonic()
+        now = time.monotonic()
+        st = msg.header.stamp
+        age = 0.0
+        if st.sec or st.nanosec:  # stamped: its age on this node's clock
+            age = (self.get_clock().now().nanoseconds - (st.sec * 1_000_000_000 + st.nanosec)) * 1e-9
+        if not self.teleop.on_twist(now, v, age):
+            self._warn.warn(f"refused teleop/twist stamped {age:.3f} s ago (timeout {self.params['twist_timeout_s']} s)")
+            return
+        self._twist_t = now
 
     def _teleop_tick(self) -> None:
-        fresh = time.monotonic() - self._twist_t <= self.params["twist_timeout_s"]
-        if not fresh or self.q is None or not np.any(self._twist):  # a zero twist commands nothing
-            if self.teleop_target is not None:  # teleop just stopped: hold there, no rate feed-forward
-                self._publish_target(self.teleop_target, np.zeros(2))
-            self.teleop_target = None  # restart from the measured posture next time
-            return
-        if self.teleop_target is None:
-            self.teleop_target = self.q.copy()
-        sol = self.rr.step(self.teleop_target, self._twist, 1.0 / self.params["teleop_rate_hz"])
-        self.teleop_target = sol.target_rad
-        if sol.limited:
-            self.teleop_limited += 1
-        self._publish_target(sol.target_rad, sol.rate_rad_s)
+        cmd = self.teleop.tick(time.monotonic())
+        if cmd is not None:
+            self._publish_target(cmd.position_rad, cmd.velocity_rad_s)
 
     def _publish_target(self, position: np.ndarray, velocity: np.ndarray) -> None:
         cmd = JointState(name=list(LINK_JOINTS), position=[float(v) for v in position],
@@ -184,6 +196,8 @@ class Kinematics(Node):
     def _diagnostics(self) -> list[DiagnosticStatus]:
         level, msg = (DiagnosticStatus.OK, "ok") if self.q is not None else (DiagnosticStatus.WARN, "no joint_states")
         values: dict[str, Any] = {"teleop_active": self.teleop_target is not None, "teleop_limited_steps": self.teleop_limited,
+                                  "teleop_refused_old_twists": self.teleop.refused_old,
+                                  "teleop_stale_state_starts": self.teleop.stale_state_starts,
                                   "queries": self.queries, "bad_queries": self.bad_queries}
         if self.q is not None:
             values.update(pitch_deg=math.degrees(self.q[0]), yaw_deg=math.degrees(self.q[1]))
