@@ -12,7 +12,13 @@ JSON reports diagnose / anchor ratios.
 Data: the shoulder family's ``benchmark_recording(60)`` (nominal + hidden Coulomb motor friction,
 identification experiment) against ``benchmark_model()`` (nominal); single axis: a PD-controlled
 axis (``simulate_closed_loop``) with hidden Coulomb friction against inertia + viscous + offset.
-Writes benchmarks/results/analysis_speed.json. Usage: python benchmarks/analysis_speed.py
+Load: the machine is shared, so each case records the load average before and after it, the CPU
+seconds the diagnosis used (this process and its worker processes: a load-independent measure of
+the work), and the prediction anchor once more after the diagnosis (the load moves during a run).
+
+Writes benchmarks/results/analysis_speed.json (``--out NAME`` another file there, e.g. the run
+beside two CPU hogs). ``--verbose`` prints the diagnosis's progress with time stamps (the stages:
+base fit, screening, fits, clues). Usage: python benchmarks/analysis_speed.py [--out NAME] [--verbose]
 """
 from __future__ import annotations
 
@@ -31,6 +37,7 @@ sys.path.insert(0, str(ROOT))
 from shoulder_ros.analysis.compare import default_mode  # noqa: E402
 from shoulder_ros.analysis.diagnose import diagnose  # noqa: E402
 from shoulder_ros.analysis.identify import Scorer, fit_effects  # noqa: E402
+from shoulder_ros.analysis.parallel import workers  # noqa: E402
 
 
 def shoulder_case(duration_s: float = 60.0):
@@ -52,39 +59,61 @@ def single_axis_case(duration_s: float = 80.0):
     return model, rec
 
 
-def measure(name: str, model, rec, target_s: float) -> dict:
+def _predict_s(model, rec, mode: str, n: int = 3) -> float:
+    t0 = time.perf_counter()
+    for _ in range(n):
+        model.predict(rec, mode)
+    return (time.perf_counter() - t0) / n
+
+
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (the diagnosis's worker pools)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def measure(name: str, model, rec, target_s: float, verbose: bool = False) -> dict:
+    load_before = os.getloadavg()
     mode = default_mode(model, rec)
     model.predict(rec, mode)  # warm caches and compiled kernels (not timed)
-    t0 = time.perf_counter()
-    for _ in range(3):
-        model.predict(rec, mode)
-    predict_s = (time.perf_counter() - t0) / 3
+    predict_s = _predict_s(model, rec, mode)
     t0 = time.perf_counter()
     fit_effects(model, rec, mode, scorer=Scorer(model, rec, mode))
     baseline_fit_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    d = diagnose(model, rec, mode, fit_base=True)
+    c0 = _cpu_s()
+    say = (lambda m: print(f"  [{time.perf_counter() - t0:6.2f} s] {m}", flush=True)) if verbose else None
+    d = diagnose(model, rec, mode, fit_base=True, progress=say)
     el = time.perf_counter() - t0
+    cpu = _cpu_s() - c0
+    predict_after_s = _predict_s(model, rec, mode)
     evals = d.base.nfev + sum(c.fit.nfev for c in d.candidates if c.fit)
     out = {"duration_s": float(rec.t[-1] - rec.t[0]), "samples": len(rec), "mode": mode, "diagnose_s": el,
            "target_s": target_s, "meets_target": el <= target_s, "verdict": d.verdict,
            "candidates": len(d.candidates), "evaluations": evals, "anchor_predict_s": predict_s,
            "anchor_baseline_fit_s": baseline_fit_s, "ratio_to_predict": el / predict_s,
-           "ratio_to_baseline_fit": el / baseline_fit_s}
+           "ratio_to_baseline_fit": el / baseline_fit_s, "diagnose_cpu_s": cpu,
+           "anchor_predict_after_s": predict_after_s, "load_average_before": load_before,
+           "load_average_after": os.getloadavg(), "workers": workers()}
     print(f"{name}: {out['duration_s']:.0f} s of data -> diagnose {el:.2f} s (target {target_s:g} s) {d.verdict}; "
-          f"one prediction {1e3 * predict_s:.1f} ms ({el / predict_s:.0f}x), baseline fit {baseline_fit_s:.2f} s "
-          f"({el / baseline_fit_s:.1f}x), {evals} evaluations", flush=True)
+          f"one prediction {1e3 * predict_s:.1f} ms ({el / predict_s:.0f}x; after {1e3 * predict_after_s:.1f} ms), "
+          f"baseline fit {baseline_fit_s:.2f} s ({el / baseline_fit_s:.1f}x), {evals} evaluations, "
+          f"{cpu:.1f} CPU s over {workers()} workers; load {load_before[0]:.1f} -> {out['load_average_after'][0]:.1f}",
+          flush=True)
     return out
 
 
 def main(argv: list[str]) -> int:
+    verbose = "--verbose" in argv
+    name = argv[argv.index("--out") + 1] if "--out" in argv else "analysis_speed.json"
     out = {"cpu_count": os.cpu_count(), "python": platform.python_version(),
-           "load_average": os.getloadavg(), "cases": {}}
-    out["cases"]["shoulder_60s"] = measure("shoulder", *shoulder_case(60.0), target_s=10.0)
-    out["cases"]["single_axis_80s"] = measure("single axis", *single_axis_case(80.0), target_s=5.0)
+           "load_average": os.getloadavg(), "workers": workers(), "cases": {}}
+    out["cases"]["shoulder_60s"] = measure("shoulder", *shoulder_case(60.0), target_s=10.0, verbose=verbose)
+    out["cases"]["single_axis_80s"] = measure("single axis", *single_axis_case(80.0), target_s=5.0, verbose=verbose)
+    out["load_average_end"] = os.getloadavg()
     res_dir = ROOT / "benchmarks" / "results"
     res_dir.mkdir(parents=True, exist_ok=True)
-    (res_dir / "analysis_speed.json").write_text(json.dumps(out, indent=2))
+    (res_dir / Path(name).name).write_text(json.dumps(out, indent=2))
     return 0
 
 

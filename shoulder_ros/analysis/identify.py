@@ -18,7 +18,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
@@ -26,6 +26,7 @@ from scipy.stats import t as t_dist, wilcoxon
 
 from shoulder_ros.analysis.family import EffectValues, ModelFamily, ParamSpec, Recording
 from shoulder_ros.analysis.metrics import effective_sample_size
+from shoulder_ros.analysis.parallel import limit_blas
 
 __all__ = ["Scorer", "ParamEstimate", "FitResult", "fit_effects", "free_parameters", "held_fixed", "fit_overrides",
            "bic", "screen_parameter", "linear_screen", "projected_condition",
@@ -48,6 +49,7 @@ class Scorer:
 
     def __init__(self, family: ModelFamily, rec: Recording, mode: str, horizon_s: float = 0.2,
                  stride: int = 1) -> None:
+        limit_blas()  # small linear algebra in many processes: one BLAS thread each (parallel.py)
         self.rec, self.mode, self.horizon_s = rec, mode, horizon_s
         self.targets = targets_of(family, rec, mode)
         if not self.targets:
@@ -78,7 +80,26 @@ class Scorer:
         if self.n == 0:
             raise ValueError(f"no finite sample to score in mode {mode!r} of {rec.source or 'the recording'} "
                              f"(channels {', '.join(self.channels)})")
-        self.evaluations = 0
+        self.evaluations = 0  # residuals asked for
+        self.simulations = 0  # of which predicted (the others repeated a recent parameter set)
+        self._recent: dict[str, np.ndarray] = {}
+
+    # residuals kept by parameter set: a screening's best point is where the refinement and the
+    # local fit start, and it is asked for again there
+    RECENT = 4
+
+    @staticmethod
+    def _param_key(family: ModelFamily) -> str | None:
+        """The family's effect values and options, exactly (repr of floats round-trips), or None
+        when they are not plain mappings. The families one Scorer sees are the one it was built
+        for with other effect values (``with_effects``), so these identify the prediction."""
+        try:
+            eff = family.effects()
+            opts = getattr(family, "options", None)
+            return repr((type(family).__qualname__, sorted((k, sorted(v.items())) for k, v in eff.items()),
+                         sorted(opts.items()) if isinstance(opts, Mapping) else opts))
+        except Exception:  # noqa: BLE001 - an unusual family: no memo
+            return None
 
     def channel_rss(self, r: np.ndarray) -> dict[str, float]:
         """Sum of squares of a residual vector per scored channel."""
@@ -114,6 +135,11 @@ class Scorer:
         """Concatenated normalised residuals (non-finite or huge predictions count as
         ``DIVERGED`` standard deviations of error)."""
         self.evaluations += 1
+        key = self._param_key(family)
+        hit = self._recent.get(key) if key is not None else None
+        if hit is not None:
+            return hit.copy()
+        self.simulations += 1
         pred = family.predict(self.rec, self.mode, self.horizon_s)
         parts = []
         big = self.DIVERGED
@@ -122,7 +148,12 @@ class Scorer:
             with np.errstate(over="ignore", invalid="ignore"):
                 r = (self.targets[c][m] - pred[c][m]) / self.scales[c]
             parts.append(np.clip(np.nan_to_num(r, nan=big, posinf=big, neginf=-big), -big, big))
-        return np.concatenate(parts)
+        out = np.concatenate(parts)
+        if key is not None:
+            self._recent[key] = out.copy()
+            while len(self._recent) > self.RECENT:
+                del self._recent[next(iter(self._recent))]
+        return out
 
     def residual_series(self, family: ModelFamily) -> dict[str, np.ndarray]:
         """Full-length residual per channel in channel units (NaN where not scored)."""

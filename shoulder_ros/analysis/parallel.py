@@ -10,15 +10,25 @@ values (a family holds compiled plant objects that need not travel).
 CPUs (at most ``MAX_WORKERS``). Serial (in-process) when one worker is asked for, when there are
 fewer than two tasks, where ``fork`` is not available, or when the process runs other Python
 threads (an rclpy executor, a GUI): forking a multi-threaded process is not safe.
+
+BLAS threads (:func:`limit_blas`): the analysis parallelises over processes, and its linear
+algebra is small (residual vectors of 1e5 elements against a few parameters). OpenBLAS's own
+threads on top of that oversubscribe the cores: on the 2-core development machine at load 14 a
+(75 x 200) @ (200 x 200) product took 60 ms with OpenBLAS's threads and 1 ms on one, and a 60 s
+shoulder diagnosis spent 38 s of CPU against 20 s on one thread. So every loaded OpenBLAS is set
+to ``SHOULDER_ANALYSIS_BLAS_THREADS`` threads (default 1) when the analysis starts a fit
+(``identify.Scorer``), unless the user chose a count (``OPENBLAS_NUM_THREADS`` or
+``OMP_NUM_THREADS`` set): the process keeps that setting.
 """
 from __future__ import annotations
 
+import ctypes
 import multiprocessing
 import os
 import threading
 from typing import Any, Callable, Sequence
 
-__all__ = ["workers", "map_tasks", "MAX_WORKERS"]
+__all__ = ["workers", "map_tasks", "MAX_WORKERS", "limit_blas", "set_blas_threads"]
 
 MAX_WORKERS = 4
 _TASK: Callable[[Any], Any] | None = None
@@ -30,6 +40,50 @@ def workers() -> int:
     if env:
         return max(1, int(env))
     return max(1, min(MAX_WORKERS, os.cpu_count() or 1))
+
+
+_BLAS_SETTERS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
+                 "openblas_set_num_threads64_", "openblas_set_num_threads")
+_BLAS_LIMITED = False
+
+
+def set_blas_threads(n: int) -> int:
+    """Set the thread count of every OpenBLAS loaded in this process (numpy's and scipy's are
+    separate copies) to ``n``; returns how many were set (0 where none is found, e.g. outside
+    Linux or with another BLAS)."""
+    done = 0
+    try:
+        with open("/proc/self/maps") as f:
+            paths = sorted({ln.split()[-1] for ln in f if "openblas" in ln.lower() and ln.split()[-1].startswith("/")})
+    except OSError:
+        return 0
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in _BLAS_SETTERS:
+            fn = getattr(lib, name, None)
+            if fn is not None:
+                fn.argtypes = [ctypes.c_int]
+                fn.restype = None
+                fn(int(n))
+                done += 1
+                break
+    return done
+
+
+def limit_blas() -> None:
+    """Once per process: every loaded OpenBLAS to ``SHOULDER_ANALYSIS_BLAS_THREADS`` threads
+    (default 1), unless ``OPENBLAS_NUM_THREADS`` or ``OMP_NUM_THREADS`` is set (see the module
+    docstring). Forked workers inherit the setting."""
+    global _BLAS_LIMITED
+    if _BLAS_LIMITED:
+        return
+    _BLAS_LIMITED = True
+    if os.environ.get("OPENBLAS_NUM_THREADS") or os.environ.get("OMP_NUM_THREADS"):
+        return
+    set_blas_threads(max(1, int(os.environ.get("SHOULDER_ANALYSIS_BLAS_THREADS", "1") or 1)))
 
 
 def _run(item: Any) -> Any:
