@@ -20,5 +20,7 @@ hardware_topics:
   hw/enable: {type: std_msgs/msg/Bool, content: "amplifier enable"}
   hw/encoders: {type: sensor_msgs/msg/JointState, content: "position = raw encoder counts (motors, and link encoders when fitted), effort = measured current (A) for motors"}
   plant_sim/true_state: {type: sensor_msgs/msg/JointState, content: "true internal state for debugging (all bodies)"}
-# Topics the recorder records by default (the analysis needs joint_states and motor_driver/applied).
-record: [joint_states, motor_driver/applied, motor_commands, joint_command, diagnostics]
+  plant_sim/applied: {type: sensor_msgs/msg/JointState, content: "the device's own report of what it applied: effort = motor torque (N m, K_t x set-point current, 0 when disabled) the plant stepped with, names motor_right, motor_left, stamp = device time at which those steps started (as motor_driver/applied); the analysis prefers it to motor_driver/applied"}
+# Topics the recorder records by default (the analysis needs joint_states and motor_driver/applied;
+# plant_sim/applied, the simulated device's own report, is preferred when recorded).
+record: [joint_states, motor_driver/applied, plant_sim/applied, motor_commands, joint_command, diagnostics]

@@ -4,7 +4,7 @@
   ros__parameters:
     output: ""  # bag directory to create; "" = ./bags/shoulder_<YYYYmmdd_HHMMSS>
     storage: "sqlite3"  # sqlite3 | mcap
-    topics: [joint_states, motor_driver/applied, motor_commands, joint_command, diagnostics]  # contract.yaml record
+    topics: [joint_states, motor_driver/applied, plant_sim/applied, motor_commands, joint_command, diagnostics]  # contract.yaml record
     qos_depth: 1000
     reliability: "reliable"  # reliable | best_effort
     realtime_priority: 0  # 1-99: SCHED_FIFO for the process (below the loops'); 0 = off

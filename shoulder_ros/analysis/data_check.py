@@ -90,7 +90,12 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   amount (within 5 periods), mean topics on different clocks; ranges that do not overlap, the
   same: refused. ``time_base`` mixing header stamps and receive times across topics: a warning.
   ``counts``: fewer ``joint_states`` messages than grid samples (more than 0.1 %) means the bag
-  alignment interpolated over gaps it does not locate: a warning.
+  alignment interpolated over gaps it does not locate: a warning. ``input`` (the model input's
+  source, :func:`~shoulder_ros.io.bag_io.recording_from_bag`): an ``info`` naming the topic the
+  input came from (``plant_sim/applied``, the device's own report, preferred; else
+  ``motor_driver/applied``); on the driver's record, more than ``AMBIGUOUS_INPUT_SHARE`` = 0.1 %
+  of its stamps carrying two or more different set-points (the device stepped with one of them,
+  which is not recorded) is a warning naming the share and the rule the reader chose by.
 
 A cut keeps the longest clean segment, and is applied only when it keeps at least
 ``MIN_KEEP_FRACTION`` = 80 % of the samples (typically a bad start or end): a shorter remainder is
@@ -128,7 +133,13 @@ SATURATION_MIN_RUN = 10
 CLOCK_TOL_PERIODS = 5.0
 MIN_KEEP_FRACTION = 0.8
 MIN_KEEP_SAMPLES = 100
-INPUT_TOPICS = ("motor_driver/applied", "motor_commands")
+#: model-input topics, best first: the device's own report of what it applied (plant_sim), the
+#: driver's record of what it wrote, the controller's command before the limits
+INPUT_TOPICS = ("plant_sim/applied", "motor_driver/applied", "motor_commands")
+APPLIED_TOPICS = INPUT_TOPICS[:2]  # after the limits: a saturated value there is still the right input
+#: share of the driver's applied stamps carrying two or more set-points above which the model input
+#: is flagged (a warning): one stamp in a thousand changes no verdict, a tenth did (test_live_proof)
+AMBIGUOUS_INPUT_SHARE = 0.001
 SHOULDER_LINKS = ("shoulder_pitch", "shoulder_yaw")
 SHOULDER_MOTORS = ("motor_right", "motor_left")
 
@@ -680,7 +691,7 @@ class _Checker:
                 m[starts[i]:stops[i]] = True
             out |= m
             i0 = int(sat[0])
-            applied = c.startswith("motor_driver/applied")
+            applied = c.startswith(APPLIED_TOPICS)
             self.add("saturated", "info" if applied else "warning", c,
                      f"held at its extreme {vals[i0]:.6g} for {len(sat)} run(s), {m.sum() * self.T:.3g} s in all "
                      f"(runs >= {need:.0f} samples; a torque or current limit): "
@@ -690,7 +701,35 @@ class _Checker:
         return out
 
     # metadata ------------------------------------------------------------------------------------
+    def input_source(self) -> None:
+        """Which recorded topic the model input came from (``meta["input"]``, from
+        ``recording_from_bag``), and whether the driver's stamps left it ambiguous."""
+        inp = (self.rec.meta or {}).get("input") or {}
+        if not isinstance(inp, dict) or not inp.get("topic"):
+            return
+        topic, rule = str(inp["topic"]), str(inp.get("rule", ""))
+        amb, n_st = int(inp.get("ambiguous_stamps", 0) or 0), int(inp.get("stamps", 0) or 0)
+        if topic == APPLIED_TOPICS[0]:
+            agree = inp.get("driver_match_last")
+            first = inp.get("driver_match_first")
+            extra = (f"; the driver's own record (motor_driver/applied, last / first set-point per stamp) agrees on "
+                     f"{100 * agree:.1f} / {100 * first:.1f} % of the device's reports"
+                     if isinstance(agree, float) and isinstance(first, float) else "")
+            self.add("input", "info", "meta:input",
+                     f"model input: {topic}, the device's own report of the torque each step used (held from the "
+                     f"step's start){extra}; {amb} of {n_st} driver stamps carried several set-points")
+            return
+        self.add("input", "info", "meta:input", f"model input: {topic} ({rule}); the device did not report "
+                 "what it applied (no plant_sim/applied in the recording)")
+        if n_st and amb > AMBIGUOUS_INPUT_SHARE * n_st:
+            self.add("input_ambiguous", "warning", "meta:input",
+                     f"{amb} of {n_st} {topic} stamps ({100 * amb / n_st:.1f} %) carry two or more different "
+                     f"set-points (the driver wrote again before the device's next sample): which one the device "
+                     f"stepped with is not recorded; taken: {rule}. The input may be misaligned there; record "
+                     "plant_sim/applied (the device's report) for an exact input", count=amb)
+
     def metadata(self) -> None:
+        self.input_source()
         meta = self.rec.meta or {}
         t = self.t
         spans = meta.get("bad_spans") or []

@@ -46,12 +46,18 @@ __all__ = [
     "export_bag_csv",
     "JOINT_STATE",
     "DEFAULT_ZOH_TOPICS",
+    "DEVICE_APPLIED_TOPIC",
+    "DRIVER_APPLIED_TOPIC",
 ]
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 FIELDS = ("position", "velocity", "effort")
+#: The simulated device's own report of the set-point it stepped with (plant_sim, per step event).
+DEVICE_APPLIED_TOPIC = "plant_sim/applied"
+#: The driver's record of what it wrote (the contract's model input).
+DRIVER_APPLIED_TOPIC = "motor_driver/applied"
 #: Topics carrying model inputs (held constant between samples: zero-order hold).
-DEFAULT_ZOH_TOPICS = ("motor_driver/applied", "motor_commands")
+DEFAULT_ZOH_TOPICS = (DEVICE_APPLIED_TOPIC, DRIVER_APPLIED_TOPIC, "motor_commands")
 
 
 class BagReadError(RuntimeError):
@@ -564,10 +570,66 @@ def _sample_period_ns(time_ns: np.ndarray) -> float:
     return med
 
 
+def _recorded_topics(path: Path, remap: Mapping[str, str] | None) -> set[str]:
+    """Contract names (after ``remap``, no leading '/') of the topics ``metadata.yaml`` lists."""
+    info = _metadata(path)
+    remap_n = {_norm(k): _norm(v) for k, v in (remap or {}).items()}
+    names = {_norm(e["topic_metadata"]["name"]) for e in info.get("topics_with_message_count", []) or []}
+    return {remap_n.get(n, n) for n in names}
+
+
+def _device_sync(path: Path, remap: Mapping[str, str] | None) -> str | None:
+    """The plant's stepping mode from its diagnostics (value ``sync`` of the status that also
+    carries ``sync_latched_setpoints``: ``command``, ``clock`` or ``lockstep``); None when not recorded
+    or not one mode throughout."""
+    if "diagnostics" not in _recorded_topics(path, remap):
+        return None
+    bag = read_bag(path, topics=["diagnostics"], remap=remap)
+    modes = set()
+    for m in bag["diagnostics"].messages:
+        for st in m.status:
+            vals = {kv.key: kv.value for kv in st.values}
+            if "sync" in vals and "sync_latched_setpoints" in vals:
+                modes.add(vals["sync"])
+    return modes.pop() if len(modes) == 1 else None
+
+
+#: which of several driver set-points stamped with one device time the plant stepped with, by the
+#: plant's ``sync`` mode (see :func:`recording_from_bag`); absent: the last (the previous reading)
+SETPOINT_RULE = {"command": "first", "clock": "last", "lockstep": "last"}
+
+
+def _per_stamp(time_ns: np.ndarray, keep: str) -> np.ndarray:
+    """Indices sorting messages by time with one per distinct time: the ``first`` or ``last`` in
+    bag (receive) order, which is the publisher's order."""
+    order = np.argsort(time_ns, kind="stable")
+    t = time_ns[order]
+    sel = np.ones(len(t), dtype=bool)
+    if keep == "first":
+        sel[1:] = t[1:] != t[:-1]
+    else:
+        sel[:-1] = t[1:] != t[:-1]
+    return order[sel]
+
+
+def _ambiguous_stamps(time_ns: np.ndarray, values: np.ndarray) -> tuple[int, int]:
+    """(stamps carrying two or more different value rows, distinct stamps) of a topic."""
+    order = np.argsort(time_ns, kind="stable")
+    t, v = time_ns[order], values[order]
+    same_t = t[1:] == t[:-1]
+    diff_v = np.any(np.abs(v[1:] - v[:-1]) > 0, axis=1) & np.all(np.isfinite(v[1:]) & np.isfinite(v[:-1]), axis=1)
+    starts = np.flatnonzero(np.concatenate(([True], ~same_t)))
+    grp = np.cumsum(np.concatenate(([True], ~same_t))) - 1
+    amb = np.zeros(len(starts), dtype=bool)
+    amb[grp[1:][same_t & diff_v]] = True
+    return int(amb.sum()), int(len(starts))
+
+
 def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
                        topics: Sequence[str] = ("joint_states", "motor_driver/applied"),
                        rate_hz: float | None = None,
-                       zoh_topics: Sequence[str] = DEFAULT_ZOH_TOPICS) -> Recording:
+                       zoh_topics: Sequence[str] = DEFAULT_ZOH_TOPICS, *,
+                       prefer_device_applied: bool = True) -> Recording:
     """A :class:`Recording` on a uniform grid from JointState topics of a bag.
 
     Channels ``<topic>/<joint>/<field>``. The grid spans the first topic (``joint_states``) with its
@@ -589,7 +651,33 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
       :data:`GAP_MERGE_S`; the device clock slowed there, its samples stay consistent), and per
       topic stamps that jump back (clock jump) or pause longer than :data:`STAMP_GAP_PERIODS` grid
       periods (stall); ``meta["diagnostics"]`` says whether diagnostics were recorded.
+
+    The model input (``meta["input"]``): the channels ``motor_driver/applied/<motor>/effort`` (N m,
+    the name every model family reads) hold, by preference,
+
+    1. ``plant_sim/applied`` when the bag has it (and ``prefer_device_applied``; read in addition
+       to ``motor_driver/applied`` when that is asked for): the simulated device's own report, per
+       step event, of the torque it stepped with, stamped with the device time those steps started
+       at, so held from stamp to stamp it is the plant's input exactly. ``meta["input"]`` also says
+       how often the driver's own record agreed with it (``driver_match_last``, ``_first``: the
+       share of the device's steps on which the driver's last / first set-point of the step's
+       stamp equals what the device used);
+    2. else ``motor_driver/applied``, the driver's writes, stamped with the device time of the
+       sample it answered. A driver that writes again before the device's next sample leaves two
+       or more set-points on one stamp, of which the device stepped with one: under
+       ``plant_sim`` ``sync: command`` (from the bag's diagnostics) the first, which ran the due
+       step on arrival (later ones were latched and overridden by the next sample's answer); under
+       ``sync: clock`` the last one before the device's tick; unknown: the last. The rule used and
+       the number of such stamps (``ambiguous_stamps`` of ``stamps``) are in ``meta["input"]``,
+       which the data check reports: on those stamps the input is a guess.
     """
+    path = Path(path)
+    topics = [_norm(t) for t in topics]
+    device_source = (prefer_device_applied and DRIVER_APPLIED_TOPIC in topics
+                     and DEVICE_APPLIED_TOPIC not in topics
+                     and DEVICE_APPLIED_TOPIC in _recorded_topics(path, remap))
+    if device_source:
+        topics.append(DEVICE_APPLIED_TOPIC)
     bag = read_bag(path, topics=topics, remap=remap)
     tables = {}
     for topic in topics:
@@ -613,15 +701,35 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     grid_s = grid_ns * 1e-9
     channels: dict[str, np.ndarray] = {}
     zoh = {_norm(z) for z in zoh_topics}
+    input_meta: dict[str, Any] = {}
+    rule = "last"
+    if DRIVER_APPLIED_TOPIC in tables:
+        drv = tables[DRIVER_APPLIED_TOPIC]
+        amb, n_st = _ambiguous_stamps(drv["time_ns"], drv["effort"])
+        if device_source:
+            input_meta = {"topic": DEVICE_APPLIED_TOPIC, "rule": "device report (the set-point each step used)"}
+        else:
+            sync = _device_sync(path, remap)
+            rule = SETPOINT_RULE.get(sync or "", "last")
+            input_meta = {"topic": DRIVER_APPLIED_TOPIC, "device_sync": sync,
+                          "rule": f"{rule} set-point per stamp (" + (f"plant sync: {sync}" if sync else
+                                                                      "device stepping not recorded") + ")"}
+        input_meta.update({"channels": f"{DRIVER_APPLIED_TOPIC}/<motor>/effort", "ambiguous_stamps": amb,
+                           "stamps": n_st})
     for topic, tab in tables.items():
-        keep = _monotone(tab["time_ns"])
+        if device_source and topic == DRIVER_APPLIED_TOPIC:
+            continue  # the device's report replaces it (compared below)
+        keep = (_per_stamp(tab["time_ns"], rule) if topic == DRIVER_APPLIED_TOPIC else _monotone(tab["time_ns"]))
         ts = tab["time_ns"][keep] - t0
+        name = DRIVER_APPLIED_TOPIC if topic == DEVICE_APPLIED_TOPIC else topic
         for j, joint in enumerate(tab["names"]):
             for f in FIELDS:
                 y = tab[f][keep, j]
                 if not np.isfinite(y).any():
                     continue
-                channels[f"{topic}/{joint}/{f}"] = (_zoh if topic in zoh else _linear)(ts, y, grid_ns)
+                channels[f"{name}/{joint}/{f}"] = (_zoh if topic in zoh else _linear)(ts, y, grid_ns)
+    if device_source:
+        input_meta.update(_driver_agreement(tables[DEVICE_APPLIED_TOPIC], tables[DRIVER_APPLIED_TOPIC]))
     meta = {
         "bag_path": str(Path(path).resolve()),
         "storage": bag.storage,
@@ -635,6 +743,7 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
         "zoh_topics": sorted(zoh & set(tables)),
         "reader_path": bag.reader_path,
         "notes": list(bag.notes),
+        "input": input_meta,
     }
     meta["topic_time_ranges"] = {t: ((int(tab["time_ns"].min()) - t0) * 1e-9, (int(tab["time_ns"].max()) - t0) * 1e-9)
                                  for t, tab in tables.items()}
@@ -649,6 +758,30 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     spans += gaps
     meta["bad_spans"] = sorted((max(0.0, a), min(t_end, b), r) for a, b, r in spans if b >= 0.0 and a <= t_end)
     return Recording(grid_s, channels, source=str(path), meta=meta)
+
+
+def _driver_agreement(dev: dict[str, Any], drv: dict[str, Any]) -> dict[str, Any]:
+    """How the driver's record matches the device's report: for every device report (a run of
+    steps, stamped at its start) whose stamp the driver also stamped, whether the driver's first /
+    last set-point of that stamp equals the torques the device used (exactly: both carry the same
+    float, K_t x current = torque / K_t x K_t up to rounding, so within 1e-9 relative)."""
+    dn = [n for n in ("motor_right", "motor_left") if n in dev["names"] and n in drv["names"]]
+    if not dn:
+        return {}
+    dv = dev["effort"][:, [dev["names"].index(n) for n in dn]]
+    rv = drv["effort"][:, [drv["names"].index(n) for n in dn]]
+    out: dict[str, Any] = {"device_reports": int(len(dev["time_ns"]))}
+    for keep in ("first", "last"):
+        idx = _per_stamp(drv["time_ns"], keep)
+        t_drv = drv["time_ns"][idx]
+        pos = np.searchsorted(t_drv, dev["time_ns"])
+        hit = (pos < len(t_drv)) & (t_drv[np.clip(pos, 0, len(t_drv) - 1)] == dev["time_ns"])
+        a = dv[hit]
+        b = rv[idx][pos[hit]]
+        same = np.all(np.abs(a - b) <= 1e-9 * np.maximum(1.0, np.abs(a)), axis=1)
+        out["driver_stamped"] = int(hit.sum())
+        out[f"driver_match_{keep}"] = float(same.mean()) if same.size else None
+    return out
 
 
 # --------------------------------------------------------------------------------------------

@@ -15,6 +15,12 @@ class Recording:
 
     ``channels`` maps ``<topic>/<joint>/<field>`` (e.g. ``joint_states/motor_right/position``,
     ``motor_driver/applied/motor_right/effort``) to arrays of the same length as ``t`` (s).
+
+    The model input is ``motor_driver/applied/<motor>/effort`` (N m) whatever recorded it:
+    :attr:`input_topic` names the source (``meta["input"]["topic"]``, filled by
+    :func:`~shoulder_ros.io.bag_io.recording_from_bag`): ``plant_sim/applied``, the simulated
+    device's own report of the torque each step used, when the bag has it, else the driver's
+    ``motor_driver/applied``.
     """
 
     t: np.ndarray
@@ -32,6 +38,13 @@ class Recording:
         dt = float(np.median(np.diff(self.t))) if len(self.t) > 1 else 0.0
         self.__dict__["_dt_cache"] = (key, dt)
         return dt
+
+    @property
+    def input_topic(self) -> str:
+        """The recorded topic the model-input channels came from (``motor_driver/applied`` when the
+        recording does not say, e.g. a CSV)."""
+        inp = (self.meta or {}).get("input")
+        return str(inp["topic"]) if isinstance(inp, dict) and inp.get("topic") else "motor_driver/applied"
 
     def __len__(self) -> int:
         return len(self.t)

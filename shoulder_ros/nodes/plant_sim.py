@@ -21,6 +21,16 @@ hardware-level topics of ``msg_config/contract.yaml``.
   simulated time, which equals wall time while the loop keeps up; ``stamp_clock: wall`` stamps with
   the node clock instead, for wall-clock latency measurements) and, every ``true_state_every`` ticks,
   ``plant_sim/true_state`` (every true signal, names ``<body>/<quantity>`` in ``position``).
+- ``plant_sim/applied`` (JointState, names motor_right, motor_left; effort = the motor torque the
+  integrator used, N m = K_t x the held set-point current, 0 while the amplifiers are disabled;
+  position, velocity NaN; the units and names of ``motor_driver/applied``): one message per step
+  event that ran steps, published right after its ``hw/encoders`` sample, stamped with the device
+  time at which those steps *started* (the stamp of the sample before them, as the driver stamps
+  ``motor_driver/applied``), so held from its stamp to the next one it is the plant's input of
+  every step, exactly. It is the device's own report of what it applied (a drive's torque actual,
+  CiA 402 0x6077): the driver's ``motor_driver/applied`` is what it *wrote*, and when it writes
+  twice before the device's next sample (both stamped with the same device time) it cannot know
+  which one the device stepped with; ``recording_from_bag`` prefers this topic when recorded.
 - ``publish_clock``: the simulated time is published on ``/clock`` (rosgraph_msgs/Clock) and used
   as the stamp; ``realtime_factor`` r scales the loop rate (the loop period is 1/(r rate_hz) of
   wall time while each tick still advances 1/rate_hz of simulated time). Nodes that should follow
@@ -146,6 +156,9 @@ class PlantSim(LoopNode):
         self._true.effort = [math.nan] * len(self.signals)
         self.pub_enc = self.create_publisher(JointState, hw_topic("hw/encoders"), PUB_QOS)
         self.pub_true = self.create_publisher(JointState, hw_topic("plant_sim/true_state"), PUB_QOS)
+        self._applied = JointState(name=list(MOTOR_JOINTS), position=[math.nan] * 2, velocity=[math.nan] * 2)
+        self._prev_stamp_ns: int | None = None  # the stamp of the latest hw/encoders sample (ns)
+        self.pub_applied = self.create_publisher(JointState, hw_topic("plant_sim/applied"), PUB_QOS)
         self.pub_clock = self.create_publisher(Clock, "/clock", PUB_QOS) if p["publish_clock"] else None
         self.create_subscription(JointState, hw_topic("hw/current_setpoint"), self.guarded(self._on_setpoint),
                                  LOOP_SUB_QOS)
@@ -265,6 +278,18 @@ class PlantSim(LoopNode):
             e.position = array.array("d", m[:2])
             e.effort = array.array("d", m[2:])
         self.pub_enc.publish(e)
+        stamp_ns = e.header.stamp.sec * 1_000_000_000 + e.header.stamp.nanosec
+        for ap in dev.take_applied():  # one per advance that ran steps (published after its sample)
+            a = self._applied
+            if self.pub_clock is None and self.params["stamp_clock"] != "wall":
+                set_stamp_ns(a.header.stamp, ap.stamp_ns)  # device time at the steps' start
+            elif self.pub_clock is not None:
+                set_stamp_ns(a.header.stamp, ap.stamp_ns - dev.origin_ns)  # simulated time
+            else:  # wall stamps: the sample the steps started from (now, before the first one)
+                set_stamp_ns(a.header.stamp, self._prev_stamp_ns if self._prev_stamp_ns is not None else stamp_ns)
+            a.effort = array.array("d", ap.torque_nm)
+            self.pub_applied.publish(a)
+        self._prev_stamp_ns = stamp_ns
         if self.trace is not None:
             self.trace.add("sample", self._setpoint_stamp_s, self._setpoint_wall_s, time.time(), n)
         if n and dev.steps % max(1, self.params["true_state_every"]) < n:
@@ -283,7 +308,7 @@ class PlantSim(LoopNode):
         sig = self.signals
         values = {"model": self.cfg.name, "sim_time_s": self.sim_time_s, "steps": self.steps,
                   "overrun_ticks": self.overrun_ticks, "dropped_steps": self.dropped_steps,
-                  **self.stepper.stats(),
+                  **self.stepper.stats(), "sync": self.sync_mode,  # the mode in force (lockstep too)
                   "enabled": self.enabled, "setpoint_timeouts": self.setpoint_timeouts,
                   "current_right_a": float(self.current_a[0]), "current_left_a": float(self.current_a[1]),
                   "pitch_deg": math.degrees(sig["shoulder_pitch/position"]),

@@ -22,6 +22,14 @@ Torque: the plant gets K_t (of this model) times the held set-point current (an 
 amplifier at the model's level; the ``motor_electrical`` effect models the real current loop from
 that command).
 
+Applied set-point (the device's own report, as a drive reports torque actual, CiA 402 0x6077):
+after every :meth:`advance` that ran steps, :attr:`applied` is an :class:`Applied` naming the
+device time at which those steps started (ns, the stamp of the sample the driver last saw), how
+many steps ran and the motor torques (N m, K_t x set-point current; 0 with the amplifiers
+disabled) the integrator used in each of them, so a recording can carry the model input the plant
+really used rather than the driver's guess of it (a set-point written twice before the device's
+next sample: which one ran?). :meth:`take_applied` hands over the reports since the last call.
+
 Output-side user effects (``Effect.transform_outputs``) act between the plant and the sensor model:
 each sample's true signals go through them (:class:`~shoulder_ros.model.effects.outputs.StreamingOutputs`,
 the same application as the analysis's replay) before they are measured, so every consumer (the
@@ -43,7 +51,7 @@ from shoulder_ros.model import layout as L
 from shoulder_ros.model.effects.outputs import StreamingOutputs, output_transforms
 from shoulder_ros.model.plant import PlantStream
 
-__all__ = ["SimulatedDevice", "DeviceGap", "format_gaps", "whole_periods"]
+__all__ = ["SimulatedDevice", "DeviceGap", "Applied", "format_gaps", "whole_periods"]
 
 
 @dataclass(frozen=True)
@@ -55,6 +63,19 @@ class DeviceGap:
     t1_s: float
     reason: str
     steps: int = 0
+
+
+@dataclass(frozen=True)
+class Applied:
+    """What the device applied over ``steps`` consecutive steps starting at device time
+    ``stamp_ns`` (ns): motor torques ``torque_nm`` (N m, [right, left]) = K_t x ``current_a`` (A)
+    when ``enabled``, else 0 (the amplifiers carry no current)."""
+
+    stamp_ns: int
+    steps: int
+    current_a: tuple[float, float]
+    enabled: bool
+    torque_nm: tuple[float, float]
 
 
 class SimulatedDevice:
@@ -69,6 +90,7 @@ class SimulatedDevice:
     """
 
     GAP_LOG = 256  # gap spans kept for :meth:`take_gaps` (beyond: the oldest two are merged)
+    APPLIED_LOG = 4096  # reports kept for :meth:`take_applied` (beyond: the oldest dropped)
     # drops with no step run between them extend one span (the device clock did not move)
 
     def __init__(self, model: ModelConfig | str, dt_s: float = 1e-3, *, seed: int = 0,
@@ -97,6 +119,9 @@ class SimulatedDevice:
         self.enabled = False
         self._y: list[float] = self._stream.outputs(self.x, 0.0, 0.0, False).tolist()
         self.gaps: list[DeviceGap] = []
+        #: the latest run of steps (see the module docstring); None before the first step
+        self.applied: Applied | None = None
+        self._applied_log: list[Applied] = []
 
     # --- clock ------------------------------------------------------------------------------------
     @property
@@ -138,6 +163,12 @@ class SimulatedDevice:
         enabled = self.enabled
         stream = self._stream
         x = self.x
+        if n > 0:
+            self.applied = Applied(self.device_time_ns, int(n), self.current_a, enabled,
+                                   (tau_r, tau_l) if enabled else (0.0, 0.0))
+            self._applied_log.append(self.applied)
+            if len(self._applied_log) > self.APPLIED_LOG:
+                del self._applied_log[0]
         for _ in range(int(n)):
             x = stream.step(x, tau_r, tau_l, enabled, self.sim_time_s)
             self.sim_time_s += self.dt_s
@@ -174,6 +205,12 @@ class SimulatedDevice:
     def take_gaps(self) -> list[DeviceGap]:
         """The gaps logged since the last call (for diagnostics), oldest first."""
         out, self.gaps = self.gaps, []
+        return out
+
+    def take_applied(self) -> list[Applied]:
+        """The :class:`Applied` reports since the last call, oldest first (at most
+        :attr:`APPLIED_LOG`; a consumer that publishes after every advance sees one each time)."""
+        out, self._applied_log = self._applied_log, []
         return out
 
     # --- state interface --------------------------------------------------------------------------
