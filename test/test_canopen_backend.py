@@ -559,7 +559,9 @@ def test_recording_through_bus_diagnosed_hidden_payload(rig, tmp_path, capsys):
     truth_path = tmp_path / "truth.yaml"
     truth_path.write_text(__import__("yaml").safe_dump(truth.to_dict()))
     duration, seed = float(os.environ.get("CANOPEN_RECORDING_S", "20")), 1
-    pair, b, sn = rig(str(truth_path), seed=seed, sync_thread=False)
+    # lockstep, so the run's length does not depend on the host; the fault timeouts only against a
+    # drive gone for good (the host starves threads for seconds at times)
+    pair, b, sn = rig(str(truth_path), seed=seed, sync_thread=False, heartbeat_timeout_s=30.0, pdo_timeout_s=30.0)
     b.configure()
     core = DriverCore(truth.robot, b, NO_LINK)
     pd = JointPDController(truth.robot, **CONTROLLER_OPTIONS)
@@ -569,6 +571,7 @@ def test_recording_through_bus_diagnosed_hidden_payload(rig, tmp_path, capsys):
     rows = []
     origin = None
     while len(rows) < n:
+        assert b.state == "active", b.error_reason  # (in error no write cycles the bus: no samples)
         c = loop.step()
         e = c.estimate
         if e is None:

@@ -773,9 +773,12 @@ class CanopenBackend(MotorBackend):
 
     def _on_tpdo(self, d: _Drive, which: int, m: Any) -> None:
         # the SYNC this TPDO answers: the last one seen before it on the bus (our own frames come
-        # back in bus order); without the echo, the last one sent (a TPDO later than the next SYNC
-        # is then placed one period late)
-        k = (self._sync_seen if self._echo else self._sync_sent) - 1
+        # back in bus order on socketcan); without the echo, the last one sent (a TPDO later than
+        # the next SYNC is then placed one period late). A drive sends each TPDO once per SYNC, so
+        # a second one for the same SYNC answers the next (python-can's virtual bus may queue our
+        # SYNC's echo after the answers to it); never a SYNC not sent yet.
+        seen = (self._sync_seen if self._echo else self._sync_sent) - 1
+        k = min(max(seen, d.rx_sync[which] + 1), self._sync_sent - 1)
         if which == 0:
             sw = int(m[0x6041].raw)
             d.statusword = sw
