@@ -63,9 +63,12 @@ gone) and ``activate`` (the fault reset is part of the state machine) - the moto
 ``motor_driver/recover`` service does both.
 
 Threads: the cycle thread, python-can's notifier thread (canopen's callbacks: TPDOs, EMCY,
-heartbeat) and the driver's. The reading callback is called from the notifier thread, outside this
-module's locks, and never during a lifecycle transition (those wait for TPDOs inside canopen's PDO
-condition; the sample is then kept for :meth:`read`).
+heartbeat; the trips from there), a delivery thread and the driver's. The reading callback runs in
+the delivery thread, outside this module's locks and outside canopen's PDO condition (which the
+notifier holds while it runs the TPDO callbacks and the driver's CiA 402 transitions wait on), so a
+driver holding its own lock through a transition cannot deadlock the bus. TPDOs are placed at
+their SYNC by our own SYNC frames received back (``receive_own_messages``: on socketcan in bus
+order).
 """
 from __future__ import annotations
 
