@@ -94,6 +94,25 @@ def test_axis_position_ripple_of_unknown_period_found(seed, amp, period, phase):
     assert math.atan2(b, a) == pytest.approx(phase, abs=0.05)
 
 
+@pytest.mark.parametrize("seed", [3, 5])
+def test_axis_ripple_under_a_stronger_drag_found(seed):
+    # the period scan of the whole residual is led by the drag; the scan of what the first law
+    # leaves finds the ripple
+    amp, period, phase, c = 1.3, 0.0171, 0.9, 800.0
+    rng = np.random.default_rng(100 + seed)
+    law = R.truth_law(mass=float(rng.uniform(40, 80)), viscous=float(rng.uniform(100, 250)),
+                      coulomb=float(rng.uniform(8, 16)), offset=float(rng.uniform(-3, 3)), cogging=(amp, period, phase),
+                      extra=lambda q, v: c * np.asarray(v) * np.abs(v))
+    sug = suggest(_axis_family(), R.pd_servo(law, 20.0, seed=seed), fit_base=True)
+    t = _terms(sug)
+    assert set(t) == {("drag", "axis"), ("sin", "axis"), ("cos", "axis")}, sug.law_text()
+    assert t["drag", "axis"].coef == pytest.approx(c, rel=0.03)
+    assert 2 * math.pi / t["sin", "axis"].feature.k == pytest.approx(period, rel=0.01)
+    a, b = t["sin", "axis"].coef, t["cos", "axis"].coef
+    assert math.hypot(a, b) == pytest.approx(amp, rel=0.05)
+    assert math.atan2(b, a) == pytest.approx(phase, abs=0.05)
+
+
 def test_axis_position_spring_found_and_fitted_by_improve(tmp_path):
     k = 310.0
     rec = R.pd_servo(_axis_law(lambda q, v: k * np.asarray(q), 4), 15.0, seed=4)

@@ -881,6 +881,28 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
         pair.setdefault(key, []).append(i)
     groups = [tuple(g) for g in pair.values()]
     fit = sparse_fit(Xs, y, folds, guard, max_terms, groups)
+    # a periodic law under a stronger one: scan again what the selected law leaves, once
+    for site, rot in data.rotary.items():
+        if rot or data.family == "shoulder" or not fit.support:
+            continue
+        e = y - Xs[:, fit.support] @ fit.coef
+        k = _scan_period(data, site, rows, e, project)
+        have = [f.k for f in feats if f.site == site and f.kind == "sin"]
+        if k is None or any(abs(k - h) < 0.01 * h for h in have):
+            continue
+        extra = [Feature("sin", site, k=k), Feature("cos", site, k=k)]
+        Xe = project(_columns(data, extra, rows))
+        se_ = np.sqrt(np.mean(Xe ** 2, axis=0))
+        if not np.all(se_ > 0):
+            continue
+        groups.append((len(feats), len(feats) + 1))
+        feats = feats + extra
+        X = np.column_stack([X, Xe])
+        scale = np.concatenate([scale, se_])
+        Xs = X / scale
+        notes.append(f"{site}: a position period of {2 * math.pi / k:.5g} found by a scan of the residual "
+                     f"the first law left")
+        fit = sparse_fit(Xs, y, folds, guard, max_terms, groups)
     S = fit.support
     rss0 = float(y @ y)
     cv0 = float(fit.cv_curve[0])
