@@ -6,8 +6,9 @@ clock, ``sync: command``) runs the virtual experiments' ``identification`` traje
 (``control/experiments.py``, the controller of ``CONTROLLER_OPTIONS``: it compensates neither a
 payload nor the spring's initial tension) for ``DURATION_S`` of its loop clock, in one process
 (the ``shoulder-stack`` default) and in one process per node (``--multi-process``). The recorder
-writes ``joint_states``, ``motor_driver/applied`` and ``diagnostics`` (the device's gap log, which
-``recording_from_bag`` turns into ``bad_spans``). Then ``shoulder-analyze improve`` (the CLI, in
+writes ``joint_states``, ``motor_driver/applied``, ``plant_sim/applied`` (the device's own report
+of the torque each step used: the model input ``recording_from_bag`` takes) and ``diagnostics``
+(the device's gap log, which ``recording_from_bag`` turns into ``bad_spans``). Then ``shoulder-analyze improve`` (the CLI, in
 a process of its own, as a user runs it) starts from the nominal model:
 
 - truth = nominal: the first diagnosis is ``no significant missing effect``;
@@ -57,7 +58,9 @@ SEED = 5
 PAYLOAD_KG = 0.7
 FIT_REL = 0.10  # |fitted / hidden - 1| (the deliverable's 10 %)
 HOGS = 2  # one per core of this 2-core machine
-TOPICS = ("joint_states", "motor_driver/applied", "diagnostics")
+#: plant_sim/applied: the device's own report of the torque each step used, the model input the
+#: reader prefers (the driver's motor_driver/applied is kept for comparison)
+TOPICS = ("joint_states", "motor_driver/applied", "plant_sim/applied", "diagnostics")
 PROJECT = Path(__file__).resolve().parents[1]
 #: SCHED_FIFO priority of the loop nodes (the recorder 10 below), the README's real-time settings;
 #: LIVE_PROOF_RT=0 runs them under the default scheduler (see the module docstring for both)
@@ -161,6 +164,8 @@ def test_live_bag_under_load_diagnosed(tmp_path, ros_domain_id, layout, payload_
     span = rec.t[-1] - rec.t[0]
     assert span >= 0.5 * DURATION_S, (span, rec.meta["topic_time_ranges"])
     print(f"{layout}: {rec.t.size} samples, bad spans {len(rec.meta['bad_spans'])}: {rec.meta['bad_spans'][:5]}")
+    print(f"{layout}: model input {rec.meta['input']}")
+    assert rec.input_topic == "plant_sim/applied", rec.meta["input"]  # the device's report was recorded
 
     out = analyze(bag, tmp_path / "improve.json")
     steps = out["steps"]
