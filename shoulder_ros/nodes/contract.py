@@ -1,6 +1,13 @@
 """The topic contract of the nodes: topic names and joint names from ``msg_config/contract.yaml``,
 the QoS profiles, JointState name lookups and header-stamp conversions.
 
+The model input has two recorders: ``motor_driver/applied`` (the driver's writes, stamped with the
+device time of the sample each answered) and, in simulation, the hardware topic
+``plant_sim/applied`` (:data:`DEVICE_APPLIED`): the device's own report of the torque each of its
+steps used, same names (motor_right, motor_left) and units (effort, N m; position and velocity
+NaN), stamped with the device time at which those steps started. The analysis prefers the
+device's report (``shoulder_ros.io.bag_io.recording_from_bag``).
+
 QoS: every publisher is RELIABLE, KEEP_LAST (depth 10), so reliable subscribers (the recorder) and
 best-effort ones both match. Control-loop subscribers of measurements use BEST_EFFORT KEEP_LAST 1:
 at 1 kHz only the newest sample matters and a retransmission would only add latency; streamed
@@ -22,7 +29,7 @@ from shoulder_ros.model.yamlio import safe_load_file
 
 __all__ = ["PUB_QOS", "LOOP_SUB_QOS", "CMD_SUB_QOS", "LATEST_SUB_QOS", "contract", "topic", "hw_topic",
            "JOINT_STATE_NAMES", "LINK_JOINTS", "MOTOR_JOINTS", "named", "NameIndex", "set_stamp_ns", "stamp_to_s",
-           "s_to_stamp"]
+           "s_to_stamp", "DEVICE_APPLIED"]
 
 PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 LOOP_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -45,12 +52,15 @@ def topic(name: str) -> str:
 
 
 def hw_topic(name: str) -> str:
-    """A hardware-level topic name of the contract (``hw/...``, ``plant_sim/true_state``)."""
+    """A hardware-level topic name of the contract (``hw/...``, ``plant_sim/true_state``,
+    ``plant_sim/applied``)."""
     if name not in contract()["hardware_topics"]:
         raise KeyError(f"hardware topic {name!r} is not in msg_config/contract.yaml")
     return name
 
 
+#: the simulated device's report of what it applied per step (a hardware topic of the contract)
+DEVICE_APPLIED: str = hw_topic("plant_sim/applied")
 LINK_JOINTS: tuple[str, ...] = tuple(contract()["joints"]["link"])
 MOTOR_JOINTS: tuple[str, ...] = tuple(contract()["joints"]["motors"])
 JOINT_STATE_NAMES: tuple[str, ...] = tuple(contract()["joints"]["joint_states_order"])

@@ -31,6 +31,10 @@ hardware-level topics of ``msg_config/contract.yaml``.
   CiA 402 0x6077): the driver's ``motor_driver/applied`` is what it *wrote*, and when it writes
   twice before the device's next sample (both stamped with the same device time) it cannot know
   which one the device stepped with; ``recording_from_bag`` prefers this topic when recorded.
+  Limits: the torque is the integrator's command input (K_t of this model: the driver's torque
+  when the model's robot K_t is the driver's); a disabled amplifier reads as 0 N m, which is the
+  same input for the ideal amplifier but not for ``motor_electrical`` (disabling also clears the
+  current loop's state).
 - ``publish_clock``: the simulated time is published on ``/clock`` (rosgraph_msgs/Clock) and used
   as the stamp; ``realtime_factor`` r scales the loop rate (the loop period is 1/(r rate_hz) of
   wall time while each tick still advances 1/rate_hz of simulated time). Nodes that should follow
@@ -84,7 +88,8 @@ from shoulder_ros.model.plant import PlantStream
 from shoulder_ros.sim.device import SimulatedDevice, format_gaps
 from shoulder_ros.sim.device_sync import SYNC_MODES, SyncStepper
 
-from .contract import CMD_SUB_QOS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, NameIndex, hw_topic, s_to_stamp, set_stamp_ns, stamp_to_s
+from .contract import (CMD_SUB_QOS, DEVICE_APPLIED, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, NameIndex, hw_topic, s_to_stamp,
+                       set_stamp_ns, stamp_to_s)
 from .loop import now_ns
 from .loop_node import LoopNode
 from .shutdown import run_node
@@ -158,7 +163,7 @@ class PlantSim(LoopNode):
         self.pub_true = self.create_publisher(JointState, hw_topic("plant_sim/true_state"), PUB_QOS)
         self._applied = JointState(name=list(MOTOR_JOINTS), position=[math.nan] * 2, velocity=[math.nan] * 2)
         self._prev_stamp_ns: int | None = None  # the stamp of the latest hw/encoders sample (ns)
-        self.pub_applied = self.create_publisher(JointState, hw_topic("plant_sim/applied"), PUB_QOS)
+        self.pub_applied = self.create_publisher(JointState, DEVICE_APPLIED, PUB_QOS)
         self.pub_clock = self.create_publisher(Clock, "/clock", PUB_QOS) if p["publish_clock"] else None
         self.create_subscription(JointState, hw_topic("hw/current_setpoint"), self.guarded(self._on_setpoint),
                                  LOOP_SUB_QOS)
