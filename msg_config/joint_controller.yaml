@@ -15,6 +15,8 @@
     motor_torque_limit_nm: 0.0
     limit_margin_deg: 3.0
     state_timeout_s: 0.05
+    max_reference_rate_rad_s: 2.0
+    reference_max_step_s: 0.01
     excitation: "none"
     experiment: "none"
     excitation_amplitude_deg: 10.0

@@ -122,5 +122,7 @@ def test_step_tolerance_against_the_same_loop_offline():
     response left) is outside it."""
     at_end, late = offline_step_error_deg((STEP_WAIT_S, 0.25))
     assert at_end <= 0.5 * TOLERANCES["step_error_deg"], at_end
-    assert late > 2.0 * TOLERANCES["step_error_deg"], late
+    # outside it (1.55 deg with the controller's 2 rad/s reference slew limit, which also removes
+    # the saturated overshoot: 3.1 deg without it)
+    assert late > TOLERANCES["step_error_deg"], late
 

@@ -235,3 +235,73 @@ def test_limit_reached_under_bursts_stays_inside():
     targets = np.array([c.position_rad for _, c in out if c is not None])
     assert np.max(np.abs(targets)) <= LIM - MARGIN + 1e-12
     assert np.max(targets[:, 0]) == pytest.approx(LIM - MARGIN)
+
+
+# --- the joint controller's side: a joint_command far from the posture ---------------------------
+def _far_command(rate: float, seed: int, target_deg=(40.0, -60.0), n: int = 2000):
+    """ClosedLoop (joint controller loop + driver + emulated nominal plant, 1 kHz, no DDS): a
+    command far from the rest posture; (measured link angles, PD references, saturated ticks)."""
+    from shoulder_ros.control.closed_loop import ClosedLoop
+    from shoulder_ros.control.driver import DriverCore, DriverSettings
+    from shoulder_ros.control.joint_loop import JointControlLoop
+    from shoulder_ros.control.joint_pd import JointPDController
+    from shoulder_ros.model import load_model
+    from shoulder_ros.sim.emulator import EmulatorBackend
+
+    cfg = load_model("nominal")
+    b = EmulatorBackend(cfg, dt_s=1e-3, seed=seed, stepping="lockstep")
+    b.configure()
+    ctl = JointControlLoop(JointPDController(cfg.robot), excitation=None, max_reference_rate_rad_s=rate)
+    dev = b.device
+    loop = ClosedLoop(ctl, DriverCore(cfg.robot, b, DriverSettings()), lambda: dev.device_time_ns)
+    for _ in range(200):
+        loop.step()
+    tgt = np.radians(target_deg)
+    ctl.on_command({"shoulder_pitch": (tgt[0], None, None), "shoulder_yaw": (tgt[1], None, None)})
+    q, ref, sat = [], [], 0
+    for _ in range(n):
+        c = loop.step()
+        q.append(c.estimate.link_position_rad.copy())
+        ref.append(ctl.last_target[0].copy())
+        sat += bool(ctl.last_output.saturated)
+    return np.array(q), np.array(ref), sat, tgt
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_far_joint_command_is_slewed_not_violent(seed):
+    """A 40 / -60 deg command from rest: with the default slew limit the reference moves at most
+    rate * 1 ms per tick, the link's speed (finite differences of the measured angles) stays
+    below twice the slew rate, no tick saturates and the target is reached; without the limit the
+    same command gives link speeds above that (about 10-12 rad/s measured) and saturation."""
+    from shoulder_ros.control.joint_loop import DEFAULT_MAX_REFERENCE_RATE_RAD_S as RATE
+
+    q, ref, sat, tgt = _far_command(RATE, seed)
+    assert np.abs(np.diff(ref, axis=0)).max() <= RATE * 1e-3 * (1 + 1e-9)
+    speed = np.abs(np.diff(q, axis=0)).max() / 1e-3
+    assert speed < 2.0 * RATE, speed
+    assert sat == 0
+    assert np.abs(q[-1] - tgt).max() < math.radians(1.0)
+    assert np.all(np.abs(q) < LIM)
+    q0, _, sat0, _ = _far_command(0.0, seed)
+    assert np.abs(np.diff(q0, axis=0)).max() / 1e-3 > 2.0 * RATE and sat0 > 0  # the hazard without it
+
+
+def test_reference_limiter_stall_and_bounds():
+    """A stalled controller (1 s between updates) moves the reference by at most rate * max_step;
+    targets beyond the joint bound are slewed to the bound; a target within one step passes."""
+    from shoulder_ros.control.safety import ReferenceRateLimiter
+
+    lim = ReferenceRateLimiter(2.0, LIM - MARGIN, max_step_s=0.01)
+    ref, vel, limited = lim.update(0.0, [1.0, -1.0], None, start_rad=[0.0, 0.0])
+    assert limited and np.all(ref == 0.0)  # dt = 0 at the first update
+    ref, vel, limited = lim.update(1.0, [1.0, -1.0], None)  # a 1 s stall
+    assert limited and ref == pytest.approx([0.02, -0.02]) and vel == pytest.approx([2.0, -2.0])
+    for k in range(2, 2000):
+        ref, vel, limited = lim.update(1.0 + k * 1e-3, [5.0, -0.3], [0.0, 0.0])
+    # the reference stops at the bound; the raw target then passes (the PD clamps and flags it)
+    assert lim.reference == pytest.approx([LIM - MARGIN, -0.3]) and not limited and ref[0] == 5.0
+    t = 1.0 + 1999e-3
+    out, vel, limited = lim.update(t + 1e-3, [0.9, -0.3 + 1e-3], [9.0, 0.1])  # 0.18 rad away: slewed
+    assert limited and out == pytest.approx([LIM - MARGIN - 2e-3, -0.3 + 1e-3])
+    out, vel, limited = lim.update(t + 2e-3, [LIM - MARGIN - 3e-3, -0.3 + 1e-3], [9.0, 0.1])  # within a step
+    assert not limited and vel == pytest.approx([2.0, 0.1])  # the commanded rate, capped

@@ -13,6 +13,13 @@ experiments and the lockstep stack run (:mod:`shoulder_ros.control.closed_loop`)
   state: None (nothing to send) before the first state or when it is older than
   ``state_timeout_s``; until the first command the target is the first measured posture (hold).
 
+Reference rate limit: the PD follows a reference that slews towards the commanded target at most
+``max_reference_rate_rad_s`` per joint (:class:`~shoulder_ros.control.safety.ReferenceRateLimiter`,
+starting at the measured posture, dt per update bounded by ``reference_max_step_s``), so a
+``joint_command`` far from the posture, or a stalled controller, does not produce a violent move;
+:attr:`JointControlLoop.target` stays the commanded target. Excitations are not limited (they are
+designed trajectories); the reference restarts from their last sample.
+
 Excitation (identification): a trajectory (any object with ``duration_s`` and
 ``traj(t) -> (position, velocity)``, e.g. :func:`shoulder_ros.control.excitation.make_excitation` or
 :func:`shoulder_ros.control.experiments.make_experiment`) runs once, centred on the hold posture,
@@ -27,8 +34,13 @@ from typing import Any, Mapping
 import numpy as np
 
 from .joint_pd import JointFeedback, JointPDController, PDOutput
+from .safety import ReferenceRateLimiter
 
-__all__ = ["JointControlLoop", "LINK_NAMES"]
+__all__ = ["JointControlLoop", "LINK_NAMES", "DEFAULT_MAX_REFERENCE_RATE_RAD_S"]
+
+#: default reference slew limit (rad/s per joint): above the teleop's 1.5 rad/s joint-rate cap
+#: (msg_config/kinematics.yaml) so teleop passes unchanged; a 20 deg step takes 0.17 s
+DEFAULT_MAX_REFERENCE_RATE_RAD_S = 2.0
 
 LINK_NAMES = ("shoulder_pitch", "shoulder_yaw")
 
@@ -37,8 +49,11 @@ class JointControlLoop:
     """See the module docstring."""
 
     def __init__(self, pd: JointPDController, *, excitation: Any = None, excitation_delay_s: float = 1.0,
-                 state_timeout_s: float = 0.05) -> None:
+                 state_timeout_s: float = 0.05,
+                 max_reference_rate_rad_s: float = DEFAULT_MAX_REFERENCE_RATE_RAD_S,
+                 reference_max_step_s: float = 0.01) -> None:
         self.pd = pd
+        self.limiter = ReferenceRateLimiter(max_reference_rate_rad_s, pd.target_bound_rad, reference_max_step_s)
         self.excitation = excitation
         self.excitation_delay_s = float(excitation_delay_s)
         self.state_timeout_s = float(state_timeout_s)
@@ -98,6 +113,7 @@ class JointControlLoop:
             q = self.pd.measured(self.feedback)[0]
             self.target = q.copy() if self.target is None else np.where(np.isnan(self.target), q, self.target)
         tgt, vel, ff = self.target, self.target_velocity, self.feedforward
+        designed = False  # an excitation sample: not rate limited
         if self.excitation is not None and self.excitation_state != "done":
             t_rel = t_s - self.first_state_t - self.excitation_delay_s
             if t_rel >= 0.0:
@@ -107,10 +123,16 @@ class JointControlLoop:
                 if t_rel <= self.excitation.duration_s:
                     pos, v = self.excitation(t_rel)
                     tgt, vel, ff = self.excitation_center + pos, v, None
+                    designed = True
                 else:
                     self.excitation_state = "done"
                     self.target = self.excitation_center.copy()
                     tgt, vel, ff = self.target, None, None
+        if designed:
+            self.limiter.reset(t_s, tgt)
+        else:
+            start = self.pd.measured(self.feedback)[0] if self.limiter.reference is None else None
+            tgt, vel, _ = self.limiter.update(t_s, tgt, vel, start)
         out = self.pd.compute(self.feedback, tgt, vel, ff)
         self.last_output = out
         self.last_target = (np.asarray(tgt, dtype=float).copy(), None if vel is None else np.asarray(vel, dtype=float).copy())

@@ -1,4 +1,5 @@
-"""Motor-command safety: validation, torque/current limits, command watchdog and enable state.
+"""Motor-command safety: validation, torque/current limits, command watchdog and enable state;
+the joint controller's reference rate limit.
 
 Plain Python (no rclpy). The motor driver node feeds every incoming command through
 :func:`validate_named_command` / :func:`validate_array_command` and the accepted ones into a
@@ -25,6 +26,7 @@ __all__ = [
     "CommandWatchdog",
     "SafetyStatus",
     "SafetySupervisor",
+    "ReferenceRateLimiter",
 ]
 
 MOTOR_NAMES: tuple[str, str] = ("motor_right", "motor_left")
@@ -217,3 +219,75 @@ class SafetySupervisor:
         if sat:
             self.saturations += 1
         return SafetyStatus(self._enabled, expired, sat, requested, applied)
+
+
+class ReferenceRateLimiter:
+    """Slew limit on a joint position reference (rad), as ros2_control's joint_limits saturation
+    limiter does to position commands: the reference moves towards the commanded target by at most
+    ``max_rate_rad_s * dt`` per update, with dt the time since the last update (s) bounded by
+    ``max_step_s``, so neither a target far from the posture nor a stalled controller (one long dt)
+    makes the reference jump. Targets are clamped to +-``bound_rad`` first.
+
+    ``max_rate_rad_s`` <= 0 disables the limit (the clamped target passes through).
+    """
+
+    def __init__(self, max_rate_rad_s: float, bound_rad: float, max_step_s: float = 0.01) -> None:
+        if not (math.isfinite(max_rate_rad_s) and bound_rad > 0.0 and max_step_s > 0.0):
+            raise ValueError("need a finite max_rate_rad_s, bound_rad > 0 and max_step_s > 0")
+        self.max_rate_rad_s = float(max_rate_rad_s)
+        self.bound_rad = float(bound_rad)
+        self.max_step_s = float(max_step_s)
+        self.reference: np.ndarray | None = None
+        self.t_s: float | None = None
+        self.limited_updates = 0
+
+    @property
+    def enabled(self) -> bool:
+        return self.max_rate_rad_s > 0.0
+
+    def reset(self, t_s: float, reference_rad: np.ndarray) -> None:
+        """Start (or restart) the reference at ``reference_rad`` at time ``t_s``."""
+        self.reference = np.clip(np.asarray(reference_rad, dtype=float), -self.bound_rad, self.bound_rad)
+        self.t_s = float(t_s)
+
+    def update(self, t_s: float, target_rad, velocity_rad_s, start_rad=None) -> tuple:
+        """(reference, velocity feed-forward, limited) at ``t_s`` for a commanded target [pitch, yaw].
+
+        ``start_rad`` (the measured posture) is where the reference starts when it has none. When
+        the clamped target is within one step of the reference the commanded target and velocity
+        (capped at the rate limit) pass unchanged (the PD clamps and flags them); otherwise the
+        reference moves one step and its own rate is the feed-forward. Evaluated in Python floats
+        (a 1 kHz call on 2-vectors)."""
+        if not self.enabled:
+            self.t_s = float(t_s)
+            return target_rad, velocity_rad_s, False
+        b = self.bound_rad
+        if self.reference is None or self.t_s is None:
+            if start_rad is None:
+                raise ValueError("the first update needs start_rad")
+            self.reset(t_s, start_rad)
+        dt = float(t_s) - self.t_s
+        dt = 0.0 if dt < 0.0 else (self.max_step_s if dt > self.max_step_s else dt)
+        self.t_s = max(self.t_s, float(t_s))
+        step = self.max_rate_rad_s * dt
+        ref = self.reference.tolist()
+        new, rate, limited = [0.0, 0.0], [0.0, 0.0], False
+        for j in range(2):
+            t = float(target_rad[j])
+            tc = b if t > b else (-b if t < -b else t)
+            d = tc - ref[j]
+            if d > step or d < -step:
+                limited = True
+                d = step if d > 0.0 else -step
+                rate[j] = d / dt if dt > 0.0 else 0.0
+            new[j] = ref[j] + d
+        if limited:
+            self.reference = np.array(new)
+            self.limited_updates += 1
+            return self.reference.copy(), np.array(rate), True
+        self.reference = np.array(new)
+        if velocity_rad_s is None:
+            return target_rad, None, False
+        m = self.max_rate_rad_s
+        vel = [min(max(float(v), -m), m) for v in velocity_rad_s]
+        return target_rad, np.array(vel), False

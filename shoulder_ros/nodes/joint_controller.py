@@ -6,7 +6,9 @@ given). Publishes ``motor_commands`` (JointState effort in N m, names motor_righ
 ``rate_hz`` with the law of :class:`shoulder_ros.control.joint_pd.JointPDController` (saturation,
 target clamping inside the joint limits minus ``limit_margin_deg``, no pushing into a stop).
 
-Until the first ``joint_command`` the target is the first measured posture (hold). When
+Until the first ``joint_command`` the target is the first measured posture (hold). The PD follows
+the target through a slew limit of ``max_reference_rate_rad_s`` per joint (0 = off), so a target far
+from the posture does not produce a violent move. When
 ``joint_states`` is older than ``state_timeout_s`` no command is published (the driver's watchdog
 then zeroes the torque) and diagnostics say so. Bad ``joint_command`` messages (unknown names, NaN,
 inf, size mismatch) are refused with a throttled warning.
@@ -37,7 +39,7 @@ from sensor_msgs.msg import JointState
 
 from shoulder_ros.control.excitation import make_excitation
 from shoulder_ros.control.experiments import make_experiment
-from shoulder_ros.control.joint_loop import JointControlLoop
+from shoulder_ros.control.joint_loop import DEFAULT_MAX_REFERENCE_RATE_RAD_S, JointControlLoop
 from shoulder_ros.control.joint_pd import JointFeedback, JointPDController
 from shoulder_ros.control.safety import CommandRejected
 from shoulder_ros.model.parameters import load_robot_parameters
@@ -93,6 +95,8 @@ class JointController(LoopNode):
         "motor_torque_limit_nm": 0.0,  # 0 = K_t * current limit of robot.yaml
         "limit_margin_deg": 3.0,
         "state_timeout_s": 0.05,
+        "max_reference_rate_rad_s": DEFAULT_MAX_REFERENCE_RATE_RAD_S,  # slew limit of the target per joint; 0 = off
+        "reference_max_step_s": 0.01,  # the slew's dt per update is capped at this (a stalled loop does not jump)
         "excitation": "none",
         "experiment": "none",  # none | a virtual experiment's trajectory (control/experiments.py), overrides excitation
         "excitation_amplitude_deg": 10.0,
@@ -131,7 +135,9 @@ class JointController(LoopNode):
             excitation = make_excitation(p["excitation"], **kw)
         self.excitation = excitation
         self.core = JointControlLoop(self.pd, excitation=excitation, excitation_delay_s=p["excitation_delay_s"],
-                                     state_timeout_s=p["state_timeout_s"])
+                                     state_timeout_s=p["state_timeout_s"],
+                                     max_reference_rate_rad_s=p["max_reference_rate_rad_s"],
+                                     reference_max_step_s=p["reference_max_step_s"])
         self._warn = ThrottledLog(self)
         self.pub = self.create_publisher(JointState, topic("motor_commands"), PUB_QOS)
         self.create_subscription(JointState, topic("joint_states"), self.guarded(self._on_states), LOOP_SUB_QOS)
@@ -219,6 +225,7 @@ class JointController(LoopNode):
                                   "joint_commands_rejected": self.commands_rejected,
                                   "last_reject_reason": self.last_reject_reason,
                                   "saturated_ticks": self.core.saturated_ticks, "stale_state_ticks": self.core.stale_ticks,
+                                  "reference_limited_ticks": self.core.limiter.limited_updates,
                                   "excitation": self.params["experiment"] if self.params["experiment"] != "none"
                                   else self.params["excitation"], "excitation_state": self.excitation_state}
         if out is not None:
