@@ -7,3 +7,5 @@
     jog_step_deg: 1.0
     hold_s: 0.25
     base_frame: "base"
+    robot_yaml: ""
+    limit_margin_deg: 3.0

@@ -27,3 +27,20 @@ def test_held_key_state():
     assert st.on_key("j", 2.0) == pytest.approx([0, 0.02])
     st.on_key("x", 3.0)
     assert st.quit
+
+
+def test_jog_target_clamped_to_the_limits():
+    import math
+
+    import numpy as np
+
+    from shoulder_ros.control.teleop_keys import jog_target
+
+    bound = math.radians(62.0)
+    q = np.array([math.radians(61.5), -0.1])
+    for _ in range(5):  # five jogs of 1 deg towards the stop end at the bound
+        q = jog_target(q, np.radians([1.0, 0.0]), bound)
+    assert q[0] == pytest.approx(bound) and q[1] == -0.1
+    q = jog_target(q, np.radians([-1.0, 0.0]), bound)  # the way back starts at the bound
+    assert q[0] == pytest.approx(bound - math.radians(1.0))
+    assert jog_target([0.0, -2.0], [0.0, 0.0], bound)[1] == pytest.approx(-bound)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["KeyAction", "map_key", "TeleopState", "HELP"]
+__all__ = ["KeyAction", "map_key", "TeleopState", "HELP", "jog_target"]
 
 _TWIST = {"w": np.array([0.0, 1.0, 0.0]), "s": np.array([0.0, -1.0, 0.0]), "a": np.array([-1.0, 0.0, 0.0]),
           "d": np.array([1.0, 0.0, 0.0]), "q": np.array([0.0, 0.0, 1.0]), "e": np.array([0.0, 0.0, -1.0])}
@@ -54,6 +54,13 @@ def map_key(key: str) -> KeyAction:
     if k in ("x", "\x03", "\x04"):
         return KeyAction("quit")
     return KeyAction("none")
+
+
+def jog_target(base_rad: np.ndarray, jog_rad: np.ndarray, bound_rad: float) -> np.ndarray:
+    """The next jog target [pitch, yaw] (rad): base + jog, clamped to +-``bound_rad`` (the joint
+    limit minus its margin), so repeated jogs never run a target past a stop (nor make the way
+    back start from beyond it)."""
+    return np.clip(np.asarray(base_rad, dtype=float) + np.asarray(jog_rad, dtype=float), -bound_rad, bound_rad)
 
 
 class TeleopState:

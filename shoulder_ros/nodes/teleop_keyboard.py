@@ -6,7 +6,7 @@ injected: the node takes a ``key_source`` callable returning the keys typed sinc
 (default: :class:`TerminalKeys`, which puts stdin in raw mode only when it is a tty and polls with
 ``select``; without a tty no keys are read). At ``rate_hz`` the node publishes the current twist;
 a jog key publishes a joint target = the last measured posture (from ``joint_states``) or the last
-jog target, plus the step. On exit (``x``, Ctrl-C, shutdown) it publishes a zero twist and restores
+jog target, plus the step, clamped to the joint limits minus ``limit_margin_deg``. On exit (``x``, Ctrl-C, shutdown) it publishes a zero twist and restores
 the terminal.
 """
 from __future__ import annotations
@@ -17,12 +17,15 @@ import sys
 import time
 from typing import Any, Callable
 
+import math
+
 import numpy as np
 from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from shoulder_ros.control.teleop_keys import HELP, TeleopState, map_key
+from shoulder_ros.control.teleop_keys import HELP, TeleopState, jog_target, map_key
+from shoulder_ros.model.parameters import load_robot_parameters
 
 from .contract import LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, named, topic
 from .parameters import declare_parameters, normalize_overrides
@@ -36,6 +39,8 @@ DEFAULTS: dict[str, Any] = {
     "jog_step_deg": 1.0,
     "hold_s": 0.25,
     "base_frame": "base",
+    "robot_yaml": "",
+    "limit_margin_deg": 3.0,
 }
 
 
@@ -85,6 +90,8 @@ class TeleopKeyboard(Node):
                          **kwargs)
         p = self.params = declare_parameters(self, DEFAULTS)
         self.state = TeleopState(p["speed_m_s"], np.radians(p["jog_step_deg"]), p["hold_s"])
+        robot = load_robot_parameters(p["robot_yaml"] or None)
+        self.jog_bound_rad = robot.geometry.joint_limit_rad - math.radians(p["limit_margin_deg"])
         self._own_source = key_source is None
         self.keys = key_source if key_source is not None else TerminalKeys()
         self.pub_twist = self.create_publisher(TwistStamped, topic("teleop/twist"), PUB_QOS)
@@ -117,7 +124,7 @@ class TeleopKeyboard(Node):
                 if base is None:
                     self.get_logger().warning("jog key before any joint_states: ignored")
                     continue
-                self.jog_target = base + jog
+                self.jog_target = jog_target(base, jog, self.jog_bound_rad)
                 cmd = JointState(name=list(LINK_JOINTS), position=[float(v) for v in self.jog_target])
                 cmd.header.stamp = self.get_clock().now().to_msg()
                 self.pub_cmd.publish(cmd)
