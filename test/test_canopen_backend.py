@@ -463,8 +463,13 @@ PD = dict(kp_nm_per_rad=(200.0, 160.0), kd_nm_s_per_rad=(4.0, 3.0), feedback="mo
 NO_LINK = DriverSettings(use_link_encoders=False)  # a CANopen drive carries the motor encoder only
 
 
-def _step_run(backend, cfg, n, device_time_ns):
+def _step_run(backend, cfg, n, device_time_ns, pre_steps=0):
+    """``pre_steps`` zero-current device steps first (the bus run's activation SYNCs: the drives'
+    plant steps on every SYNC); returns the samples and the device steps before the loop."""
+    for _ in range(pre_steps):
+        backend.write(np.zeros(2), False)
     core = DriverCore(cfg.robot, backend, NO_LINK)
+    before = getattr(backend, "sync_count", pre_steps)
     ctrl = JointControlLoop(JointPDController(cfg.robot, **PD), excitation=None, excitation_delay_s=0.0)
     loop = ClosedLoop(ctrl, core, device_time_ns)
     out = []
@@ -474,26 +479,26 @@ def _step_run(backend, cfg, n, device_time_ns):
         c = loop.step()
         if c.estimate is not None:
             out.append(np.r_[c.estimate.link_position_rad, c.applied.torque_nm])
-    return np.array(out)
+    return np.array(out), before
 
 
 def test_closed_loop_step_lockstep_matches_emulator(rig):
-    """The same plant (nominal, seed 3), controller and driver: emulator lockstep vs. the bus in
-    lockstep. The only differences are the drive's per-mille torque resolution (1.23 mN m at the
+    """The same plant (nominal, seed 3, the same device steps before the loop), controller and
+    driver: emulator lockstep vs. the bus in lockstep. The only differences are the drive's per-mille torque resolution (1.23 mN m at the
     motor, <= 0.62 mN m rounding) and the torque actual's; tolerance: 2 mrad on the link angles
     at every sample (3 motor counts; the step is 300 mrad; measured: 0.7 mrad, one count), the same
     settled posture within 0.5 mrad and holding torque within 0.01 N m."""
     cfg = load_model("nominal")
     n = 2500
-    emu = EmulatorBackend(cfg, dt_s=1e-3, seed=3, stepping="lockstep", origin_s=0.0)
-    emu.configure()
-    ref = _step_run(emu, cfg, n, lambda: emu.device.device_time_ns)
     pair, b, sn = rig("nominal", seed=3, sync_thread=False)
     b.configure()
-    got = _step_run(b, cfg, n, b.device_time_ns)
+    got, pre = _step_run(b, cfg, n, b.device_time_ns)
+    # the emulator from the same state: as many zero-current steps as the activation's SYNCs
+    emu = EmulatorBackend(cfg, dt_s=1e-3, seed=3, stepping="lockstep", origin_s=0.0)
+    emu.configure()
+    ref, _ = _step_run(emu, cfg, n, lambda: emu.device.device_time_ns, pre_steps=pre)
     m = min(len(ref), len(got))
     assert m >= n - 10
-    # the bus run starts after the drives' configuration SYNCs: align on the step command (k = 10)
     dev = np.abs(got[:m, :2] - ref[:m, :2])
     assert dev.max() < 2e-3, dev.max()  # 3 counts of the motor encoder at the link (0.7 mrad each)
     assert np.abs(got[-200:, :2].mean(0) - ref[-200:, :2].mean(0)).max() < 5e-4
