@@ -270,6 +270,15 @@ def _check_bags(tmp_path, enc, app, writes, tau, step_starts) -> None:
     assert msgs and msgs[0].startswith("model input: plant_sim/applied"), msgs
     assert not [f for f in res.findings if f.code == "input_ambiguous"]
 
+    # the device's report alone (no driver record in the bag): the same input
+    _write_bag(tmp_path / "device_only", enc, app, [], True, None)
+    rec1 = recording_from_bag(tmp_path / "device_only")
+    assert rec1.input_topic == "plant_sim/applied" and "motor_driver/applied" not in rec1.meta["counts"]
+    np.testing.assert_array_equal(rec1.t, rec.t)
+    for m in MOTORS:
+        np.testing.assert_array_equal(rec1.channels[f"motor_driver/applied/{m}/effort"],
+                                      rec.channels[f"motor_driver/applied/{m}/effort"])
+
     # without it: the driver's first set-point per stamp (the plant's sync: command), the ambiguity flagged
     for sync, rule in (("command", first), ("clock", last), (None, last)):
         name = f"driver_only_{sync}"

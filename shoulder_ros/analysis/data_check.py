@@ -715,9 +715,10 @@ class _Checker:
             extra = (f"; the driver's own record (motor_driver/applied, last / first set-point per stamp) agrees on "
                      f"{100 * agree:.1f} / {100 * first:.1f} % of the device's reports"
                      if isinstance(agree, float) and isinstance(first, float) else "")
+            several = f"; {amb} of {n_st} driver stamps carried several set-points" if n_st else ""
             self.add("input", "info", "meta:input",
                      f"model input: {topic}, the device's own report of the torque each step used (held from the "
-                     f"step's start){extra}; {amb} of {n_st} driver stamps carried several set-points")
+                     f"step's start){extra}{several}")
             return
         self.add("input", "info", "meta:input", f"model input: {topic} ({rule}); the device did not report "
                  "what it applied (no plant_sim/applied in the recording)")

@@ -655,8 +655,9 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     The model input (``meta["input"]``): the channels ``motor_driver/applied/<motor>/effort`` (N m,
     the name every model family reads) hold, by preference,
 
-    1. ``plant_sim/applied`` when the bag has it (and ``prefer_device_applied``; read in addition
-       to ``motor_driver/applied`` when that is asked for): the simulated device's own report, per
+    1. ``plant_sim/applied`` when the bag has it (and ``prefer_device_applied``, and ``topics``
+       asks for either applied topic; read in addition to ``motor_driver/applied``, or alone when
+       the bag has only the device's): the simulated device's own report, per
        step event, of the torque it stepped with, stamped with the device time those steps started
        at, so held from stamp to stamp it is the plant's input exactly. ``meta["input"]`` also says
        how often the driver's own record agreed with it (``driver_match_last``, ``_first``: the
@@ -673,11 +674,14 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     """
     path = Path(path)
     topics = [_norm(t) for t in topics]
-    device_source = (prefer_device_applied and DRIVER_APPLIED_TOPIC in topics
-                     and DEVICE_APPLIED_TOPIC not in topics
-                     and DEVICE_APPLIED_TOPIC in _recorded_topics(path, remap))
+    recorded = _recorded_topics(path, remap)
+    device_source = (prefer_device_applied and DEVICE_APPLIED_TOPIC in recorded
+                     and (DRIVER_APPLIED_TOPIC in topics or DEVICE_APPLIED_TOPIC in topics))
     if device_source:
-        topics.append(DEVICE_APPLIED_TOPIC)
+        if DEVICE_APPLIED_TOPIC not in topics:
+            topics.append(DEVICE_APPLIED_TOPIC)
+        if DRIVER_APPLIED_TOPIC in topics and DRIVER_APPLIED_TOPIC not in recorded:
+            topics.remove(DRIVER_APPLIED_TOPIC)  # the device's report alone is the input
     bag = read_bag(path, topics=topics, remap=remap)
     tables = {}
     for topic in topics:
@@ -703,9 +707,9 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     zoh = {_norm(z) for z in zoh_topics}
     input_meta: dict[str, Any] = {}
     rule = "last"
-    if DRIVER_APPLIED_TOPIC in tables:
-        drv = tables[DRIVER_APPLIED_TOPIC]
-        amb, n_st = _ambiguous_stamps(drv["time_ns"], drv["effort"])
+    if device_source or DRIVER_APPLIED_TOPIC in tables:
+        drv = tables.get(DRIVER_APPLIED_TOPIC)
+        amb, n_st = _ambiguous_stamps(drv["time_ns"], drv["effort"]) if drv is not None else (0, 0)
         if device_source:
             input_meta = {"topic": DEVICE_APPLIED_TOPIC, "rule": "device report (the set-point each step used)"}
         else:
@@ -728,7 +732,7 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
                 if not np.isfinite(y).any():
                     continue
                 channels[f"{name}/{joint}/{f}"] = (_zoh if topic in zoh else _linear)(ts, y, grid_ns)
-    if device_source:
+    if device_source and DRIVER_APPLIED_TOPIC in tables:
         input_meta.update(_driver_agreement(tables[DEVICE_APPLIED_TOPIC], tables[DRIVER_APPLIED_TOPIC]))
     meta = {
         "bag_path": str(Path(path).resolve()),
