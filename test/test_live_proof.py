@@ -143,6 +143,31 @@ def analyze(bag: Path, out_json: Path) -> dict:
     return json.loads(out_json.read_text(encoding="utf-8"))
 
 
+def input_alignment(bag: Path) -> dict[str, float]:
+    """Share of samples on which the measured motor effort one period later (K_t x sensed current,
+    ``joint_states`` at t_k+1) equals the model input held at t_k within 4 sigma of the current
+    sensor's noise (robot.yaml ``current_noise_a``; nominal plant: an ideal current amplifier), for
+    the reader's input (the device's report when recorded) and the driver's record alone: printed,
+    the evidence of which input the plant used."""
+    import numpy as np
+
+    from shoulder_ros.io.bag_io import recording_from_bag
+    from shoulder_ros.model.parameters import load_robot_parameters
+
+    robot = load_robot_parameters()
+    tol = 4.0 * robot.sensors.current_noise_a * robot.motor.torque_constant_nm_per_a
+    out = {}
+    for name, prefer in (("input", True), ("driver", False)):
+        rec = recording_from_bag(bag, prefer_device_applied=prefer)
+        ok = []
+        for m in ("motor_right", "motor_left"):
+            u = rec.channels[f"motor_driver/applied/{m}/effort"]
+            y = rec.channels[f"joint_states/{m}/effort"]
+            ok.append(np.abs(y[1:] - u[:-1]) <= tol)
+        out[f"{name}:{rec.input_topic}"] = float(np.mean(ok[0] & ok[1]))
+    return out
+
+
 def _fitted(out: dict, effect: str, param: str) -> float | None:
     return next((p["value"] for s in out.get("steps", [])[1:] if s.get("effect") == effect
                  for p in s.get("params", []) if p.get("name") == param), None)
@@ -165,6 +190,13 @@ def test_live_bag_under_load_diagnosed(tmp_path, ros_domain_id, layout, payload_
     assert span >= 0.5 * DURATION_S, (span, rec.meta["topic_time_ranges"])
     print(f"{layout}: {rec.t.size} samples, bad spans {len(rec.meta['bad_spans'])}: {rec.meta['bad_spans'][:5]}")
     print(f"{layout}: model input {rec.meta['input']}")
+    print(f"{layout}: measured effort at t_k+1 = input at t_k on {input_alignment(bag)} of the samples")
+    keep = os.environ.get("LIVE_PROOF_KEEP")  # a directory to keep the bag in (for a look afterwards)
+    if keep:
+        import shutil
+
+        shutil.copytree(bag, Path(keep) / f"{layout}_{'nominal' if payload_kg is None else 'payload'}",
+                        dirs_exist_ok=True)
     assert rec.input_topic == "plant_sim/applied", rec.meta["input"]  # the device's report was recorded
 
     out = analyze(bag, tmp_path / "improve.json")
