@@ -202,7 +202,7 @@ def test_plant_sim_publishes_what_it_applied(ros_context, tmp_path):
         out_naive = replay(plant.cfg, seed, naive, sample_after, sample_t, x0)
         assert np.max(np.abs(out_naive - measured)) > 1e-6
 
-        _check_bags(tmp_path, enc, app, writes, tau, step_starts)
+        _check_bags(tmp_path, enc, app, writes, tau, step_starts, k_steps)
     finally:
         plant.destroy_node()
 
@@ -241,7 +241,7 @@ def _first_last(writes) -> tuple[dict[int, tuple], dict[int, tuple], int]:
     return first, last, sum(1 for v in values.values() if len(v) > 1)
 
 
-def _check_bags(tmp_path, enc, app, writes, tau, step_starts) -> None:
+def _check_bags(tmp_path, enc, app, writes, tau, step_starts, k_steps) -> None:
     from shoulder_ros.analysis.data_check import check_recording
     from shoulder_ros.io.bag_io import recording_from_bag
 
@@ -270,6 +270,24 @@ def _check_bags(tmp_path, enc, app, writes, tau, step_starts) -> None:
     assert msgs and msgs[0].startswith("model input: plant_sim/applied"), msgs
     assert not [f for f in res.findings if f.code == "input_ambiguous"]
 
+    assert inp["lost_reports"] == 0
+    # reports the bag lost: located by the samples they should follow, their rows cut
+    drop = {40, 41, 150}
+    _write_bag(tmp_path / "lost", enc, [a for i, a in enumerate(app) if i not in drop], writes, True, "command")
+    recl = recording_from_bag(tmp_path / "lost")
+    assert recl.meta["input"]["lost_reports"] == len(drop)
+    lost_spans = [sp for sp in recl.meta["bad_spans"] if "report(s) lost" in sp[2]]
+    assert len(lost_spans) == 2, lost_spans
+    resl = check_recording(recl)
+    g_ns = recl.meta["t0_ns"] + np.rint(recl.t * 1e9).astype(np.int64)
+    covered = np.zeros(len(g_ns), dtype=bool)  # the rows whose input a lost report held
+    for i in drop:
+        covered |= (g_ns >= app[i][0]) & (g_ns < app[i][0] + k_steps[i] * round(DT * 1e9))
+    in_lost = np.zeros(len(g_ns), dtype=bool)
+    for a, b, _r in lost_spans:
+        in_lost |= (recl.t > a) & (recl.t < b)
+    np.testing.assert_array_equal(in_lost, covered)  # exactly those rows
+    assert np.all(resl.cut_rows[covered])
     # the device's report alone (no driver record in the bag): the same input
     _write_bag(tmp_path / "device_only", enc, app, [], True, None)
     rec1 = recording_from_bag(tmp_path / "device_only")

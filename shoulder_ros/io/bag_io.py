@@ -661,8 +661,10 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
        step event, of the torque it stepped with, stamped with the device time those steps started
        at, so held from stamp to stamp it is the plant's input exactly. ``meta["input"]`` also says
        how often the driver's own record agreed with it (``driver_match_last``, ``_first``: the
-       share of the device's steps on which the driver's last / first set-point of the step's
-       stamp equals what the device used);
+       share of the device's reports on which the driver's last / first set-point of the
+       report's stamp equals what the device used). A report the bag lost is found by the sample
+       it should have followed (``lost_reports``; a bad span from that sample to the next report:
+       the input there is unknown);
     2. else ``motor_driver/applied``, the driver's writes, stamped with the device time of the
        sample it answered. A driver that writes again before the device's next sample leaves two
        or more set-points on one stamp, of which the device stepped with one: under
@@ -760,8 +762,39 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     gaps, meta["diagnostics"] = _device_gaps(Path(path), remap, int(t0), int(grid_ns[-1]),
                                              np.unique(np.concatenate([tb, t0 + grid_ns])))
     spans += gaps
+    if device_source:
+        lost, more = _lost_reports(tables[DEVICE_APPLIED_TOPIC]["time_ns"], tb, period_ns, t0)
+        spans += more
+        input_meta["lost_reports"] = lost
     meta["bad_spans"] = sorted((max(0.0, a), min(t_end, b), r) for a, b, r in spans if b >= 0.0 and a <= t_end)
     return Recording(grid_s, channels, source=str(path), meta=meta)
+
+
+def _lost_reports(report_ns: np.ndarray, sample_ns: np.ndarray, period_ns: float,
+                  t0_ns: int) -> tuple[int, list[tuple[float, float, str]]]:
+    """Device reports (``plant_sim/applied``) the bag lost, located by the samples: the device's
+    clock only advances by steps, so after every sample (stamp s) its next steps start at s and
+    their report is stamped s; a sample stamp strictly between the first and last report with no
+    report is a lost one, and the input from there to the next report is unknown. Returns the
+    count and the spans (s from ``t0_ns``, starting half a period before the sample so that its
+    row, whose held input is the unknown one, is cut; merged per following report)."""
+    rep = np.unique(report_ns)
+    smp = np.unique(sample_ns)
+    if rep.size < 2:
+        return 0, []
+    inside = smp[(smp > rep[0]) & (smp < rep[-1])]
+    lost = inside[~np.isin(inside, rep)]
+    if not lost.size:
+        return 0, []
+    nxt = rep[np.searchsorted(rep, lost)]
+    spans = []
+    for b in np.unique(nxt):
+        here = lost[nxt == b]
+        a = int(here[0])
+        spans.append(((a - t0_ns - 0.5 * period_ns) * 1e-9, (int(b) - t0_ns) * 1e-9,
+                      f"{DEVICE_APPLIED_TOPIC}: {here.size} report(s) lost (the input from "
+                      f"{(a - t0_ns) * 1e-9:.6f} s to the next report unknown)"))
+    return int(lost.size), spans
 
 
 def _driver_agreement(dev: dict[str, Any], drv: dict[str, Any]) -> dict[str, Any]:
