@@ -160,7 +160,8 @@ class Kinematics(Node):
         if st.sec or st.nanosec:  # stamped: its age on this node's clock
             age = (self.get_clock().now().nanoseconds - (st.sec * 1_000_000_000 + st.nanosec)) * 1e-9
         if not self.teleop.on_twist(now, v, age):
-            self._warn.warn(f"refused teleop/twist stamped {age:.3f} s ago (timeout {self.params['twist_timeout_s']} s)")
+            self._warn.warn(f"refused teleop/twist stamped {age:.3f} s ago: older than twist_timeout_s "
+                            f"({self.params['twist_timeout_s']} s) or than the last stop")
             return
         self._twist_t = now
 
