@@ -31,6 +31,16 @@ State on 2026-12-17 (2 cores, two hogs, other work at load 3-9): FAILS in both l
   (the sensed current at t_k+1 does not match motor_driver/applied stamped t_k; 2,580 of 23,197
   applied stamps carry two or more set-points: the driver wrote again before it had the device's
   next sample, and which one the device used is not recorded).
+- after plant_sim/applied (the device's report of the torque each step used, the reader's model
+  input), same day, multi_process, SCHED_FIFO 50/40, three runs at load 5-10 from other work plus
+  the hogs: still FAILS, for stalls, not alignment. The measured effort one period later equals
+  the device's report on 100.0 % of the samples where both are in the bag (24,756 of a run's
+  26,319 reports; 2,756 and 2,529 in two runs where the recorder lost 83 % of every topic); on the
+  same bags the driver's record matches on 83-99 % of its single-valued stamps, and on stamps with
+  several set-points (2-16 %) its first on 94-96 %, its last on 21-46 %. The best run: 156 bad spans
+  (7-53 ms stalls, 298 dropped steps), longest clean segment 38 %: refused; on that segment
+  (--min-keep 0.3) a nominal plant gives 'no significant missing effect' (residual / floor <= 1.44)
+  with the device's report, 'unexplained residual' (up to 4.9x) with the driver's record alone.
 - one_process: the plant ran 2 s of device time in 27 s (24,811 dropped steps): the one-process
   scheduling (issue 10, deliverable 4).
 """
