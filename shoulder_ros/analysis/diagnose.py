@@ -66,7 +66,7 @@ from shoulder_ros.analysis.family import ModelFamily, Recording
 from shoulder_ros.analysis.identify import (Z95, FitResult, ParamEstimate, Scorer, _dx_du, fit_effects, fit_overrides,
                                             free_parameters, held_fixed, linear_screen, projected_condition,
                                             refine_screened, screen_parameter)
-from shoulder_ros.analysis.parallel import map_tasks
+from shoulder_ros.analysis.parallel import in_background, map_tasks
 from shoulder_ros.analysis.plausibility import flag_params, plausible_ranges
 from shoulder_ros.analysis.significance import (EXCITED, N_FOLDS, MIN_INFORMATIVE, TRUST_SE, CvResult, blocked_cv,
                                                 compare_cv, fold_change, fold_ids)
@@ -293,6 +293,8 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
     names = [n for n in (candidates if candidates is not None else lib) if n not in present]
     out: list[Candidate] = []
     notes: list[str] = list(pre_notes)
+    # the clues of the base model need nothing of the candidates: computed beside them
+    clue_result = in_background(lambda: _clues(base.family, rec, mode, scorer, noise, horizon_s)) if with_clues else None
     # 1. screen: each candidate's parameters to first order and its principal on a grid (cheap, global)
     def screen_one(name: str):
         if name not in lib:
@@ -399,24 +401,26 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
     for c in ranking:
         if c.note:
             notes.append(f"{c.effect}: {c.note}")
-    found_clues = _clues(base.family, rec, mode, scorer, noise, horizon_s, notes) if with_clues else {}
+    found_clues, clue_note = clue_result() if clue_result is not None else ({}, "")
+    if clue_note:
+        notes.append(clue_note)
     say(f"diagnose: {verdict} ({time.perf_counter() - t0:.2f} s)")
     return Diagnosis(mode, base, ranking, verdict, best, at_floor, noise, notes, time.perf_counter() - t0,
                      held, significance_rule(min_fraction, alpha, floor_factor, unexplained_factor), rival, flags,
                      found_clues)
 
 
-def _clues(family: ModelFamily, rec: Recording, mode: str, scorer: Scorer, noise: dict, horizon_s: float,
-           notes: list[str]) -> dict:
-    """The clues of the base model's residual (``clues.py``); a failure is a note, not an error."""
+def _clues(family: ModelFamily, rec: Recording, mode: str, scorer: Scorer, noise: dict,
+           horizon_s: float) -> tuple[dict, str]:
+    """The clues of the base model's residual (``clues.py``) and a note; a failure is a note, not
+    an error."""
     from shoulder_ros.analysis.clues import clues
 
     try:
         return clues(family, rec, mode, scorer.residual_series(family),
-                     {c: v["noise_floor"] for c, v in noise.items()}, horizon_s)
+                     {c: v["noise_floor"] for c, v in noise.items()}, horizon_s), ""
     except Exception as exc:  # noqa: BLE001 - the clues inform, the verdict stands without them
-        notes.append(f"clues not computed: {exc!r}")
-        return {}
+        return {}, f"clues not computed: {exc!r}"
 
 
 def _n_own(c: Candidate) -> int:

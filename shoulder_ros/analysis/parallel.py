@@ -104,3 +104,46 @@ def map_tasks(task: Callable[[Any], Any], items: Sequence[Any], n_workers: int |
             return pool.map(_run, list(items), chunksize=1)
     finally:
         _TASK = None
+
+
+def _fork_safe() -> bool:
+    return threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods()
+
+
+def in_background(task: Callable[[], Any]) -> Callable[[], Any]:
+    """Start ``task()`` in a forked process while the caller goes on (the two cores share the
+    candidates' pool and it); returns a function that waits for and returns its result. The result
+    comes back pickled; where forking is not safe (other Python threads, no fork, one worker), or
+    the child fails or its result cannot be sent, ``task()`` is run in the caller when the result is
+    asked for, so nothing is lost."""
+    if workers() < 2 or not _fork_safe():
+        return task
+    ctx = multiprocessing.get_context("fork")
+    recv_end, send_end = ctx.Pipe(duplex=False)
+
+    def child() -> None:
+        try:
+            send_end.send(("ok", task()))
+        except BaseException as exc:  # noqa: BLE001 - reported to the parent, which runs it itself
+            try:
+                send_end.send(("error", repr(exc)))
+            except Exception:  # noqa: BLE001
+                pass
+        finally:
+            send_end.close()
+
+    proc = ctx.Process(target=child, daemon=True)
+    proc.start()
+    send_end.close()
+
+    def result() -> Any:
+        try:
+            kind, value = recv_end.recv()
+        except (EOFError, OSError):
+            kind, value = "error", "background process ended without a result"
+        finally:
+            recv_end.close()
+            proc.join()
+        return value if kind == "ok" else task()
+
+    return result
