@@ -9,8 +9,8 @@ the scored windows for the shoulder, the inverse-dynamics force for the single a
 ``scipy.optimize.least_squares`` fit of the starting model's parameters (the baseline solver); the
 JSON reports diagnose / anchor ratios.
 
-Data: the shoulder family's ``benchmark_recording(60)`` (nominal + hidden Coulomb motor friction,
-identification experiment) against ``benchmark_model()`` (nominal); single axis: a PD-controlled
+Data (``shoulder_case``): 60 s of a virtual identification experiment on nominal + a hidden Coulomb
+motor friction against the nominal model; single axis: a PD-controlled
 axis (``simulate_closed_loop``) with hidden Coulomb friction against inertia + viscous + offset.
 Load: the machine is shared, so each case records the load average before and after it, the CPU
 seconds the diagnosis used (this process and its worker processes: a load-independent measure of
@@ -41,9 +41,15 @@ from shoulder_ros.analysis.parallel import workers  # noqa: E402
 
 
 def shoulder_case(duration_s: float = 60.0):
-    from shoulder_ros.analysis import shoulder_family as sf
+    """The shipped nominal model against a virtual identification experiment on nominal + a hidden
+    Coulomb motor friction of 0.02 N m (1 kHz)."""
+    from shoulder_ros.analysis.shoulder_family import ShoulderFamily
+    from shoulder_ros.analysis.virtual_experiment import run_experiment, to_recording
+    from shoulder_ros.model import load_model
 
-    return sf.benchmark_model(), sf.benchmark_recording(duration_s, 1000.0)
+    truth = load_model("nominal").added("motor_friction", {"coulomb_friction_nm": 0.02})
+    rec = to_recording(run_experiment(truth, "identification", duration_s, seed=0, rate_hz=1000.0))
+    return ShoulderFamily(load_model("nominal")), rec
 
 
 def single_axis_case(duration_s: float = 80.0):

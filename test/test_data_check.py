@@ -3,7 +3,7 @@
 Every recording is made here: a rotary servo axis under a PD loop (simulate_closed_loop: inertia,
 viscous and Coulomb friction, low-frequency moves with holds where stiction stops it, a quantised
 1000 counts/rev encoder, current-sensor noise) at 250 Hz and 1 kHz, and the shoulder's virtual
-identification experiment (benchmark_recording). Faults are then put in by hand; the expected rows
+identification experiment (nominal + 0.02 N m motor friction). Faults are then put in by hand; the expected rows
 and times are those of the faults, the standstill truth comes from a noise-free unquantised twin
 of the same run.
 """
@@ -103,9 +103,11 @@ def model_yaml(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def shoulder_rec():
-    from shoulder_ros.analysis.shoulder_family import benchmark_recording
+    from shoulder_ros.analysis.virtual_experiment import run_experiment, to_recording
+    from shoulder_ros.model import load_model
 
-    return benchmark_recording(6.0, 1000.0)
+    truth = load_model("nominal").added("motor_friction", {"coulomb_friction_nm": 0.02})
+    return to_recording(run_experiment(truth, "identification", 6.0, seed=0, rate_hz=1000.0))
 
 
 def _codes(res, *sev):
@@ -143,9 +145,10 @@ def test_clean_unquantised_noisy_axis_gives_no_error(analyst):
 
 
 def test_clean_shoulder_recording(shoulder_rec):
-    from shoulder_ros.analysis.shoulder_family import benchmark_model
+    from shoulder_ros.analysis.shoulder_family import ShoulderFamily
+    from shoulder_ros.model import load_model
 
-    res = check_recording(shoulder_rec, benchmark_model())
+    res = check_recording(shoulder_rec, ShoulderFamily(load_model("nominal")))
     assert _codes(res, "error", "warning") == [], [f.line() for f in res.findings]
     by = res.standstill_by_channel
     assert len(by) == 4 and np.array_equal(res.standstill, np.logical_and.reduce(list(by.values())))
@@ -364,9 +367,10 @@ def test_time_reset_is_a_seam(tmp_path, capsys, analyst):
 
 # ------------------------------------------------------------------------------------------ units
 def test_shoulder_angles_in_degrees(shoulder_rec):
-    from shoulder_ros.analysis.shoulder_family import benchmark_model
+    from shoulder_ros.analysis.shoulder_family import ShoulderFamily
+    from shoulder_ros.model import load_model
 
-    fam = benchmark_model()
+    fam = ShoulderFamily(load_model("nominal"))
     for joint in ("shoulder_pitch", "motor_left"):
         ch = dict(shoulder_rec.channels)
         c = f"joint_states/{joint}/position"
@@ -559,13 +563,14 @@ def test_plant_diagnostics_and_clocks(analyst):
 
 # ------------------------------------------------------------------------------------------ speed
 def test_check_is_fast_on_80_s_of_1khz_shoulder_data(shoulder_rec):
-    from shoulder_ros.analysis.shoulder_family import benchmark_model
+    from shoulder_ros.analysis.shoulder_family import ShoulderFamily
+    from shoulder_ros.model import load_model
 
     n = len(shoulder_rec)
     reps = int(math.ceil(80_000 / n))
     t = np.arange(n * reps) * 1e-3
     big = Recording(t, {c: np.tile(v, reps) for c, v in shoulder_rec.channels.items()})
-    fam = benchmark_model()
+    fam = ShoulderFamily(load_model("nominal"))
     check_recording(big, fam)
     best = min(_timed(lambda: check_recording(big, fam)) for _ in range(3))
     assert best < 0.6  # 0.1 s measured idle; bound x6 for a loaded CI machine

@@ -61,7 +61,7 @@ from shoulder_ros.model import layout as L
 from shoulder_ros.model.kinematics import MOTOR_TO_PULLEY
 from shoulder_ros.model.effects.outputs import OutputContext, apply_output_transforms, output_transforms
 
-__all__ = ["ShoulderFamily", "CANDIDATE_DEFAULTS", "CANDIDATE_FIXED", "benchmark_model", "benchmark_recording",
+__all__ = ["ShoulderFamily", "CANDIDATE_DEFAULTS", "CANDIDATE_FIXED",
            "JOINTS", "position_channel", "effort_channel", "input_channel"]
 
 JOINTS = ("shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left")
@@ -667,17 +667,3 @@ class ShoulderFamily:
         if self.options != _DEFAULT_OPTIONS:
             d["options"] = dict(self.options)
         return d
-
-
-# -- benchmark hooks (benchmarks/analysis_speed.py) --------------------------------------------------
-def benchmark_model() -> ShoulderFamily:
-    """The analyst's model of the speed benchmark: the shipped nominal model."""
-    return ShoulderFamily(load_model("nominal"))
-
-
-def benchmark_recording(duration_s: float, rate_hz: float = 1000.0) -> Recording:
-    """A virtual identification experiment on nominal + hidden motor friction (0.02 N m)."""
-    from shoulder_ros.analysis.virtual_experiment import run_experiment, to_recording
-
-    truth = load_model("nominal").added("motor_friction", {"coulomb_friction_nm": 0.02})
-    return to_recording(run_experiment(truth, "identification", duration_s, seed=0, rate_hz=rate_hz))

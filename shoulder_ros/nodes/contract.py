@@ -8,8 +8,11 @@ steps used, same names (motor_right, motor_left) and units (effort, N m; positio
 NaN), stamped with the device time at which those steps started. The analysis prefers the
 device's report (``shoulder_ros.io.bag_io.recording_from_bag``).
 
-QoS: every publisher is RELIABLE, KEEP_LAST (depth 10), so reliable subscribers (the recorder) and
-best-effort ones both match. Control-loop subscribers of measurements use BEST_EFFORT KEEP_LAST 1:
+QoS: every publisher is RELIABLE, KEEP_LAST with a history of 1 s of a 1 kHz topic (depth 1000),
+so reliable subscribers (the recorder) and best-effort ones both match, and a recorder that does
+not get the CPU for a while (beside two CPU hogs: stalls of 10-100 ms) is sent what it missed
+instead of losing it (with depth 10 a separate-process recorder lost up to 83 % of each topic).
+Subscribers that want only the newest sample keep depth 1 and never see the backlog. Control-loop subscribers of measurements use BEST_EFFORT KEEP_LAST 1:
 at 1 kHz only the newest sample matters and a retransmission would only add latency; streamed
 torque commands use RELIABLE KEEP_LAST 1 (newest only, not lost); sporadic commands (targets,
 enable) RELIABLE KEEP_LAST 10.
@@ -31,7 +34,7 @@ __all__ = ["PUB_QOS", "LOOP_SUB_QOS", "CMD_SUB_QOS", "LATEST_SUB_QOS", "contract
            "JOINT_STATE_NAMES", "LINK_JOINTS", "MOTOR_JOINTS", "named", "NameIndex", "set_stamp_ns", "stamp_to_s",
            "s_to_stamp", "DEVICE_APPLIED"]
 
-PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LOOP_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 CMD_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
 #: Streamed set-points (motor torques): reliable but only the newest kept, so a late subscriber

@@ -10,9 +10,10 @@ Parameters:
     realtime_priority (int): 0 (default) leaves the scheduling alone; 1-99 puts every thread of the
         process under SCHED_FIFO (:func:`shoulder_ros.nodes.realtime.configure_realtime`, as the
         loop nodes' parameter). Give it below the loops' priority. Why: the publishers keep the
-        last 10 messages (``PUB_QOS``), so a recorder that does not get the CPU for 10 ms loses
-        messages whatever its own queue depth; beside two CPU hogs and the loops at SCHED_FIFO 50
-        a SCHED_OTHER recorder wrote 3,564 of the driver's 25,632 ``joint_states``.
+        last second of messages (``PUB_QOS``, depth 1000) for a reliable reader, so a recorder that
+        does not get the CPU for longer loses messages whatever its own queue depth; beside two CPU
+        hogs and the loops at SCHED_FIFO 50 a SCHED_OTHER recorder wrote 3,564 of the driver's
+        25,632 ``joint_states`` when the publishers kept 10.
 
 Subscriptions are ``raw=True`` (no deserialisation, and none of rclpy's re-serialisation problems
 with empty float64[] arrays); each message is written with its receive time (the node clock, ns).
