@@ -38,6 +38,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -87,11 +88,15 @@ class Kinematics(Node):
         self.pub_jac = self.create_publisher(Float64MultiArray, topic("kinematics/jacobian"), PUB_QOS)
         self.pub_cmd = self.create_publisher(JointState, topic("joint_command"), PUB_QOS)
         self.pub_query = self.create_publisher(Float64MultiArray, QUERY_RESULT_TOPIC, PUB_QOS)
-        self.create_subscription(JointState, topic("joint_states"), self._on_states, LOOP_SUB_QOS)
+        # joint_states at 1 kHz as wire bytes (raw=True), decoded only when a pose is due
+        # (max_rate_hz) or a teleop tick / diagnostics asks for the posture: deserialising every
+        # message cost 7-11 % of a core in the one-process stack
+        self.create_subscription(JointState, topic("joint_states"), self._on_raw_states, LOOP_SUB_QOS, raw=True)
+        self._pending: tuple[bytes, float] | None = None
         self.create_subscription(TwistStamped, topic("teleop/twist"), self._on_twist, CMD_SUB_QOS)
         self.create_subscription(JointState, QUERY_TOPIC, self._on_query, CMD_SUB_QOS)
-        self.q: np.ndarray | None = None
-        self.qd = np.zeros(2)
+        self._q: np.ndarray | None = None
+        self._qd = np.zeros(2)
         self._last_pub = -math.inf
         self._twist_t = -math.inf  # arrival of the last twist (monotonic s)
         self.teleop = TeleopIntegrator(self.rr, 1.0 / p["teleop_rate_hz"], twist_timeout_s=p["twist_timeout_s"],
@@ -102,15 +107,40 @@ class Kinematics(Node):
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
 
     # --- state -> pose / twist / Jacobian -------------------------------------------------------
-    def _on_states(self, msg: JointState) -> None:
+    def _on_raw_states(self, data: bytes) -> None:
+        now = time.monotonic()
+        self._pending = (data, now)
+        if now - self._last_pub >= 1.0 / self.params["max_rate_hz"]:
+            self._flush_states()
+
+    def _flush_states(self) -> None:
+        """Decode the newest undecoded joint_states (if any) with its arrival time."""
+        if self._pending is not None:
+            data, t = self._pending
+            self._pending = None
+            self._on_states(deserialize_message(data, JointState), t)
+
+    @property
+    def q(self) -> np.ndarray | None:
+        """The last measured link posture [pitch, yaw] (rad); None before any joint_states."""
+        self._flush_states()
+        return self._q
+
+    @property
+    def qd(self) -> np.ndarray:
+        """The last measured link rates [pitch, yaw] (rad/s)."""
+        self._flush_states()
+        return self._qd
+
+    def _on_states(self, msg: JointState, now: float | None = None) -> None:
         try:
             q = named(msg, "position", LINK_JOINTS)
             qd = named(msg, "velocity", LINK_JOINTS) if len(msg.velocity) else np.zeros(2)
         except (KeyError, IndexError):
             self._warn.warn("joint_states without shoulder_pitch/shoulder_yaw")
             return
-        self.q, self.qd = q, qd
-        now = time.monotonic()
+        self._q, self._qd = q, qd
+        now = time.monotonic() if now is None else now
         self.teleop.on_state(now, q)
         if now - self._last_pub < 1.0 / self.params["max_rate_hz"]:
             return
@@ -166,6 +196,7 @@ class Kinematics(Node):
         self._twist_t = now
 
     def _teleop_tick(self) -> None:
+        self._flush_states()  # the newest posture, with its arrival time, before the session steps
         cmd = self.teleop.tick(time.monotonic())
         if cmd is not None:
             self._publish_target(cmd.position_rad, cmd.velocity_rad_s)
