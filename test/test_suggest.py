@@ -181,14 +181,7 @@ def test_cli_suggest_prints_the_law_and_writes_json_and_effect(tmp_path, capsys)
 @pytest.mark.slow
 def test_cli_suggest_writes_an_effect_improve_fits(tmp_path, capsys):
     # the whole user path on a single axis: suggest -o law.py, then improve --effect law.py
-    import yaml
-
-    c = 640.0
-    rec = R.pd_servo(_axis_law(lambda q, v: c * np.asarray(v) * np.abs(v), 7), 14.0, seed=7)
-    csv = tmp_path / "rec.csv"
-    write_csv(rec, csv)
-    model = tmp_path / "start.yaml"
-    model.write_text(yaml.safe_dump({"model": "single_axis", "effects": AXIS_START, "options": AXIS_OPTIONS}))
+    c, csv, model = _cli_case(tmp_path)
     law, js = tmp_path / "law.py", tmp_path / "s.json"
     assert analyze_main(["suggest", str(csv), "--model", str(model), "--fit", "-o", str(law),
                          "--json", str(js), "--quiet"]) == 0
