@@ -19,6 +19,8 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <!-- the canopen backend: python-can (rosdep python3-can) and canopen (pip: canopen; setup.py extra "canopen") -->
+  <exec_depend>python3-can</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-numba</exec_depend>

@@ -28,7 +28,9 @@ setup(
         *_config_files(),
     ],
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "rosbags", "numba", "matplotlib"],
-    extras_require={"test": ["pytest"]},
+    extras_require={"test": ["pytest"],
+                    # the canopen motor_driver backend and its simulated CiA 402 drive (imported only there)
+                    "canopen": ["python-can", "canopen"]},
     zip_safe=True,
     maintainer="shoulder_ros developers",
     maintainer_email="shoulder_ros@example.org",
