@@ -43,6 +43,15 @@ State on 2026-12-17 (2 cores, two hogs, other work at load 3-9): FAILS in both l
   with the device's report, 'unexplained residual' (up to 4.9x) with the driver's record alone.
 - one_process: the plant ran 2 s of device time in 27 s (24,811 dropped steps): the one-process
   scheduling (issue 10, deliverable 4).
+
+State at 16:30 the same day, final tree (the loop driver serving every event, publishers keeping
+1 s of history, the device's report as input), two hogs, otherwise quiet machine:
+- one_process, nominal: PASSES ('no significant missing effect'; 1,261 dropped steps marked; the
+  input matches the plant's steps on 99.98 %); one_process, 0.7 kg payload: PASSES (0.69993 kg,
+  then 'no significant missing effect'; 68 s).
+- multi_process, nominal: FAILS, refused: 1,387 of ~25,700 device reports lost, longest clean
+  span 3 %: the recorder (SCHED_FIFO 40) does not get the CPU beside three SCHED_FIFO 50 loops
+  (~1.6 cores) and two hogs on two cores.
 """
 from __future__ import annotations
 
