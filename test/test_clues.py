@@ -323,3 +323,25 @@ def test_improve_names_the_builtin_gain_and_its_clue_goes_away(fx):
     after = res.steps[1]["clues"]
     assert not [s for s in after["strong"] if s["kind"] == "proportionality"], after["sentences"]
     assert res.clues is res.diagnoses[-1].clues and res.steps[-1]["clues"] is res.clues
+
+
+def test_no_strong_clue_when_the_diagnosis_is_at_its_floor(fx):
+    # a yaw drag gives strong inverse-dynamics clues; a short-horizon diagnosis whose channels sit
+    # at their noise floor (white residual of the floor's size) must not be contradicted by them,
+    # while the same clues stand when the diagnosis residual is 10x its floor
+    from shoulder_ros.analysis.clues import targets_of
+
+    f = _user_torque(fx / "drag_floor.py", "(0.0, -values['damping_nm_s'] * signals['shoulder_yaw/velocity'] * "
+                                           "abs(signals['shoulder_yaw/velocity']), 0.0, 0.0)")
+    rec = R.shoulder_pd_moves("nominal", [f], DURATION_S, 1000.0, seed=3,
+                              user_effect_values={"pitch_brake": {"damping_nm_s": 3.0}})
+    fam = ShoulderFamily(load_model("nominal"))
+    chans = list(targets_of(fam, rec, "short_horizon"))
+    rng = np.random.default_rng(0)
+    floors = {c: 1.0 for c in chans}
+    at = clues(fam, rec, "short_horizon", {c: rng.standard_normal(len(rec)) for c in chans}, floors)
+    assert at["strong"] == [] and at["main"] is None, at["sentences"]
+    assert at["suppressed_at_floor"], "the inverse-dynamics clues were there to suppress"
+    assert any("within 1.5x its noise floor" in s for s in at["sentences"])
+    above = clues(fam, rec, "short_horizon", {c: 10.0 * rng.standard_normal(len(rec)) for c in chans}, floors)
+    assert above["strong"] and above["suppressed_at_floor"] == [], above["sentences"]

@@ -80,6 +80,7 @@ __all__ = ["clues", "clue_lines", "clue_signals_of", "torque_residual", "regime_
            "proportionality", "position_dependence", "spectral_peaks", "STRONG_SCORE", "UNEXPLAINED_FACTOR"]
 
 UNEXPLAINED_FACTOR = 3.0  # a target below this x its floor gives no strong clue (diagnose's factor)
+AT_FLOOR_FACTOR = 1.5  # diagnose's floor_factor: every diagnosis channel within it = no strong clue
 STRONG_SCORE = 0.3  # share of the residual's sum of squares a strong clue accounts for
 REGIME_RATIO = 2.0  # RMS inside / outside a regime mask for a strong regime clue
 MIN_EVENTS = 3  # separate stretches a regime mask needs to be a strong clue
@@ -585,6 +586,17 @@ def clues(family: ModelFamily, rec: Recording, mode: str, residual: Mapping[str,
         sentences.append(f"{used.replace('_', ' ')} residual / floor: "
                          + ", ".join(f"{t['target']} {_fmt(t['ratio'])}x" for t in carriers))
     ratio_of = {t["target"]: t["ratio"] for t in carriers}
+    # a model at its noise floor in the diagnosis's own mode gives no strong clue from another
+    # residual: the inverse-dynamics torque of differentiated encoders carries the derivative
+    # filter's bias at speed (a nominal live bag: 1.0-1.2x in the diagnosis, 19-21x in torque)
+    at_floor = (used != mode and bool(chans) and all(math.isfinite(c["ratio"]) for c in chans)
+                and max(c["ratio"] for c in chans) <= AT_FLOOR_FACTOR)
+    suppressed = strong if at_floor else []
+    if at_floor:
+        strong = []
+        sentences.append(f"the {mode.replace('_', ' ')} residual is within {AT_FLOOR_FACTOR:g}x its noise floor on "
+                         f"every channel: the {used.replace('_', ' ')} residual's excess is not evidence of a "
+                         f"missing effect here (encoder differentiation, filter bias)")
     strong.sort(key=lambda s: -s["score"])
     for s in strong:
         s["target_ratio"] = ratio_of.get(s["target"], math.nan)
@@ -608,7 +620,7 @@ def clues(family: ModelFamily, rec: Recording, mode: str, residual: Mapping[str,
                                              f" (no {used.replace('_', ' ')} residual is {UNEXPLAINED_FACTOR:g}x "
                                              f"its floor: nothing stands out of the noise)"))
     return {"mode": mode, "channels": chans, "analysed": {"mode": used, "note": note}, "targets": out_t,
-            "strong": strong, "main": main, "sentences": sentences,
+            "strong": strong, "main": main, "sentences": sentences, "suppressed_at_floor": suppressed,
             "criteria": {"unexplained_factor": UNEXPLAINED_FACTOR, "strong_score": STRONG_SCORE,
                          "regime_ratio": REGIME_RATIO, "min_events": MIN_EVENTS, "min_cycles": MIN_CYCLES,
                          "peak_share": PEAK_SHARE, "excitation_ratio": EXCITATION_RATIO,
