@@ -100,10 +100,15 @@ def test_shoulder_sim_record_and_live_stack_agree_sample_for_sample(tmp_path, ro
         assert diff <= tol, (c, diff, tol)
         # a one-sample shift is far outside the bound (the comparison can fail)
         assert np.nanmax(np.abs(live.channels[c][1:] - virt.channels[c][:-1])) > 3 * tol, c
+    # the torques differ by up to tol (the clock's float resolution), so a motor angle sitting at a
+    # rounding boundary of the encoder may read one count apart (seen once in three full-suite
+    # runs); anything more, or on more than 1 % of the samples, is a real difference
+    mcount = 2 * math.pi / load_robot_parameters().sensors.motor_counts_per_rev  # rad
     for m in ("motor_right", "motor_left"):
-        for f in ("position", "velocity"):
-            c = f"joint_states/{m}/{f}"
-            assert np.array_equal(live.channels[c], virt.channels[c]), c
+        dq = np.abs(live.channels[f"joint_states/{m}/position"] - virt.channels[f"joint_states/{m}/position"])
+        assert dq.max() <= mcount * 1.0001 and np.count_nonzero(dq) <= 0.01 * N, (m, dq.max() / mcount, np.count_nonzero(dq))
+        dv = np.abs(live.channels[f"joint_states/{m}/velocity"] - virt.channels[f"joint_states/{m}/velocity"])
+        assert np.count_nonzero(dv) <= 0.02 * N, (m, np.count_nonzero(dv))
     count = 2 * math.pi / load_robot_parameters().sensors.link_counts_per_rev  # rad: one link encoder count
     for j in ("shoulder_pitch", "shoulder_yaw"):
         d = np.abs(live.channels[f"joint_states/{j}/position"] - virt.channels[f"joint_states/{j}/position"])
