@@ -108,7 +108,8 @@ def test_shoulder_sim_record_and_live_stack_agree_sample_for_sample(tmp_path, ro
         dq = np.abs(live.channels[f"joint_states/{m}/position"] - virt.channels[f"joint_states/{m}/position"])
         assert dq.max() <= mcount * 1.0001 and np.count_nonzero(dq) <= 0.01 * N, (m, dq.max() / mcount, np.count_nonzero(dq))
         dv = np.abs(live.channels[f"joint_states/{m}/velocity"] - virt.channels[f"joint_states/{m}/velocity"])
-        assert np.count_nonzero(dv) <= 0.02 * N, (m, np.count_nonzero(dv))
+        # a one-count step through the velocity filter: at most one count per period, decaying
+        assert dv.max() <= mcount / 1e-3 * 1.0001, (m, dv.max())
     count = 2 * math.pi / load_robot_parameters().sensors.link_counts_per_rev  # rad: one link encoder count
     for j in ("shoulder_pitch", "shoulder_yaw"):
         d = np.abs(live.channels[f"joint_states/{j}/position"] - virt.channels[f"joint_states/{j}/position"])
