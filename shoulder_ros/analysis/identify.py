@@ -498,8 +498,11 @@ def fit_effects(family: ModelFamily, rec: Recording, mode: str,
 
     if free:
         u0 = np.clip([_to_u(base[name][s.name], s) for name, s in free], 0.0, 1.0)
-        sol = least_squares(lambda u: scorer.residual(build(u)), u0, bounds=(0.0, 1.0), method="trf",
-                            jac="2-point", diff_step=1e-6, x_scale="jac", max_nfev=max_nfev)
+        def solve(u_start: np.ndarray):
+            return least_squares(lambda u: scorer.residual(build(u)), u_start, bounds=(0.0, 1.0), method="trf",
+                                 jac="2-point", diff_step=1e-6, x_scale="jac", max_nfev=max_nfev)
+
+        sol = solve(u0)
         # a log-scaled parameter at its lower bound has a vanishing gradient in u (the prediction
         # moves by x du): the fit can never leave it, e.g. an inertia driven there while gravity
         # was missing. Restart those from the log centre of their bounds, keep the better fit
@@ -507,8 +510,7 @@ def fit_effects(family: ModelFamily, rec: Recording, mode: str,
         if trapped:
             u1 = np.array(sol.x, dtype=float)
             u1[trapped] = 0.5
-            sol1 = least_squares(lambda u: scorer.residual(build(u)), u1, bounds=(0.0, 1.0), method="trf",
-                                 jac="2-point", diff_step=1e-6, x_scale="jac", max_nfev=max_nfev)
+            sol1 = solve(u1)
             if float(sol1.fun @ sol1.fun) < float(sol.fun @ sol.fun):
                 sol = sol1
         u_hat, r, ju = sol.x, sol.fun, sol.jac
