@@ -202,7 +202,7 @@ def fmt(v) -> str:
 
 
 # ---------------------------------------------------------------- child: all nodes in one process --
-def child_one_process(params: dict[str, dict], threaded: bool | None = None, stagger: bool = True) -> None:
+def child_one_process(params: dict[str, dict], threaded: bool | None = None, stagger: bool = False) -> None:
     import importlib
 
     import rclpy
@@ -405,7 +405,7 @@ JOINT_STATE_NAMES_FOR_CHECK = ("shoulder_pitch", "shoulder_yaw", "motor_right", 
 def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str | None = None,
                write_on_command: bool = True, plant_sync: str | None = None, realtime_priority: int = 0,
                cpu_dma_latency_us: int = -1, latency_from: str = "trace", one_process_loops: str = "auto",
-               one_process_stagger: str = "on") -> dict:
+               one_process_stagger: str = "off") -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
@@ -840,8 +840,9 @@ def main(argv=None) -> int:
     ap.add_argument("--one-process-loops", default="auto", choices=["auto", "thread", "spin"],
                     help="one_process: the loops tick in a thread of their own, in the spinning thread's round robin "
                          "(spin), or as shoulder-stack does (auto, default: LoopDriver.auto_threaded, the round robin)")
-    ap.add_argument("--one-process-stagger", default="on", choices=["on", "off"],
-                    help="one_process: the loops' deadlines staggered over the period (on, default) or together")
+    ap.add_argument("--one-process-stagger", default="off", choices=["on", "off"],
+                    help="one_process: the loops' deadlines staggered over the period (on) or one grid (off, "
+                         "default, as shoulder-stack; see LoopDriver)")
     ap.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)  # the raw round trip's echo process
     ap.add_argument("--round-trip-seconds", type=float, default=10.0,
                     help="window of the raw rclpy round trip between two processes (the latency reference)")

@@ -299,7 +299,7 @@ def test_loop_driver_ticks_on_absolute_deadlines_and_catches_up_late_ones(ros_co
     b.loop = RateLoop(b, 200.0, lambda now, n: seen["b"].append((clock.monotonic(), n)))
     sim.loop = RateLoop(sim, 200.0, lambda now, n: None)
     ex = make_executor(ros_context, a, b, sim)
-    driver = LoopDriver(ex, rate_loops([a, b, sim]))
+    driver = LoopDriver(ex, rate_loops([a, b, sim]), stagger=True)
     T = a.loop.period_s
     t_first = a.loop.next_deadline  # a's first deadline (phase 0)
     grid_offset_s = b.loop.next_deadline - t_first  # nothing has ticked yet
@@ -393,7 +393,7 @@ def test_loop_driver_staggers_the_loops_it_drives(ros_context, monkeypatch):
     b.loop = RateLoop(b, 200.0, tick("b"))
     T = a.loop.period_s
     ex = make_executor(ros_context, a, b)
-    driver = LoopDriver(_RecordingExecutor(ex, log), [a.loop, b.loop])
+    driver = LoopDriver(_RecordingExecutor(ex, log), [a.loop, b.loop], stagger=True)
     try:
         assert (a.loop.next_deadline, b.loop.next_deadline) == (1000.0, pytest.approx(1000.0 + T / 2))
         for _ in range(10):  # the clock moves to the driver's next wake-up each time
@@ -416,7 +416,7 @@ def test_loop_driver_staggers_the_loops_it_drives(ros_context, monkeypatch):
         clock.now = None  # real time from here on
         seen["a"].clear()
         seen["b"].clear()
-        driver = LoopDriver(ex, [a.loop, b.loop])
+        driver = LoopDriver(ex, [a.loop, b.loop], stagger=True)
         t_first = a.loop.next_deadline
         end = time.monotonic() + 30.0
         while min(len(seen["a"]), len(seen["b"])) < 120 and time.monotonic() < end:

@@ -8,7 +8,8 @@ Loop (:class:`RateLoop`), parameter ``loop_mode``:
   :func:`~shoulder_ros.nodes.shutdown.spin_executor` with ``nodes`` do, and the one-process stack
   in a loop thread): a late tick runs at once and keeps the grid, a backlog of up to
   ``loop_max_catch_up`` periods (default 5) is run back to back, an older backlog is skipped and
-  counted as missed deadlines. The loops of one process are staggered over the period. Under any
+  counted as missed deadlines. The loops of one process share one deadline grid (``stagger``:
+  spread over the period; :class:`LoopDriver` has the measurements). Under any
   other spinning (a test's own ``spin_once`` loop) a fallback rcl timer ticks the loop as in
   ``timer`` mode.
 - ``timer``: ``create_timer`` on the node's clock (ROS time, so it follows ``/clock`` under
@@ -19,7 +20,7 @@ Loop (:class:`RateLoop`), parameter ``loop_mode``:
 
 Measured with plant_sim + motor_driver + joint_controller in one process (EventsExecutor) while
 two CPU-bound processes of other work shared the two cores, 8 s runs: ``timer`` 750-980 ticks/s,
-period p99 1.4-6 ms; ``deadline`` (driven, staggered) 994-996 ticks/s, period p99 1.1-1.2 ms, tick
+period p99 1.4-6 ms; ``deadline`` (driven, staggered, the driver of that time) 994-996 ticks/s, period p99 1.1-1.2 ms, tick
 lateness p99 0.2-0.3 ms in most runs (``benchmarks/ros_loop.py`` has the full numbers).
 
 Per-message costs measured on this VM (CPU time): ``Clock.now().to_msg()`` 7 us (so stamps use
@@ -446,14 +447,20 @@ class LoopDriver:
     latency 4.6 ms, teleop never answered, on a moderately loaded VM).
 
     Loops of nodes that follow ``/clock`` (``use_sim_time``) are left to their fallback timer, which
-    runs on ROS time. With ``stagger`` (default) loop i of n starts i/n of its period later, so the loops of one
-    process tick in turn instead of in one burst. Measured single-threaded with plant_sim, motor_driver and
-    joint_controller in one process while two CPU-bound processes shared the two cores: in one
-    burst 690-780 ticks/s with tick lateness p99 4.6-5.1 ms (the process ran at about 50 % of a
-    core); staggered 990 ticks/s, lateness p99 0.36 ms, period p99 1.2 ms (82 % of a core).
+    runs on ROS time. By default the loops of one process share one deadline grid: at each deadline
+    the due ticks run in node order (plant_sim, motor_driver, joint_controller) and one executor
+    drain serves the messages they published, so the cycle costs one executor call. With
+    ``stagger`` loop i of n starts i/n of its period later (the loops tick in turn, one executor
+    call per loop per period). Measured with ``benchmarks/ros_loop.py --layouts one_process`` (the
+    three loops, kinematics and teleop_keyboard in one process, SCHED_FIFO 50), 2026-12-17, 8 s
+    runs: idle, staggered 720 ticks/s at 96 % of a core, one grid 996 ticks/s at 94 %, period p99
+    1.9 ms; with two CPU hogs, staggered 885 ticks/s, one grid 951 ticks/s. An empty call of the
+    EventsExecutor costs 29-37 us of CPU here and one event 40 us, so three calls per period cost
+    more than the spreading saved. (With the former driver, one event per call, staggering had been
+    the better choice: 990 against 690-780 ticks/s under load.)
     """
 
-    def __init__(self, executor, loops: Iterable[RateLoop], stagger: bool = True, threaded: bool | None = False,
+    def __init__(self, executor, loops: Iterable[RateLoop], stagger: bool = False, threaded: bool | None = False,
                  switch_interval_s: float = 2e-4, timer_slack_ns: int | None = 1) -> None:
         self.executor = executor
         # a node following /clock (use_sim_time) keeps its fallback timer on ROS time

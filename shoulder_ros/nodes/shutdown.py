@@ -45,7 +45,7 @@ def context_outlives(ctx, wait_s: float = 1.0) -> bool:
 
 
 def spin_executor(executor, context=None, nodes: Sequence[Node] = (), stop: Callable[[], bool] = lambda: False,
-                  threaded: bool | None = None, stagger: bool = True) -> None:
+                  threaded: bool | None = None, stagger: bool = False) -> None:
     """Spin until shutdown or ``stop()`` with a ``spin_once`` loop (``EventsExecutor.spin()`` ignores
     signals here). The deadline-mode :class:`RateLoop` s of ``nodes`` are driven by a
     :class:`LoopDriver`: from this thread in its round robin (default, :meth:`LoopDriver.auto_threaded`:
