@@ -1,26 +1,28 @@
 """One loop everywhere (issue 10, deliverable 1): a bag written by the ``shoulder-sim record``
 command line and a bag recorded from the live stack (lockstep: the real nodes over DDS in one
 process, one device step per cycle; ``nodes/lockstep.py``) with the same model, seed and
-experiment agree sample for sample.
+experiment agree sample for sample, bit for bit.
 
-``test_nodes_lockstep.py`` compares the stack with ``run_experiment`` given the live device's
-clock origin, bit for bit. The command line has no origin option: its device clock starts at 0 s,
-the live device's at the wall time of its start (about 1.8e9 s). The controller evaluates the
-experiment at t = device time - start in float64 seconds, which at the live epoch resolves
-``dt = spacing(origin)`` = 2.4e-7 s, so where timing allows means to within what that clock
-resolution can change:
+The command line has no origin option: its device clock starts at 0 s, the live device's at the
+wall time of its start (about 1.8e9 s, where a float of seconds resolves 2.4e-7 s). Why the
+records must still be identical (an argument from the code, not from a run): every quantity in the
+cycle is a function of the same seeds, the same model and *differences* of integer-ns times:
 
-- the target by at most |dq_ref/dt|max x dt (and its velocity by |d2q_ref/dt2|max x dt), so each
-  commanded motor torque by at most ``tol = 2 (kp v_max + kd a_max) dt`` (both joints' PD torques
-  add into a motor's at most with gain 1; the x2 for the two roundings of t), and the applied
-  torque and the sensed current likewise;
-- the encoders quantise: a state difference that small moves a reading only where the true angle
-  lies within it of a count boundary, by exactly one count, and then the filtered velocity by the
-  difference filter's response to one count. So: motor encoders equal, link encoders within one
-  count and equal on nearly every sample (count flips are rare: 9 of 800 in the run this was
-  written on), velocities equal where no count flipped in the filter's memory.
+- the device steps whole periods in integer ns from its origin (``sim/device.py``);
+- the driver's velocity filter takes its sample times relative to its first integer stamp
+  (``control/state_estimation.py``);
+- the controller's times (excitation, state timeout, reference limiter) are integer ns since its
+  first joint state, rounded once (``ControllerClock``, ``control/closed_loop.py``), in the node
+  and in the virtual experiment alike; before that it evaluated the excitation at
+  ``t_ns * 1e-9 - t_first`` in float seconds, 2.4e-7 s apart between the two origins: the torques
+  differed by ~1e-5 N m and, where a motor angle lay that close to a count boundary, an encoder
+  read one count apart, which the PD turned into a 0.08 N m difference (1 run in 3-4 failed);
+- the one absolute float time left is the driver's watchdog (``t - last_command > 0.2 s``), fed
+  every 1 ms here: 0.199 s of margin against a rounding of 2.4e-7 s.
 
-Non-vacuous: shifting the live recording by one sample breaks every torque bound by far.
+So any difference at all is a real divergence of the two paths. Non-vacuous: the live origin is
+checked to be at the wall epoch (where the old float time base differed), and a one-sample shift of
+the live recording differs by far.
 """
 import math
 import subprocess
@@ -30,11 +32,8 @@ import numpy as np
 import pytest
 
 from shoulder_ros.analysis.virtual_experiment import CONTROLLER_OPTIONS
-from shoulder_ros.control.experiments import make_experiment
 from shoulder_ros.io.bag_io import recording_from_bag
-from shoulder_ros.model.parameters import load_robot_parameters
 from shoulder_ros.nodes.harness import NodeSpec, Stack
-from shoulder_ros.nodes.joint_controller import DEFAULTS as CTL_DEFAULTS
 from shoulder_ros.nodes.lockstep import LockstepStack
 
 pytestmark = pytest.mark.ros
@@ -73,52 +72,26 @@ def _cli(tmp_path):
     return recording_from_bag(bag, topics=TOPICS, zoh_topics=ZOH)
 
 
-def _torque_tolerance(origin_ns: int) -> float:
-    dt = 2.0 * math.ulp(origin_ns * 1e-9)  # s: two roundings of the excitation time
-    t = np.arange(0.0, DURATION_S, 1e-4)
-    pos, vel = make_experiment(EXPERIMENT, DURATION_S, SEED)(t)
-    v_max = float(np.max(np.abs(vel)))
-    a_max = float(np.max(np.abs(np.diff(vel, axis=0)) / 1e-4))
-    kp, kd = max(CTL_DEFAULTS["kp_nm_per_rad"]), max(CTL_DEFAULTS["kd_nm_s_per_rad"])
-    return 2.0 * (kp * v_max + kd * a_max) * dt
-
-
-# behind -m slow until mended: it failed 3 times in about 8 runs on 2026-12-17 at the one-encoder-count
-# level (the torques differ by the clock's float resolution); see the closing note
-@pytest.mark.slow
 def test_shoulder_sim_record_and_live_stack_agree_sample_for_sample(tmp_path, ros_domain_id):
     live, origin_ns = _live(tmp_path, ros_domain_id)
     virt = _cli(tmp_path)
+    # the live device clock is at the wall epoch, where a float of seconds resolves no better than
+    # 0.1 us (so the comparison covers the time-base difference the command line does not have)
+    assert math.ulp(origin_ns * 1e-9) > 1e-7, origin_ns
     assert live.t.size == virt.t.size == N
     assert np.array_equal(live.t, virt.t)  # the same device-time grid from each origin
     assert sorted(live.channels) == sorted(virt.channels)
-    tol = _torque_tolerance(origin_ns)
-    assert tol < 0.01  # N m: a small fraction of the experiment's torques (about 1 N m)
-    torques = [c for c in live.channels if c.endswith("/effort")]
-    assert len(torques) == 6  # applied, commanded and sensed, both motors
-    for c in torques:
-        diff = np.nanmax(np.abs(live.channels[c] - virt.channels[c]))
-        print(f"{c}: max |live - record| {diff:.3g} N m (bound {tol:.3g}); one-sample shift "
-              f"{np.nanmax(np.abs(live.channels[c][1:] - virt.channels[c][:-1])):.3g} N m")
-        assert diff <= tol, (c, diff, tol)
-        # a one-sample shift is far outside the bound (the comparison can fail)
-        assert np.nanmax(np.abs(live.channels[c][1:] - virt.channels[c][:-1])) > 3 * tol, c
-    # the torques differ by up to tol (the clock's float resolution), so a motor angle sitting at a
-    # rounding boundary of the encoder may read one count apart (seen once in three full-suite
-    # runs); anything more, or on more than 1 % of the samples, is a real difference
-    mcount = 2 * math.pi / load_robot_parameters().sensors.motor_counts_per_rev  # rad
-    for m in ("motor_right", "motor_left"):
-        dq = np.abs(live.channels[f"joint_states/{m}/position"] - virt.channels[f"joint_states/{m}/position"])
-        assert dq.max() <= mcount * 1.0001 and np.count_nonzero(dq) <= 0.01 * N, (m, dq.max() / mcount, np.count_nonzero(dq))
-        dv = np.abs(live.channels[f"joint_states/{m}/velocity"] - virt.channels[f"joint_states/{m}/velocity"])
-        # a one-count step through the velocity filter: at most one count per period, decaying
-        assert dv.max() <= mcount / 1e-3 * 1.0001, (m, dv.max())
-    count = 2 * math.pi / load_robot_parameters().sensors.link_counts_per_rev  # rad: one link encoder count
-    for j in ("shoulder_pitch", "shoulder_yaw"):
-        d = np.abs(live.channels[f"joint_states/{j}/position"] - virt.channels[f"joint_states/{j}/position"])
-        assert d.max() <= count * 1.0001, (j, d.max() / count)
-        assert np.mean(d > 0) <= 0.05, (j, int((d > 0).sum()))
-        dv = live.channels[f"joint_states/{j}/velocity"] - virt.channels[f"joint_states/{j}/velocity"]
-        assert np.mean(dv == 0) >= 0.4, j  # velocities differ only in the filter's memory of a flip
+    assert len([c for c in live.channels if c.endswith("/effort")]) == 6  # applied, commanded, sensed
+    differ = {c: int(np.count_nonzero(~((live.channels[c] == virt.channels[c])
+                                        | (np.isnan(live.channels[c]) & np.isnan(virt.channels[c])))))
+              for c in live.channels}
+    assert not any(differ.values()), {c: n for c, n in differ.items() if n}
+    for c in (c for c in live.channels if c.endswith("/effort")):  # the comparison can fail: one
+        # sample of shift changes (nearly) every torque
+        a, b = live.channels[c][1:], virt.channels[c][:-1]
+        ok = ~(np.isnan(a) | np.isnan(b))
+        assert np.count_nonzero(a[ok] != b[ok]) > 0.5 * np.count_nonzero(ok), c
     pitch = live.channels["joint_states/shoulder_pitch/position"]
     assert np.ptp(pitch) > np.radians(3.0)  # the experiment ran
+    torque = live.channels["motor_commands/motor_right/effort"]
+    assert np.nanmax(np.abs(torque)) > 0.1  # N m: the controller worked

@@ -24,8 +24,10 @@ instead of ``excitation``.
 The loop is :class:`shoulder_ros.control.joint_loop.JointControlLoop` (the virtual experiments run
 the same object); the node only parses messages and publishes. Each tick computes from the newest
 joint state and the loop clock (excitation time included; the lockstep time in ``loop_mode:
-stepped``), so it ignores ``deadlines_passed``: ticks a late loop runs back to back to catch up (see
-:class:`~shoulder_ros.nodes.loop.RateLoop`) publish the command for the current time.
+stepped``; on :class:`~shoulder_ros.control.closed_loop.ControllerClock`, integer ns since the first
+joint state, as the virtual experiments), so it ignores ``deadlines_passed``: ticks a late loop runs
+back to back to catch up (see :class:`~shoulder_ros.nodes.loop.RateLoop`) publish the command for
+the current time.
 """
 from __future__ import annotations
 
@@ -37,6 +39,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 
+from shoulder_ros.control.closed_loop import ControllerClock
 from shoulder_ros.control.excitation import make_excitation
 from shoulder_ros.control.experiments import make_experiment
 from shoulder_ros.control.joint_loop import DEFAULT_MAX_REFERENCE_RATE_RAD_S, JointControlLoop
@@ -46,7 +49,6 @@ from shoulder_ros.model.parameters import load_robot_parameters
 
 from .contract import CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, NameIndex, set_stamp_ns, stamp_to_s, topic
 from .diagnostics import ThrottledLog
-from .loop import now_ns
 from .loop_node import LoopNode
 from .shutdown import run_node
 
@@ -138,6 +140,7 @@ class JointController(LoopNode):
                                      state_timeout_s=p["state_timeout_s"],
                                      max_reference_rate_rad_s=p["max_reference_rate_rad_s"],
                                      reference_max_step_s=p["reference_max_step_s"])
+        self.ctl_clock = ControllerClock()  # the core's time base: loop clock_ns since the first joint_states
         self._warn = ThrottledLog(self)
         self.pub = self.create_publisher(JointState, topic("motor_commands"), PUB_QOS)
         self.create_subscription(JointState, topic("joint_states"), self.guarded(self._on_states), LOOP_SUB_QOS)
@@ -169,7 +172,7 @@ class JointController(LoopNode):
     def excitation_start_s(self) -> float | None:
         """When the excitation starts (s, loop clock): the first joint_states plus
         ``excitation_delay_s``; None before the first joint_states or without an excitation."""
-        return self.core.excitation_start_s
+        return self.ctl_clock.loop_s(self.core.excitation_start_s)
 
     @property
     def excitation_center(self):
@@ -191,7 +194,7 @@ class JointController(LoopNode):
         if self.trace is not None:
             eff = mi(msg, "effort") if len(msg.effort) == len(msg.name) else (math.nan, math.nan)
             self.trace.add("state", arrival, stamp_to_s(msg.header.stamp), eff[0], eff[1])
-        self.core.on_state(self.clock_s(), JointFeedback(mp, mv, lp, lv))
+        self.core.on_state(self.ctl_clock.state_s(self.loop.clock_ns()), JointFeedback(mp, mv, lp, lv))
         self.states_received += 1
 
     def _on_command(self, msg: JointState) -> None:
@@ -205,11 +208,12 @@ class JointController(LoopNode):
         self.core.on_command(cmd)
 
     def _tick(self, now_s: float, deadlines: int) -> None:
-        out = self.core.update(now_s)
+        t_ns = self.loop.clock_ns()  # the lockstep clock in stepped mode, else the node clock
+        out = self.core.update(self.ctl_clock.seconds(t_ns))
         if out is None:
             return
         c = self._cmd
-        set_stamp_ns(c.header.stamp, self.loop.clock_ns() if self.stepped else now_ns(self))
+        set_stamp_ns(c.header.stamp, t_ns)
         c.effort = array.array("d", (out.motor_torque_nm[0], out.motor_torque_nm[1]))
         self.pub.publish(c)
         self.published += 1
@@ -218,7 +222,7 @@ class JointController(LoopNode):
 
     def status(self) -> tuple[int, str, dict[str, Any]]:
         level, msg = DiagnosticStatus.OK, "ok"
-        if self.core.stale(self.clock_s()):
+        if self.core.stale(self.ctl_clock.seconds(self.loop.clock_ns())):
             level, msg = DiagnosticStatus.WARN, "no fresh joint_states: not commanding"
         out = self.last_output
         values: dict[str, Any] = {"feedback": self.pd.feedback, "commands_published": self.published,
