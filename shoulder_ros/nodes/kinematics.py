@@ -1,6 +1,7 @@
 """kinematics: tip pose, tip twist and Jacobian from ``joint_states``; resolved-rate teleop; queries.
 
-Publishes, for each ``joint_states`` (at most ``max_rate_hz``):
+Publishes, at ``max_rate_hz``, for the newest ``joint_states`` when a new one came (taken on demand by
+:class:`~shoulder_ros.nodes.latest.LatestMessage`, not a callback per 1 kHz message):
 
 - ``end_effector/pose`` (PoseStamped, frame ``base_frame``): tip position r = R [0, 0, -l_o] and the
   link orientation R = Rx(pitch) Ry(yaw) of Eq. 8 as a quaternion;
@@ -38,7 +39,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
@@ -47,8 +47,9 @@ from shoulder_ros.control.resolved_rate import ResolvedRateController, TeleopInt
 from shoulder_ros.model.kinematics import motor_jacobian, rotation_matrix, tip_position, tip_velocity
 from shoulder_ros.model.parameters import load_robot_parameters
 
-from .contract import CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, named, topic
+from .contract import CMD_SUB_QOS, LINK_JOINTS, PUB_QOS, named, topic
 from .diagnostics import DiagnosticsPublisher, ThrottledLog, make_status
+from .latest import LatestMessage
 from .parameters import declare_parameters, normalize_overrides
 from .shutdown import run_node
 
@@ -88,37 +89,30 @@ class Kinematics(Node):
         self.pub_jac = self.create_publisher(Float64MultiArray, topic("kinematics/jacobian"), PUB_QOS)
         self.pub_cmd = self.create_publisher(JointState, topic("joint_command"), PUB_QOS)
         self.pub_query = self.create_publisher(Float64MultiArray, QUERY_RESULT_TOPIC, PUB_QOS)
-        # joint_states at 1 kHz as wire bytes (raw=True), decoded only when a pose is due
-        # (max_rate_hz) or a teleop tick / diagnostics asks for the posture: deserialising every
-        # message cost 7-11 % of a core in the one-process stack
-        self.create_subscription(JointState, topic("joint_states"), self._on_raw_states, LOOP_SUB_QOS, raw=True)
-        self._pending: tuple[bytes, float] | None = None
+        # joint_states at 1 kHz, of which this node needs the newest at max_rate_hz and at each
+        # teleop tick: taken on demand (a callback per message cost 4 % of the core of the
+        # one-process stack; deserialising every one, 7-11 % before that)
+        self._states = LatestMessage(self, JointState, topic("joint_states"))
+        self._unposed: tuple[JointState, np.ndarray, np.ndarray] | None = None  # newest state not yet published as a pose
         self.create_subscription(TwistStamped, topic("teleop/twist"), self._on_twist, CMD_SUB_QOS)
         self.create_subscription(JointState, QUERY_TOPIC, self._on_query, CMD_SUB_QOS)
         self._q: np.ndarray | None = None
         self._qd = np.zeros(2)
-        self._last_pub = -math.inf
         self._twist_t = -math.inf  # arrival of the last twist (monotonic s)
         self.teleop = TeleopIntegrator(self.rr, 1.0 / p["teleop_rate_hz"], twist_timeout_s=p["twist_timeout_s"],
                                        state_timeout_s=p["state_timeout_s"])
         self.queries = 0
         self.bad_queries = 0
         self.create_timer(1.0 / p["teleop_rate_hz"], self._teleop_tick)
+        self.create_timer(1.0 / p["max_rate_hz"], self._pose_tick)
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
 
     # --- state -> pose / twist / Jacobian -------------------------------------------------------
-    def _on_raw_states(self, data: bytes) -> None:
-        now = time.monotonic()
-        self._pending = (data, now)
-        if now - self._last_pub >= 1.0 / self.params["max_rate_hz"]:
-            self._flush_states()
-
     def _flush_states(self) -> None:
-        """Decode the newest undecoded joint_states (if any) with its arrival time."""
-        if self._pending is not None:
-            data, t = self._pending
-            self._pending = None
-            self._on_states(deserialize_message(data, JointState), t)
+        """Take the newest joint_states, if a new one came, into the posture and the teleop session."""
+        msg = self._states.take()
+        if msg is not None:
+            self._on_states(msg, self._states.taken_mono_s)
 
     @property
     def q(self) -> np.ndarray | None:
@@ -140,11 +134,19 @@ class Kinematics(Node):
             self._warn.warn("joint_states without shoulder_pitch/shoulder_yaw")
             return
         self._q, self._qd = q, qd
-        now = time.monotonic() if now is None else now
-        self.teleop.on_state(now, q)
-        if now - self._last_pub < 1.0 / self.params["max_rate_hz"]:
+        self.teleop.on_state(time.monotonic() if now is None else now, q)
+        self._unposed = (msg, q, qd)
+
+    def _pose_tick(self) -> None:
+        """At max_rate_hz: pose, twist and Jacobian of the newest state not yet published."""
+        self._flush_states()
+        if self._unposed is None:
             return
-        self._last_pub = now
+        msg, q, qd = self._unposed
+        self._unposed = None
+        self._publish_pose(msg, q, qd)
+
+    def _publish_pose(self, msg: JointState, q: np.ndarray, qd: np.ndarray) -> None:
         p, y = float(q[0]), float(q[1])
         pos = tip_position(p, y, self.lo)
         quat = link_quaternion(p, y)
@@ -168,6 +170,10 @@ class Kinematics(Node):
                          MultiArrayDimension(label="cols", size=2, stride=2)]
         jm.data = [float(v) for v in jac.ravel()]
         self.pub_jac.publish(jm)
+
+    def destroy_node(self) -> None:
+        self._states.destroy()
+        super().destroy_node()
 
     # --- teleop ---------------------------------------------------------------------------------
     @property

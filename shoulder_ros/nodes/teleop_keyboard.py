@@ -22,13 +22,13 @@ import math
 import numpy as np
 from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from shoulder_ros.control.teleop_keys import HELP, TeleopState, jog_target, map_key
 from shoulder_ros.model.parameters import load_robot_parameters
 
-from .contract import LINK_JOINTS, LOOP_SUB_QOS, PUB_QOS, named, topic
+from .contract import LINK_JOINTS, PUB_QOS, named, topic
+from .latest import LatestMessage
 from .parameters import declare_parameters, normalize_overrides
 from .shutdown import spin_executor
 
@@ -97,18 +97,13 @@ class TeleopKeyboard(Node):
         self.keys = key_source if key_source is not None else TerminalKeys()
         self.pub_twist = self.create_publisher(TwistStamped, topic("teleop/twist"), PUB_QOS)
         self.pub_cmd = self.create_publisher(JointState, topic("joint_command"), PUB_QOS)
-        # 1 kHz joint_states, of which a jog key needs the newest: kept as wire bytes (raw=True) and
-        # decoded when asked for, so the node does not deserialise 1000 messages a second it never
-        # reads (7-11 % of a core in the one-process stack)
-        self.create_subscription(JointState, topic("joint_states"), self._on_raw_states, LOOP_SUB_QOS, raw=True)
-        self._raw_states: bytes | None = None
+        # 1 kHz joint_states, of which a jog key needs the newest: taken when a key asks for it
+        # (LatestMessage), not a callback per message (4 % of the core of the one-process stack)
+        self._states = LatestMessage(self, JointState, topic("joint_states"))
         self._q: np.ndarray | None = None
         self.jog_target: np.ndarray | None = None
         self.create_timer(1.0 / p["rate_hz"], self._tick)
         self.get_logger().info(HELP)
-
-    def _on_raw_states(self, data: bytes) -> None:
-        self._raw_states = data
 
     def _on_states(self, msg: JointState) -> None:
         try:
@@ -119,9 +114,9 @@ class TeleopKeyboard(Node):
     @property
     def q(self) -> np.ndarray | None:
         """The last measured link posture [pitch, yaw] (rad), None before any joint_states."""
-        data, self._raw_states = self._raw_states, None
-        if data is not None:
-            self._on_states(deserialize_message(data, JointState))
+        msg = self._states.take()
+        if msg is not None:
+            self._on_states(msg)
         return self._q
 
     def publish_twist(self, v: np.ndarray) -> None:
@@ -157,6 +152,7 @@ class TeleopKeyboard(Node):
         finally:
             if self._own_source and hasattr(self.keys, "close"):
                 self.keys.close()
+            self._states.destroy()
             super().destroy_node()
 
 
