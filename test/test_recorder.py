@@ -61,8 +61,9 @@ def _publish_at_rate(executor, node, pubs, n, rate_hz):
     return t0_ns, period_ns, np.array(sent_ns, dtype=np.int64)
 
 
-@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
-def test_recorder_in_process(ros_context, tmp_path, storage):
+@pytest.mark.parametrize("storage,drain_period_s", [("sqlite3", 0.02), ("mcap", 0.02), ("sqlite3", 0.0)],
+                         ids=["sqlite3-drained", "mcap-drained", "sqlite3-callbacks"])
+def test_recorder_in_process(ros_context, tmp_path, storage, drain_period_s):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
@@ -74,7 +75,9 @@ def test_recorder_in_process(ros_context, tmp_path, storage):
     out = tmp_path / f"bag_{storage}"
     rec = Recorder(context=ros_context, parameter_overrides=[
         Parameter("output", value=str(out)), Parameter("storage", value=storage),
-        Parameter("topics", value=["joint_states", "motor_driver/applied"])])
+        Parameter("topics", value=["joint_states", "motor_driver/applied"]),
+        Parameter("drain_period_s", value=drain_period_s)])
+    assert (len(list(rec.subscriptions)) == 0) == (drain_period_s > 0)  # drained: the reader node's, no executor's
     pub_node = Node("test_publisher", context=ros_context)
     qos = QoSProfile(depth=1000)
     js_pub = pub_node.create_publisher(JointState, "joint_states", qos)
@@ -84,11 +87,13 @@ def test_recorder_in_process(ros_context, tmp_path, storage):
     ex.add_node(pub_node)
     try:
         assert _spin_until(ex, lambda: js_pub.get_subscription_count() >= 1 and ap_pub.get_subscription_count() >= 1
-                           and all(s.get_publisher_count() >= 1 for s in rec.subscriptions), 30.0)
+                           and all(s.get_publisher_count() >= 1 for s in rec._subs.values()), 30.0)
         n, rate = 200, 200.0
         t0_ns, period_ns, sent_ns = _publish_at_rate(ex, pub_node, [(js_pub, JOINTS), (ap_pub, MOTORS)], n, rate)
         assert _spin_until(ex, lambda: rec.counts == {"joint_states": n, "motor_driver/applied": n}, 30.0), rec.counts
         done_ns = pub_node.get_clock().now().nanoseconds
+        if drain_period_s > 0:  # every message came through the timer's drains, in batches
+            assert rec.drains > 0 and rec.max_batch >= 1
     finally:
         ex.shutdown()
         rec.destroy_node()

@@ -7,6 +7,13 @@ Parameters:
         Each topic's type comes from the contract (``topics:`` or ``hardware_topics:``).
     qos_depth (int): subscription queue depth (default 1000, enough for 1 kHz topics).
     reliability (string): ``reliable`` (default) or ``best_effort``.
+    drain_period_s (float): > 0 (default 0.02): the subscriptions belong to a reader node that no
+        executor dispatches, and a timer takes every queued message each period (batches of ~20 per
+        topic at 1 kHz); 0: a callback per message, as ``ros2 bag record`` does. Why: an executor
+        event costs 40 us of CPU per message here (rclpy's EventsExecutor), a take 2-5 us, and on
+        a loaded machine beside the 1 kHz loops the recorder got too little CPU for 3,000 events a
+        second (issue 10: 1,387 of ~25,700 device reports lost in a live proof); the queues (the
+        subscription's ``qos_depth`` and the publishers' 1 s) hold the messages between drains.
     realtime_priority (int): 0 (default) leaves the scheduling alone; 1-99 puts every thread of the
         process under SCHED_FIFO (:func:`shoulder_ros.nodes.realtime.configure_realtime`, as the
         loop nodes' parameter). Give it below the loops' priority. Why: the publishers keep the
@@ -16,7 +23,9 @@ Parameters:
         25,632 ``joint_states`` when the publishers kept 10.
 
 Subscriptions are ``raw=True`` (no deserialisation, and none of rclpy's re-serialisation problems
-with empty float64[] arrays); each message is written with its receive time (the node clock, ns).
+with empty float64[] arrays); each message is written with its receive time: the middleware's
+reception stamp (system clock, ns) when the node clock is the system clock, else the node clock
+when the message is taken (``use_sim_time``).
 ``diagnostics`` (diagnostic_msgs/DiagnosticArray) carries the per-topic counts at 1 Hz. The bag is
 flushed and closed in :meth:`Recorder.destroy_node` (idempotent), which ``main`` (the common
 ``run_node``) always reaches on SIGINT, SIGTERM or shutdown, with exit code 0; before closing, every
@@ -75,6 +84,10 @@ class Recorder(Node):
         self.declare_parameter("qos_depth", 1000)
         self.declare_parameter("reliability", "reliable")
         self.declare_parameter("realtime_priority", 0)
+        self.declare_parameter("drain_period_s", 0.02)
+        self.drain_period_s = float(self.get_parameter("drain_period_s").value)
+        if not (self.drain_period_s >= 0.0 and self.drain_period_s < 1.0):
+            raise ValueError(f"drain_period_s must be in [0, 1) s, not {self.drain_period_s}")
         output = self.get_parameter("output").value or str(
             Path("bags") / time.strftime("shoulder_%Y%m%d_%H%M%S"))
         storage = self.get_parameter("storage").value
@@ -92,18 +105,31 @@ class Recorder(Node):
         self._counts: dict[str, int] = {}
         self._topic_names: dict[str, str] = {}
         self._subs: dict[str, Any] = {}
+        self._reader: Node | None = None
+        if self.drain_period_s > 0:  # subscriptions no executor dispatches, drained by a timer
+            self._reader = Node(f"{self.get_name()}_reader", namespace=self.get_namespace(), context=self.context,
+                                use_global_arguments=False, start_parameter_services=False, enable_rosout=False)
         for topic in topics:
-            sub = None
+            if self._reader is not None:
+                resolved = self.resolve_topic_name(topic)  # this node's namespace and remaps
+                sub = self._reader.create_subscription(message_class(types[topic]), resolved, _never_called, qos, raw=True)
+            else:
+                def callback(data: bytes, _topic: str = topic) -> None:
+                    self._on_message(_topic, data)
 
-            def callback(data: bytes, _topic: str = topic) -> None:
-                self._on_message(_topic, data)
-
-            sub = self.create_subscription(message_class(types[topic]), topic, callback, qos, raw=True)
+                sub = self.create_subscription(message_class(types[topic]), topic, callback, qos, raw=True)
             self._subs[topic] = sub
             resolved = sub.topic_name  # fully qualified, after namespace and remapping
             self._topic_names[topic] = resolved
             self._writer.add_topic(resolved, types[topic])
             self._counts[topic] = 0
+        from .loop import follows_ros_time
+
+        self._system_clock = not follows_ros_time(self)
+        self.drains = 0  # timer drains run
+        self.max_batch = 0  # most messages one drain took
+        if self._reader is not None:
+            self._drain_timer = self.create_timer(self.drain_period_s, self._drain_tick)
         from diagnostic_msgs.msg import DiagnosticArray
 
         from .realtime import configure_realtime
@@ -121,11 +147,17 @@ class Recorder(Node):
         """Messages written per topic (topic names as in the ``topics`` parameter)."""
         return dict(self._counts)
 
-    def _on_message(self, topic: str, data: bytes) -> None:
+    def _on_message(self, topic: str, data: bytes, received_ns: int | None = None) -> None:
         if self._closed:
             return
-        self._writer.write_raw(self._topic_names[topic], self.get_clock().now().nanoseconds, data)
+        t_ns = received_ns if received_ns and self._system_clock else self.get_clock().now().nanoseconds
+        self._writer.write_raw(self._topic_names[topic], t_ns, data)
         self._counts[topic] += 1
+
+    def _drain_tick(self) -> None:
+        n = self.drain()
+        self.drains += 1
+        self.max_batch = max(self.max_batch, n)
 
     def _publish_diagnostics(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -137,12 +169,15 @@ class Recorder(Node):
         st.values = [KeyValue(key=t, value=str(n)) for t, n in self._counts.items()]
         st.values.append(KeyValue(key="output", value=str(self.output_path)))
         st.values.append(KeyValue(key="realtime_setup", value=self.realtime_setup))
+        st.values.append(KeyValue(key="drain_period_s", value=str(self.drain_period_s)))
+        st.values.append(KeyValue(key="max_batch", value=str(self.max_batch)))
         arr.status = [st]
         self._diag_pub.publish(arr)
 
     def drain(self) -> int:
-        """Write every message still queued on the subscriptions (received by the middleware but
-        not yet handed to a callback by the executor); returns how many. A busy executor runs
+        """Write every message queued on the subscriptions (received by the middleware, not yet
+        taken); returns how many. The drain timer's work (``drain_period_s`` > 0), and at close
+        what is left in either mode. A busy executor runs
         seconds behind the publishers (the one-process stack on a loaded machine: 0.1-1.3 s), and
         by different amounts per topic, so a bag closed without this lost each topic's last
         backlog: its topics ended at different device times (issue 10, one clock per recording)."""
@@ -156,7 +191,7 @@ class Recorder(Node):
                     break
                 if taken is None:
                     break
-                self._on_message(topic, taken[0])
+                self._on_message(topic, taken[0], taken[1].get("received_timestamp") if len(taken) > 1 else None)
                 n += 1
         return n
 
@@ -176,7 +211,14 @@ class Recorder(Node):
         try:
             self.close_bag()
         finally:
+            if self._reader is not None:
+                reader, self._reader = self._reader, None
+                reader.destroy_node()
             super().destroy_node()
+
+
+def _never_called(_data: bytes) -> None:
+    """The reader node's callback: no executor dispatches it (the drain timer takes the messages)."""
 
 
 def main(args: list[str] | None = None) -> None:
