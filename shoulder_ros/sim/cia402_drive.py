@@ -659,6 +659,11 @@ class SimulatedDrivePair:
         self.current_a = (0.0, 0.0)  #: the currents held over the last step (A, right, left)
         self.sync_event = threading.Condition(self.lock)
         self._raw = self.device.sample_raw()  # the state at the origin, before any SYNC
+        # the plant's step kernel compiled now (numba compiles on the first call: about 30 s with a
+        # cold cache), not in the first SYNC's callback, where it held up the bus's receive thread
+        # that long: the master's NMT reset and SDO requests queued behind it (no boot-up within the
+        # master's timeout). A throwaway stream of the same plant: the device is not stepped.
+        self.device.plant.stream(dt_s).step(self.device.x, 0.0, 0.0, False, 0.0)
         self.overcurrent_trip_a = overcurrent_trip_a
         self._started = False
 
