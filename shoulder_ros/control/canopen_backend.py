@@ -382,8 +382,10 @@ class CanopenBackend(MotorBackend):
             with self._tx_lock:
                 self._target_pm = [0, 0]
                 self._controlword = [CW.DISABLE_VOLTAGE, CW.DISABLE_VOLTAGE]
-            if self._fault is None:
+            if self._fault is None and self._armed:  # NMT operational: the state machine runs on the TPDOs
                 for d in self.drives:
+                    if d.rpdo is None:
+                        continue
                     try:
                         self._set_state(d, "SWITCH ON DISABLED")
                     except Exception as exc:  # noqa: BLE001 - best effort: the drive is told below anyway
@@ -613,7 +615,8 @@ class CanopenBackend(MotorBackend):
     # --- CiA 402 transitions (driver thread) ----------------------------------------------------
     def _set_state(self, d: _Drive, target: str) -> None:
         """canopen's state machine to ``target``; the controlword it sets goes out with the next SYNC."""
-        self._sm_owns_cw = True
+        with self._tx_lock:  # not while the cycle is between its ownership check and its RPDO write
+            self._sm_owns_cw = True
         try:
             if self.settings.sync_thread:
                 d.node.state = target
