@@ -64,19 +64,41 @@ NODES = (1, 2)
 
 class Sniffer:
     """Every frame on the channel (a third virtual bus), with its send time on the monotonic clock
-    (python-can's virtual bus stamps a frame with the sender's ``time.time()``; shifted here)."""
+    (python-can's virtual bus stamps a frame with the sender's ``time.time()``; shifted here).
+
+    The record lags the bus by as long as the sniffer's receive thread waits for the GIL (ms); the
+    drives may have acted on a frame the record does not hold yet. :meth:`settle` waits until
+    every frame sent before the call is recorded."""
+
+    #: the marker of :meth:`settle`: no CANopen service (function code 0xF) nor node id 0x70 here
+    MARK_ID = 0x7F0
 
     def __init__(self, channel: str) -> None:
-        self.bus = can.Bus(interface="virtual", channel=channel)
+        # receive_own_messages: the marker comes back through the same queue as the other frames
+        self.bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
         self.frames: list[tuple[float, can.Message]] = []
         self._lock = threading.Lock()
+        self._marks_seen = 0
+        self._marks_sent = 0
         self.notifier = can.Notifier(self.bus, [self._on])
 
     OFFSET = time.time() - time.monotonic()
 
     def _on(self, msg: can.Message) -> None:
         with self._lock:
+            if msg.arbitration_id == self.MARK_ID:
+                self._marks_seen = max(self._marks_seen, int.from_bytes(bytes(msg.data), "little"))
+                return
             self.frames.append((msg.timestamp - self.OFFSET, msg))
+
+    def settle(self, timeout_s: float = 5.0) -> None:
+        """Until every frame sent before this call is recorded: python-can's virtual bus puts a
+        frame into every receiver's queue before its send returns, so a marker sent now is queued
+        behind them, and the one receive thread takes them in order."""
+        self._marks_sent += 1
+        n = self._marks_sent
+        self.bus.send(can.Message(arbitration_id=self.MARK_ID, is_extended_id=False, data=n.to_bytes(4, "little")))
+        assert _wait(lambda: self._marks_seen >= n, timeout_s), "the sniffer's receive thread is stuck"
 
     def snapshot(self) -> list[tuple[float, can.Message]]:
         with self._lock:
@@ -179,6 +201,7 @@ def test_startup_sdo_configuration_and_state_machine(rig):
     pair, b, sn = rig()
     b.configure()
     assert b.state == "inactive"
+    sn.settle()
     for d, nid in zip(pair.drives, NODES):
         assert d.nmt_state == "PRE-OPERATIONAL" and d.state is Cia402State.SWITCH_ON_DISABLED
         assert sn.nmt(nid)[:2] == [0x81, 0x80]  # reset node, then pre-operational
@@ -194,6 +217,7 @@ def test_startup_sdo_configuration_and_state_machine(rig):
     mark = sn.mark()
     b.activate()
     assert b.state == "active"
+    sn.settle()  # the drives enabled on the last controlword: the record may not hold it yet
     for d, nid in zip(pair.drives, NODES):
         assert d.nmt_state == "OPERATIONAL" and d.state is Cia402State.OPERATION_ENABLED
         assert sn.nmt(nid)[-1] == 0x01
