@@ -119,7 +119,8 @@ def run_experiment(cfg: ModelConfig | str, experiment: str = "identification", d
                    progress: Callable[[str], None] | None = None, origin_s: float = 0.0,
                    origin_ns: int | None = None) -> ExperimentData:
     """Run the closed loop for ``duration_s`` (see the module docstring); the device clock starts at
-    ``origin_s`` (or exactly ``origin_ns``), which only a comparison with a live run needs."""
+    ``origin_s`` (or exactly ``origin_ns``). The samples do not depend on it (the device steps, the
+    estimator's filter and the controller's clock take integer-ns differences), only the stamps do."""
     cfg = load_model(cfg) if isinstance(cfg, str) else cfg
     n = int(round(duration_s * rate_hz))
     loop, backend = make_closed_loop(cfg, experiment, duration_s, seed, rate_hz, origin_s, origin_ns=origin_ns)
