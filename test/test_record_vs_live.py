@@ -95,3 +95,19 @@ def test_shoulder_sim_record_and_live_stack_agree_sample_for_sample(tmp_path, ro
     assert np.ptp(pitch) > np.radians(3.0)  # the experiment ran
     torque = live.channels["motor_commands/motor_right/effort"]
     assert np.nanmax(np.abs(torque)) > 0.1  # N m: the controller worked
+
+
+def test_virtual_experiment_samples_do_not_depend_on_the_clock_origin():
+    """Without DDS: the same virtual experiment with the device clock at 0 s and at a wall-clock
+    epoch (where the old float time base put the excitation 2.4e-7 s apart) gives the same samples,
+    bit for bit; only the origin differs."""
+    from shoulder_ros.analysis.virtual_experiment import run_experiment
+
+    origin_ns = 1_797_528_613_123_456_789
+    assert math.ulp(origin_ns * 1e-9) > 1e-7
+    a = run_experiment("nominal", EXPERIMENT, DURATION_S, SEED, origin_ns=0)
+    b = run_experiment("nominal", EXPERIMENT, DURATION_S, SEED, origin_ns=origin_ns)
+    assert b.origin_s == origin_ns * 1e-9 and a.origin_s == 0.0
+    for name in ("t", "target_pos", "target_vel", "command", "applied", "position", "velocity", "effort"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert np.ptp(a.position[:, 0]) > np.radians(3.0)  # the experiment ran
