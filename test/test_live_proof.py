@@ -92,6 +92,10 @@ def cpu_hogs(n: int = HOGS):
     procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL)
              for _ in range(n)]
     try:
+        # the hogs are normal processes whatever this one's scheduling (a FIFO parent's children
+        # inherit SCHED_FIFO: two FIFO hogs held both cores and the run hung for 25 min)
+        for p in procs:
+            os.sched_setscheduler(p.pid, os.SCHED_OTHER, os.sched_param(0))
         time.sleep(0.5)
         assert all(p.poll() is None for p in procs), "a CPU hog did not start"
         yield [p.pid for p in procs]

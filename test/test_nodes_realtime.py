@@ -127,7 +127,7 @@ def test_traces_of_a_running_loop_agree_with_the_nodes(ros_context, tmp_path):
         "backend": "emulator", "emulator_model": "nominal", "loop_mode": "timer", "timing_trace_file": str(dt)})
     ctl = JointController(context=ros_context, parameter_overrides={"loop_mode": "timer", "timing_trace_file": str(ct)})
     assert "SCHED_FIFO" not in drv.realtime_setup and "cpu_dma_latency" not in drv.realtime_setup  # defaults: untouched
-    assert drv._cpu_latency is None
+    assert drv._realtime.request is None and not drv._realtime._fifo  # nothing held
     ex = make_executor(ros_context, drv, ctl)
     try:
         # by the loops' own counts (a loaded machine runs fewer ticks in any wall-clock window)
@@ -174,3 +174,47 @@ def test_a_traced_controller_still_refuses_malformed_joint_states(ros_context, t
         assert list(ctl.trace.arrays()["state"][0, 2:]) == [0.25, -0.5]  # motor efforts, by name
     finally:
         ctl.destroy_node()
+
+
+def test_realtime_grants_restore_the_process_scheduling_after_the_last():
+    """Two nodes' grants in one process (the in-process stack): the scheduling stays FIFO until the
+    last is released, then every thread (one started under FIFO too) is back to what it was, and a
+    process started after that is not SCHED_FIFO (a FIFO test process had handed its policy to its
+    CPU hogs, which then held both cores; issue 10's live proof hung). Where the system refuses
+    FIFO nothing changes."""
+    r = _run_child("""
+        import json, os, subprocess, sys, threading
+        from shoulder_ros.nodes.realtime import configure_realtime, release_realtime
+        class N:
+            def get_logger(self):
+                class L:
+                    def warning(self, m): pass
+                return L()
+        initial = [os.sched_getscheduler(0), os.sched_getparam(0).sched_priority]
+        s1, g1 = configure_realtime(N(), 9)
+        s2, g2 = configure_realtime(N(), 9)
+        done, tids = threading.Event(), {}
+        def worker():
+            tids["later"] = threading.get_native_id()
+            done.wait(10)
+        th = threading.Thread(target=worker); th.start()
+        while "later" not in tids: pass
+        pol = lambda t: [os.sched_getscheduler(t), os.sched_getparam(t).sched_priority]
+        after_one = None
+        release_realtime(g1)
+        after_one = pol(0)
+        release_realtime(g2)
+        release_realtime(g2)  # idempotent
+        after_all = [pol(0), pol(tids["later"])]
+        child = subprocess.run([sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"],
+                               capture_output=True, text=True).stdout.strip()
+        done.set(); th.join()
+        print(json.dumps({"s1": s1, "after_one": after_one, "after_all": after_all, "child": int(child),
+                          "initial": initial, "fifo": os.SCHED_FIFO}))
+    """)
+    if "refused" in r["s1"]:
+        assert r["after_one"] == r["initial"] and r["after_all"] == [r["initial"], r["initial"]]
+    else:
+        assert r["s1"].startswith("SCHED_FIFO 9") and r["after_one"] == [r["fifo"], 9]
+        assert r["after_all"] == [r["initial"], [os.SCHED_OTHER, 0]], r  # the later thread: the default
+    assert r["child"] != r["fifo"]

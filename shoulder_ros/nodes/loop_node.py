@@ -68,7 +68,7 @@ class LoopNode(Node):
         self.loop: RateLoop | None = None
         self.diagnostics: DiagnosticsPublisher | None = None
         self.realtime_setup = ""
-        self._cpu_latency = None
+        self._realtime = None
         self._final_diagnostics = False
 
     def guarded(self, callback: Callable[..., Any]) -> Callable[..., Any]:
@@ -83,7 +83,7 @@ class LoopNode(Node):
         self.loop = RateLoop(self, p["rate_hz"] if rate_hz is None else rate_hz, tick, p["loop_mode"],
                              p["loop_max_catch_up"], lock=self.lock, cpu_sample_fraction=self.CPU_SAMPLE_FRACTION)
         self.diagnostics = DiagnosticsPublisher(self, self._diagnostics, p["diagnostics_period_s"])
-        self.realtime_setup, self._cpu_latency = configure_realtime(self, p["realtime_priority"], p["cpu_dma_latency_us"])
+        self.realtime_setup, self._realtime = configure_realtime(self, p["realtime_priority"], p["cpu_dma_latency_us"])
 
     def clock_s(self) -> float:
         """The loop's time (s): the node clock, or the lockstep time in ``stepped`` mode."""
@@ -135,5 +135,5 @@ class LoopNode(Node):
             finally:
                 self.teardown()
         finally:
-            release_realtime(self._cpu_latency)
+            release_realtime(self._realtime)
             super().destroy_node()

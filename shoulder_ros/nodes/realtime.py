@@ -7,7 +7,11 @@ system allows it, and runs on (with a warning) when it does not. Here the policy
 thread of the process, not only the spinning one: a message reaches a node through the middleware's
 receive threads (Fast DDS's shared-memory and UDP listeners) before the executor thread sees it, and
 those threads wait behind every other runnable thread of the machine too. Threads started later by a
-FIFO thread inherit the policy (Linux ``PTHREAD_INHERIT_SCHED``).
+FIFO thread inherit the policy (Linux ``PTHREAD_INHERIT_SCHED``), and so would processes it forks:
+the grant :func:`configure_realtime` returns hands the process's scheduling back when released
+(:class:`RealtimeGrant`; the last of the process's grants restores every thread's policy from before
+the first), so an in-process stack (the test harness) leaves no FIFO test process behind whose
+children (CPU hogs, an analysis run) would inherit SCHED_FIFO.
 
 Why it matters on the project's 2-core VM (``benchmarks/ros_loop.py``, three node processes): under
 the default scheduler the nodes' main threads waited for a CPU 8-21 % of the time, under
@@ -38,7 +42,7 @@ import sys
 from typing import Any
 
 __all__ = ["set_process_fifo_priority", "set_process_scheduling", "scheduling_summary", "CpuLatencyRequest",
-           "configure_realtime", "realtime_values", "release_realtime", "set_timer_slack_ns"]
+           "RealtimeGrant", "configure_realtime", "realtime_values", "release_realtime", "set_timer_slack_ns"]
 
 MAX_PRIORITY = 99
 
@@ -188,21 +192,83 @@ class CpuLatencyRequest:
         return f"CpuLatencyRequest({self.max_latency_us} us, {'held' if self.active else 'released'})"
 
 
-def configure_realtime(node: Any, priority: int, cpu_dma_latency_us: int = -1) -> tuple[str, CpuLatencyRequest | None]:
+class _SchedulingLeases:
+    """The process's thread scheduling before its first FIFO grant, restored when the last grant is
+    released. Module state on purpose: scheduling belongs to the process, whichever nodes share it."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.before: dict[int, tuple[int, os.sched_param]] = {}
+
+    def acquire(self) -> None:
+        if self.count == 0:
+            self.before = {}
+            for tid in _thread_ids():
+                try:
+                    self.before[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid))
+                except ProcessLookupError:
+                    continue
+        self.count += 1
+
+    def release(self) -> None:
+        self.count -= 1
+        if self.count > 0:
+            return
+        self.count = 0
+        for tid in _thread_ids():  # threads started under FIFO inherited it: back to the default
+            policy, param = self.before.get(tid, (os.SCHED_OTHER, os.sched_param(0)))
+            try:
+                os.sched_setscheduler(tid, policy, param)
+            except OSError:  # ended meanwhile, or (raising back) not allowed: leave it
+                continue
+        self.before = {}
+
+
+_LEASES = _SchedulingLeases()
+
+
+class RealtimeGrant:
+    """What :func:`configure_realtime` obtained: the PM QoS request (if any) and a lease on the
+    process's SCHED_FIFO setting. :meth:`release` (idempotent) drops both; the process's last
+    lease restores the scheduling its threads had before the first."""
+
+    def __init__(self, request: CpuLatencyRequest | None, holds_lease: bool) -> None:
+        self.request = request
+        self._fifo = holds_lease  # a lease acquired by configure_realtime, now this grant's
+
+    def release(self) -> None:
+        if self.request is not None:
+            self.request.release()
+            self.request = None
+        if self._fifo:
+            self._fifo = False
+            _LEASES.release()
+
+
+def configure_realtime(node: Any, priority: int, cpu_dma_latency_us: int = -1) -> tuple[str, RealtimeGrant]:
     """Parameters ``realtime_priority`` and ``cpu_dma_latency_us`` of a loop node
     (:mod:`shoulder_ros.nodes.realtime`). Priority 0 leaves the scheduling alone, 1-99 puts every
     thread of the process under SCHED_FIFO at that priority; latency -1 leaves the CPU idle states
-    alone, >= 0 holds a PM QoS request (release it in ``destroy_node``). A refusal by the system is
-    logged as a warning and the node runs on without it (as ros2_control's controller manager does);
-    values out of range raise ValueError. Returns (summary for diagnostics, the request or None)."""
+    alone, >= 0 holds a PM QoS request. A refusal by the system is logged as a warning and the node
+    runs on without it (as ros2_control's controller manager does); values out of range raise
+    ValueError. Returns (summary for diagnostics, the grant: release it in ``destroy_node`` with
+    :func:`release_realtime`)."""
+    fifo = False
     if priority == 0:
         summary = scheduling_summary()
     else:
+        _LEASES.acquire()  # the threads' policies before this request, if it is the process's first
         try:
             summary = set_process_fifo_priority(priority)
+            fifo = True
         except PermissionError as exc:
             node.get_logger().warning(f"{exc}; running without real-time priority")
             summary = f"{scheduling_summary()} (SCHED_FIFO {priority} refused)"
+        except BaseException:
+            _LEASES.release()
+            raise
+        if not fifo:
+            _LEASES.release()
     request = None
     if cpu_dma_latency_us != -1:
         try:
@@ -211,7 +277,7 @@ def configure_realtime(node: Any, priority: int, cpu_dma_latency_us: int = -1) -
         except (PermissionError, FileNotFoundError) as exc:
             node.get_logger().warning(f"{exc}; CPU idle states left alone")
             summary += f"; cpu_dma_latency {cpu_dma_latency_us} us refused"
-    return summary, request
+    return summary, RealtimeGrant(request, holds_lease=fifo)
 
 
 def realtime_values(realtime_setup: str, callback_cpu: Any) -> dict[str, Any]:
@@ -221,8 +287,8 @@ def realtime_values(realtime_setup: str, callback_cpu: Any) -> dict[str, Any]:
     return {"scheduling": scheduling_summary(), "realtime_setup": realtime_setup, "callback_cpu_s": callback_cpu.seconds}
 
 
-def release_realtime(request: CpuLatencyRequest | None) -> None:
-    """Drop the PM QoS request :func:`configure_realtime` returned (None: nothing to do)."""
-    if request is not None:
-        request.release()
+def release_realtime(grant: RealtimeGrant | CpuLatencyRequest | None) -> None:
+    """Release what :func:`configure_realtime` granted (None: nothing to do; idempotent)."""
+    if grant is not None:
+        grant.release()
 

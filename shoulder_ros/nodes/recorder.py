@@ -134,7 +134,7 @@ class Recorder(Node):
 
         from .realtime import configure_realtime
 
-        self.realtime_setup, _none = configure_realtime(self, int(self.get_parameter("realtime_priority").value))
+        self.realtime_setup, self._realtime = configure_realtime(self, int(self.get_parameter("realtime_priority").value))
         self._diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         self._closed = False
@@ -214,6 +214,9 @@ class Recorder(Node):
             if self._reader is not None:
                 reader, self._reader = self._reader, None
                 reader.destroy_node()
+            from .realtime import release_realtime
+
+            release_realtime(self._realtime)  # the process's scheduling as before (the last grant)
             super().destroy_node()
 
 
