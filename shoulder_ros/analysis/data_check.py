@@ -48,7 +48,9 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   an impact is spread over the end stop's 30 Hz contact, so neither is isolated. A break (cut).
   The limit is physical: a velocity jump dv alone is seen only when dv T / 2 clears that floor
   (several encoder counts per sample: a fine encoder or a fast axis); joined runs almost always
-  also jump in position, which is seen from a few counts.
+  also jump in position, which is seen from a few counts. No r_k is judged on samples inside a
+  measurement hole (``meta["measurement_holes"]``, below): its rows are a line between the hole's
+  ends, with a kink at each end that is not a seam (and they are not scored).
 - **Outliers**: a single sample out and back (steps A then B = -A within 25 %, both above the
   seam floor, the steps around them under a tenth): an encoder or logging glitch, not motion (it
   would need +-|A|/T^2 of acceleration within one period). Repaired by the mean of its two
@@ -82,7 +84,12 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   ``bad_spans`` = [(t0, t1, reason), ...] in recording time (s): the samples strictly inside are
   cut (a stall the grid interpolated over, a clock jump); a span holding no sample (the device
   clock paused while the host caught up, so the samples around it are consecutive in device time)
-  is reported as ``info`` and nothing is cut. ``dropped_steps`` (plant
+  is reported as ``info`` and nothing is cut. ``measurement_holes`` (same form; stalls of
+  ``joint_states`` while the input is the device's complete report): the rows inside are missing
+  measurements on a known input, so the simulation through them is exact: they are kept and not
+  scored (``CheckResult.unscored``, :func:`unscored_mask`; a warning naming the spans and rows),
+  not cut. ``comparison_stalls`` (stalls of ``motor_driver/applied`` while it is kept only for
+  comparison with the device's report): an ``info``, nothing cut. ``dropped_steps`` (plant
   diagnostics): the plant skipped periods, so input and output are misaligned by up to that many
   periods; without ``bad_spans`` locating them it is refused. ``topic_time_ranges`` =
   {topic: (first, last)} (s): the recorder stops every topic together, so last stamps more than
@@ -115,7 +122,7 @@ from shoulder_ros.io.recording import Recording
 from shoulder_ros.model.kinematics import MOTOR_TO_PULLEY
 
 __all__ = ["Finding", "CheckResult", "RecordingError", "InputError", "check_recording", "clean_recording",
-           "check_and_clean", "standstill_mask", "encoder_quantum", "MIN_KEEP_FRACTION"]
+           "check_and_clean", "standstill_mask", "unscored_mask", "encoder_quantum", "MIN_KEEP_FRACTION"]
 
 MIN_RATE_HZ = 20.0
 MAX_RATE_HZ = 1.0e5
@@ -211,6 +218,9 @@ class CheckResult:
     outliers: dict[str, np.ndarray] = field(default_factory=dict)  # channel -> rows repaired by interpolation
     thresholds: dict[str, Any] = field(default_factory=dict)
     elapsed_s: float = 0.0
+    #: bool (n,): rows kept in the recording and simulated through but not scored (measurement
+    #: holes on a known input, ``meta["measurement_holes"]``); None: none
+    unscored: np.ndarray | None = None
 
     def blocking(self, clean: bool = True) -> list[Finding]:
         """Errors that refuse the recording: no fix, or any error when ``clean`` is False."""
@@ -243,7 +253,9 @@ class CheckResult:
                 "samples": self.n, "period_s": self.period_s, "findings": [f.as_dict() for f in self.findings],
                 "standstill": spans(self.standstill),
                 "standstill_by_channel": {k: spans(v) for k, v in self.standstill_by_channel.items()},
-                "saturated": spans(self.saturated), "keep": list(self.keep), "resample": self.resample,
+                "saturated": spans(self.saturated),
+                "unscored": spans(self.unscored if self.unscored is not None else np.zeros(self.n, dtype=bool)),
+                "keep": list(self.keep), "resample": self.resample,
                 "drop_channels": list(self.drop_channels), "quanta": dict(self.quanta),
                 "thresholds": dict(self.thresholds), "elapsed_s": self.elapsed_s}
 
@@ -366,6 +378,7 @@ class _Checker:
         self.n = len(self.t)
         self.findings: list[Finding] = []
         self.cut_rows = np.zeros(self.n, dtype=bool)
+        self.unscored = np.zeros(self.n, dtype=bool)
         self.breaks: set[int] = set()
         self.resample = False
         self.drop: list[str] = []
@@ -505,6 +518,14 @@ class _Checker:
             if len(d1) >= 2 * win + 3:
                 r = np.full(len(d1), np.nan)
                 r[1:-1] = d1[1:-1] - 0.5 * (d1[:-2] + d1[2:])
+                if self.unscored.any():
+                    # r_k spans samples k-1..k+2: none is judged across a measurement hole, whose rows
+                    # are a line between its ends (a kink at each end, not a seam; not scored)
+                    u = self.unscored.astype(np.int64)
+                    cs = np.concatenate(([0], np.cumsum(u)))
+                    k = np.arange(len(d1))
+                    lo_, hi_ = np.clip(k - 1, 0, n), np.clip(k + 3, 0, n)
+                    r[(cs[hi_] - cs[lo_]) > 0] = np.nan
                 a = np.abs(r)
                 fin = np.isfinite(a)
                 sub = a[:: max(1, len(a) // 20000)]
@@ -763,6 +784,7 @@ class _Checker:
                      f"{len(empty)} marked span(s) holding no sample ({reason}: {t0:.6g}..{t1:.6g} s{more}): the "
                      "samples around are consecutive on the recording's clock (a device clock that slowed "
                      "down keeps its samples consistent); nothing cut", k, count=len(empty))
+        self.measurement_holes(meta)
         dropped = meta.get("dropped_steps")
         if isinstance(dropped, dict):
             dropped = sum(int(v) for v in dropped.values())
@@ -794,7 +816,7 @@ class _Checker:
         counts, base = meta.get("counts") or {}, "joint_states"
         if isinstance(counts, dict) and isinstance(counts.get(base), (int, np.integer)) and self.n > 1:
             missing = self.n - int(counts[base])
-            if missing > max(1, 0.001 * self.n) and not spans:
+            if missing > max(1, 0.001 * self.n) and not spans and not meta.get("measurement_holes"):
                 self.add("bag_gaps", "warning", f"meta:counts",
                          f"{base} has {int(counts[base])} messages for {self.n} grid samples: at least {missing} "
                          "samples were interpolated over gaps in the bag (not located: no bad_spans)")
@@ -807,6 +829,56 @@ class _Checker:
                 self.add("time_base", "warning", "meta:time_base",
                          "topics time-stamped differently (" + ", ".join(f"{k}: {v}" for k, v in kinds.items())
                          + "): header stamps and receive times may be on different clocks")
+
+    def measurement_holes(self, meta: dict) -> None:
+        """``meta["measurement_holes"]`` (measurement stalls on a known input: their rows are
+        interpolated; kept and simulated through, not scored: :attr:`CheckResult.unscored`) and
+        ``meta["comparison_stalls"]`` (stalls of a topic neither input nor scored: reported, nothing
+        done), each as one finding naming the first span, the count and the rows."""
+        t = self.t
+        inp = (meta.get("input") or {}).get("topic") if isinstance(meta.get("input"), dict) else None
+        holes = meta.get("measurement_holes") or []
+        m_all = np.zeros(self.n, dtype=bool)
+        first = None
+        for sp in holes:
+            try:
+                t0, t1, reason = float(sp[0]), float(sp[1]), str(sp[2])
+            except (TypeError, ValueError, IndexError):
+                self.add("meta", "warning", "meta:measurement_holes", f"unreadable span {sp!r}")
+                continue
+            m = (t > t0) & (t < t1)  # the ends are real messages
+            if m.any() and first is None:
+                first = (t0, t1, reason, m)
+            m_all |= m
+        if first is not None:
+            t0, t1, reason, m = first
+            inside = int((m_all & self.cut_rows).sum())
+            more = f"; {len(holes) - 1} more span(s)" if len(holes) > 1 else ""
+            self.add("measurement_hole", "warning", "meta:measurement_holes",
+                     f"{reason}: {t0:.6g}..{t1:.6g} s ({int(m.sum())} rows){more}, {int(m_all.sum())} rows in all "
+                     f"({100 * m_all.mean():.2f} %): measurement rows missing while the input ({inp or 'the device report'}) "
+                     "is known on every step, so the simulation runs through them; their interpolated values are not "
+                     "scored, nothing cut" + (f" ({inside} of them lie in cut spans anyway)" if inside else ""),
+                     int(np.flatnonzero(m)[0]), count=len(holes))
+            self.unscored |= m_all
+        stalls = meta.get("comparison_stalls") or []
+        if stalls:
+            try:
+                t0, t1, reason = float(stalls[0][0]), float(stalls[0][1]), str(stalls[0][2])
+                rows = np.zeros(self.n, dtype=bool)
+                for sp in stalls:
+                    rows |= (t > float(sp[0])) & (t < float(sp[1]))
+            except (TypeError, ValueError, IndexError):
+                self.add("meta", "warning", "meta:comparison_stalls", f"unreadable spans {stalls[:1]!r}")
+                return
+            topic = reason.split(":", 1)[0]
+            more = f" and {len(stalls) - 1} more" if len(stalls) > 1 else ""
+            k = min(int(np.searchsorted(t, t0)), self.n - 1)
+            self.add("comparison_stall", "info", "meta:comparison_stalls",
+                     f"{len(stalls)} stall(s) of {topic}, kept only for comparison with the model input "
+                     f"({inp or 'the device report'}) and not scored ({reason}: {t0:.6g}..{t1:.6g} s{more}; "
+                     f"{int(rows.sum())} rows): they say nothing about the data the analysis uses; nothing cut",
+                     k, count=len(stalls))
 
     # the cut ---------------------------------------------------------------------------------------
     def keep(self) -> tuple[int, int]:
@@ -868,6 +940,7 @@ def check_recording(rec: Recording, family: Any = None, *, min_keep: float = MIN
     res = CheckResult(rec.source, n, ck.T, ck.findings, standstill, ck.standstill_by_channel, saturated, keep,
                       ck.cut_rows, np.array(sorted(ck.breaks), dtype=int), ck.resample, ck.drop, ck.quanta,
                       ck.outliers, ck.thresholds)
+    res.unscored = ck.unscored & ~ck.cut_rows
     res.elapsed_s = _time.perf_counter() - t0
     return res
 
@@ -970,6 +1043,24 @@ def check_and_clean(rec: Recording, family: Any = None, clean: bool = True, file
     out.meta = dict(out.meta)
     out.meta["check"] = d
     return out, res, notes
+
+
+def unscored_mask(rec: Recording) -> np.ndarray | None:
+    """Boolean mask (len(rec)) of the rows not to score: strictly inside a span of
+    ``rec.meta["measurement_holes"]`` (recording time, s; measurement rows the bag reader
+    interpolated while the input was known), found by time so it holds after a cut or a
+    resampling; None when there is none."""
+    holes = (rec.meta or {}).get("measurement_holes") or []
+    if not holes:
+        return None
+    t = np.asarray(rec.t, dtype=float)
+    m = np.zeros(len(t), dtype=bool)
+    for sp in holes:
+        try:
+            m |= (t > float(sp[0])) & (t < float(sp[1]))
+        except (TypeError, ValueError, IndexError):
+            continue  # reported by the check
+    return m if m.any() else None
 
 
 def standstill_mask(rec: Recording, channel: str | None = None) -> np.ndarray:

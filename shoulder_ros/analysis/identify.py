@@ -27,6 +27,7 @@ from scipy.stats import t as t_dist, wilcoxon
 from shoulder_ros.analysis.family import EffectValues, ModelFamily, ParamSpec, Recording
 from shoulder_ros.analysis.metrics import effective_sample_size
 from shoulder_ros.analysis.parallel import limit_blas
+from shoulder_ros.analysis.data_check import unscored_mask
 
 __all__ = ["Scorer", "ParamEstimate", "FitResult", "fit_effects", "free_parameters", "held_fixed", "fit_overrides",
            "bic", "screen_parameter", "linear_screen", "projected_condition",
@@ -41,7 +42,11 @@ def targets_of(family: ModelFamily, rec: Recording, mode: str) -> dict[str, np.n
     chans = family.output_channels(rec, mode)
     fn = getattr(family, "targets", None)
     tg = fn(rec, mode) if fn is not None else {}
-    return {c: np.asarray(tg[c] if c in tg else rec.channels[c], dtype=float) for c in chans}
+    out = {c: np.asarray(tg[c] if c in tg else rec.channels[c], dtype=float) for c in chans}
+    hole = unscored_mask(rec)  # measurement rows the bag reader interpolated on a known input
+    if hole is not None:
+        out = {c: np.where(hole, np.nan, v) for c, v in out.items()}  # NaN: not scored (Scorer, compare)
+    return out
 
 
 class Scorer:

@@ -55,6 +55,7 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.signal import butter, filtfilt, savgol_coeffs, savgol_filter
 
+from shoulder_ros.analysis.data_check import unscored_mask
 from shoulder_ros.analysis.family import MODES, AxisSignals, ClueSignals, EffectInfo, EffectValues, Recording
 from shoulder_ros.model import ModelConfig, Plant, load_model, model_from_dict
 from shoulder_ros.model import layout as L
@@ -97,6 +98,17 @@ CANDIDATE_FIXED: dict[str, tuple[str, ...]] = {
 
 _DEFAULT_OPTIONS = {"max_scored_s": 15.0, "effort_filter_hz": 20.0, "id_filter_hz": 20.0, "edge_s": 0.05,
                     "rate_fit_s": 1.0, "rate_fit_quadratic": True}
+
+
+def _bridge(x: np.ndarray, hole: np.ndarray | None) -> np.ndarray:
+    """``x`` with the rows of ``hole`` replaced by the line between the nearest rows outside
+    (``np.interp``; the ends held); ``x`` itself when there is no hole."""
+    if hole is None or not hole.any() or hole.all():
+        return x
+    k = np.arange(len(x))
+    out = np.array(x, dtype=float)
+    out[hole] = np.interp(k[hole], k[~hole], out[~hole])
+    return out
 
 
 @functools.lru_cache(maxsize=32)
@@ -277,7 +289,21 @@ class ShoulderFamily:
             cap = max(1, int(float(self.options["max_scored_s"]) / (h * rec.dt)))
             if len(starts) > cap:
                 starts = starts[np.unique(np.round(np.linspace(0, len(starts) - 1, cap)).astype(int))]
-            idx = [np.arange(s, min(s + h, n)) for s in starts]
+            ends = np.minimum(starts + h, n)
+            hole = unscored_mask(rec)
+            if hole is not None:
+                # a window re-set from interpolated measurements (a re-set row within half the
+                # Savitzky-Golay rate window of a measurement hole) starts at the first clean row
+                # instead; the rows it skips are not simulated (NaN: not scored)
+                half = sg_window(rec.dt, n) // 2
+                near = np.convolve(hole.astype(float), np.ones(2 * half + 1), mode="same") > 0
+                clean = np.flatnonzero(~near)
+                nxt = np.searchsorted(clean, starts)
+                shifted = np.where(nxt < len(clean), clean[np.minimum(nxt, len(clean) - 1)], n)
+                starts = np.where(near[starts], shifted, starts)
+                keep = starts < ends - 1
+                starts, ends = starts[keep], ends[keep]
+            idx = [np.arange(s, e) for s, e in zip(starts, ends)]
             pos = np.cumsum([0] + [len(i) for i in idx[:-1]])
             res = (np.concatenate(idx), np.asarray(pos, dtype=np.int64))
         return self._cache.put(rec, key, res)
@@ -320,13 +346,19 @@ class ShoulderFamily:
         if hit is not None:
             return hit
         out = {}
+        # measurement rows the bag reader interpolated (data_check.unscored_mask): not scored
+        # (identify.targets_of); here the measured - applied departure is bridged across them, so
+        # the low-pass does not spread the interpolated current (a line between the currents at
+        # the hole's ends, across the input's steps inside it) into the scored neighbours
+        hole = unscored_mask(rec)
         for c in self.output_channels(rec, mode):
             v = np.asarray(rec.channels[c], float)
             if c.endswith("/effort") and mode == "inverse_dynamics":
                 v = self._lowpass(rec, v, float(self.options["id_filter_hz"]))
             elif c.endswith("/effort"):  # applied + low-passed (measured - applied)
                 ua = self._sensed_setpoint(rec)[:, MOTORS.index(c.split("/")[1])]
-                v = ua + self._lowpass(rec, v - ua, float(self.options["effort_filter_hz"]))
+                d = _bridge(v - ua, hole)
+                v = ua + self._lowpass(rec, d, float(self.options["effort_filter_hz"]))
             out[c] = v
         return self._cache.put(rec, key, out)
 
@@ -473,7 +505,9 @@ class ShoulderFamily:
 
         def slopes(c: str, pred: np.ndarray) -> np.ndarray:
             if c not in measured:
-                measured[c] = np.asarray(ch[c], float)[idx]
+                meas = np.asarray(ch[c], float)
+                hole = unscored_mask(rec)
+                measured[c] = (np.where(hole, np.nan, meas) if hole is not None else meas)[idx]
             e = measured[c] - pred[idx]
             fin = np.isfinite(e)
             all_early = bool(fin[early].all())  # every early sample scored: the sums of the windowing

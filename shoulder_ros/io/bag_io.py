@@ -651,6 +651,14 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
       :data:`GAP_MERGE_S`; the device clock slowed there, its samples stay consistent), and per
       topic stamps that jump back (clock jump) or pause longer than :data:`STAMP_GAP_PERIODS` grid
       periods (stall); ``meta["diagnostics"]`` says whether diagnostics were recorded.
+    - when the device's report is the input (below), two kinds of stall are not bad spans:
+      ``meta["measurement_holes"]`` (same form): stalls of the measurements (``joint_states``, the
+      grid's topic). The input is known on every step there (the device's report, whose own stalls
+      and lost reports stay bad spans), so the simulation through the hole is exact; only the
+      measurement rows are missing, and the grid interpolates them (linear): the data check marks
+      those rows not to be scored instead of cutting the recording. ``meta["comparison_stalls"]``:
+      stalls of ``motor_driver/applied``, then kept only for comparison with the device's report
+      (neither input nor scored), reported and never cut. Clock jumps of any topic stay bad spans.
 
     The model input (``meta["input"]``): the channels ``motor_driver/applied/<motor>/effort`` (N m,
     the name every model family reads) hold, by preference,
@@ -754,8 +762,18 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     meta["topic_time_ranges"] = {t: ((int(tab["time_ns"].min()) - t0) * 1e-9, (int(tab["time_ns"].max()) - t0) * 1e-9)
                                  for t, tab in tables.items()}
     spans = []
+    holes: list[tuple[float, float, str]] = []  # measurement rows missing, the input known through them
+    comparison: list[tuple[float, float, str]] = []  # stalls of a topic the analysis does not use
     for t, tab in tables.items():
-        spans += _stamp_spans(t, tab["time_ns"], period_ns, t0)
+        role = _topic_role(t, device_source, base_topic=_norm(topics[0]))
+        for sp in _stamp_spans(t, tab["time_ns"], period_ns, t0):
+            stall = sp[2].endswith("(stall)")
+            if role == "comparison":
+                comparison.append(sp)  # neither input nor scored: says nothing about the data used
+            elif role == "measurement" and stall:
+                holes.append(sp)
+            else:
+                spans.append(sp)
     t_end = float(grid_s[-1])
     # snap targets: the samples received and the grid (a gap's end is the device's next step, whose
     # sample may never have reached the bag)
@@ -766,8 +784,26 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
         lost, more = _lost_reports(tables[DEVICE_APPLIED_TOPIC]["time_ns"], tb, period_ns, t0)
         spans += more
         input_meta["lost_reports"] = lost
-    meta["bad_spans"] = sorted((max(0.0, a), min(t_end, b), r) for a, b, r in spans if b >= 0.0 and a <= t_end)
+    def clip(sp: list[tuple[float, float, str]]) -> list[tuple[float, float, str]]:
+        return sorted((max(0.0, a), min(t_end, b), r) for a, b, r in sp if b >= 0.0 and a <= t_end)
+
+    meta["bad_spans"] = clip(spans)
+    meta["measurement_holes"] = clip(holes)
+    meta["comparison_stalls"] = clip(comparison)
     return Recording(grid_s, channels, source=str(path), meta=meta)
+
+
+def _topic_role(topic: str, device_source: bool, base_topic: str = "joint_states") -> str:
+    """What a topic is to the analysis, for its stamp pauses: ``comparison`` (the driver's
+    ``motor_driver/applied`` when the device's report is the input: kept only to compare with it),
+    ``measurement`` (``joint_states``, the grid's topic, when the device's complete report is the
+    input: a pause there is missing measurement rows on a known input, see
+    :func:`recording_from_bag`), else ``input`` (a pause breaks the experiment: a bad span)."""
+    if device_source and topic == DRIVER_APPLIED_TOPIC:
+        return "comparison"
+    if device_source and topic == base_topic and topic not in (DRIVER_APPLIED_TOPIC, DEVICE_APPLIED_TOPIC):
+        return "measurement"
+    return "input"
 
 
 def _lost_reports(report_ns: np.ndarray, sample_ns: np.ndarray, period_ns: float,

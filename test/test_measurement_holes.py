@@ -1,0 +1,133 @@
+"""Stalls by what they break (no DDS): with the device's own report (``plant_sim/applied``) as the
+model input, a pause of the measurements (``joint_states``) is missing measurement rows on a known
+input: kept, simulated through and not scored; a pause of ``motor_driver/applied`` (then kept only
+for comparison) is reported and changes nothing; a hole in the input (lost device reports) still
+cuts. Without the device's report (the driver's record is the input) a ``joint_states`` stall stays
+a bad span, as before.
+
+The scoring check is independent of how the mask is built: values written into a hole's rows
+(1 rad, 1 N m off) must leave every residual of the Scorer bit for bit what it is with the true
+values there, and the same corruption without the hole's mark must change it."""
+from __future__ import annotations
+
+import numpy as np
+
+from shoulder_ros.analysis.data_check import check_and_clean, check_recording, unscored_mask
+from shoulder_ros.analysis.families import load_family
+from shoulder_ros.analysis.identify import Scorer
+from shoulder_ros.analysis.virtual_experiment import run_experiment, to_recording
+from shoulder_ros.io.bag_io import BagWriter, recording_from_bag
+
+ORIGIN_NS = 1_797_517_220_000_310_731
+JOINTS = ["shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left"]
+MOTORS = ["motor_right", "motor_left"]
+N = 3000
+JS_HOLE = range(1000, 1020)  # joint_states samples the bag lost (20 ms)
+DRV_HOLE = range(2000, 2030)  # motor_driver/applied messages lost (30 ms)
+REP_HOLE = range(2600, 2610)  # plant_sim/applied reports lost while joint_states has the samples
+
+
+def _write(path, device_report: bool = True):
+    """1 ms device samples k = 0..N-1 with the holes above (each topic stamped with the device time)."""
+    with BagWriter(path) as w:
+        for k in range(N):
+            t = ORIGIN_NS + k * 1_000_000
+            x = 0.1 * np.sin(2 * np.pi * 0.5 * k * 1e-3)
+            tau = 0.2 * np.sign(np.sin(2 * np.pi * 2.0 * k * 1e-3))
+            if k not in JS_HOLE:
+                w.write_joint_state("joint_states", t, JOINTS, [x, -x, 9 * x, 9 * x], [np.nan] * 4,
+                                    [np.nan, np.nan, tau, tau])
+            if k not in DRV_HOLE:
+                w.write_joint_state("motor_driver/applied", t, MOTORS, [np.nan] * 2, [np.nan] * 2, [tau, tau])
+            if device_report and k not in REP_HOLE and k < N - 1:
+                w.write_joint_state("plant_sim/applied", t, MOTORS, [np.nan] * 2, [np.nan] * 2, [tau, tau])
+    return path
+
+
+def _rows(rec, span):
+    return np.flatnonzero((rec.t > span[0]) & (rec.t < span[1]))
+
+
+def test_measurement_hole_masked_input_hole_cut_comparison_stall_ignored(tmp_path):
+    rec = recording_from_bag(_write(tmp_path / "holes"))
+    meta = rec.meta
+    assert meta["input"]["topic"] == "plant_sim/applied" and meta["input"]["lost_reports"] == len(REP_HOLE)
+    # the classification: one measurement hole, one comparison stall, the lost reports a bad span
+    assert [r for *_x, r in meta["measurement_holes"]] == ["joint_states: no message for 21.0 ms (stall)"]
+    assert [r.split(":")[0] for *_x, r in meta["comparison_stalls"]] == ["motor_driver/applied"]
+    assert meta["bad_spans"] and all(r.startswith("plant_sim/applied") for *_x, r in meta["bad_spans"])
+    hole = _rows(rec, meta["measurement_holes"][0])
+    np.testing.assert_array_equal(hole, np.arange(JS_HOLE[0], JS_HOLE[-1] + 1))  # the 20 lost samples' rows
+    res = check_recording(rec)
+    # the measurement hole: not scored, not cut
+    assert res.unscored is not None and np.array_equal(np.flatnonzero(res.unscored), hole)
+    assert not res.cut_rows[hole].any()
+    f = [x for x in res.findings if x.code == "measurement_hole"]
+    assert len(f) == 1 and f[0].severity == "warning" and f[0].row == hole[0] and "20 rows in all" in f[0].message
+    # the comparison-only stall: an info naming the topic, nothing cut
+    f = [x for x in res.findings if x.code == "comparison_stall"]
+    assert len(f) == 1 and f[0].severity == "info" and "motor_driver/applied" in f[0].message
+    drv = _rows(rec, meta["comparison_stalls"][0])
+    assert len(drv) == len(DRV_HOLE) and not res.cut_rows[drv].any()
+    # the input hole: cut (the rows whose held input is a lost report's), offered as a fix
+    cut = np.flatnonzero(res.cut_rows)
+    np.testing.assert_array_equal(cut, np.arange(REP_HOLE[0], REP_HOLE[-1] + 1))
+    f = [x for x in res.findings if x.code == "bad_span"]
+    assert len(f) == 1 and f[0].severity == "error" and f[0].fix == "cut"
+    assert res.keep == (0, REP_HOLE[0])
+    out, res2, notes = check_and_clean(rec)
+    assert len(out) == REP_HOLE[0] and res2.ok(False)
+    assert np.array_equal(np.flatnonzero(unscored_mask(out)), hole)  # the mark holds after the cut
+    assert any("measurement_holes" in n for n in notes) and any("comparison_stalls" in n for n in notes)
+
+
+def test_without_the_device_report_a_measurement_stall_still_cuts(tmp_path):
+    rec = recording_from_bag(_write(tmp_path / "driver", device_report=False))
+    assert rec.meta["input"]["topic"] == "motor_driver/applied"
+    assert not rec.meta["measurement_holes"] and not rec.meta["comparison_stalls"]
+    reasons = [r for *_x, r in rec.meta["bad_spans"]]
+    assert any(r.startswith("joint_states") for r in reasons) and any(r.startswith("motor_driver/applied")
+                                                                      for r in reasons)
+    res = check_recording(rec)
+    assert res.cut_rows[JS_HOLE[0] + 1] and res.cut_rows[DRV_HOLE[0] + 1]
+    assert res.unscored is None or not res.unscored.any()
+
+
+def test_hole_rows_are_not_scored():
+    """A physical recording (nominal model, virtual experiment): corrupt a hole's measurement rows;
+    with the hole marked every residual is unchanged bit for bit, unmarked the corruption is scored."""
+    fam = load_family("msg_config/models/nominal.yaml")
+    rec = to_recording(run_experiment("msg_config/models/nominal.yaml", "identification", 4.0, 3))
+    n = len(rec)
+    span = (rec.t[1500] - 0.5 * rec.dt, rec.t[1530] + 0.5 * rec.dt)  # rows 1500..1530 (31 ms)
+    rows = np.arange(1500, 1531)
+
+    def variant(corrupt: bool, mark: bool):
+        ch = {k: np.array(v, dtype=float) for k, v in rec.channels.items()}
+        if corrupt:
+            for k in ch:
+                if k.startswith("joint_states/") and k.endswith("/position"):
+                    ch[k][rows] += 1.0
+                elif k.startswith("joint_states/") and k.endswith("/effort"):
+                    ch[k][rows] += 1.0
+        meta = dict(rec.meta)
+        meta["measurement_holes"] = [(span[0], span[1], "joint_states: test hole (stall)")] if mark else []
+        return type(rec)(rec.t.copy(), ch, rec.source, meta)
+
+    for mode in ("short_horizon", "free_run"):
+        clean_marked = Scorer(fam, variant(False, True), mode)
+        bad_marked = Scorer(fam, variant(True, True), mode)
+        bad_unmarked = Scorer(fam, variant(True, False), mode)
+        assert clean_marked.n == bad_marked.n < bad_unmarked.n
+        for c in clean_marked.channels:
+            assert not clean_marked.masks[c][rows].any()
+        r0 = clean_marked.residual(fam)
+        np.testing.assert_array_equal(r0, bad_marked.residual(fam))
+        r_un = bad_unmarked.residual(fam)
+        assert np.max(np.abs(r_un)) > 10 * np.max(np.abs(r0))  # the corruption, when it is scored
+    # the re-sets of short_horizon never start from interpolated rows (within half the rate window)
+    rec_m = variant(False, True)
+    idx, starts = fam._windows(rec_m, "short_horizon", 0.2)
+    first = idx[starts]
+    assert not np.any((first >= rows[0] - 20) & (first <= rows[-1] + 20))
+    assert n > 0
