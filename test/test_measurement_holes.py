@@ -2,7 +2,8 @@
 model input, a pause of the measurements (``joint_states``) is missing measurement rows on a known
 input: kept, simulated through and not scored; a pause of ``motor_driver/applied`` (then kept only
 for comparison) is reported and changes nothing; a hole in the input (lost device reports) still
-cuts. Without the device's report (the driver's record is the input) a ``joint_states`` stall stays
+cuts; a report lost inside a measurement hole (no sample to locate it by) cannot be told from a
+catch-up run of the device and is named in the hole's reason. Without the device's report (the driver's record is the input) a ``joint_states`` stall stays
 a bad span, as before.
 
 The scoring check is independent of how the mask is built: values written into a hole's rows
@@ -25,6 +26,7 @@ N = 3000
 JS_HOLE = range(1000, 1020)  # joint_states samples the bag lost (20 ms)
 DRV_HOLE = range(2000, 2030)  # motor_driver/applied messages lost (30 ms)
 REP_HOLE = range(2600, 2610)  # plant_sim/applied reports lost while joint_states has the samples
+REP_IN_HOLE = 1010  # a report lost inside the joint_states hole: no sample to locate it by
 
 
 def _write(path, device_report: bool = True):
@@ -39,7 +41,7 @@ def _write(path, device_report: bool = True):
                                     [np.nan, np.nan, tau, tau])
             if k not in DRV_HOLE:
                 w.write_joint_state("motor_driver/applied", t, MOTORS, [np.nan] * 2, [np.nan] * 2, [tau, tau])
-            if device_report and k not in REP_HOLE and k < N - 1:
+            if device_report and k not in REP_HOLE and k != REP_IN_HOLE and k < N - 1:
                 w.write_joint_state("plant_sim/applied", t, MOTORS, [np.nan] * 2, [np.nan] * 2, [tau, tau])
     return path
 
@@ -53,7 +55,10 @@ def test_measurement_hole_masked_input_hole_cut_comparison_stall_ignored(tmp_pat
     meta = rec.meta
     assert meta["input"]["topic"] == "plant_sim/applied" and meta["input"]["lost_reports"] == len(REP_HOLE)
     # the classification: one measurement hole, one comparison stall, the lost reports a bad span
-    assert [r for *_x, r in meta["measurement_holes"]] == ["joint_states: no message for 21.0 ms (stall)"]
+    # (the report lost inside the hole cannot be told from a two-step run of the device: named)
+    assert [r for *_x, r in meta["measurement_holes"]] == [
+        "joint_states: no message for 21.0 ms (stall); 1 step(s) of 2+ periods between the device's reports "
+        "inside (a catch-up run or a lost report: not told apart without samples)"]
     assert [r.split(":")[0] for *_x, r in meta["comparison_stalls"]] == ["motor_driver/applied"]
     assert meta["bad_spans"] and all(r.startswith("plant_sim/applied") for *_x, r in meta["bad_spans"])
     hole = _rows(rec, meta["measurement_holes"][0])
@@ -64,6 +69,7 @@ def test_measurement_hole_masked_input_hole_cut_comparison_stall_ignored(tmp_pat
     assert not res.cut_rows[hole].any()
     f = [x for x in res.findings if x.code == "measurement_hole"]
     assert len(f) == 1 and f[0].severity == "warning" and f[0].row == hole[0] and "20 rows in all" in f[0].message
+    assert "in 1 of the 1 holes the device's reports step by 2+ periods" in f[0].message
     # the comparison-only stall: an info naming the topic, nothing cut
     f = [x for x in res.findings if x.code == "comparison_stall"]
     assert len(f) == 1 and f[0].severity == "info" and "motor_driver/applied" in f[0].message

@@ -853,12 +853,16 @@ class _Checker:
         if first is not None:
             t0, t1, reason, m = first
             inside = int((m_all & self.cut_rows).sum())
+            skips = sum(1 for sp in holes if "periods between the device's reports" in str(sp[2]))
             more = f"; {len(holes) - 1} more span(s)" if len(holes) > 1 else ""
             self.add("measurement_hole", "warning", "meta:measurement_holes",
                      f"{reason}: {t0:.6g}..{t1:.6g} s ({int(m.sum())} rows){more}, {int(m_all.sum())} rows in all "
                      f"({100 * m_all.mean():.2f} %): measurement rows missing while the input ({inp or 'the device report'}) "
-                     "is known on every step, so the simulation runs through them; their interpolated values are not "
-                     "scored, nothing cut" + (f" ({inside} of them lie in cut spans anyway)" if inside else ""),
+                     "was recorded through them, so the simulation runs through them; their interpolated values are not "
+                     "scored, nothing cut" + (f" ({inside} of them lie in cut spans anyway)" if inside else "")
+                     + (f"; in {skips} of the {len(holes)} holes the device's reports step by 2+ periods (a "
+                        "catch-up run or a lost report, which the bag cannot tell apart without samples)"
+                        if skips else ""),
                      int(np.flatnonzero(m)[0]), count=len(holes))
             self.unscored |= m_all
         stalls = meta.get("comparison_stalls") or []

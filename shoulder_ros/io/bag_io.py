@@ -784,6 +784,7 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
         lost, more = _lost_reports(tables[DEVICE_APPLIED_TOPIC]["time_ns"], tb, period_ns, t0)
         spans += more
         input_meta["lost_reports"] = lost
+        holes = _report_skips(holes, tables[DEVICE_APPLIED_TOPIC]["time_ns"], period_ns, t0)
     def clip(sp: list[tuple[float, float, str]]) -> list[tuple[float, float, str]]:
         return sorted((max(0.0, a), min(t_end, b), r) for a, b, r in sp if b >= 0.0 and a <= t_end)
 
@@ -804,6 +805,28 @@ def _topic_role(topic: str, device_source: bool, base_topic: str = "joint_states
     if device_source and topic == base_topic and topic not in (DRIVER_APPLIED_TOPIC, DEVICE_APPLIED_TOPIC):
         return "measurement"
     return "input"
+
+
+def _report_skips(holes: list[tuple[float, float, str]], report_ns: np.ndarray, period_ns: float,
+                  t0_ns: int) -> list[tuple[float, float, str]]:
+    """``holes`` (measurement stalls, s from ``t0_ns``) with the device reports' steps of more than
+    1.5 periods inside each named in its reason. Outside a hole a lost report is found by the
+    sample it should have followed (:func:`_lost_reports`); inside one there is no sample, and a
+    step of two or three periods between reports is a catch-up run of the device (one report for
+    several steps) or a lost report: the bag cannot tell them apart, so the reason says so."""
+    rep = np.unique(report_ns).astype(np.int64)
+    out = []
+    for a, b, r in holes:
+        lo, hi = t0_ns + int(round(a * 1e9)), t0_ns + int(round(b * 1e9))
+        inside = rep[(rep >= lo) & (rep <= hi)]
+        k = int(np.sum(np.diff(inside) > 1.5 * period_ns)) if inside.size > 1 else 0
+        if inside.size < 2:
+            r += "; no device report inside (the input there is the report before it, held)"
+        elif k:
+            r += (f"; {k} step(s) of 2+ periods between the device's reports inside (a catch-up run or "
+                  "a lost report: not told apart without samples)")
+        out.append((a, b, r))
+    return out
 
 
 def _lost_reports(report_ns: np.ndarray, sample_ns: np.ndarray, period_ns: float,
