@@ -137,3 +137,39 @@ def test_hole_rows_are_not_scored():
     first = idx[starts]
     assert not np.any((first >= rows[0] - 20) & (first <= rows[-1] + 20))
     assert n > 0
+
+
+def test_inverse_dynamics_leaves_out_what_the_filters_carry_from_a_hole():
+    """Inverse dynamics low-passes the measured motion and the torque (20 Hz): a hole's rows, filled
+    as the bag reader fills them (a line between its ends, 51 ms), would bend the predicted torque
+    around it. Marked, the torques within the filters' reach are not scored and the rest are within
+    a tenth of the residual's RMS of those of the true motion; unmarked, the hole shows by more
+    than the RMS (the comparison can fail)."""
+    fam = load_family("msg_config/models/nominal.yaml")
+    rec = to_recording(run_experiment("msg_config/models/nominal.yaml", "identification", 4.0, 3))
+    rows = np.arange(1500, 1551)
+    span = (rec.t[rows[0]] - 0.5 * rec.dt, rec.t[rows[-1]] + 0.5 * rec.dt)
+
+    def variant(fill: bool, mark: bool):
+        ch = {k: np.array(v, dtype=float) for k, v in rec.channels.items()}
+        if fill:
+            i0, i1 = rows[0] - 1, rows[-1] + 1
+            for k, x in ch.items():
+                if k.startswith("joint_states/"):
+                    x[rows] = np.interp(rows, [i0, i1], [x[i0], x[i1]])
+        meta = dict(rec.meta)
+        meta["measurement_holes"] = [(span[0], span[1], "joint_states: test hole (stall)")] if mark else []
+        return type(rec)(rec.t.copy(), ch, rec.source, meta)
+
+    mode = "inverse_dynamics"
+    true_m = Scorer(fam, variant(False, True), mode).residual_series(fam)
+    filled_m = Scorer(fam, variant(True, True), mode).residual_series(fam)
+    true_u = Scorer(fam, variant(False, False), mode).residual_series(fam)
+    filled_u = Scorer(fam, variant(True, False), mode).residual_series(fam)
+    for c in true_m:
+        rms = float(np.sqrt(np.nanmean(true_u[c] ** 2)))
+        assert not np.isfinite(filled_m[c][rows[0] - 60:rows[-1] + 61]).any()  # the hole and the filters' reach
+        ok = np.isfinite(filled_m[c])
+        assert np.array_equal(ok, np.isfinite(true_m[c]))
+        assert np.max(np.abs(filled_m[c][ok] - true_m[c][ok])) < 0.1 * rms
+        assert np.nanmax(np.abs(filled_u[c] - true_u[c])) > rms

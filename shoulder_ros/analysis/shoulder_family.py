@@ -57,6 +57,7 @@ from scipy.signal import butter, filtfilt, savgol_coeffs, savgol_filter
 
 from shoulder_ros.analysis.data_check import unscored_mask
 from shoulder_ros.analysis.family import MODES, AxisSignals, ClueSignals, EffectInfo, EffectValues, Recording
+from shoulder_ros.analysis.single_axis import dilate_mask, filter_support_samples
 from shoulder_ros.model import ModelConfig, Plant, load_model, model_from_dict
 from shoulder_ros.model import layout as L
 from shoulder_ros.model.kinematics import MOTOR_TO_PULLEY
@@ -561,6 +562,14 @@ class ShoulderFamily:
         # compiled loop; a singular B leaves NaN)
         tau = plant.inverse_dynamics(qf, v, a, m["u"], edge, n - edge, du_nm=1e-3)
         out = {}
+        hole = unscored_mask(rec)
+        if hole is not None:
+            # the measured motion in a measurement hole is a line between its ends; the position
+            # low-pass and the torque low-pass (95 % kernel half-width each) carry it into the
+            # torques around, which are not predicted there (NaN: not scored)
+            fc = float(self.options["id_filter_hz"])
+            b, a = _butter4(min(fc / (0.5 / dt), 0.99))
+            hole = dilate_mask(hole, 2 * filter_support_samples(b, a))
         for j, mo in enumerate(MOTORS):
             c = input_channel(mo)
             col = tau[:, j]
@@ -568,6 +577,8 @@ class ShoulderFamily:
             f = np.full(n, np.nan)
             if ok.sum() > 30:
                 f[ok] = self._lowpass(rec, col[ok], float(self.options["id_filter_hz"]))
+            if hole is not None:
+                f[hole] = np.nan
             out[c] = f
         return out
 
