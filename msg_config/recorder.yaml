@@ -8,3 +8,4 @@
     qos_depth: 1000
     reliability: "reliable"  # reliable | best_effort
     realtime_priority: 0  # 1-99: SCHED_FIFO for the process (below the loops'); 0 = off
+    drain_period_s: 0.02  # > 0: a timer takes the queued messages in batches each period; 0 = a callback per message

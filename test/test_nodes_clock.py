@@ -114,7 +114,8 @@ def test_stalled_plant_gives_one_time_base_and_named_gaps(tmp_path, ros_domain_i
     assert np.mean(resid > 0.15) < 0.3, info
 
 
-def test_recorder_takes_what_is_still_queued_at_close(ros_context, tmp_path):
+@pytest.mark.parametrize("drain_period_s", [0.02, 0.0], ids=["drained", "callbacks"])
+def test_recorder_takes_what_is_still_queued_at_close(ros_context, tmp_path, drain_period_s):
     """Messages the middleware delivered but no executor handed to the recorder yet are written
     at close: a bag of a busy one-process stack ended each topic where its backlog was (the cause
     of joint_states ending 1.25 s of device time before motor_driver/applied)."""
@@ -127,12 +128,13 @@ def test_recorder_takes_what_is_still_queued_at_close(ros_context, tmp_path):
 
     out = tmp_path / "queued"
     rec = Recorder(context=ros_context, parameter_overrides=[
-        Parameter("output", value=str(out)), Parameter("topics", value=["joint_states"])])
+        Parameter("output", value=str(out)), Parameter("topics", value=["joint_states"]),
+        Parameter("drain_period_s", value=drain_period_s)])
     pub_node = RclNode("queued_publisher", context=ros_context)
     pub = pub_node.create_publisher(JointState, "joint_states", QoSProfile(depth=1000))
     try:
         deadline = time.monotonic() + 30.0
-        while not (pub.get_subscription_count() >= 1 and next(iter(rec.subscriptions)).get_publisher_count() >= 1):
+        while not (pub.get_subscription_count() >= 1 and rec._subs["joint_states"].get_publisher_count() >= 1):
             assert time.monotonic() < deadline, "no match"
             time.sleep(0.02)
         n = 300
