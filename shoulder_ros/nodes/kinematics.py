@@ -31,6 +31,7 @@ by the echoed stamp. Parse with :func:`shoulder_ros.control.pose.parse_query_rec
 """
 from __future__ import annotations
 
+import array
 import math
 import time
 from typing import Any
@@ -89,6 +90,13 @@ class Kinematics(Node):
         self.pub_jac = self.create_publisher(Float64MultiArray, topic("kinematics/jacobian"), PUB_QOS)
         self.pub_cmd = self.create_publisher(JointState, topic("joint_command"), PUB_QOS)
         self.pub_query = self.create_publisher(Float64MultiArray, QUERY_RESULT_TOPIC, PUB_QOS)
+        self._pose_msg = PoseStamped()  # refilled per pose (_publish_pose)
+        self._pose_msg.header.frame_id = p["base_frame"]
+        self._twist_msg = TwistStamped()
+        self._twist_msg.header.frame_id = p["base_frame"]
+        self._jac_msg = Float64MultiArray()
+        self._jac_msg.layout.dim = [MultiArrayDimension(label="rows", size=3, stride=6),
+                                    MultiArrayDimension(label="cols", size=2, stride=2)]
         # joint_states at 1 kHz, of which this node needs the newest at max_rate_hz and at each
         # teleop tick: taken on demand (a callback per message cost 4 % of the core of the
         # one-process stack; deserialising every one, 7-11 % before that)
@@ -147,28 +155,29 @@ class Kinematics(Node):
         self._publish_pose(msg, q, qd)
 
     def _publish_pose(self, msg: JointState, q: np.ndarray, qd: np.ndarray) -> None:
+        """Pose (Eq. 8), twist (Eq. 9) and motor Jacobian (Eq. 10) of one state, in messages built
+        once and refilled (publish converts synchronously; a nested message's constructor cost
+        30-60 us here, most of this callback at 200 Hz)."""
         p, y = float(q[0]), float(q[1])
         pos = tip_position(p, y, self.lo)
         quat = link_quaternion(p, y)
-        pose = PoseStamped()
+        pose = self._pose_msg
         pose.header.stamp = msg.header.stamp
-        pose.header.frame_id = self.params["base_frame"]
-        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = map(float, pos)
+        pp = pose.pose.position
+        pp.x, pp.y, pp.z = float(pos[0]), float(pos[1]), float(pos[2])
         o = pose.pose.orientation
-        o.x, o.y, o.z, o.w = map(float, quat)
+        o.x, o.y, o.z, o.w = float(quat[0]), float(quat[1]), float(quat[2]), float(quat[3])
         self.pub_pose.publish(pose)
         v = tip_velocity(p, y, float(qd[0]), float(qd[1]), self.lo)
         w = rotation_matrix(p, y) @ np.array([math.cos(y) * qd[0], qd[1], math.sin(y) * qd[0]])
-        tw = TwistStamped()
-        tw.header = pose.header
-        tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z = map(float, v)
-        tw.twist.angular.x, tw.twist.angular.y, tw.twist.angular.z = map(float, w)
+        tw = self._twist_msg
+        tw.header.stamp = msg.header.stamp
+        lin, ang = tw.twist.linear, tw.twist.angular
+        lin.x, lin.y, lin.z = float(v[0]), float(v[1]), float(v[2])
+        ang.x, ang.y, ang.z = float(w[0]), float(w[1]), float(w[2])
         self.pub_twist.publish(tw)
-        jac = motor_jacobian(p, y, self.lo)
-        jm = Float64MultiArray()
-        jm.layout.dim = [MultiArrayDimension(label="rows", size=3, stride=6),
-                         MultiArrayDimension(label="cols", size=2, stride=2)]
-        jm.data = [float(v) for v in jac.ravel()]
+        jm = self._jac_msg
+        jm.data = array.array("d", motor_jacobian(p, y, self.lo).ravel())
         self.pub_jac.publish(jm)
 
     def destroy_node(self) -> None:
