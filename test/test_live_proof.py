@@ -44,14 +44,16 @@ State on 2026-12-17 (2 cores, two hogs, other work at load 3-9): FAILS in both l
 - one_process: the plant ran 2 s of device time in 27 s (24,811 dropped steps): the one-process
   scheduling (issue 10, deliverable 4).
 
-State at 16:30 the same day, final tree (the loop driver serving every event, publishers keeping
-1 s of history, the device's report as input), two hogs, otherwise quiet machine:
-- one_process, nominal: PASSES ('no significant missing effect'; 1,261 dropped steps marked; the
-  input matches the plant's steps on 99.98 %); one_process, 0.7 kg payload: PASSES (0.69993 kg,
-  then 'no significant missing effect'; 68 s).
-- multi_process, nominal: FAILS, refused: 1,387 of ~25,700 device reports lost, longest clean
-  span 3 %: the recorder (SCHED_FIFO 40) does not get the CPU beside three SCHED_FIFO 50 loops
-  (~1.6 cores) and two hogs on two cores.
+State at 16:30 the same day, final tree of that session: one_process both PASS; multi_process
+nominal FAILS, refused: 1,387 of ~25,700 device reports lost (the recorder, SCHED_FIFO 40, did not
+get the CPU for 3,000 executor events a second beside three SCHED_FIFO 50 loops and two hogs).
+
+State at 19:25 the same day (recorder draining in batches; measurement-only holes masked from
+scoring, not cut; comparison-only stalls reported as info): one_process both PASS (0.69996 kg);
+multi_process nominal PASSES (three runs of four; one refused for small stalls before the masking),
+multi_process payload FAILS in both runs: the recorder went 2.1 and 6.3 s without receiving
+anything (receive-time gaps; the stack dropped 975 steps meanwhile) and lost 1,977 device reports
+(541 in the other run): input holes, longest clean span 28 % (73 %: 0.69999 kg with --min-keep 0.7).
 """
 from __future__ import annotations
 
