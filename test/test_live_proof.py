@@ -50,7 +50,7 @@ get the CPU for 3,000 executor events a second beside three SCHED_FIFO 50 loops 
 
 State at 19:25 the same day (recorder draining in batches; measurement-only holes masked from
 scoring, not cut; comparison-only stalls reported as info): one_process both PASS (0.69996 kg);
-multi_process nominal PASSES (three runs of four; one refused for small stalls before the masking),
+multi_process nominal PASSES (17:52 and 19:25; the 18:20 run, before the masking, was refused for 5 small stalls),
 multi_process payload FAILS in both runs: the recorder went 2.1 and 6.3 s without receiving
 anything (receive-time gaps; the stack dropped 975 steps meanwhile) and lost 1,977 device reports
 (541 in the other run): input holes, longest clean span 28 % (73 %: 0.69999 kg with --min-keep 0.7).
