@@ -7,5 +7,5 @@
     topics: [joint_states, motor_driver/applied, plant_sim/applied, motor_commands, joint_command, diagnostics]  # contract.yaml record
     qos_depth: 1000
     reliability: "reliable"  # reliable | best_effort
-    realtime_priority: 0  # 1-99: SCHED_FIFO for the process (below the loops'); 0 = off
+    realtime_priority: 0  # 1-99: SCHED_FIFO for the process (the loops' priority); 0 = off
     drain_period_s: 0.02  # > 0: a timer takes the queued messages in batches each period; 0 = a callback per message

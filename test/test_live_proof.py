@@ -54,6 +54,15 @@ multi_process nominal PASSES (17:52 and 19:25; the 18:20 run, before the masking
 multi_process payload FAILS in both runs: the recorder went 2.1 and 6.3 s without receiving
 anything (receive-time gaps; the stack dropped 975 steps meanwhile) and lost 1,977 device reports
 (541 in the other run): input holes, longest clean span 28 % (73 %: 0.69999 kg with --min-keep 0.7).
+The recorder's own diagnostics in those bags: its process stalled 8.5 s while the plant dropped
+~50 steps every second (RT throttling's signature: the FIFO tasks at the kernel's real-time budget,
+the FIFO 40 recorder the lowest of them). With the recorder at the loops' priority (50, now the
+test's setting), 19:40-19:45: multi_process payload PASSES twice (0.7, 0.70001 kg), nominal PASSES.
+Whole file at 19:47-19:51: 3 passed, 1 FAILED: multi_process payload found 0.70009 kg and no
+report was lost, but the improved model ended 'unexplained residual': the plant dropped ~50 steps
+every second (979 in all) and the measured current matched the reported input one period later on
+only 92.6 % of the samples (98.9-99.98 % in the passing runs), a misalignment the check does not
+flag. So: one process passes; separate processes pass 3 of 4 payload-or-nominal runs at FIFO 50.
 """
 from __future__ import annotations
 
@@ -83,7 +92,7 @@ HOGS = 2  # one per core of this 2-core machine
 #: reader prefers (the driver's motor_driver/applied is kept for comparison)
 TOPICS = ("joint_states", "motor_driver/applied", "plant_sim/applied", "diagnostics")
 PROJECT = Path(__file__).resolve().parents[1]
-#: SCHED_FIFO priority of the loop nodes (the recorder 10 below), the README's real-time settings;
+#: SCHED_FIFO priority of the loop nodes and the recorder, the README's real-time settings;
 #: LIVE_PROOF_RT=0 runs them under the default scheduler (see the module docstring for both)
 REALTIME_PRIORITY = int(os.environ.get("LIVE_PROOF_RT", "50"))
 
@@ -134,7 +143,7 @@ def record_live(tmp_path: Path, domain_id: int, layout: str, model: str) -> tupl
              NodeSpec("motor_driver", {"backend": "sim", **rt}),
              NodeSpec("joint_controller", {**ctl, **rt}),
              NodeSpec("recorder", {"output": str(bag), "topics": list(TOPICS),
-                                   **({"realtime_priority": REALTIME_PRIORITY - 10} if REALTIME_PRIORITY else {})})]
+                                   **({"realtime_priority": REALTIME_PRIORITY} if REALTIME_PRIORITY else {})})]
     last: dict[str, dict] = {}
 
     def on_diag(msg):

@@ -16,11 +16,15 @@ Parameters:
         subscription's ``qos_depth`` and the publishers' 1 s) hold the messages between drains.
     realtime_priority (int): 0 (default) leaves the scheduling alone; 1-99 puts every thread of the
         process under SCHED_FIFO (:func:`shoulder_ros.nodes.realtime.configure_realtime`, as the
-        loop nodes' parameter). Give it below the loops' priority. Why: the publishers keep the
-        last second of messages (``PUB_QOS``, depth 1000) for a reliable reader, so a recorder that
-        does not get the CPU for longer loses messages whatever its own queue depth; beside two CPU
-        hogs and the loops at SCHED_FIFO 50 a SCHED_OTHER recorder wrote 3,564 of the driver's
-        25,632 ``joint_states`` when the publishers kept 10.
+        loop nodes' parameter). Give it the loops' priority. Why: the publishers keep the last
+        second of messages (``PUB_QOS``, depth 1000) for a reliable reader, so a recorder that does
+        not get the CPU for longer loses messages whatever its own queue depth. Beside two CPU hogs
+        and the loops at SCHED_FIFO 50 a SCHED_OTHER recorder wrote 3,564 of the driver's 25,632
+        ``joint_states`` (publishers keeping 10), and one at FIFO 40 stalled for 8.5 s while the
+        FIFO tasks ran into the kernel's real-time budget (the plant's 50 ms stall each second,
+        RT throttling's signature) and lost 541-1,977 device reports (2 of 2 payload live proofs);
+        at FIFO 50 none lost in 4 of 4 runs. Its drains (every ``drain_period_s``, ~0.1 ms of work)
+        delay a loop on the same core by at most that.
 
 Subscriptions are ``raw=True`` (no deserialisation, and none of rclpy's re-serialisation problems
 with empty float64[] arrays); each message is written with its receive time: the middleware's
