@@ -23,7 +23,7 @@ Parameters:
         ``joint_states`` (publishers keeping 10), and one at FIFO 40 stalled for 8.5 s while the
         FIFO tasks ran into the kernel's real-time budget (the plant's 50 ms stall each second,
         RT throttling's signature) and lost 541-1,977 device reports (2 of 2 payload live proofs);
-        at FIFO 50 none lost in 4 of 4 runs. Its drains (every ``drain_period_s``, ~0.1 ms of work)
+        at FIFO 50 no run was refused for lost reports (5 of 5; none lost in the one checked). Its drains (every ``drain_period_s``, ~0.1 ms of work)
         delay a loop on the same core by at most that.
 
 Subscriptions are ``raw=True`` (no deserialisation, and none of rclpy's re-serialisation problems
