@@ -24,9 +24,17 @@ from rclpy.serialization import deserialize_message
 
 from .contract import LOOP_SUB_QOS
 
-__all__ = ["LatestMessage"]
+__all__ = ["LatestMessage", "reader_node"]
 
 _ids = itertools.count()
+
+
+def reader_node(owner: Node, name: str) -> Node:
+    """A node beside ``owner`` (same context and namespace) to hold subscriptions that no executor
+    dispatches, taken from by their owner (:class:`LatestMessage`, the recorder's drains): no
+    global remaps (topics are resolved by ``owner``), no parameter services, no rosout."""
+    return Node(name, namespace=owner.get_namespace(), context=owner.context, use_global_arguments=False,
+                start_parameter_services=False, enable_rosout=False)
 
 
 class LatestMessage:
@@ -43,10 +51,7 @@ class LatestMessage:
         self.msg_type = msg_type
         self.topic = node.resolve_topic_name(topic)
         slug = re.sub(r"[^A-Za-z0-9_]", "_", self.topic.strip("/")) or "topic"
-        self._reader: Node | None = Node(f"{node.get_name()}_latest_{slug}_{next(_ids)}",
-                                         namespace=node.get_namespace(), context=node.context,
-                                         use_global_arguments=False, start_parameter_services=False,
-                                         enable_rosout=False)
+        self._reader: Node | None = reader_node(node, f"{node.get_name()}_latest_{slug}_{next(_ids)}")
         # raw=True: the wire bytes, decoded only when taken (rclpy's conversion of each message
         # to a Python object is part of what a callback per message costs)
         self._sub = self._reader.create_subscription(msg_type, self.topic, _never_called, qos, raw=True)

@@ -111,8 +111,9 @@ class Recorder(Node):
         self._subs: dict[str, Any] = {}
         self._reader: Node | None = None
         if self.drain_period_s > 0:  # subscriptions no executor dispatches, drained by a timer
-            self._reader = Node(f"{self.get_name()}_reader", namespace=self.get_namespace(), context=self.context,
-                                use_global_arguments=False, start_parameter_services=False, enable_rosout=False)
+            from .latest import reader_node
+
+            self._reader = reader_node(self, f"{self.get_name()}_reader")
         for topic in topics:
             if self._reader is not None:
                 resolved = self.resolve_topic_name(topic)  # this node's namespace and remaps
