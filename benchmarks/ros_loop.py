@@ -776,7 +776,11 @@ def summarize(layout: str, rec: dict, hops: dict[str, float], span: float, final
               "tick_cpu_percent": f("window_tick_cpu_percent"),
               "tick_lateness_p50_ms": f("window_lateness_p50_ms"), "tick_lateness_p99_ms": f("window_lateness_p99_ms"),
               "missed_deadlines_total": int(f("loop_missed_deadlines")) if d else -1, "loop_mode": d.get("loop_mode", ""),
-              "scheduling": d.get("scheduling", ""), "realtime_setup": d.get("realtime_setup", "")}
+              "scheduling": d.get("scheduling", ""), "realtime_setup": d.get("realtime_setup", ""),
+              # the process's garbage collector since the loop started (nodes/gc_pauses.py): collections
+              # per generation, longest pause (ms), longest full (generation 2) pause
+              "gc_collections": d.get("gc_collections", ""), "gc_pause_max_ms": f("gc_pause_max_ms"),
+              "gc_full_pause_max_ms": f("gc_full_pause_max_ms")}
         nd["callback_cpu_percent"] = callback_cpu.get(name, float("nan"))
         # one process: the node's share of the process is its ticks plus its own callbacks (rclpy's
         # take/deserialize and the executor are the process total's rest); separate: the process
@@ -917,7 +921,8 @@ def main(argv=None) -> int:
               f"{r['commands_never_applied']} never applied)")
         for n, v in r["nodes"].items():
             print(f"  {n:17s} rate {v['rate_hz']:7.1f} Hz  p50 {v['period_p50_ms']:.3f} ms  p99 {v['period_p99_ms']:.3f} ms"
-                  f"  max {v['period_max_ms']:.1f} ms  stalls {v['stalls_over_10ms']}  cpu {v['cpu_percent']:.1f} %")
+                  f"  max {v['period_max_ms']:.1f} ms  stalls {v['stalls_over_10ms']}  cpu {v['cpu_percent']:.1f} %"
+                  f"  gc {v['gc_collections'] or '?'} (max pause {v['gc_pause_max_ms']:.2f} ms)")
             if "hardware_write_rate_hz" in v:
                 print(f"  {'':17s} hardware writes {v['hardware_write_rate_hz']:7.1f} Hz  p50 "
                       f"{v['hardware_write_period_p50_ms']:.3f} ms  p99 {v['hardware_write_period_p99_ms']:.3f} ms  "

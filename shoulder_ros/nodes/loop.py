@@ -41,6 +41,8 @@ import numpy as np
 from rclpy.clock import ClockType
 from rclpy.node import Node
 
+from .gc_pauses import GcPauses, freeze_startup_heap, thaw_startup_heap
+
 __all__ = ["LOOP_MODES", "RateLoop", "CallbackCpu", "rate_loops", "event_runner", "LoopDriver", "follows_ros_time",
            "now_ns", "now_s", "clock_s"]
 
@@ -120,6 +122,7 @@ class RateLoop:
         self.driven = False
         self.lock: ContextManager[Any] = lock if lock is not None else contextlib.nullcontext()
         self._step_time_ns: int | None = None  # stepped mode: the lockstep clock (ns)
+        self.gc_pauses: GcPauses | None = None  # the driver's collector monitor while driven
         # the context's shutdown as a flag (rclpy calls this right after shutting it down):
         # Context.ok() costs 5 us per call on this VM, once per tick
         self._context_down = False
@@ -298,9 +301,12 @@ class RateLoop:
         return float(timed.mean()) * cpu.size if timed.size else math.nan
 
     def stats(self) -> dict[str, Any]:
-        return {"loop_mode": self.mode + (" (driven)" if self.driven else ""), "loop_ticks": self.ticks,
-                "loop_missed_deadlines": self.missed, "loop_caught_up_ticks": self.caught_up,
-                "loop_max_catch_up": self.max_catch_up, "loop_max_period_ms": 1e3 * self.max_period_s}
+        out = {"loop_mode": self.mode + (" (driven)" if self.driven else ""), "loop_ticks": self.ticks,
+               "loop_missed_deadlines": self.missed, "loop_caught_up_ticks": self.caught_up,
+               "loop_max_catch_up": self.max_catch_up, "loop_max_period_ms": 1e3 * self.max_period_s}
+        if self.gc_pauses is not None:
+            out.update(self.gc_pauses.values())
+        return out
 
     def stop(self) -> None:
         """Stop ticking (idempotent)."""
@@ -431,6 +437,12 @@ class LoopDriver:
     tick produced several; its queue grew without bound and kinematics' teleop timer fired seconds
     late (issue 10: 2.7 s, and under SCHED_FIFO at load 11-13 never within a burst).
 
+    ``freeze_gc`` (default True, with loops to drive): the process's heap is frozen out of the
+    garbage collector's scans while the driver runs (:func:`~shoulder_ros.nodes.gc_pauses.freeze_startup_heap`,
+    returned at :meth:`close`); a full collection of it had been a 40-130 ms stall of every loop.
+    The collector's pauses are counted meanwhile (:class:`~shoulder_ros.nodes.gc_pauses.GcPauses`,
+    ``gc_*`` in each loop's :meth:`RateLoop.stats`).
+
     The spinning thread's timer slack is set to 1 ns while the driver runs (Linux
     ``PR_SET_TIMERSLACK``, :func:`~shoulder_ros.nodes.realtime.set_timer_slack_ns`; SCHED_FIFO
     threads have none anyway): with the default 50 us every wait for a deadline or an event woke
@@ -461,11 +473,19 @@ class LoopDriver:
     """
 
     def __init__(self, executor, loops: Iterable[RateLoop], stagger: bool = False, threaded: bool | None = False,
-                 switch_interval_s: float = 2e-4, timer_slack_ns: int | None = 1) -> None:
+                 switch_interval_s: float = 2e-4, timer_slack_ns: int | None = 1, freeze_gc: bool = True) -> None:
         self.executor = executor
         # a node following /clock (use_sim_time) keeps its fallback timer on ROS time
         self.loops = [lp for lp in loops if lp.mode == "deadline"
                       and not getattr(lp.node.get_clock(), "ros_time_is_active", False)]
+        # the collector: the startup heap frozen (a full collection of it is a 40-130 ms stall) and
+        # its pauses counted for the loops' diagnostics (nodes/gc_pauses.py)
+        self._gc_frozen = bool(freeze_gc) and bool(self.loops)
+        if self._gc_frozen:
+            freeze_startup_heap()
+        self.gc_pauses = GcPauses().install() if self.loops else None
+        for lp in self.loops:
+            lp.gc_pauses = self.gc_pauses
         t0 = time.monotonic()  # one origin: the stagger is exact whatever happens between the attaches
         for i, lp in enumerate(self.loops):
             lp.attach(lp.period_s * i / len(self.loops) if stagger else 0.0, t0)
@@ -551,6 +571,11 @@ class LoopDriver:
         self._slack = None
         for lp in self.loops:
             lp.detach()
+        if self.gc_pauses is not None:
+            self.gc_pauses.remove()
+        if self._gc_frozen:
+            self._gc_frozen = False
+            thaw_startup_heap()
 
 
 def follows_ros_time(node: Node) -> bool:

@@ -9,6 +9,7 @@ from typing import Callable, Sequence
 
 from rclpy.node import Node
 
+from .gc_pauses import freeze_startup_heap
 from .loop import LoopDriver, rate_loops
 
 __all__ = ["make_executor", "context_outlives", "spin_executor", "run_node"]
@@ -73,8 +74,9 @@ def spin_executor(executor, context=None, nodes: Sequence[Node] = (), stop: Call
 
 
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> None:
-    """Standard ``main``: init with args (so --ros-args -p / --params-file work), spin (driving the
-    node's deadline loops), clean shutdown."""
+    """Standard ``main``: init with args (so --ros-args -p / --params-file work), the startup heap
+    frozen (:func:`~shoulder_ros.nodes.gc_pauses.freeze_startup_heap`; the process ends with the
+    node, so the lease is never returned), spin (driving the node's deadline loops), clean shutdown."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
@@ -94,6 +96,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None) -> 
     try:
         node = factory()
         executor = make_executor([node])
+        # the process's startup heap out of the collector's way (nodes/gc_pauses.py): a node without
+        # loops too (the recorder, whose drains a 40-130 ms full collection would stall)
+        freeze_startup_heap()
         spin_executor(executor, nodes=[node], stop=lambda: bool(stop))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
