@@ -173,3 +173,78 @@ def test_inverse_dynamics_leaves_out_what_the_filters_carry_from_a_hole():
         assert np.array_equal(ok, np.isfinite(true_m[c]))
         assert np.max(np.abs(filled_m[c][ok] - true_m[c][ok])) < 0.1 * rms
         assert np.nanmax(np.abs(filled_u[c] - true_u[c])) > rms
+
+
+def _write_skips(path, skipped: set[int], n: int = 400):
+    """1 ms device samples with the joint_states samples in ``skipped`` lost; every report recorded."""
+    with BagWriter(path) as w:
+        for k in range(n):
+            t = ORIGIN_NS + k * 1_000_000
+            x = 0.1 * np.sin(2 * np.pi * 0.5 * k * 1e-3)
+            tau = 0.2 * np.sign(np.sin(2 * np.pi * 20.0 * k * 1e-3))
+            if k not in skipped:
+                w.write_joint_state("joint_states", t, JOINTS, [x, -x, 9 * x, 9 * x], [np.nan] * 4,
+                                    [np.nan, np.nan, tau, tau])
+            w.write_joint_state("motor_driver/applied", t, MOTORS, [np.nan] * 2, [np.nan] * 2, [tau, tau])
+            if k < n - 1:
+                w.write_joint_state("plant_sim/applied", t, MOTORS, [np.nan] * 2, [np.nan] * 2, [tau, tau])
+    return path
+
+
+def test_skipped_samples_are_holes_row_for_row(tmp_path):
+    """Skips of 1, 2 and 4 samples (shorter than a stall) are measurement holes too, one span each
+    with the count in its reason; exactly their rows are not scored; a 6-sample pause stays a stall."""
+    skips = {100: 1, 150: 2, 200: 4, 300: 6}  # first lost sample -> samples lost
+    lost = {k + i for k, m in skips.items() for i in range(m)}
+    rec = recording_from_bag(_write_skips(tmp_path / "skips", lost))
+    reasons = [r for *_x, r in rec.meta["measurement_holes"]]
+    assert reasons[:3] == [f"joint_states: {m} sample(s) skipped (interpolated)" for m in (1, 2, 4)]
+    assert reasons[3].startswith("joint_states: no message for 7.0 ms (stall)") and len(reasons) == 4
+    k0 = int(round((rec.t[0]) / rec.dt))  # the grid's row of device sample 0
+    mask = unscored_mask(rec)
+    assert mask is not None
+    assert sorted(np.flatnonzero(mask) + k0) == sorted(lost)
+    # the interpolated current is what the mark keeps out: a line across the input's steps
+    tau = rec.channels["joint_states/motor_right/effort"]
+    u = rec.channels["motor_driver/applied/motor_right/effort"]
+    rows = np.flatnonzero(mask)
+    assert np.max(np.abs(tau[rows] - u[rows])) > 0.1  # the fill is off the measured value somewhere
+    assert np.array_equal(tau[~mask], u[~mask])
+    res = check_recording(rec)
+    hole = [f for f in res.findings if f.code == "measurement_hole"]
+    assert hole and hole[0].severity == "warning" and not res.blocking()
+
+
+def test_inverse_dynamics_scores_around_short_skips():
+    """Inverse dynamics with 12 % of the rows lost singly (every 8th, as in a loaded live bag) and
+    filled by a line: only the filled rows are left out (a line through one missing sample misses
+    the motion by dt^2/8 |qdd|, below the encoders' quantum), and the torques scored are within a
+    tenth of the residual RMS of those of the true motion; stalls keep their widened mask (above)."""
+    fam = load_family("msg_config/models/nominal.yaml")
+    rec = to_recording(run_experiment("msg_config/models/nominal.yaml", "identification", 4.0, 3))
+    rows = np.arange(200, len(rec) - 200, 8)
+
+    def variant(fill: bool, mark: bool):
+        ch = {k: np.array(v, dtype=float) for k, v in rec.channels.items()}
+        if fill:
+            for k, x in ch.items():
+                if k.startswith("joint_states/"):
+                    x[rows] = 0.5 * (x[rows - 1] + x[rows + 1])
+        meta = dict(rec.meta)
+        meta["measurement_holes"] = ([(rec.t[r] - rec.dt, rec.t[r] + rec.dt, "joint_states: 1 sample(s) skipped "
+                                       "(interpolated)") for r in rows] if mark else [])
+        return type(rec)(rec.t.copy(), ch, rec.source, meta)
+
+    mode = "inverse_dynamics"
+    true_u = Scorer(fam, variant(False, False), mode).residual_series(fam)
+    filled_m = Scorer(fam, variant(True, True), mode).residual_series(fam)
+    for c in filled_m:
+        rms = float(np.sqrt(np.nanmean(true_u[c] ** 2)))
+        ok = np.isfinite(filled_m[c])
+        assert not ok[rows].any()
+        assert ok.sum() >= 0.8 * np.isfinite(true_u[c]).sum()  # the rest is scored
+        assert np.max(np.abs(filled_m[c][ok] - true_u[c][ok])) < 0.1 * rms
+    # the short-horizon re-sets avoid the filled rows themselves, not everything near them
+    idx, starts = fam._windows(variant(True, True), "short_horizon", 0.2)
+    first = idx[starts]
+    assert not np.isin(first, rows).any() and len(first) >= 0.9 * len(fam._windows(rec, "short_horizon", 0.2)[1])

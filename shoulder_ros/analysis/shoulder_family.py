@@ -58,6 +58,7 @@ from scipy.signal import butter, filtfilt, savgol_coeffs, savgol_filter
 from shoulder_ros.analysis.data_check import unscored_mask
 from shoulder_ros.analysis.family import MODES, AxisSignals, ClueSignals, EffectInfo, EffectValues, Recording
 from shoulder_ros.analysis.single_axis import dilate_mask, filter_support_samples
+from shoulder_ros.io.bag_io import STAMP_GAP_PERIODS
 from shoulder_ros.model import ModelConfig, Plant, load_model, model_from_dict
 from shoulder_ros.model import layout as L
 from shoulder_ros.model.kinematics import MOTOR_TO_PULLEY
@@ -109,6 +110,17 @@ def _bridge(x: np.ndarray, hole: np.ndarray | None) -> np.ndarray:
     k = np.arange(len(x))
     out = np.array(x, dtype=float)
     out[hole] = np.interp(k[hole], k[~hole], out[~hole])
+    return out
+
+
+def _long_runs(mask: np.ndarray, longer_than: int) -> np.ndarray:
+    """The runs of ``mask`` (consecutive True rows) longer than ``longer_than`` rows; the rest False."""
+    m = np.asarray(mask, dtype=bool)
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], m.view(np.int8), [0]))))
+    out = np.zeros_like(m)
+    for a, b in zip(edges[::2], edges[1::2]):
+        if b - a > longer_than:
+            out[a:b] = True
     return out
 
 
@@ -293,11 +305,15 @@ class ShoulderFamily:
             ends = np.minimum(starts + h, n)
             hole = unscored_mask(rec)
             if hole is not None:
-                # a window re-set from interpolated measurements (a re-set row within half the
-                # Savitzky-Golay rate window of a measurement hole) starts at the first clean row
-                # instead; the rows it skips are not simulated (NaN: not scored)
+                # a window re-set from interpolated measurements (a re-set row in a hole, or within
+                # half the Savitzky-Golay rate window of a stall: a hole of more than
+                # STAMP_GAP_PERIODS rows) starts at the first clean row instead; the rows it skips
+                # are not simulated (NaN: not scored). A short skip (a few rows, ~1,000 of them in
+                # a loaded live bag) bends the rate fit by less than the encoders' quantum does
+                # (see inverse dynamics below), so only its own rows are avoided.
                 half = sg_window(rec.dt, n) // 2
-                near = np.convolve(hole.astype(float), np.ones(2 * half + 1), mode="same") > 0
+                near = hole | (np.convolve(_long_runs(hole, int(STAMP_GAP_PERIODS)).astype(float),
+                                           np.ones(2 * half + 1), mode="same") > 0)
                 clean = np.flatnonzero(~near)
                 nxt = np.searchsorted(clean, starts)
                 shifted = np.where(nxt < len(clean), clean[np.minimum(nxt, len(clean) - 1)], n)
@@ -567,9 +583,14 @@ class ShoulderFamily:
             # the measured motion in a measurement hole is a line between its ends; the position
             # low-pass and the torque low-pass (95 % kernel half-width each) carry it into the
             # torques around, which are not predicted there (NaN: not scored)
+            # Only stalls are widened (holes of more than STAMP_GAP_PERIODS rows): the line through a
+            # skip of m <= 4 samples misses the motion by at most (m + 1)^2 dt^2 / 8 |qdd|, 3e-5 rad
+            # at 1 kHz and 10 rad/s^2, under the encoders' quantum; widening each of the ~1,000 skips
+            # of a loaded live bag by the kernels' 100 ms would leave nothing scored. Their own rows
+            # are not scored either way.
             fc = float(self.options["id_filter_hz"])
             b, a = _butter4(min(fc / (0.5 / dt), 0.99))
-            hole = dilate_mask(hole, 2 * filter_support_samples(b, a))
+            hole = hole | dilate_mask(_long_runs(hole, int(STAMP_GAP_PERIODS)), 2 * filter_support_samples(b, a))
         for j, mo in enumerate(MOTORS):
             c = input_channel(mo)
             col = tau[:, j]

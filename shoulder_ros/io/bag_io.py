@@ -528,6 +528,25 @@ def _gap_span(source: str, t0: float, t1: float, steps: int, events: int, reason
     return (t0, t1, f"{source}: {what}")
 
 
+def _skipped_samples(name: str, time_ns: np.ndarray, period_ns: float, t0_ns: int) -> list[tuple[float, float, str]]:
+    """Spans where a topic's stamps skip one or more grid periods but do not pause long enough to be
+    a stall (a step of more than 1.5 and at most :data:`STAMP_GAP_PERIODS` periods), in s from
+    ``t0_ns``: the grid rows inside are interpolated from the messages at the ends. Of the
+    measurements these are holes too (:func:`recording_from_bag`): a live bag under two CPU hogs
+    (multi process) had 3,100 such rows in 2,395 skips (11.8 % of 26,311: device samples
+    superseded in the driver's keep-last-1 hardware link, and catch-up runs that produce one sample
+    for several steps), on which the measured current, a step every period, read the line between
+    its neighbours and was scored as measured: the measured effort one period later matched the
+    device's report on 94.0 % of the rows, on 99.996 % of the others."""
+    d = np.diff(time_ns.astype(np.int64))
+    out = []
+    for i in np.flatnonzero((d > 1.5 * period_ns) & (d <= STAMP_GAP_PERIODS * period_ns)):
+        k = int(round(d[i] / period_ns)) - 1
+        out.append(((time_ns[i] - t0_ns) * 1e-9, (time_ns[i + 1] - t0_ns) * 1e-9,
+                    f"{name}: {k} sample(s) skipped (interpolated)"))
+    return out
+
+
 def _stamp_spans(name: str, time_ns: np.ndarray, period_ns: float, t0_ns: int) -> list[tuple[float, float, str]]:
     """Spans where a topic's stamps go backwards (a clock jump) or pause longer than
     :data:`STAMP_GAP_PERIODS` periods (a stall), in s from ``t0_ns``."""
@@ -653,7 +672,8 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
       periods (stall); ``meta["diagnostics"]`` says whether diagnostics were recorded.
     - when the device's report is the input (below), two kinds of stall are not bad spans:
       ``meta["measurement_holes"]`` (same form): stalls of the measurements (``joint_states``, the
-      grid's topic). The input is known on every step there (the device's report, whose own stalls
+      grid's topic), and its shorter skips of one or more samples (:func:`_skipped_samples`).
+      The input is known on every step there (the device's report, whose own stalls
       and lost reports stay bad spans), so the simulation through the hole is exact; only the
       measurement rows are missing, and the grid interpolates them (linear): the data check marks
       those rows not to be scored instead of cutting the recording. ``meta["comparison_stalls"]``:
@@ -774,6 +794,8 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
                 holes.append(sp)
             else:
                 spans.append(sp)
+        if role == "measurement":  # shorter skips too: interpolated rows are not measurements
+            holes += _skipped_samples(t, tab["time_ns"], period_ns, t0)
     t_end = float(grid_s[-1])
     # snap targets: the samples received and the grid (a gap's end is the device's next step, whose
     # sample may never have reached the bag)
@@ -818,7 +840,7 @@ def _report_skips(holes: list[tuple[float, float, str]], report_ns: np.ndarray, 
     out = []
     for a, b, r in holes:
         lo, hi = t0_ns + int(round(a * 1e9)), t0_ns + int(round(b * 1e9))
-        inside = rep[(rep >= lo) & (rep <= hi)]
+        inside = rep[np.searchsorted(rep, lo, side="left"):np.searchsorted(rep, hi, side="right")]
         k = int(np.sum(np.diff(inside) > 1.5 * period_ns)) if inside.size > 1 else 0
         if inside.size < 2:
             r += "; no device report inside (the input there is the report before it, held)"
