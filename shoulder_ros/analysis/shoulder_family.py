@@ -373,7 +373,7 @@ class ShoulderFamily:
             if c.endswith("/effort") and mode == "inverse_dynamics":
                 v = self._lowpass(rec, v, float(self.options["id_filter_hz"]))
             elif c.endswith("/effort"):  # applied + low-passed (measured - applied)
-                ua = self._sensed_setpoint(rec)[:, MOTORS.index(c.split("/")[1])]
+                ua = self._effort_baseline(rec)[:, MOTORS.index(c.split("/")[1])]
                 d = _bridge(v - ua, hole)
                 v = ua + self._lowpass(rec, d, float(self.options["effort_filter_hz"]))
             out[c] = v
@@ -414,8 +414,10 @@ class ShoulderFamily:
                 full[idx] = kt * sig[f"{joint}/current"]  # a state: sampled before the new set-point acts
             else:
                 # ideal current-mode drive: the current follows the set-point within the period, so the
-                # current sensed at t_k is the one of the set-point held over [t_k-1, t_k)
-                full[idx] = self._sensed_setpoint(rec)[idx, MOTORS.index(joint)]
+                # current sensed at t_k is the one of the set-point held over [t_k-1, t_k); a
+                # measurement delay d delays this sampled current like every other output
+                # (SensorModel: linear interpolation at t_k - d), not only the positions
+                full[idx] = self._sensed_setpoint(rec, d)[idx, MOTORS.index(joint)]
             out[c] = full
         if mode == "short_horizon":
             self._correct_initial_rates(rec, m, out, idx, starts)
@@ -424,7 +426,7 @@ class ShoulderFamily:
         fc = float(self.options["effort_filter_hz"])
         bounds = np.append(starts, len(idx))
         lens = np.diff(bounds)
-        sensed = self._sensed_setpoint(rec)
+        sensed = self._effort_baseline(rec)
         for j, mo in enumerate(MOTORS):
             c = effort_channel(mo)
             if c not in out:
@@ -663,13 +665,85 @@ class ShoulderFamily:
                 score[lag] += float(np.median(np.abs(d2 - np.median(d2)))) if len(d2) else 0.0
         return self._cache.put(rec, ("effort_lag",), int(score[1] < score[0]))
 
-    def _sensed_setpoint(self, rec: Recording) -> np.ndarray:
-        """(N, 2) the set-point torque the sensed current follows at each sample (see effort_lag)."""
-        hit = self._cache.get(rec, ("sensed_setpoint",))
+    def _sensed_setpoint(self, rec: Recording, delay_s: float = 0.0) -> np.ndarray:
+        """(N, 2) the set-point torque (N m) the sensed current follows at each sample (see
+        effort_lag), seen through a measurement delay ``delay_s`` (s): the sampled current read at
+        t_k - delay_s by linear interpolation, as :class:`shoulder_ros.model.sensors.SensorModel`
+        delays every measured channel. With a delay the drive's own lag (0 or 1 sample) is decided
+        on the delayed set-point (:meth:`_delayed_effort_lag`): the measured current then lags the
+        set-point by lag + delay_s / dt samples, and an undelayed 0-or-1 choice may pick the wrong
+        alignment (1.2 ms at 1 kHz read as lag 0)."""
+        key = ("sensed_setpoint", round(float(delay_s), 12))
+        hit = self._cache.get(rec, key)
         if hit is not None:
             return hit
         u = self._meas(rec)["u"]
-        return self._cache.put(rec, ("sensed_setpoint",), np.concatenate([u[:1], u[:-1]]) if self.effort_lag(rec) else u)
+        lagged = np.concatenate([u[:1], u[:-1]])
+        if delay_s <= 0.0:
+            return self._cache.put(rec, key, lagged if self.effort_lag(rec) else u)
+        t = np.asarray(rec.t, float)
+        cands = [np.column_stack([np.interp(t - delay_s, t, x[:, j], left=x[0, j]) for j in range(x.shape[1])])
+                 for x in (u, lagged)]
+        return self._cache.put(rec, key, cands[self._delayed_effort_lag(rec, cands)])
+
+    def _effort_baseline(self, rec: Recording) -> np.ndarray:
+        """(N, 2) the model-independent torque (N m) the effort channels are compared about: the
+        target and the prediction are both this baseline + the low-passed departure from it
+        (parallel filtering; the prediction's low-pass runs window by window), and the current
+        noise is estimated on the measured departure from it. It must follow the measured current
+        closely, or the windows' filter edges leave a residual of the departure itself: the
+        sensed set-point (:meth:`_sensed_setpoint`, a lag of 0 or 1 sample), unless the
+        set-point read at a fractional lag tau (0-20 samples, by least squares on the measured
+        current) leaves less than half its RMS departure (a measurement delay: 1.2 ms made the
+        0/1 choice leave 0.07 N m RMS against 0.0024 N m of sensor noise)."""
+        hit = self._cache.get(rec, ("effort_baseline",))
+        if hit is not None:
+            return hit
+        base = self._sensed_setpoint(rec)
+        u = self._meas(rec)["u"]
+        meas = [np.asarray(rec.channels[effort_channel(mo)], float) if effort_channel(mo) in rec.channels else None
+                for mo in MOTORS]
+        t = np.asarray(rec.t, float)
+        dt = float(rec.dt)
+
+        def shifted(tau: float) -> np.ndarray:
+            return np.column_stack([np.interp(t - tau * dt, t, u[:, j], left=u[0, j]) for j in range(2)])
+
+        def rms(x: np.ndarray) -> float:
+            tot, cnt = 0.0, 0
+            for j, mj in enumerate(meas):
+                if mj is None:
+                    continue
+                e = mj - x[:, j]
+                ok = np.isfinite(e)
+                tot += float(e[ok] @ e[ok])
+                cnt += int(ok.sum())
+            return math.sqrt(tot / cnt) if cnt else 0.0
+
+        if all(mj is None for mj in meas):
+            return self._cache.put(rec, ("effort_baseline",), base)
+        grid = np.arange(0.0, 20.0 + 1e-9, 0.25)
+        scores = [rms(shifted(g)) for g in grid]
+        g0 = float(grid[int(np.argmin(scores))])
+        fine = np.arange(max(0.0, g0 - 0.25), g0 + 0.25 + 1e-9, 0.01)
+        fs = [rms(shifted(g)) for g in fine]
+        best = shifted(float(fine[int(np.argmin(fs))]))
+        return self._cache.put(rec, ("effort_baseline",), best if min(fs) < 0.5 * rms(base) else base)
+
+    def _delayed_effort_lag(self, rec: Recording, cands: list[np.ndarray]) -> int:
+        """0 or 1: which delayed set-point of ``cands`` (lag 0, lag 1) the measured currents follow,
+        by the same robust second-difference spread as :meth:`effort_lag`."""
+        score = [0.0, 0.0]
+        for j, mo in enumerate(MOTORS):
+            c = effort_channel(mo)
+            if c not in rec.channels:
+                continue
+            meas = np.asarray(rec.channels[c], float)
+            for lag, cand in enumerate(cands):
+                e = meas - cand[:, j]
+                d2 = np.diff(e[np.isfinite(e)], 2)
+                score[lag] += float(np.median(np.abs(d2 - np.median(d2)))) if len(d2) else 0.0
+        return int(score[1] < score[0])
 
     def current_noise_nm(self, rec: Recording) -> float:
         """Current-sensor noise (1 sigma) in N m, from the data: robust second difference of the
@@ -679,7 +753,7 @@ class ShoulderFamily:
             c = effort_channel(mo)
             if c not in rec.channels:
                 continue
-            e = np.asarray(rec.channels[c], float) - self._sensed_setpoint(rec)[:, MOTORS.index(mo)]
+            e = np.asarray(rec.channels[c], float) - self._effort_baseline(rec)[:, MOTORS.index(mo)]
             d2 = np.diff(e[np.isfinite(e)], 2)
             if len(d2):
                 vals.append(1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0))
