@@ -217,8 +217,18 @@ def _latest_position(states: list) -> tuple[float, float, int]:
     return pos["shoulder_pitch"], pos["shoulder_yaw"], last.header.stamp.sec * 1_000_000_000 + last.header.stamp.nanosec
 
 
-def stage_ros(out_dir: str, domain_id: int, layout: str = "one_process") -> dict:
-    """Closed loop over DDS (``layout``: the harness's ``one_process`` or ``multi_process``);
+#: stage 2's SCHED_FIFO priority for the loop nodes and the recorder (nodes/realtime.py), as the
+#: live proof runs them: with default scheduling beside two CPU hogs (and other work, load 4-5) the
+#: one-process stack got a third of a core and recorded joint_states at 396 Hz, the plant's clock at
+#: 63 % of real time (2026-12-17): the checks failed, as they should. Refused (no CAP_SYS_NICE /
+#: rtprio limit): the nodes run on and say so in their diagnostics (``scheduling``).
+REALTIME_PRIORITY = 50
+REALTIME_NODES = ("plant_sim", "motor_driver", "joint_controller", "recorder")
+
+
+def stage_ros(out_dir: str, domain_id: int, layout: str = "one_process", realtime_priority: int = REALTIME_PRIORITY) -> dict:
+    """Closed loop over DDS (``layout``: the harness's ``one_process`` or ``multi_process``; the
+    loop nodes and the recorder at SCHED_FIFO ``realtime_priority``, 0 = default scheduling);
     returns the stage's summary (step, teleop, bag)."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     from geometry_msgs.msg import TwistStamped
@@ -240,6 +250,12 @@ def stage_ros(out_dir: str, domain_id: int, layout: str = "one_process") -> dict
     specs = [NodeSpec("plant_sim", {"model": "nominal"}), NodeSpec("motor_driver", {"backend": "sim"}),
              NodeSpec("joint_controller", {}), NodeSpec("kinematics", {}),
              NodeSpec("recorder", {"output": bag_path, "storage": "sqlite3"})]
+    if realtime_priority:
+        for sp in specs:
+            if sp.name in REALTIME_NODES:
+                sp.parameters["realtime_priority"] = int(realtime_priority)
+    print(f"loop nodes and recorder: " + (f"SCHED_FIFO {realtime_priority} requested (--realtime-priority)"
+                                          if realtime_priority else "default scheduling (--realtime-priority 0)"))
     lo = load_robot_parameters().geometry.link_length_m
     summary: dict[str, Any] = {}
     with Stack(specs, mode=layout, domain_id=domain_id) as stack:
@@ -350,6 +366,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain", type=int, default=None, help="ROS domain id for stage 2 (default from the PID)")
     ap.add_argument("--layout", choices=("one_process", "multi_process"), default="one_process",
                     help="stage 2: all nodes in one process (default) or one process per node")
+    ap.add_argument("--realtime-priority", type=int, default=REALTIME_PRIORITY,
+                    help=f"stage 2: SCHED_FIFO priority of the loop nodes and the recorder (default "
+                         f"{REALTIME_PRIORITY}; 0 = default scheduling; refused: they run on and say so)")
     args = ap.parse_args(argv)
     os.makedirs(args.out_dir, exist_ok=True)
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
@@ -357,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
     summary: dict[str, Any] = {}
     stages = [("model", lambda: stage_free_responses(args.out_dir)),
               ("ros", lambda: stage_ros(args.out_dir, args.domain if args.domain is not None else 150 + os.getpid() % 80,
-                                        args.layout)),
+                                        args.layout, args.realtime_priority)),
               ("analysis", lambda: stage_analysis(args.out_dir))]
     for name, fn in stages:
         if name in skip:
