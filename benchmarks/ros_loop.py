@@ -91,7 +91,10 @@ one process ``command`` reflected p50 0.57-1.13 ms against 1.80-2.11 ms with ``c
 first sample after the command often had not used it yet); multi process 1.7-4.9 ms against
 2.1-6.0 ms, set by CPU contention (node main threads waiting for a CPU 24-74 % of the time).
 
-Also measured in the same run (issue 10): ``raw_round_trip``, a bare rclpy round trip between two
+Also measured in the same run (issue 10): ``host_anchor`` before each layout
+(:func:`host_speed_anchor`: CPU per rclpy publish of the loops' JointState, and a pure-Python
+loop), so that a one-process rate, which is CPU-bound on one core, can be read against the host's
+speed that hour (``cpu_per_cycle_us``, ``cpu_per_cycle_over_publish``); ``raw_round_trip``, a bare rclpy round trip between two
 processes (two DDS hops, nothing done at either end; the loop's four hops are compared with it:
 ``latency_over_raw_round_trip``, target <= 2); ``teleop``, with ``kinematics`` in the stack
 (its own process, or a node of the one process): bursts of ``teleop/twist`` from this process and
@@ -316,6 +319,42 @@ def raw_round_trip(domain: int, seconds: float = 10.0, rate_hz: float = 1000.0) 
     return {"samples": int(a.size), "p50_ms": float(np.percentile(a, 50)) if a.size else float("nan"),
             "p99_ms": float(np.percentile(a, 99)) if a.size else float("nan"), "rate_hz": rate_hz,
             "scheduling": "default (both processes)"}
+
+
+def host_speed_anchor(messages: int = 3000) -> dict:
+    """The host's speed for this process's kind of work, measured in the same run (these VMs vary
+    2-3x from hour to hour): the CPU time of one rclpy publish of the loops' JointState (4 joints,
+    every field) on a publisher nobody subscribes to (message conversion and the middleware's write),
+    best of 5 blocks of ``messages`` (us), and of a pure-Python reference loop (``sum(range(10**6))``,
+    best of 5, ms). The one-process stack is CPU-bound on one core: its CPU per cycle over the
+    publish anchor (``cpu_per_cycle_over_publish``) is the cost of a cycle in host-independent
+    units, which the achieved rate alone is not."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=232)
+    try:
+        node = Node("bench_anchor", context=ctx, start_parameter_services=False)
+        pub = node.create_publisher(JointState, "bench/anchor", 10)
+        msg = JointState(name=["a", "b", "c", "d"], position=[0.1] * 4, velocity=[0.2] * 4, effort=[0.3] * 4)
+        best = float("inf")
+        for _ in range(5):
+            c0 = time.thread_time()
+            for _k in range(messages):
+                pub.publish(msg)
+            best = min(best, (time.thread_time() - c0) / messages)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    py = float("inf")
+    for _ in range(5):
+        c0 = time.thread_time()
+        sum(range(10 ** 6))
+        py = min(py, time.thread_time() - c0)
+    return {"publish_us": 1e6 * best, "python_loop_ms": 1e3 * py}
 
 
 # ---------------------------------------------------------------- probe ----------------------------
@@ -889,13 +928,23 @@ def main(argv=None) -> int:
     for i, layout in enumerate(layouts):
         rt = LAYOUTS[layout][1]
         prio, lat = (a.realtime_priority, a.cpu_dma_latency_us) if rt else (0, -1)
-        print(f"[ros_loop] {layout}: {a.seconds:.0f} s ...", flush=True)
+        anchor = host_speed_anchor()
+        print(f"[ros_loop] {layout}: {a.seconds:.0f} s ... (host anchor: publish {anchor['publish_us']:.1f} us, "
+              f"python loop {anchor['python_loop_ms']:.1f} ms)", flush=True)
         load0 = os.getloadavg()
         result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode, not a.no_write_on_command,
                                     a.plant_sync, prio, lat, a.latency_from, a.one_process_loops, a.one_process_stagger)
         if LAYOUTS[layout][0] == "one":
             result[layout]["one_process_loops"] = a.one_process_loops
             result[layout]["one_process_stagger"] = a.one_process_stagger
+        result[layout]["host_anchor"] = anchor
+        if LAYOUTS[layout][0] == "one" and result[layout].get("rate_hz", 0) > 0:
+            # CPU per achieved cycle (us) and in publish-anchor units (host-independent)
+            cyc = 1e4 * result[layout]["process_cpu_percent"] / result[layout]["rate_hz"]
+            result[layout]["cpu_per_cycle_us"] = cyc
+            result[layout]["cpu_per_cycle_over_publish"] = cyc / anchor["publish_us"]
+            print(f"  one process: {cyc:.0f} us of CPU per cycle = {cyc / anchor['publish_us']:.0f} publishes of the "
+                  f"anchor ({anchor['publish_us']:.1f} us each; a 1 kHz cycle has 1000 us)")
         result[layout]["realtime_priority"], result[layout]["cpu_dma_latency_us"] = prio, lat
         nodes = result[layout]["nodes"].values()
         result[layout]["realtime_applied"] = all(
