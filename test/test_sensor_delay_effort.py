@@ -64,3 +64,24 @@ def test_improve_finds_the_delay_and_ends_at_the_floor():
     ratios = res.diagnoses[-1].floor_ratio
     for mo in ("motor_right", "motor_left"):
         assert ratios[effort_channel(mo)] < 1.5, ratios
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.0027])
+def test_recording_cut_mid_move_keeps_the_efforts_at_the_floor(delay_s):
+    # a recording that starts mid-move (here cut at 0.3 s, as data_check cuts a bad start): the
+    # current sensed at its first rows follows set-points from before the cut; predicted from the
+    # first set-point instead, one step of 0.07 N m at row 0 read 3.1x the floor on nominal data
+    truth = load_model("nominal")
+    if delay_s:
+        truth = truth.added("sensor_delay", {"delay_s": delay_s})
+    full = to_recording(run_experiment(truth, "identification", 8.0, 31))
+    rec = full.slice(300, len(full))
+    fam = ShoulderFamily(truth)
+    tg = fam.targets(rec, "short_horizon")
+    pr = fam.predict(rec, "short_horizon")
+    for mo in ("motor_right", "motor_left"):
+        c = effort_channel(mo)
+        r = tg[c] - pr[c]
+        ok = np.isfinite(r)
+        ratio = float(np.sqrt(np.mean(r[ok] ** 2)) / fam.noise_floor(rec, c))
+        assert ratio < 1.5, (mo, ratio)

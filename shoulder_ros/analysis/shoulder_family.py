@@ -680,11 +680,27 @@ class ShoulderFamily:
         u = self._meas(rec)["u"]
         lagged = np.concatenate([u[:1], u[:-1]])
         if delay_s <= 0.0:
-            return self._cache.put(rec, key, lagged if self.effort_lag(rec) else u)
-        t = np.asarray(rec.t, float)
-        cands = [np.column_stack([np.interp(t - delay_s, t, x[:, j], left=x[0, j]) for j in range(x.shape[1])])
-                 for x in (u, lagged)]
-        return self._cache.put(rec, key, cands[self._delayed_effort_lag(rec, cands)])
+            lag = self.effort_lag(rec)
+            out = lagged if lag else u
+        else:
+            t = np.asarray(rec.t, float)
+            cands = [np.column_stack([np.interp(t - delay_s, t, x[:, j], left=x[0, j]) for j in range(x.shape[1])])
+                     for x in (u, lagged)]
+            lag = self._delayed_effort_lag(rec, cands)
+            out = cands[lag]
+        # the first lag + ceil(delay / dt) rows sense set-points from before the record, which it
+        # does not hold (a recording cut mid-move: the first set-point's step read 0.07 N m at row
+        # 0 and the low-pass spread it, 3.1x the floor on nominal data): the measured current
+        # stands in for those few rows (no information about the model either way)
+        n0 = min(len(u), lag + int(math.ceil(max(float(delay_s), 0.0) / float(rec.dt) - 1e-9)))
+        if n0 > 0:
+            out = np.array(out, dtype=float)
+            for j, mo in enumerate(MOTORS):
+                c = effort_channel(mo)
+                if c in rec.channels:
+                    m0 = np.asarray(rec.channels[c][:n0], float)
+                    out[:n0, j] = np.where(np.isfinite(m0), m0, out[:n0, j])
+        return self._cache.put(rec, key, out)
 
     def _effort_baseline(self, rec: Recording) -> np.ndarray:
         """(N, 2) the model-independent torque (N m) the effort channels are compared about: the
