@@ -225,6 +225,13 @@ def test_live_bag_under_load_diagnosed(tmp_path, ros_domain_id, layout, payload_
     print(f"{layout}: {rec.t.size} samples, bad spans {len(rec.meta['bad_spans'])}: {rec.meta['bad_spans'][:5]}")
     print(f"{layout}: model input {rec.meta['input']}")
     print(f"{layout}: measured effort at t_k+1 = input at t_k on {input_alignment(bag)} of the samples")
+    from shoulder_ros.analysis.data_check import check_recording
+
+    chk = check_recording(rec)  # the product's alignment check (input_misaligned), printed only
+    lines = [f.line() for f in chk.findings if f.code == "input_misaligned"] or ["no input_misaligned finding"]
+    per = (chk.thresholds.get("input_alignment") or {}).get("per_joint") or {}
+    print(f"{layout}: data check input alignment (lag, gain, sigma N m) "
+          f"{ {j: (v['lag'], round(v['gain'], 4), round(v['sigma'], 5)) for j, v in per.items()} }: " + "; ".join(lines))
     keep = os.environ.get("LIVE_PROOF_KEEP")  # a directory to keep the bag in (for a look afterwards)
     if keep:
         import shutil

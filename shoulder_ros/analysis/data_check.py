@@ -104,6 +104,25 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   of its stamps carrying two or more different set-points (the device stepped with one of them,
   which is not recorded) is a warning naming the share and the rule the reader chose by.
 
+- **Input misaligned** (``input_misaligned``; every joint with a model input effort and a measured
+  ``joint_states/<joint>/effort``, e.g. K_t x the drive's sensed current; others are not looked
+  at): the drive over the whole record is fitted as y[k] = sum_L h_L u[k-L] + alpha y[k-1] + b
+  (L = 0..5: an ideal amplifier's one-period delay, a current loop's lag and gain error; the pole
+  only when |alpha| < 0.9 and it fits better); then a shift s = -3..3 of the input that explains a
+  row's level and increment within 3 sigma_inc while the record's own alignment misses the
+  increment by 4 sigma_inc more is a vote for s (sigma_inc: the robust scale of the residual's
+  increments on the rows where the prediction barely moves, the sensor's noise). Increments, not
+  levels: a shift of a locally straight input equals an offset, which a slowly varying drive error
+  (back-EMF, a voltage limit) also gives; only the input's fast content tells them apart. A vote
+  needs the measurement to move by 4 sigma_inc (a saturated drive's flat output is not a shift).
+  3 votes in 32 rows holding 80 % of the decided rows flag a span (false alarm <= C(32, 3)
+  Phi(-4)^3 = 1.6e-10 per window and shift, ~6e-5 per 30 s 1 kHz two-motor recording; detail in
+  :func:`input_lag_spans`). The rows are cut (an error with ``fix="cut"``, like a bad span), not
+  left unscored: the model is simulated from the input, so a misaligned input corrupts the
+  simulated state after it. Skipped before a resampling (the re-check does it). A shift where the
+  input has no fast content (a smooth multisine, an axis at rest) is not found, nor one shorter than
+  the 3 informative rows it needs.
+
 A cut keeps the longest clean segment, and is applied only when it keeps at least
 ``MIN_KEEP_FRACTION`` = 80 % of the samples (typically a bad start or end): a shorter remainder is
 a different experiment (other excitation) and the user chooses; the message names the longest
@@ -122,7 +141,8 @@ from shoulder_ros.io.recording import Recording
 from shoulder_ros.model.kinematics import MOTOR_TO_PULLEY
 
 __all__ = ["Finding", "CheckResult", "RecordingError", "InputError", "check_recording", "clean_recording",
-           "check_and_clean", "standstill_mask", "unscored_mask", "encoder_quantum", "MIN_KEEP_FRACTION"]
+           "check_and_clean", "standstill_mask", "unscored_mask", "encoder_quantum", "MIN_KEEP_FRACTION",
+           "LagSpans", "input_lag_spans"]
 
 MIN_RATE_HZ = 20.0
 MAX_RATE_HZ = 1.0e5
@@ -147,6 +167,21 @@ APPLIED_TOPICS = INPUT_TOPICS[:2]  # after the limits: a saturated value there i
 #: share of the driver's applied stamps carrying two or more set-points above which the model input
 #: is flagged (a warning): one stamp in a thousand changes no verdict, a tenth did (test_live_proof)
 AMBIGUOUS_INPUT_SHARE = 0.001
+#: input -> measurement alignment (``input_misaligned``, see the module docstring): the drive
+#: model's taps (lags 0..ALIGN_MAX_LAG samples), the input shifts tried (samples), the vote margin
+#: and the "explained" band (in units of the robust scale sigma of the drive model's residual), the
+#: window (rows), the votes a window needs and the share of the decided rows they must hold, and the
+#: least R^2 of the drive model for the check to apply
+ALIGN_MAX_LAG = 5
+ALIGN_MAX_SHIFT = 3
+ALIGN_MARGIN = 4.0
+ALIGN_EXPLAINED = 3.0
+ALIGN_WINDOW = 32
+ALIGN_MIN_VOTES = 3
+ALIGN_AGREE = 0.8
+ALIGN_MIN_R2 = 0.5
+ALIGN_FIT_ROWS = 8000
+ALIGN_MAX_POLE = 0.9
 SHOULDER_LINKS = ("shoulder_pitch", "shoulder_yaw")
 SHOULDER_MOTORS = ("motor_right", "motor_left")
 
@@ -320,6 +355,281 @@ def encoder_quantum(x: np.ndarray) -> float:
     if np.mean(np.abs(r - np.rint(r)) < 0.02) < 0.98:
         return 0.0
     return q
+
+
+@dataclass
+class LagSpans:
+    """Result of :func:`input_lag_spans` for one input / measured-effort pair (rows are indices of
+    the arrays given; ``spans`` are the rows to cut, [start, stop), with the local lag found there)."""
+
+    lag: int  # the whole record's input -> measurement delay d (samples): the drive model's largest tap
+    gain: float  # the drive model's static gain (sum of its taps; 1 for an exact torque constant)
+    offset: float  # its offset (N m)
+    sigma: float  # robust scale of y - model(u) (N m): the noise scale every threshold uses
+    r2: float  # share of the measured effort's variance the drive model explains
+    checked: bool  # False: the model explains too little (R^2 < ALIGN_MIN_R2, gain <= 0) or u is constant
+    taps: list[float] = field(default_factory=list)  # the drive model's input taps h_0..h_max_lag
+    pole: float = 0.0  # its pole alpha (0: a pure FIR, e.g. an ideal amplifier's delay)
+    sigma_increment: float = 0.0  # robust scale of the residual's increments (N m): the votes' unit
+    spans: list[tuple[int, int, int]] = field(default_factory=list)  # (start, stop, local lag)
+    votes: int = 0  # rows voting for another lag inside the spans
+
+    @property
+    def rows(self) -> int:
+        return sum(b - a for a, b, _ in self.spans)
+
+
+def _window_sum(x: np.ndarray, w: int) -> np.ndarray:
+    """sum(x[i:i+w]) for i = 0..len(x)-w (cumulative sums, O(n))."""
+    cs = np.concatenate(([0], np.cumsum(x, dtype=np.int64)))
+    return cs[w:] - cs[:-w]
+
+
+def _lsq(X: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Least squares by the normal equations of the column-scaled regressors (a few columns, many
+    rows: 10x faster than an SVD of X; the scaling keeps them well conditioned)."""
+    sc = np.sqrt(np.einsum("ij,ij->j", X, X))
+    sc[sc == 0] = 1.0
+    Xs = X / sc
+    return np.linalg.lstsq(Xs.T @ Xs, Xs.T @ y, rcond=None)[0] / sc
+
+
+def _robust_fit(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """Least squares refitted once without the rows beyond 5 robust sigma: (coefficients,
+    residuals, 1.4826 MAD of the residuals, the rows kept)."""
+    coef = _lsq(X, y)
+    r = y - X @ coef
+    s0 = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    keep = np.abs(r - np.median(r)) <= 5.0 * s0
+    if s0 > 0 and keep.sum() > 4 * X.shape[1]:
+        coef = _lsq(X[keep], y[keep])
+        r = y - X @ coef
+    else:
+        keep = np.ones(len(y), dtype=bool)
+    return coef, r, 1.4826 * float(np.median(np.abs(r - np.median(r)))), keep
+
+
+def input_lag_spans(u: np.ndarray, y: np.ndarray, valid: np.ndarray | None = None,
+                    segment: np.ndarray | None = None, max_lag: int = ALIGN_MAX_LAG,
+                    max_shift: int = ALIGN_MAX_SHIFT) -> LagSpans | None:
+    """Find where the input ``u`` (N m, the model input) is misaligned with the effort ``y`` the drive
+    measured (N m, K_t x sensed current), both on the same uniform grid.
+
+    1. The drive over the whole record: y[k] ~ sum_L h_L u[k-L] + alpha y[k-1] + b, L =
+       0..``max_lag`` (least squares on at most ``ALIGN_FIT_ROWS`` strided rows, refitted once
+       without the rows beyond 5 robust sigma, so misaligned spans and a saturated drive do not
+       bend it; the pole alpha kept only when |alpha| < ``ALIGN_MAX_POLE`` and it fits better than
+       the taps alone). An ideal current amplifier is a pure delay d (h_d = 1: d is then the lag
+       minimising the residual of y[k] against u[k-d]); a current loop adds a lag (a first-order
+       loop is the pole) and a gain error: no equality of y and u assumed. d is the largest tap.
+       R^2 (over the kept rows, at least half of them) below ``ALIGN_MIN_R2``, a gain <= 0 or a
+       constant input: not checked.
+    2. The input part F[k] = sum_L h_L u[k-L] shifted by s samples (s = -``max_shift``..
+       ``max_shift``, s != 0) predicts y[k] ~ alpha y[k-1] + b + F[k-s]; e_0, e_s are the residuals
+       and D_0, D_s their increments (e[k] - e[k-1]). sigma_inc is 1.4826 MAD of D_0 on the rows
+       where the prediction moves by at most its median step (there a drive model's errors, which
+       grow with the input's changes, vanish: the sensor's noise, sqrt(2) x its level scale).
+       Row k *votes for s* when s explains it (|D_s| and |e_s| <= ``ALIGN_EXPLAINED`` sigma_inc),
+       the record's own alignment misses the increment by more (|D_0| - |D_s| >
+       ``ALIGN_MARGIN`` sigma_inc) and the measurement moves (|y[k] - y[k-1]| > ``ALIGN_MARGIN``
+       sigma_inc). It *votes against s* when the own alignment explains level and increment and s
+       misses either by the margin. Increments, because a shift of a locally straight input is an
+       offset, which a slowly varying drive error (back-EMF, a voltage limit) also makes: only the
+       input's fast content tells a shift from it. The level condition and the moving measurement
+       keep a drive off its model (saturated: flat while the input moves) from matching a shifted
+       noisy input by chance.
+    3. A window of ``ALIGN_WINDOW`` rows is flagged for s when it holds at least
+       ``ALIGN_MIN_VOTES`` votes for s and they are at least ``ALIGN_AGREE`` of its votes for or
+       against s. A run of flagged windows gives a span with its most voted shift s: from the row
+       after the last vote against s before its first vote (at most a window earlier) to the first
+       vote against s after its last (at most a window later), widened back by d rows to take in
+       the input rows those measurements answer; consecutive spans of one shift with no vote
+       against it between are one. The local lag is d + s.
+
+    False alarms on aligned data (innovations n ~ N(0, sigma), increments D_0 ~ N(0, sigma_inc)):
+    D_s = D_0 + (F[k] - F[k-s]) - (F[k-1] - F[k-1-s]) = D_0 + D; |D_0| - |D_0 + D| > 4 sigma_inc
+    needs |D| > 4 sigma_inc and D_0 beyond -(|D| + 4 sigma_inc) / 2, so P(vote for s) <= Phi(-4)
+    = 3.2e-5 per row (the level and moving conditions only lower it). Three votes among 32 rows:
+    at most C(32, 3) p^3 = 1.6e-10 per window and shift if rows were independent (adjacent
+    increments share a sample, which at most doubles the effective p); a 30 s 1 kHz record, 6
+    shifts and 2 motors (3.6e5 windows): ~6e-5 per recording (5e-4 with p doubled). Detection: in
+    a span where the input is shifted by s samples, D_s and e_s are noise and |D_0| is the change of
+    the input's increments over s samples, so the rows where that change exceeds about 7
+    sigma_inc vote; a span with fewer than 3 such rows within 32 rows (a smooth input, an axis at
+    rest) is not found.
+
+    ``valid``: rows usable (finite, not cut, measured); ``segment``: a segment id per row (rows of
+    different segments, across a gap or seam, are never compared). Returns None when fewer than
+    two windows of rows are usable. Vectorised numpy: about 5 ms of CPU for 30,000 rows.
+    """
+    u = np.asarray(u, dtype=float)
+    y = np.asarray(y, dtype=float)
+    n = len(y)
+    nt = max_lag + 1
+    if n != len(u) or n < 2 * ALIGN_WINDOW + nt + 2 * max_shift:
+        return None
+    uok = np.isfinite(u)
+    yok = np.isfinite(y)
+    if valid is not None:
+        uok &= valid
+        yok &= valid
+    # rows k whose y[k] and u[k-max_lag..k] are usable and in one segment
+    cs = np.concatenate(([0], np.cumsum(~uok, dtype=np.int64)))
+    m = yok.copy()
+    m[:max_lag] = False
+    m[max_lag:] &= (cs[max_lag + 1:] - cs[:-max_lag - 1]) == 0
+    if segment is not None:
+        seg = np.asarray(segment)
+        m[max_lag:] &= seg[max_lag:] == seg[:n - max_lag]
+    if m.sum() < 2 * ALIGN_WINDOW:
+        return None
+    m[1:] &= yok[:-1]  # y[k-1]: the drive's own state
+    m[0] = False
+    rows = np.flatnonzero(m)
+    if len(rows) < 2 * ALIGN_WINDOW:
+        return None
+    # the fit from at most ALIGN_FIT_ROWS evenly strided rows (8 coefficients; more rows change them
+    # by less than the noise over sqrt(rows))
+    fit = rows[:: max(1, len(rows) // ALIGN_FIT_ROWS)]
+    uz = np.where(uok, u, 0.0)
+    yz = np.where(yok, y, 0.0)
+    Xm = np.empty((len(fit), nt + 2))
+    for L in range(nt):
+        Xm[:, L] = uz[fit - L]
+    Xm[:, nt] = yz[fit - 1]
+    Xm[:, nt + 1] = 1.0
+    ym = y[fit]
+    if float(np.ptp(Xm[:, 0])) == 0.0:
+        return LagSpans(0, 0.0, 0.0, 0.0, 0.0, False)
+    coef, r, s_arx, keep = _robust_fit(Xm, ym)
+    Xf = Xm.copy()
+    Xf[:, nt] = 0.0
+    coef_f, r_f, s_fir, keep_f = _robust_fit(Xf, ym)
+    # the pole only when it is a drive (|alpha| < ALIGN_MAX_POLE) that fits better than the taps
+    # alone (a current loop slower than the taps span): a pole near 1 tracks y by itself and would
+    # hide the input
+    if not (abs(float(coef[nt])) < ALIGN_MAX_POLE and s_arx < s_fir):
+        coef, r, keep = coef_f, r_f, keep_f
+    h, alpha, b = coef[:nt], float(coef[nt]), float(coef[nt + 1])
+    # R^2 over the rows the fit kept (a drive that cannot follow on a few rows, at its voltage limit,
+    # still explains the others), counted as 0 unless it kept at least half of them
+    yk, rk = ym[keep], r[keep]
+    yc = yk - yk.mean()
+    syy = float(yc @ yc)
+    r2 = 1.0 - float(rk @ rk) / syy if syy > 0 and keep.mean() >= 0.5 else 0.0
+    stable = abs(alpha) < 1.0
+    d = int(np.argmax(np.abs(h)))
+    gain = float(h.sum()) / (1.0 - alpha) if stable else 0.0
+    out = LagSpans(d, gain, b, 0.0, r2, False, taps=[float(v) for v in h], pole=alpha)
+    if not (stable and gain > 0 and r2 >= ALIGN_MIN_R2):
+        return out
+    sigma = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    sigma = max(sigma, 1e-9 * float(np.max(np.abs(ym))), 1e-300)
+    out.sigma, out.checked = sigma, True
+    # the input's part of the prediction, F[k] = sum_L h_L u[k-L]; the drive's own part, alpha y[k-1] + b
+    F = np.convolve(uz, h)[:n]
+    F[~m] = np.nan
+    own = np.empty(n)
+    own[0] = b
+    own[1:] = alpha * yz[:-1] + b
+    yhat = own + F
+    # increments of the residuals: a shift shows in the input's fast content, which a slowly varying
+    # drive error (back-EMF, bus saturation) has not; an offset or a drift cancels
+    e0 = y - yhat  # NaN off the usable rows: every comparison below is False there
+    D0 = np.full(n, np.nan)
+    D0[1:] = e0[1:] - e0[:-1]
+    # the noise floor: the increments on the rows where the prediction barely moves (at most its
+    # median step), where a drive model's errors, which grow with the input's changes (a lag, a
+    # voltage limit), vanish and the sensor's noise is left
+    dF = np.full(n, np.inf)
+    dF[1:] = np.abs(F[1:] - F[:-1])
+    pick = rows[1:][:: max(1, len(rows) // 20000)]
+    dFp = dF[pick]
+    fin = np.isfinite(dFp)
+    quiet = pick[fin & (dFp <= np.median(dFp[fin]))] if fin.any() else pick[:0]
+    sub = D0[quiet]
+    sub = sub[np.isfinite(sub)]
+    sd = 1.4826 * float(np.median(np.abs(sub - np.median(sub)))) if len(sub) > 2 * ALIGN_WINDOW else 0.0
+    sd = max(sd, 1e-9 * float(np.max(np.abs(ym))), 1e-300)
+    out.sigma_increment = sd
+    A0 = np.abs(D0)
+    band, margin, W = ALIGN_EXPLAINED * sd, ALIGN_MARGIN * sd, ALIGN_WINDOW
+    ok0 = A0 <= band
+    moves = np.zeros(n, dtype=bool)
+    moves[1:] = np.abs(y[1:] - y[:-1]) > margin
+    shifts = [s for s in range(-max_shift, max_shift + 1) if s != 0]
+    cover = np.zeros(n, dtype=bool)
+    support: dict[int, np.ndarray] = {}
+    votes_in: dict[int, np.ndarray] = {}
+    with np.errstate(invalid="ignore"):
+        for s in shifts:
+            es = np.full(n, np.nan)
+            if s > 0:
+                es[s:] = y[s:] - own[s:] - F[:-s]
+            else:
+                es[:s] = y[:s] - own[:s] - F[-s:]
+            if segment is not None:
+                same = np.zeros(n, dtype=bool)
+                if s > 0:
+                    same[s:] = seg[s:] == seg[:-s]
+                else:
+                    same[:s] = seg[:s] == seg[-s:]
+                es[~same] = np.nan
+            As = np.full(n, np.nan)
+            As[1:] = np.abs(es[1:] - es[:-1])
+            # a vote needs the measurement itself to move (|dy| > margin: a flat measurement that a
+            # flat stretch of the shifted input "explains" is a drive that does not follow, at its
+            # voltage limit, not a shift) and the shifted input to explain the level too (a drive
+            # off its model has increments that a shifted noisy input matches by chance, not levels)
+            vote = (As <= band) & (np.abs(es) <= band) & (A0 - As > margin) & moves
+            # a vote against s: the record's own alignment explains the row's level and increment
+            # and s misses by the margin in either (a level miss is evidence enough here: a drive
+            # error does not make the record's own alignment look right)
+            against = ok0 & (np.abs(e0) <= band) & ((As - A0 > margin) | (np.abs(es) - np.abs(e0) > margin))
+            support[s] = against
+            nv = int(vote.sum())
+            if nv < ALIGN_MIN_VOTES:
+                continue
+            cv = _window_sum(vote, W)
+            ca = _window_sum(against, W)
+            flag = np.flatnonzero((cv >= ALIGN_MIN_VOTES) & (cv >= ALIGN_AGREE * (cv + ca)))
+            if not len(flag):
+                continue
+            c = np.zeros(n + 1, dtype=np.int64)
+            c[flag] += 1
+            c[flag + W] -= 1
+            cov_s = np.cumsum(c[:n]) > 0
+            votes_in[s] = vote & cov_s
+            cover |= cov_s
+    if not votes_in:
+        return out
+    any_vote = np.logical_or.reduce(list(votes_in.values()))
+    for a, bb in _runs(cover):
+        v = np.flatnonzero(any_vote[a:bb]) + a
+        if not len(v):
+            continue
+        first, last = int(v[0]), int(v[-1])
+        counts = {s: int(vv[a:bb].sum()) for s, vv in votes_in.items()}
+        s_loc = max(counts, key=counts.get)
+        loc = d + s_loc
+        # the span's ends: the nearest rows where the record's own alignment beats the local shift
+        sup = np.flatnonzero(support[s_loc])
+        i = int(np.searchsorted(sup, first)) - 1
+        start = max(int(sup[i]) + 1 if i >= 0 else 0, first - W)
+        j = int(np.searchsorted(sup, last, side="right"))
+        stop = min(int(sup[j]) if j < len(sup) else n, last + W + 1)
+        start = max(0, start - d)
+        if out.spans and (start <= out.spans[-1][1] or (
+                out.spans[-1][2] == loc and start - out.spans[-1][1] <= 4 * W
+                and not support[s_loc][out.spans[-1][1]:start].any())):
+            # overlapping after widening, or the same shift within 4 windows with nothing between to
+            # say it ended (rows where the input is too smooth to tell): one span
+            p0, _p1, pl = out.spans[-1]
+            out.spans[-1] = (p0, stop, pl)
+        else:
+            out.spans.append((start, stop, loc))
+        out.votes += sum(counts.values())
+    return out
 
 
 def _is_input(channel: str) -> bool:
@@ -721,6 +1031,80 @@ class _Checker:
                      int(starts[i0]), count=len(sat))
         return out
 
+    # input / measurement alignment -----------------------------------------------------------------
+    def input_alignment(self) -> None:
+        """``input_misaligned``: spans where the model input is shifted against the effort the drive
+        measured (:func:`input_lag_spans`), for every joint with both an input effort and a measured
+        ``joint_states/<joint>/effort`` (others: silent). Skipped before a resampling (the lags are
+        counted in samples; the re-check after cleaning does it).
+
+        Cut, not unscored: the model is simulated from the input, so an input misaligned for even a
+        few rows puts a wrong torque into the simulated state, which carries the error past the span
+        (a measurement hole on a known input is the opposite case: the simulation through it is
+        exact, so its rows are only not scored). The rows are cut like the other input faults; spans
+        spread through the record leave no clean segment of ``min_keep`` and the recording is refused,
+        naming the first span."""
+        if self.resample or self.n < 2 * ALIGN_WINDOW:
+            return
+        valid = ~(self.cut_rows | self.unscored)
+        brk = np.zeros(self.n, dtype=np.int64)
+        for b in self.breaks:
+            if 0 < b < self.n:
+                brk[b] = 1
+        seg = np.cumsum(brk)
+        order = ("motor_driver/applied", "plant_sim/applied", "motor_commands")
+        found: list[tuple[str, str, LagSpans]] = []
+        info: dict[str, Any] = {}
+        for yc in self.rec.channels:
+            if not (yc.startswith("joint_states/") and yc.endswith("/effort")) or yc in self.drop:
+                continue
+            joint = _joint(yc)
+            uc = next((f"{tp}/{joint}/effort" for tp in order if f"{tp}/{joint}/effort" in self.rec.channels
+                       and f"{tp}/{joint}/effort" not in self.drop), None)
+            if uc is None:
+                continue
+            y = np.asarray(self.rec.channels[yc], dtype=float)
+            u = np.asarray(self.rec.channels[uc], dtype=float)
+            if y.shape != self.t.shape or u.shape != self.t.shape:
+                continue
+            res = input_lag_spans(u, y, valid, seg)
+            if res is None:
+                continue
+            info[joint] = {"input": uc, "lag": res.lag, "gain": res.gain, "sigma": res.sigma, "r2": res.r2,
+                           "taps": res.taps, "pole": res.pole, "sigma_increment": res.sigma_increment,
+                           "checked": res.checked, "rows": res.rows}
+            if res.spans:
+                found.append((uc, yc, res))
+        if info:
+            self.thresholds["input_alignment"] = {
+                "per_joint": info, "margin_sigma": ALIGN_MARGIN, "explained_sigma": ALIGN_EXPLAINED,
+                "window_rows": ALIGN_WINDOW, "min_votes": ALIGN_MIN_VOTES, "agree": ALIGN_AGREE,
+                "max_lag": ALIGN_MAX_LAG, "max_shift": ALIGN_MAX_SHIFT}
+        if not found:
+            return
+        t, T = self.t, self.T
+        rows = np.zeros(self.n, dtype=bool)
+        for _uc, _yc, res in found:
+            for a, b, _l in res.spans:
+                rows[a:b] = True
+        spans = _runs(rows)
+        a0, b0 = spans[0]
+        uc, yc, res = min(found, key=lambda f: f[2].spans[0][0])
+        per = "; ".join(
+            f"{_joint(y_)}: {r.rows} rows in {len(r.spans)} span(s), lag {r.lag} over the record (gain "
+            f"{r.gain:.3g}, sigma {r.sigma:.3g} N m), locally lag "
+            + "/".join(str(v) for v in sorted({s[2] for s in r.spans}))
+            for _u, y_, r in found)
+        first_lag = res.spans[0][2]
+        self.add("input_misaligned", "error", uc,
+                 f"the input is misaligned with the measured effort ({yc}) on {int(rows.sum())} rows "
+                 f"({100 * rows.mean():.2f} %) in {len(spans)} span(s), the first {t[a0]:.6g}..{t[b0 - 1]:.6g} s "
+                 f"({b0 - a0} rows): the measured effort follows the input {res.lag} sample(s) later over the "
+                 f"record ({res.lag * T * 1e3:.3g} ms) but {first_lag} sample(s) later there ({per}); a simulation "
+                 "through a misaligned input is wrong after it (a plant stall or lost steps?)",
+                 a0, "cut", len(spans))
+        self.cut_rows |= rows
+
     # metadata ------------------------------------------------------------------------------------
     def input_source(self) -> None:
         """Which recorded topic the model input came from (``meta["input"]``, from
@@ -939,6 +1323,7 @@ def check_recording(rec: Recording, family: Any = None, *, min_keep: float = MIN
         ck.angle_units()
         standstill = ck.standstill()
         saturated = ck.saturation()
+        ck.input_alignment()
     keep = ck.keep() if n else (0, 0)
     ck.finish_cut(keep)
     res = CheckResult(rec.source, n, ck.T, ck.findings, standstill, ck.standstill_by_channel, saturated, keep,
@@ -951,7 +1336,8 @@ def check_recording(rec: Recording, family: Any = None, *, min_keep: float = MIN
 
 # ------------------------------------------------------------------------------------------ cleaning
 _WHAT = {"nonfinite": "non-finite values", "time_nonfinite": "non-finite time", "time_backwards": "time resets",
-         "gap": "gaps", "seam": "seams", "bad_span": "bad spans"}
+         "gap": "gaps", "seam": "seams", "bad_span": "bad spans",
+         "input_misaligned": "misaligned input"}
 
 
 def _resample(rec: Recording, T: float) -> Recording:
