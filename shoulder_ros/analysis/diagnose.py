@@ -33,7 +33,9 @@ identifiable (the Jacobian block of its parameters after projecting out the othe
 rank-deficient, and the principal parameter's 95 % interval is narrower than its value); no
 fitted value lies at a bound of the fit or outside its plausible range (``plausibility.py``);
 no scored channel gets clearly worse (its sum of squares up by more than ``WORSE_CHANNEL``, 10 %,
-and by more than 10 % of the fit's total gain: a trade between channels).
+and by more than 10 % of the fit's total gain: a trade between channels), and no channel within
+``floor_factor`` of its noise floor in the base model is pushed beyond ``unexplained_factor`` x
+its floor (a channel that was right, spoiled).
 
 Search: a candidate with several parameters first takes the first-order step of all of them
 together (``identify.linear_screen``: a sin/cos pair whatever its phase); then its principal
@@ -285,6 +287,10 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
     folds = _Folds(scorer)
     base_cv = folds.cv(base)
     base_ch = scorer.channel_rss(base.residual)
+    # each channel's noise floor as a sum of squares in the scorer's units (per-channel scale)
+    floor_ss = {c: float(scorer.masks[c].sum()) * (noise[c]["noise_floor"] / scorer.scales[c]) ** 2
+                for c in scorer.channels
+                if c in noise and math.isfinite(noise[c]["noise_floor"]) and noise[c]["noise_floor"] > 0}
     ranges = plausible_ranges(family)
     base_neutral = _neutral(lib, {e for e, _ in base_free})
     base_bad = {f"{p.effect}.{p.name}": lines for p in base.params
@@ -349,7 +355,7 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
         except Exception as exc:  # a user effect may fail; report it, keep going
             return Candidate(name, "failed", note=f"fit failed: {exc!r}")
         cand = _score(name, info, fit, base, base_cv, base_ch, base_bad, scorer, folds, table, refined, ranges, lib,
-                      min_fraction, alpha)
+                      min_fraction, alpha, floor_ss, floor_factor, unexplained_factor)
         cand.fit_values = fit.family.effects()
         fit.family = None  # rebuilt in the parent (a family holds compiled plant objects)
         return cand
@@ -445,7 +451,9 @@ def _choose(passing: list[Candidate]) -> tuple[Candidate | None, Candidate | Non
 
 def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_ch: dict,
            base_bad: dict[str, list[str]], scorer: Scorer,
-           folds: _Folds, table, refined: bool, ranges, lib, min_fraction: float, alpha: float) -> Candidate:
+           folds: _Folds, table, refined: bool, ranges, lib, min_fraction: float, alpha: float,
+           floor_ss: dict[str, float] | None = None, floor_factor: float = 1.5,
+           unexplained_factor: float = UNEXPLAINED_FACTOR) -> Candidate:
     """Scores, checks and notes of one fitted candidate."""
     frac = 1.0 - fit.rss / base.rss if base.rss > 0 else 0.0
     k_c = len([1 for e, _ in fit.free if e == name])
@@ -522,6 +530,19 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
     if passes and worse:
         flags.append("makes " + ", ".join(f"{c} worse by {100 * v:.0f} %" for c, v in worse.items())
                      + ": it trades one channel against another, so it is not the missing physics")
+    # a channel the base model explains to its noise floor (within floor_factor) that the candidate
+    # pushes beyond unexplained_factor x its floor: whatever it gains elsewhere, the added physics
+    # contradicts a channel that was right (a perfect model reads 0.9-2.0x the floor, so 3x is the
+    # same line the verdict draws for "something is there"). The share-of-gain rule above misses it
+    # when the channel's own scale makes its sum of squares small: a drive-gain drift outside the
+    # library was 'missing: motor_electrical' (18 V) with the efforts pushed from 0.95x to 18x
+    # their floor, 1.25 of a 14.8 total gain in the scorer's units
+    spoiled = {c: (math.sqrt(base_ch[c] / floor_ss[c]), math.sqrt(ch[c] / floor_ss[c]))
+               for c in ch if c not in worse and (floor_ss or {}).get(c, 0.0) > 0
+               and base_ch[c] <= floor_factor ** 2 * floor_ss[c] and ch[c] > unexplained_factor ** 2 * floor_ss[c]}
+    if passes and spoiled:
+        flags.append("makes " + ", ".join(f"{c} read {b:.1f}x -> {a:.1f}x its noise floor" for c, (b, a) in spoiled.items())
+                     + ": a channel the model already explained to the noise is spoiled, so it is not the missing physics")
     check = getattr(base.family, "check_candidate", None)
     if passes and check is not None:
         flags.extend(check(scorer.rec, name, fit.family.effects().get(name, {})))
