@@ -369,7 +369,7 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
                     key=lambda c: (not c.identifiable, -(c.heldout_gain if math.isfinite(c.heldout_gain) else -1e300)))
     ranking = fitted + [c for c in out if c.status != "fitted"]
     passing = [c for c in fitted if c.found]
-    best, rival = _choose(passing)
+    best, rival = _choose(passing, min_fraction)
     flags: list[str] = []
     if at_floor:
         notes.append("the model explains the data to the noise floor")
@@ -433,18 +433,27 @@ def _n_own(c: Candidate) -> int:
     return len([1 for e, _ in c.fit.free if e == c.effect]) if c.fit is not None else 0
 
 
-def _choose(passing: list[Candidate]) -> tuple[Candidate | None, Candidate | None]:
+def _choose(passing: list[Candidate], min_fraction: float = 0.05) -> tuple[Candidate | None, Candidate | None]:
     """(the effect found, a rival or None) among the candidates that pass, ranked by held-out gain.
 
     Candidates whose held-out error is within ``AMBIGUITY_RATIO`` of the best are equivalent on
     this recording; of those the one with the fewest own parameters is chosen (a symmetric
     Coulomb friction over a direction-dependent one that fits the same), and a second equivalent
-    with no more parameters than the chosen one is its rival (the verdict is ambiguous)."""
+    with no more parameters than the chosen one is its rival (the verdict is ambiguous).
+
+    A candidate whose held-out gain is within ``min_fraction`` of the best's (of the base model's
+    held-out error) is equivalent too for the choice: the best's extra parameters buy less than
+    an effect must gain to be added at all. The ratio alone fails when both take the error near
+    the floor: a delay + Coulomb truth left 0.3 % and 0.6 % of the base error to a four-parameter
+    directional friction and to the symmetric one (a few windows re-set on a reversal), 2x apart,
+    and the directional one was added, then a spurious backlash, ending 'unexplained residual'.
+    The rival (ambiguity) keeps the ratio rule."""
     if not passing:
         return None, None
     top = passing[0]
     close = [c for c in passing if c.cv_result.rss <= AMBIGUITY_RATIO * top.cv_result.rss]
-    best = min(close, key=lambda c: (_n_own(c), c.cv_result.rss))
+    equal = [c for c in passing if c in close or top.heldout_gain - c.heldout_gain < min_fraction]
+    best = min(equal, key=lambda c: (_n_own(c), c.cv_result.rss))
     rivals = [c for c in close if c is not best and _n_own(c) <= _n_own(best)]
     return best, (rivals[0] if rivals else None)
 
