@@ -986,7 +986,7 @@ def read_csv(path: str | Path) -> Recording:
         bad = int(np.flatnonzero(d <= 0)[0]) + 1
         what = "repeated" if d[bad - 1] == 0 else "goes back (a time reset: two runs joined?)"
         raise CsvFormatError(f"{path}:{body[bad][0]}: column 't': time not strictly increasing "
-                             f"({t[bad - 1]!r} then {t[bad]!r}: {what}; row {bad})")
+                             f"({float(t[bad - 1])!r} then {float(t[bad])!r}: {what}; row {bad})")
     channels = {h: data[:, c].copy() for c, h in enumerate(header) if c != ti}
     meta: dict[str, Any] = {"csv_path": str(path.resolve())}
     if body and body[-1][0] - body[0][0] == len(body) - 1:
