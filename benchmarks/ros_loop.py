@@ -96,7 +96,10 @@ Also measured in the same run (issue 10): ``host_anchor`` before each layout
 loop), so that a one-process rate, which is CPU-bound on one core, can be read against the host's
 speed that hour (``cpu_per_cycle_us``, ``cpu_per_cycle_over_publish``); ``raw_round_trip``, a bare rclpy round trip between two
 processes (two DDS hops, nothing done at either end; the loop's four hops are compared with it:
-``latency_over_raw_round_trip``, target <= 2); ``teleop``, with ``kinematics`` in the stack
+``latency_over_raw_round_trip``, target <= 2; the echo and this process at default scheduling, as
+the issue states it) and ``raw_round_trip_realtime``, the same round trip with both ends under the
+layouts' real-time settings (the like-for-like reference: ``latency_over_raw_round_trip_realtime``,
+larger, since SCHED_FIFO and polling idle CPUs shorten the bare hops too); ``teleop``, with ``kinematics`` in the stack
 (its own process, or a node of the one process): bursts of ``teleop/twist`` from this process and
 the ``joint_command`` answers of kinematics' 100 Hz teleop timer: the teleop command latency, from
 the first twist of a burst to the first ``joint_command`` that reflects it (non-zero joint rate;
@@ -231,8 +234,10 @@ def child_one_process(params: dict[str, dict], threaded: bool | None = None, sta
         rclpy.try_shutdown()
 
 
-def child_echo() -> None:
-    """The raw round trip's far end: every ``bench/ping`` back on ``bench/pong``, unchanged."""
+def child_echo(realtime_priority: int = 0, cpu_dma_latency_us: int = -1) -> None:
+    """The raw round trip's far end: every ``bench/ping`` back on ``bench/pong``, unchanged (under
+    SCHED_FIFO ``realtime_priority`` and a PM QoS request ``cpu_dma_latency_us`` when given, as the
+    loop nodes run in the layouts with real-time settings)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
@@ -246,6 +251,11 @@ def child_echo() -> None:
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
     pub = node.create_publisher(JointState, "bench/pong", qos)
     node.create_subscription(JointState, "bench/ping", pub.publish, qos)
+    from shoulder_ros.nodes.realtime import CpuLatencyRequest, set_process_fifo_priority
+
+    latency = CpuLatencyRequest(cpu_dma_latency_us) if cpu_dma_latency_us >= 0 else None
+    if realtime_priority:
+        set_process_fifo_priority(realtime_priority)  # after rclpy.init: its DDS threads too
     try:
         spin_executor(make_executor([node]))
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -253,12 +263,17 @@ def child_echo() -> None:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+        if latency is not None:
+            latency.release()
 
 
-def raw_round_trip(domain: int, seconds: float = 10.0, rate_hz: float = 1000.0) -> dict:
+def raw_round_trip(domain: int, seconds: float = 10.0, rate_hz: float = 1000.0, realtime_priority: int = 0,
+                   cpu_dma_latency_us: int = -1) -> dict:
     """A raw rclpy round trip between two processes (two DDS hops, no work at either end): this
     process publishes a JointState stamped with the send time at ``rate_hz``, an echo process sends
-    it back; p50/p99 of arrival minus stamp (ms). The reference for the loop latency (four hops)."""
+    it back; p50/p99 of arrival minus stamp (ms). The reference for the loop latency (four hops).
+    With ``realtime_priority`` / ``cpu_dma_latency_us`` both ends run under the real-time settings
+    of the loop layouts (this process's scheduling restored after), the like-for-like reference."""
     import rclpy
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
@@ -268,7 +283,8 @@ def raw_round_trip(domain: int, seconds: float = 10.0, rate_hz: float = 1000.0) 
 
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p))
-    echo = subprocess.Popen([sys.executable, __file__, "--echo"], env=env, stdout=subprocess.DEVNULL,
+    echo = subprocess.Popen([sys.executable, __file__, "--echo", "--echo-realtime",
+                             f"{realtime_priority},{cpu_dma_latency_us}"], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.STDOUT)
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
@@ -293,6 +309,12 @@ def raw_round_trip(domain: int, seconds: float = 10.0, rate_hz: float = 1000.0) 
     node.create_timer(1.0 / rate_hz, ping)
     ex = EventsExecutor(context=ctx)
     ex.add_node(node)
+    from shoulder_ros.nodes.realtime import CpuLatencyRequest, set_process_fifo_priority, set_process_scheduling
+
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    latency = CpuLatencyRequest(cpu_dma_latency_us) if cpu_dma_latency_us >= 0 else None
+    if realtime_priority:
+        set_process_fifo_priority(realtime_priority)  # this process's DDS threads too
     try:
         end = time.monotonic() + 60.0
         while time.monotonic() < end and not (pub.get_subscription_count() and node.count_publishers("bench/pong")):
@@ -306,6 +328,9 @@ def raw_round_trip(domain: int, seconds: float = 10.0, rate_hz: float = 1000.0) 
             ex.spin_once(timeout_sec=0.05)
         on["rec"] = False
     finally:
+        set_process_scheduling(*before)
+        if latency is not None:
+            latency.release()
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
@@ -318,7 +343,9 @@ def raw_round_trip(domain: int, seconds: float = 10.0, rate_hz: float = 1000.0) 
     a = 1e3 * np.asarray(rtt)
     return {"samples": int(a.size), "p50_ms": float(np.percentile(a, 50)) if a.size else float("nan"),
             "p99_ms": float(np.percentile(a, 99)) if a.size else float("nan"), "rate_hz": rate_hz,
-            "scheduling": "default (both processes)"}
+            "scheduling": (f"SCHED_FIFO {realtime_priority} (both processes)" if realtime_priority
+                           else "default (both processes)"),
+            "cpu_dma_latency_us": cpu_dma_latency_us}
 
 
 def host_speed_anchor(messages: int = 3000) -> dict:
@@ -887,6 +914,7 @@ def main(argv=None) -> int:
                     help="one_process: the loops' deadlines staggered over the period (on) or one grid (off, "
                          "default, as shoulder-stack; see LoopDriver)")
     ap.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)  # the raw round trip's echo process
+    ap.add_argument("--echo-realtime", default="0,-1", help=argparse.SUPPRESS)  # its priority,cpu_dma_latency_us
     ap.add_argument("--round-trip-seconds", type=float, default=10.0,
                     help="window of the raw rclpy round trip between two processes (the latency reference)")
     a = ap.parse_args(argv)
@@ -895,7 +923,8 @@ def main(argv=None) -> int:
                           a.one_process_stagger == "on")
         return 0
     if a.echo:
-        child_echo()
+        prio_s, lat_s = a.echo_realtime.split(",")
+        child_echo(int(prio_s), int(lat_s))
         return 0
     (ROOT / "out").mkdir(exist_ok=True)
     result = {"description": "plant_sim(nominal) + motor_driver(sim) + joint_controller at 1 kHz; see "
@@ -925,6 +954,16 @@ def main(argv=None) -> int:
     print(f"[ros_loop] raw rclpy round trip between two processes: {a.round_trip_seconds:.0f} s ...", flush=True)
     rtt = result["raw_round_trip"] = raw_round_trip(a.domain + len(LAYOUTS), a.round_trip_seconds)
     print(f"  round trip (two hops) p50 {rtt['p50_ms']:.3f} ms, p99 {rtt['p99_ms']:.3f} ms ({rtt['samples']} samples)")
+    rtt_rt = None
+    if a.realtime_priority or a.cpu_dma_latency_us >= 0:
+        # the like-for-like reference: both ends under the loop layouts' real-time settings
+        print(f"[ros_loop] raw round trip under SCHED_FIFO {a.realtime_priority}, cpu_dma_latency "
+              f"{a.cpu_dma_latency_us} us: {a.round_trip_seconds:.0f} s ...", flush=True)
+        rtt_rt = result["raw_round_trip_realtime"] = raw_round_trip(
+            a.domain + len(LAYOUTS) + 1, a.round_trip_seconds, realtime_priority=a.realtime_priority,
+            cpu_dma_latency_us=a.cpu_dma_latency_us)
+        print(f"  round trip (two hops, real-time settings) p50 {rtt_rt['p50_ms']:.3f} ms, p99 "
+              f"{rtt_rt['p99_ms']:.3f} ms ({rtt_rt['samples']} samples)")
     for i, layout in enumerate(layouts):
         rt = LAYOUTS[layout][1]
         prio, lat = (a.realtime_priority, a.cpu_dma_latency_us) if rt else (0, -1)
@@ -993,6 +1032,11 @@ def main(argv=None) -> int:
         r["latency_over_raw_round_trip"] = r["latency_p50_ms"] / rtt["p50_ms"]
         r["meets_targets"]["latency_within_2x_round_trip"] = bool(r["latency_over_raw_round_trip"] <= 2.0)
         print(f"  loop latency p50 / raw round trip p50 = {r['latency_over_raw_round_trip']:.2f} (target <= 2)")
+        if rtt_rt is not None and rt:
+            r["latency_over_raw_round_trip_realtime"] = r["latency_p50_ms"] / rtt_rt["p50_ms"]
+            print(f"  loop latency p50 / raw round trip p50 under the same real-time settings = "
+                  f"{r['latency_over_raw_round_trip_realtime']:.2f} (like for like; the target's reference is the "
+                  "default-scheduling one above)")
         tp = r["teleop"]
         print(f"  teleop: twist -> joint_command p50 {tp['latency_p50_ms']:.1f} ms, p99 {tp['latency_p99_ms']:.1f} ms, "
               f"max {tp['latency_max_ms']:.1f} ms; kinematics teleop rate {tp['command_rate_hz']:.1f} Hz "
