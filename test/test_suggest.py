@@ -62,6 +62,7 @@ def test_axis_velocity_squared_drag_found(seed, c):
     assert set(t) == {("drag", "axis")}, sug.law_text()
     assert t["drag", "axis"].coef == pytest.approx(c, rel=0.05)
     assert sug.heldout_gain > 0.9
+    assert not sug.incomplete and not sug.warning, sug.warning  # measured 0.93x the floor left (seed 3)
 
 
 @pytest.mark.parametrize("seed,fs,vst", [(3, 9.0, 0.013), (5, 6.5, 0.021)])
@@ -142,6 +143,7 @@ def test_axis_nominal_nothing_proposed():
         rec = R.pd_servo(law, 15.0, seed=seed)
         sug = suggest(_axis_family(), rec, fit_base=True)
         assert not sug.significant and sug.terms == [], (seed, sug.verdict, sug.law_text())
+        assert not sug.incomplete and not sug.warning, sug.warning
         with pytest.raises(ValueError):
             effect_source(sug)
 
@@ -238,6 +240,7 @@ def test_shoulder_motor_drag_found(tmp_path, seed, c):
     t = _terms(sug)
     assert set(t) == {("drag", "motors")}, sug.law_text()  # one law on both drives
     assert t["drag", "motors"].coef == pytest.approx(-c, rel=0.05)
+    assert not sug.incomplete and not sug.warning, sug.warning  # measured 2.3-2.4x RMS, 1.4-1.6x typical (seed 2)
     # the written effect imports and gives the truth's torque on both motor shafts
     from shoulder_ros.model.effects import load_effect_file
     from shoulder_ros.model.parameters import load_robot_parameters
@@ -265,6 +268,7 @@ def test_shoulder_link_ripple_found(tmp_path, seed, k, amp, phase):
     a, b = t["sin", "shoulder_pitch"].coef, t["cos", "shoulder_pitch"].coef
     assert math.hypot(a, b) == pytest.approx(amp, rel=0.05)
     assert math.atan2(b, a) == pytest.approx(phase, abs=0.05)
+    assert not sug.incomplete and not sug.warning, sug.warning
     # with the proposed law in the model (a user torque effect, evaluated on the measured signals
     # in the residual) nothing more is proposed
     fam = load_family("nominal", extra_effects=[write_effect(sug, str(tmp_path / "law.py"))])
@@ -311,6 +315,7 @@ def test_shoulder_pitch_spring_found(tmp_path, seed, k, q0):
     t = _terms(sug)
     assert set(t) == {("spring", "shoulder_pitch"), ("offset", "shoulder_pitch")}, sug.law_text()
     assert t["spring", "shoulder_pitch"].coef == pytest.approx(-k, rel=0.03)
+    assert not sug.incomplete and not sug.warning, sug.warning
     assert t["offset", "shoulder_pitch"].coef == pytest.approx(k * q0, abs=0.05 * k * abs(q0) + 2e-3)
 
 
@@ -343,6 +348,74 @@ def test_shoulder_cogging_reads_as_motor_harmonics(tmp_path):
 def test_shoulder_nominal_nothing_proposed(seed):
     sug = suggest(_nominal(), _shoulder_rec([], seed))
     assert not sug.significant and sug.terms == [], sug.verdict
+    # a perfect model's residual: 2.5x / 1.9x the floor in RMS, 1.3x / 0.8x typical (seeds 2 / 7)
+    assert not sug.incomplete and not sug.warning, (sug.floor_ratio_after, sug.typical_ratio_after)
+
+
+@pytest.mark.parametrize("seed,k,amp,phase", [(5, 7.5, 0.25, 0.4), (3, 11.3, 0.2, -1.0), (2, 4.7, 0.3, 2.0)])
+def test_shoulder_non_integer_link_ripple_found_with_its_period(tmp_path, seed, k, amp, phase):
+    # a joint turning less than a revolution can carry a ripple of any period in its angle: the
+    # scanned pair, not two integer orders around it (7.5 per revolution was sin/cos 7 and 8)
+    f = _truth_effect(tmp_path / "ripple.py", "truth_ripple",
+                      f"return ({amp!r} * math.sin({k!r} * s['shoulder_pitch/position'] + {phase!r}), 0.0, 0.0, 0.0)\n")
+    sug = suggest(_nominal(), _shoulder_rec([f], seed))
+    t = _terms(sug)
+    assert set(t) == {("sin", "shoulder_pitch"), ("cos", "shoulder_pitch")}, sug.law_text()
+    assert t["sin", "shoulder_pitch"].feature.k == pytest.approx(k, rel=0.01)  # measured within 0.2 %
+    a, b = t["sin", "shoulder_pitch"].coef, t["cos", "shoulder_pitch"].coef
+    assert math.hypot(a, b) == pytest.approx(amp, rel=0.05)
+    assert math.atan2(b, a) == pytest.approx(phase, abs=0.1)
+    assert not sug.incomplete and not sug.warning, sug.warning
+    assert any("per revolution" in n and "scan" in n for n in sug.notes), sug.notes
+
+
+_TIME_TORQUE = 0.1  # N m on pitch, sin(2 pi 3.1 Hz t): a law of time, outside a library of q, v, u
+
+
+@pytest.mark.parametrize("seed,c", [(2, 2.3e-4), (4, 1.1e-4)])
+def test_shoulder_incomplete_law_is_said(tmp_path, seed, c, capsys):
+    # motor drag (in the library) and a pitch torque periodic in time (not a law of q, v, u): the
+    # drag is proposed, the time torque is left, and suggest says the law is incomplete
+    f = _truth_effect(tmp_path / "two.py", "truth_two",
+                      f"w1, w2 = s['motor_right/velocity'], s['motor_left/velocity']\n"
+                      f"return ({_TIME_TORQUE!r} * math.sin(2 * math.pi * 3.1 * t_s), 0.0, "
+                      f"-{c!r} * w1 * abs(w1), -{c!r} * w2 * abs(w2))\n")
+    rec = _shoulder_rec([f], seed)
+    sug = suggest(_nominal(), rec)
+    t = _terms(sug)
+    assert set(t) == {("drag", "motors")}, sug.law_text()
+    assert t["drag", "motors"].coef == pytest.approx(-c, rel=0.05)
+    assert sug.incomplete and sug.warning.startswith("the proposed law leaves the residual at"), sug.warning
+    assert "incomplete" in sug.warning
+    # independent: the time torque reaches each motor as 1/18 of it (J^-T), RMS amp / sqrt(2) / 18,
+    # beside what a perfect model leaves on the same moves (the nominal recording of the seed)
+    from shoulder_ros.analysis.suggest import residual_data
+
+    nom = residual_data(_nominal(), _shoulder_rec([], seed))
+    for i, ch in enumerate(sug.channels):
+        perfect = float(np.sqrt(np.nanmean(nom.r[i] ** 2)))
+        expect = math.hypot(_TIME_TORQUE / math.sqrt(2) / 18.0, perfect)
+        assert sug.residual_rms_after[ch] == pytest.approx(expect, rel=0.1), ch  # measured within 3 %
+        assert sug.floor_ratio_after[ch] == pytest.approx(sug.residual_rms_after[ch] / sug.noise_floor[ch], rel=1e-9)
+        assert sug.floor_ratio_after[ch] > 3.0 and sug.typical_ratio_after[ch] > 3.0
+    # the terminal line, the JSON and the effect file say it
+    from shoulder_ros.analysis.suggest import print_suggestion
+
+    print_suggestion(sug)
+    assert "WARNING: the proposed law leaves the residual at" in capsys.readouterr().out
+    out = json.loads(json.dumps(sug.as_dict()))
+    assert out["incomplete"] is True and out["warning"] == sug.warning
+    assert "WARNING: the proposed law leaves" in effect_source(sug)
+
+
+def test_shoulder_nothing_found_with_a_residual_far_above_the_floor_is_said(tmp_path):
+    # only the time torque: no law of q, v, u explains it, and suggest does not say "nothing" alone
+    f = _truth_effect(tmp_path / "time.py", "truth_time",
+                      f"return ({_TIME_TORQUE!r} * math.sin(2 * math.pi * 3.1 * t_s), 0.0, 0.0, 0.0)\n")
+    sug = suggest(_nominal(), _shoulder_rec([f], 2))
+    assert not sug.significant and sug.terms == [], sug.law_text()
+    assert sug.incomplete and sug.warning.startswith("no law proposed and the residual stays at"), sug.warning
+    assert min(sug.floor_ratio_after.values()) > 3.0  # measured 8.3x
 
 
 def test_shoulder_site_map_is_the_transmission(tmp_path):

@@ -33,6 +33,10 @@ for a single axis, nearly the family's sign(v)):
 - ``sin(k q)``/``cos(k q)``: harmonics of a motor angle (k = 1..12 per motor revolution) and of a
   joint angle (k = 1..24 per link revolution; single rotary axis 1..24); a prismatic axis's
   period is scanned (:func:`_scan_period`) and the best sin/cos pair added when it explains 2 %;
+  so is a revolute joint's (or rotary axis's) whose stroke is less than a revolution (its angle
+  can carry a ripple of any period: 7.5 per revolution is found as such, not as orders 7 and 8),
+  over the orders of the integer harmonics, the scanned pair dropped when within 1 %
+  (``INTEGER_SNAP``) of an integer order and otherwise competing with them in the selection;
 - ``spring`` q (joints, single axis); ``command`` u (motors: a torque-constant error; single
   axis only with the inertia fixed, else it scales every force alike); ``load_friction``
   |u| sigma(v) (friction growing with the transmitted load).
@@ -54,6 +58,18 @@ folds (those where the held-out error changes and the law acts, as in
 otherwise "nothing significant". Coefficient uncertainties are the
 fold jackknife (autocorrelated samples make the ordinary least-squares errors too small).
 
+What the law leaves: per channel the RMS of the residual after the law (no law: the residual)
+and its typical window (the median of the per-block RMS over ``TYPICAL_WINDOW_S`` blocks, the
+diagnosis' default horizon) over the noise floor (``ModelFamily.noise_floor`` of the channel the
+residual is in: the applied motor effort for the shoulder, the recorded force for a single axis,
+the floor the diagnosis and the clues use). By the diagnosis' own "unexplained residual" rule
+(a typical window >= ``UNEXPLAINED_FACTOR`` (3) x the floor, or an RMS that is and a typical window
+>= ``AT_FLOOR_FACTOR`` (1.5) x) the law is *incomplete*: a warning line says so and is in the JSON
+(``incomplete``, ``warning``, ``floor_ratio_after``, ``typical_ratio_after``). A law that does
+explain the residual leaves it at 1.6-2.4x RMS, 1.0-1.6x typical on the shoulder test cases (a
+perfect model's inverse-dynamics residual is 1.9-2.5x RMS, 0.7-1.4x typical: the rates and
+accelerations of quantised encoders), about 0.9x on a single axis.
+
 The proposed law is written as a user-effect file (:func:`effect_source`) for the family it came
 from (a :class:`shoulder_ros.model.effects.Effect` with ``generalized_torque`` for the shoulder,
 an :class:`shoulder_ros.analysis.single_axis.AxisEffect` for a single axis), one fit parameter
@@ -71,6 +87,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 from scipy.signal import butter, filtfilt
 
+from shoulder_ros.analysis.clues import AT_FLOOR_FACTOR, UNEXPLAINED_FACTOR
 from shoulder_ros.analysis.family import ModelFamily, Recording
 from shoulder_ros.analysis.significance import EXCITED, INFORMATIVE, MIN_INFORMATIVE, N_FOLDS, fold_ids, sign_test_p
 
@@ -82,6 +99,7 @@ ALPHA = 0.05  # sign test over the folds
 MAX_TERMS = 8
 DUPLICATE_SHARE = 0.1  # a feature whose norm the model's free parameters explain to 99 % is theirs
 COLLINEAR = 1e-3  # a column explained to 99.9 % by the selected ones adds nothing
+TYPICAL_WINDOW_S = 0.2  # the diagnosis' default horizon: the block of its typical-window RMS
 MIN_TERM_GAIN = 0.01  # a further term must lower the held-out sum of squares by this share of "no law"
 SIGN_EPS_SHARE = 0.01  # v_e of the smooth sign, share of the site's RMS rate (shoulder: the plant integrates it)
 SIGN_EPS_SHARE_AXIS = 1e-3  # single axis: nearly sign(v) like the family's friction (v_eps smooths in simulation)
@@ -667,6 +685,12 @@ class Suggestion:
     notes: list[str]
     convention: str
     verdict: str = ""
+    # what the law leaves (no law: the residual) over the noise floor per channel, RMS and typical
+    # TYPICAL_WINDOW_S window; ``incomplete`` by the diagnosis' "unexplained residual" rule
+    floor_ratio_after: dict[str, float] = field(default_factory=dict)
+    typical_ratio_after: dict[str, float] = field(default_factory=dict)
+    incomplete: bool = False
+    warning: str = ""
 
     def law_text(self) -> str:
         """The law, one line per site: ``site: tau = c1 f1 + c2 f2 ...`` with units."""
@@ -688,9 +712,15 @@ class Suggestion:
                 "sign_p": self.sign_p, "n_samples": self.n_samples, "residual_rms": self.residual_rms,
                 "residual_rms_after": self.residual_rms_after, "noise_floor": self.noise_floor,
                 "cv_curve": self.cv_curve, "notes": self.notes,
+                "floor_ratio_after": self.floor_ratio_after, "typical_ratio_after": self.typical_ratio_after,
+                "incomplete": self.incomplete, "warning": self.warning or None,
                 "rule": {"selection": "greedy forward selection on standardised features, size by blocked "
                                       "cross-validation (one-standard-error rule)", "folds": N_FOLDS,
-                         "min_heldout_gain": MIN_GAIN, "sign_test_alpha": ALPHA, "max_terms": MAX_TERMS}}
+                         "min_heldout_gain": MIN_GAIN, "sign_test_alpha": ALPHA, "max_terms": MAX_TERMS,
+                         "incomplete": f"what the law leaves (no law: the residual) has a channel whose typical "
+                                       f"{TYPICAL_WINDOW_S:g} s window is >= {UNEXPLAINED_FACTOR:g} x its noise floor, "
+                                       f"or whose RMS is and whose typical window is >= {AT_FLOOR_FACTOR:g} x (the "
+                                       f"diagnosis' 'unexplained residual' rule)"}}
 
 
 def _refine_stribeck(data: ResidualData, feats: list[Feature], S: list[int], rows: np.ndarray,
@@ -732,36 +762,44 @@ def _refine_stribeck(data: ResidualData, feats: list[Feature], S: list[int], row
 
 
 SCAN_MIN_SHARE = 0.02  # a scanned period must explain this share of the residual to enter the library
+INTEGER_SNAP = 0.01  # a scanned order within this share of an integer harmonic of the library is that harmonic
 
 
-def _scan_period(data: ResidualData, site: str, rows: np.ndarray, y: np.ndarray,
-                 project: Callable[[np.ndarray], np.ndarray]) -> float | None:
-    """Wavenumber k (rad per unit of q) of the sin/cos pair that explains most of the residual,
-    scanned from two periods over the stroke up to the highest one the band filter passes at the
-    typical speed (95th percentile |v|), spaced so that neighbours drift by an eighth of a period
-    over the stroke, then refined; None when the best explains less than ``SCAN_MIN_SHARE``."""
+def _scan_range(data: ResidualData, site: str, rows: np.ndarray) -> tuple[float, float, list[float]] | None:
+    """(k_min, k_max, integer orders) of the period scan at ``site``, None where no scan is made.
+
+    A prismatic axis: from two periods over the stroke up to the highest wavenumber the band
+    filter passes at the typical speed (95th percentile |v|), no integer orders. A revolute joint
+    (or single rotary axis) whose stroke is less than a revolution: its angle can carry a ripple
+    of any period, so the scan covers the range of the integer harmonics of the library (from
+    half a period over the stroke, at least 1 per revolution, up to ``LINK_HARMONICS`` and the
+    filter's limit) and the integer orders of that range are returned for comparison. A motor, or
+    a joint turning a full revolution or more: integer harmonics only (a law of a full revolution
+    angle repeats every revolution)."""
     q, v, _u = data.sites[site]
     span = float(np.ptp(q[rows]))
     v95 = float(np.percentile(np.abs(v[rows]), 95))
     if span <= 0 or v95 <= 0:
         return None
     fc = 2.0 / (data.guard * data.dt)  # the band filter's cut-off (guard = two filter lengths)
-    kmin, kmax = 2.0 * 2 * math.pi / span, 2 * math.pi * 0.5 * fc / v95
-    dk = math.pi / (4.0 * span)
+    k_filter = 2 * math.pi * 0.5 * fc / v95
+    if not data.rotary.get(site, False):
+        return 4.0 * math.pi / span, k_filter, []
+    if site in MOTORS or span >= 2 * math.pi:
+        return None
+    kmin, kmax = max(1.0, math.pi / span), min(float(LINK_HARMONICS), k_filter)
     if kmax <= kmin:
         return None
-    ks = np.arange(kmin, kmax, dk)[:800]
+    return kmin, kmax, [float(k) for k in range(1, LINK_HARMONICS + 1) if kmin <= k <= kmax]
+
+
+def _pair_gains(data: ResidualData, site: str, rows: np.ndarray, y: np.ndarray,
+                project: Callable[[np.ndarray], np.ndarray], ks: np.ndarray) -> np.ndarray:
+    """Share of ``y @ y`` the least-squares sin/cos pair of wavenumber k explains, for each k of ``ks``."""
     yy = float(y @ y)
+    g = np.zeros(len(ks))
     if yy <= 0:
-        return None
-
-    def gain(k: float) -> float:
-        Z = project(_columns(data, [Feature("sin", site, k=k), Feature("cos", site, k=k)], rows))
-        beta, *_ = np.linalg.lstsq(Z, y, rcond=None)
-        e = y - Z @ beta
-        return 1.0 - float(e @ e) / yy
-
-    g = np.empty(len(ks))
+        return g
     for a in range(0, len(ks), 64):  # in batches: one filter call per batch of pairs
         kb = ks[a:a + 64]
         Z = project(_columns(data, [Feature(kd, site, k=float(k)) for k in kb for kd in ("sin", "cos")], rows))
@@ -772,11 +810,46 @@ def _scan_period(data: ResidualData, site: str, rows: np.ndarray, y: np.ndarray,
         ok = det > 1e-12 * np.maximum(gss * gcc, 1e-300)
         g[a:a + len(kb)] = np.where(ok, (gcc * bs ** 2 - 2 * gsc * bs * bc + gss * bc ** 2)
                                     / np.where(ok, det, 1.0), 0.0) / yy
+    return g
+
+
+def _scan_period(data: ResidualData, site: str, rows: np.ndarray, y: np.ndarray,
+                 project: Callable[[np.ndarray], np.ndarray]) -> float | None:
+    """Wavenumber k (rad per unit of q) of the sin/cos pair that explains most of the residual,
+    scanned over :func:`_scan_range` spaced so that neighbours drift by an eighth of a period
+    over the stroke, then refined; None when the best explains less than ``SCAN_MIN_SHARE``, or,
+    on a revolute joint, when it lies within ``INTEGER_SNAP`` (1 %) of an integer order of the
+    library (which then stands: a scanned 10.03 per revolution is the 10th harmonic). Otherwise
+    the scanned pair competes with the integer harmonics in the same selection."""
+    rng = _scan_range(data, site, rows)
+    if rng is None:
+        return None
+    kmin, kmax, integers = rng
+    q = data.sites[site][0]
+    span = float(np.ptp(q[rows]))
+    dk = math.pi / (4.0 * span)
+    ks = np.arange(kmin, kmax, dk)[:800]
+    yy = float(y @ y)
+    if yy <= 0 or not len(ks):
+        return None
+
+    def gain(k: float) -> float:
+        Z = project(_columns(data, [Feature("sin", site, k=k), Feature("cos", site, k=k)], rows))
+        beta, *_ = np.linalg.lstsq(Z, y, rcond=None)
+        e = y - Z @ beta
+        return 1.0 - float(e @ e) / yy
+
+    g = _pair_gains(data, site, rows, y, project, ks)
     j = int(np.argmax(g))
-    res = minimize_scalar(lambda k: -gain(k), bounds=(ks[j] - dk, ks[j] + dk), method="bounded",
+    lo, hi = max(ks[j] - dk, 0.5 * kmin), ks[j] + dk
+    res = minimize_scalar(lambda k: -gain(k), bounds=(lo, hi), method="bounded",
                           options={"xatol": 1e-4 * dk})
     k_best, g_best = (float(res.x), -float(res.fun)) if -res.fun > g[j] else (float(ks[j]), float(g[j]))
-    return k_best if g_best >= SCAN_MIN_SHARE else None
+    if g_best < SCAN_MIN_SHARE:
+        return None
+    if any(abs(k_best - h) < INTEGER_SNAP * h for h in integers):
+        return None  # the integer harmonic of the library stands (a scanned 10.0003 is the 10th)
+    return k_best
 
 
 def _nuisance(family: ModelFamily, rec: Recording, data: ResidualData, free) -> list[np.ndarray]:
@@ -842,9 +915,8 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
         project = lambda Z: Z - Q @ (Q.T @ Z)  # noqa: E731
         y = project(y)
         X = project(X)
-    for site, rot in data.rotary.items():  # a position-periodic law of unknown period (prismatic axis)
-        if rot or data.family == "shoulder":
-            continue
+    scanned: dict[tuple[str, float], str] = {}  # (site, k) of a scanned sin/cos pair -> how it was found
+    for site in data.sites:  # a position-periodic law of unknown period (prismatic axis, revolute joint)
         k = _scan_period(data, site, rows, y, project)
         if k is not None:
             extra = [Feature("sin", site, k=k), Feature("cos", site, k=k)]
@@ -852,7 +924,7 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
             raw_scale = np.concatenate([raw_scale, np.sqrt(np.mean(Xe ** 2, axis=0))])
             X = np.column_stack([X, project(Xe)])
             feats = feats + extra
-            notes.append(f"{site}: a position period of {2 * math.pi / k:.5g} found by a scan of the residual")
+            scanned[(site, k)] = "a scan of the residual"
     scale = np.sqrt(np.mean(X ** 2, axis=0))
     # a feature the model's own free parameters already span (its projected norm below
     # DUPLICATE_SHARE of its own) is that model effect again, not a new term
@@ -882,13 +954,13 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
     groups = [tuple(g) for g in pair.values()]
     fit = sparse_fit(Xs, y, folds, guard, max_terms, groups)
     # a periodic law under a stronger one: scan again what the selected law leaves, once
-    for site, rot in data.rotary.items():
-        if rot or data.family == "shoulder" or not fit.support:
+    for site in data.sites:
+        if not fit.support or _scan_range(data, site, rows) is None:
             continue
         e = y - Xs[:, fit.support] @ fit.coef
         k = _scan_period(data, site, rows, e, project)
         have = [f.k for f in feats if f.site == site and f.kind == "sin"]
-        if k is None or any(abs(k - h) < 0.01 * h for h in have):
+        if k is None or any(abs(k - h) < INTEGER_SNAP * h for h in have):
             continue
         extra = [Feature("sin", site, k=k), Feature("cos", site, k=k)]
         Xe = project(_columns(data, extra, rows))
@@ -900,10 +972,13 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
         X = np.column_stack([X, Xe])
         scale = np.concatenate([scale, se_])
         Xs = X / scale
-        notes.append(f"{site}: a position period of {2 * math.pi / k:.5g} found by a scan of the residual "
-                     f"the first law left")
+        scanned[(site, k)] = "a scan of the residual the first law left"
         fit = sparse_fit(Xs, y, folds, guard, max_terms, groups)
     S = fit.support
+    for (site, k), how in scanned.items():  # said of the scanned pairs the law keeps
+        if any(feats[i].site == site and feats[i].kind == "sin" and feats[i].k == k for i in S):
+            per = (f" ({k:.5g} per revolution)" if data.rotary.get(site, False) else "")
+            notes.append(f"{site}: a position period of {2 * math.pi / k:.5g} {data.units[site][1]}{per} found by {how}")
     rss0 = float(y @ y)
     cv0 = float(fit.cv_curve[0])
     cvk = float(fit.cv_curve[fit.chosen])
@@ -948,10 +1023,52 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
         verdict = ("nothing significant to propose: " +
                    (f"the best law ({fit.chosen} term(s)) gains {100 * gain:.1f} % held out, improving "
                     f"{improved} of {n_inf} informative folds" if S else "no feature improves the held-out folds"))
+    # what the proposed law leaves (no law: the residual itself), against the noise floor, by the
+    # diagnosis' own rule ("unexplained residual")
+    left = e if (S and significant) else y
+    rms_ratio, typ_ratio = _floor_ratios(data, rows, left)
+    above = [c for c in rms_ratio if typ_ratio[c] >= UNEXPLAINED_FACTOR
+             or (rms_ratio[c] >= UNEXPLAINED_FACTOR and typ_ratio[c] >= AT_FLOOR_FACTOR)]
+    warning = ""
+    if above:
+        worst = max(above, key=lambda c: rms_ratio[c])
+        at = (f"{rms_ratio[worst]:.3g} x the noise floor on {worst} (typical {TYPICAL_WINDOW_S:g} s window "
+              f"{typ_ratio[worst]:.3g} x"
+              + (f"; also {', '.join(f'{c} {rms_ratio[c]:.3g} x' for c in above if c != worst)}" if len(above) > 1
+                 else "") + ")")
+        if significant:
+            warning = (f"the proposed law leaves the residual at {at}: it is incomplete; what it leaves is not in "
+                       f"the feature library (see shoulder-analyze diagnose and its clues): take the law as part "
+                       f"of the missing physics, not all of it")
+        else:
+            warning = (f"no law proposed and the residual stays at {at}: what the model misses is not in the "
+                       f"feature library (see shoulder-analyze diagnose and its clues)")
     return Suggestion(data.family, data.channels, terms if significant else [], significant, explained, gain,
                       N_FOLDS, n_inf, improved, p, int(len(rows)), before, after if significant else before,
                       data.floor, [float(x) for x in fit.cv_curve / cv0] if cv0 > 0 else [], notes, conv,
-                      verdict)
+                      verdict, rms_ratio, typ_ratio, bool(above), warning)
+
+
+def _floor_ratios(data: ResidualData, rows: np.ndarray, left: np.ndarray) -> tuple[dict[str, float], dict[str, float]]:
+    """Per channel with a known noise floor: the RMS of ``left`` (channels stacked on ``rows``)
+    and the median over ``TYPICAL_WINDOW_S`` blocks of time of its per-block RMS (the typical
+    window, as the diagnosis computes it in a mode without re-set windows), each over the floor."""
+    n = len(rows)
+    h = max(1, int(round(TYPICAL_WINDOW_S / data.dt))) if data.dt > 0 else max(1, n)
+    blk = rows // h
+    cnt = np.bincount(blk)
+    rms_ratio: dict[str, float] = {}
+    typ_ratio: dict[str, float] = {}
+    for i, c in enumerate(data.channels):
+        fl = data.floor.get(c)
+        if fl is None or not math.isfinite(fl) or fl <= 0 or n == 0:
+            continue
+        ec = np.asarray(left[i * n:(i + 1) * n], dtype=float)
+        ss = np.bincount(blk, weights=ec ** 2, minlength=len(cnt))
+        per = np.sqrt(ss[cnt > 0] / cnt[cnt > 0])
+        rms_ratio[c] = float(np.sqrt(np.mean(ec ** 2))) / fl
+        typ_ratio[c] = float(np.median(per)) / fl
+    return rms_ratio, typ_ratio
 
 
 # ============================================================================ the effect file ==
@@ -982,6 +1099,7 @@ def effect_source(sug: Suggestion, name: str = "suggested_law") -> str:
     head = (f'"""Suggested by shoulder-analyze suggest ({sug.family}): a sparse law fitted to the residual\n'
             f'generalised force, held-out gain {100 * sug.heldout_gain:.1f} % ({sug.improved_folds} of {sug.informative_folds} folds),\n'
             f'in-sample explained fraction {100 * sug.explained_fraction:.1f} %.\n\n'
+            + (textwrap.fill(f"WARNING: {sug.warning}.", 100) + "\n\n" if sug.warning else "") +
             f'{sug.convention}:\n{law}\n\n'
             f'q, v, u: the site\'s angle or position, its rate and the torque it transmits. Each coefficient\n'
             f'is a fit parameter (default the proposed value, neutral 0, bounds symmetric about 0).\n"""\n')
@@ -1060,8 +1178,13 @@ def print_suggestion(sug: Suggestion) -> None:
                   f"{100 * t.explained:.1f} %")
     for ch in sug.residual_rms:
         fl = sug.noise_floor.get(ch)
+        rr, tr = sug.floor_ratio_after.get(ch), sug.typical_ratio_after.get(ch)
         print(f"  {ch}: residual RMS {sug.residual_rms[ch]:.4g} -> {sug.residual_rms_after[ch]:.4g}"
-              + (f" (noise floor estimate {fl:.3g})" if fl else ""))
+              + (f" (noise floor estimate {fl:.3g}" if fl else "")
+              + (f"; left {rr:.3g} x the floor, typical {TYPICAL_WINDOW_S:g} s window {tr:.3g} x" if fl and rr is not None
+                 else "") + (")" if fl else ""))
+    if sug.warning:
+        print(f"  WARNING: {sug.warning}")
     for n in sug.notes:
         print(f"  note: {n}")
 
