@@ -156,7 +156,11 @@ def _fit_base(fam: ModelFamily, rec: Recording, mode: str, args) -> tuple[ModelF
 def _print_params(params: list[dict], indent: str = "    ") -> None:
     for p in params:
         lo, hi = p["ci95"]
-        print(f"{indent}{p['effect']}.{p['name']} = {p['value']:.5g} {p['unit']}  (95 % CI {lo:.5g} .. {hi:.5g})")
+        src = p.get("ci95_source", "")
+        ls = p.get("ci95_least_squares") or [lo, hi]
+        tag = (f"; jackknife over {p.get('jackknife_folds')} time folds, least squares {ls[0]:.5g} .. {ls[1]:.5g}"
+               if src.startswith("jackknife") else f"; {src}" if src and src != "least squares" else "")
+        print(f"{indent}{p['effect']}.{p['name']} = {p['value']:.5g} {p['unit']}  (95 % CI {lo:.5g} .. {hi:.5g}{tag})")
 
 
 def _print_metrics(label: str, cmp: dict) -> None:

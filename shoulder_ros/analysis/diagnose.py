@@ -30,7 +30,8 @@ and every candidate have the same free parameters but the candidate's: the effec
 
 Checks before an effect is called found (each gives a note and a flag): its parameters are
 identifiable (the Jacobian block of its parameters after projecting out the others is not
-rank-deficient, and the principal parameter's 95 % interval is narrower than its value); no
+rank-deficient, and the principal parameter's least-squares 95 % interval is narrower than its
+value; the reported interval, the wider of it and the time-fold jackknife one, only adds a note); no
 fitted value lies at a bound of the fit or outside its plausible range (``plausibility.py``);
 no scored channel gets clearly worse (its sum of squares up by more than ``WORSE_CHANNEL``, 10 %,
 and by more than 10 % of the fit's total gain: a trade between channels), and no channel within
@@ -65,7 +66,8 @@ import numpy as np
 
 from shoulder_ros.analysis.compare import compare_mode, default_mode
 from shoulder_ros.analysis.family import ModelFamily, Recording
-from shoulder_ros.analysis.identify import (Z95, FitResult, ParamEstimate, Scorer, _dx_du, fit_effects, fit_overrides,
+from shoulder_ros.analysis.identify import (CI_PLATEAU, Z95, FitResult, ParamEstimate, Scorer, _dx_du, fit_effects,
+                                            fit_overrides, fold_layout,
                                             free_parameters, held_fixed, linear_screen, projected_condition,
                                             refine_screened, screen_parameter)
 from shoulder_ros.analysis.parallel import in_background, map_tasks
@@ -93,6 +95,10 @@ def significance_rule(min_fraction: float, alpha: float, floor_factor: float,
             "trust_region_standard_errors": TRUST_SE, "ambiguity_ratio": AMBIGUITY_RATIO,
             "worse_channel_limit": WORSE_CHANNEL, "floor_factor": floor_factor,
             "unexplained_factor": unexplained_factor,
+            "parameter_interval": "95 %: value +- the wider of the least-squares half-width (1.96 standard errors, "
+                                  "N_eff-scaled) and the delete-a-group jackknife half-width over the time folds "
+                                  "(t_0.975,g-1 sqrt((g-1)/g sum (theta_i - mean)^2)); identifiability and the "
+                                  "held-out step's trust region use the least-squares one",
             "verdicts": {NO_MISSING: f"every channel's residual RMS <= {floor_factor:g} x its noise floor, or no "
                                      f"candidate passes and every channel is below {unexplained_factor:g} x",
                          "missing: <effect>": "held-out gain >= min_heldout_gain, sign test p <= alpha, "
@@ -220,10 +226,7 @@ class _Folds:
     """The blocked cross-validation's folds for one scorer (shared by the base and every candidate)."""
 
     def __init__(self, scorer: Scorer) -> None:
-        windowed = scorer.mode == "short_horizon"
-        self.ids = fold_ids(scorer.sample_index, scorer.blocks if windowed else None, N_FOLDS)
-        self.order = scorer.sample_index
-        self.guard = scorer.horizon_samples
+        self.ids, self.order, self.guard = fold_layout(scorer)  # the folds of identify's jackknife too
 
     def cv(self, fit: FitResult) -> CvResult:
         return blocked_cv(fit.residual, fit.jacobian_u, fit.u_hat, self.ids, self.order, self.guard,
@@ -231,13 +234,13 @@ class _Folds:
 
 
 def _trust_u(fit: FitResult) -> np.ndarray | None:
-    """``TRUST_SE`` standard errors of each free parameter of ``fit`` in the bound-mapped
-    coordinate (inf where the interval is unbounded)."""
+    """``TRUST_SE`` standard errors (least squares) of each free parameter of ``fit`` in the
+    bound-mapped coordinate (inf where the interval is unbounded)."""
     if not fit.params:
         return None
     out = []
     for p, (_e, spec) in zip(fit.params, fit.free):
-        se_x = 0.5 * (p.ci_high - p.ci_low) / Z95
+        se_x = p.ls_half_width / Z95  # the least-squares standard error (not the reported interval)
         out.append(TRUST_SE * se_x / _dx_du(p.value, spec) if math.isfinite(se_x) else math.inf)
     return np.array(out)
 
@@ -507,6 +510,7 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
         spec = next(sp for e, sp in fit.free if e == name)
         lo_p, hi_p = plateau
         principal.ci_low, principal.ci_high = lo_p, (spec.upper if hi_p >= spec.upper else hi_p)
+        principal.ci_source, principal.ci_note = CI_PLATEAU, "the screened error is flat over this interval"
         notes.append(f"{principal.name} not determined by this recording: values in "
                      f"[{principal.ci_low:.4g}, {principal.ci_high:.4g}] fit equally (no influence there); "
                      f"the effect itself is significant; excitation that would reveal the value: "
@@ -518,14 +522,21 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
         notes.append(f"cannot be identified from this recording (its parameters' Jacobian is rank-deficient "
                      f"or collinear with the model's, condition {cond_own:.3g}); excitation that would "
                      f"reveal it: {info.reveal or 'unknown'}")
-    elif passes and not principal.relative_ci <= 1.0:
+    elif passes and not principal.ls_relative_ci <= 1.0:
         cand.identifiable = False
         notes.append(f"cannot be identified from this recording (95 % CI of {principal.name} wider than "
                      f"the estimate); excitation that would reveal it: {info.reveal or 'unknown'}")
     elif passes:
-        wide = [p.name for p in own[1:] if p.relative_ci > 1.0]
+        wide = [p.name for p in own[1:] if p.ls_relative_ci > 1.0]
         if wide:
             notes.append(f"secondary parameter(s) {', '.join(wide)} poorly determined (95 % CI wider than the value)")
+    # identifiability above is the least-squares (local information) rule the verdicts were
+    # validated with; a value that moves more than itself between time folds is said, not judged
+    if passes and principal is not None and plateau is None:
+        unstable = [p.name for p in own if p.ls_relative_ci <= 1.0 < p.relative_ci]
+        if unstable:
+            notes.append(f"{', '.join(unstable)}: 95 % interval over the time folds (jackknife) wider than the "
+                         f"value: the value moves that much between stretches of the recording")
     # a parameter of the base model already at a bound or implausible before this candidate is the
     # base model's problem (something is still missing), not this candidate's
     neutral = _neutral(lib, {e for e, _ in fit.free})

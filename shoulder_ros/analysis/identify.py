@@ -7,9 +7,17 @@ Each free parameter is mapped to u in [0, 1] (linearly between its bounds, or in
 ``ParamSpec.log_scale``) and ``scipy.optimize.least_squares`` (trf, 2-point finite-difference
 Jacobian, small ``max_nfev``) solves the bounded problem, so a fit costs a few dozen predictions.
 
-Confidence intervals: cov = s^2 (J^T J)^-1 (N / N_eff), with J the Jacobian in physical units,
-s^2 = RSS / (N - k) and N_eff the effective sample size of the residual (metrics.effective_sample_size),
-so autocorrelated residuals do not shrink the intervals; 95 % interval = value +- 1.96 sqrt(cov_ii).
+Confidence intervals: the least-squares one, cov = s^2 (J^T J)^-1 (N / N_eff), with J the Jacobian
+in physical units, s^2 = RSS / (N - k) and N_eff the effective sample size of the residual
+(metrics.effective_sample_size); 95 % interval = value +- 1.96 sqrt(cov_ii). It assumes the residual
+is noise: a model bias at the floor's level, correlated over seconds, makes it far too narrow (a
+cable stiffness read 3.0255e5 +- 0.0001e5 N, 0.9 % off the truth). So each parameter is also
+re-estimated on the ``N_FOLDS`` blocked cross-validation folds (significance.fold_estimates_u: one
+Gauss-Newton step leaving out a contiguous time fold and a guard band) and the delete-a-group
+jackknife half-width t_{0.975, g-1} sqrt((g-1)/g sum_i (theta_i - mean)^2) is formed over the g
+folds; the reported interval (``ci_low``, ``ci_high``) is value +- the wider of the two half-widths
+(both are kept: ``ci_ls``, ``ci_jackknife``, ``ci_source``). The trust region of the diagnosis'
+held-out step and its identifiability rule use the least-squares half-width (``ls_half_width``).
 BIC = N_eff ln(RSS / N) + k ln(N_eff) (k = number of free parameters).
 """
 from __future__ import annotations
@@ -28,10 +36,11 @@ from shoulder_ros.analysis.family import EffectValues, ModelFamily, ParamSpec, R
 from shoulder_ros.analysis.metrics import effective_sample_size
 from shoulder_ros.analysis.parallel import limit_blas
 from shoulder_ros.analysis.data_check import unscored_mask
+from shoulder_ros.analysis.significance import N_FOLDS, fold_estimates_u, fold_ids, jackknife_half_width
 
 __all__ = ["Scorer", "ParamEstimate", "FitResult", "fit_effects", "free_parameters", "held_fixed", "fit_overrides",
            "bic", "screen_parameter", "linear_screen", "projected_condition",
-           "refine_screened", "SCREEN_GRID_U", "SCREEN_FACTORS"]
+           "refine_screened", "fold_layout", "SCREEN_GRID_U", "SCREEN_FACTORS"]
 
 Z95 = 1.959963984540054
 
@@ -166,14 +175,33 @@ class Scorer:
         return {c: np.where(self.masks[c], self.targets[c] - pred[c], np.nan) for c in self.channels}
 
 
+def fold_layout(scorer: Scorer) -> tuple[np.ndarray, np.ndarray, int]:
+    """(fold id of each residual element, its sample index, guard band in samples) of the blocked
+    cross-validation on ``scorer`` (short_horizon: whole re-set windows per fold)."""
+    windowed = scorer.mode == "short_horizon"
+    ids = fold_ids(scorer.sample_index, scorer.blocks if windowed else None, N_FOLDS)
+    return ids, scorer.sample_index, scorer.horizon_samples
+
+
 def bic(rss: float, n: int, n_eff: float, k: int) -> float:
     """BIC with an effective sample size: N_eff ln(RSS/N) + k ln(N_eff)."""
     return float(n_eff * math.log(max(rss, 1e-300) / max(n, 1)) + k * math.log(max(n_eff, 1.0)))
 
 
+CI_LS = "least squares"
+CI_JACKKNIFE = "jackknife over time folds"
+CI_PLATEAU = "plateau of the screened error"
+
+
 @dataclass
 class ParamEstimate:
-    """One fitted parameter with its 95 % confidence interval (physical units)."""
+    """One fitted parameter with its reported 95 % confidence interval (physical units).
+
+    ``ci_low``/``ci_high``: the reported interval, value +- the wider of the least-squares and
+    the time-fold jackknife half-widths (``ci_source`` says which; a plateau of the screened
+    error replaces both, see diagnose). ``ci_ls``: the least-squares interval; ``ci_jackknife``:
+    the jackknife one (None where no fold estimates exist, ``ci_note`` says why);
+    ``jackknife_folds``: the folds that re-estimated it."""
 
     effect: str
     name: str
@@ -182,20 +210,62 @@ class ParamEstimate:
     ci_high: float
     unit: str
     at_bound: bool = False
+    ci_ls: tuple[float, float] | None = None  # None: the reported interval is the least-squares one
+    ci_jackknife: tuple[float, float] | None = None
+    ci_source: str = CI_LS
+    ci_note: str = "no fold estimates (not fitted with the time folds)"
+    jackknife_folds: int = 0
 
     @property
     def half_width(self) -> float:
+        """Half-width of the reported interval."""
         return 0.5 * (self.ci_high - self.ci_low)
 
     @property
+    def ls_half_width(self) -> float:
+        """Half-width of the least-squares interval (1.96 standard errors)."""
+        lo, hi = self.ci_ls if self.ci_ls is not None else (self.ci_low, self.ci_high)
+        return 0.5 * (hi - lo)
+
+    @property
     def relative_ci(self) -> float:
-        """CI half-width / |value| (inf for a zero estimate)."""
+        """Reported CI half-width / |value| (inf for a zero estimate)."""
         return self.half_width / abs(self.value) if self.value != 0 else math.inf
 
+    @property
+    def ls_relative_ci(self) -> float:
+        """Least-squares CI half-width / |value| (inf for a zero estimate)."""
+        return self.ls_half_width / abs(self.value) if self.value != 0 else math.inf
+
+    def set_fold_interval(self, fold_values: np.ndarray) -> None:
+        """Form the jackknife interval from the leave-one-fold-out values (physical units) and
+        report the wider of it and the least-squares one."""
+        if self.ci_ls is None:
+            self.ci_ls = (self.ci_low, self.ci_high)
+        half_j, g = jackknife_half_width(fold_values)
+        self.jackknife_folds = g
+        if not math.isfinite(half_j):
+            self.ci_note = f"no jackknife interval: only {g} fold(s) re-estimated it"
+            return
+        self.ci_jackknife = (self.value - half_j, self.value + half_j)
+        half_ls = self.ls_half_width
+        wider = not half_ls >= half_j  # a NaN least-squares width loses
+        self.ci_source = CI_JACKKNIFE if wider else CI_LS
+        half = half_j if wider else half_ls
+        self.ci_low, self.ci_high = self.value - half, self.value + half
+        self.ci_note = (f"delete-a-group jackknife over {g} contiguous time folds "
+                        f"{'wider' if wider else 'narrower'} than the least-squares interval "
+                        f"({half_j / half_ls if half_ls > 0 and math.isfinite(half_ls) else math.inf:.3g}x)")
+
     def as_dict(self) -> dict:
+        def pair(p):
+            return None if p is None else [float(p[0]), float(p[1])]
         return {"effect": self.effect, "name": self.name, "value": self.value, "ci95": [self.ci_low, self.ci_high],
                 "unit": self.unit, "at_bound": self.at_bound,
-                "relative_ci": None if not math.isfinite(self.relative_ci) else self.relative_ci}
+                "relative_ci": None if not math.isfinite(self.relative_ci) else self.relative_ci,
+                "ci95_least_squares": pair(self.ci_ls) or [self.ci_low, self.ci_high],
+                "ci95_jackknife": pair(self.ci_jackknife), "ci95_source": self.ci_source,
+                "ci95_note": self.ci_note, "jackknife_folds": self.jackknife_folds}
 
 
 @dataclass
@@ -550,6 +620,12 @@ def fit_effects(family: ModelFamily, rec: Recording, mode: str,
             half = Z95 * float(sei) if math.isfinite(sei) else math.inf
             params.append(ParamEstimate(name, spec.name, float(xi), float(xi - half), float(xi + half), spec.unit,
                                         bool(ui <= 1e-6 or ui >= 1 - 1e-6)))
+        # the same parameters re-estimated leaving out each contiguous time fold: the jackknife
+        ids, order, guard = fold_layout(scorer)
+        fold_u = fold_estimates_u(r, ju, u_hat, ids, order, guard)
+        for i, (p, (_e, spec)) in enumerate(zip(params, free)):
+            p.set_fold_interval(np.array([_from_u(float(u), spec) if math.isfinite(u) else math.nan
+                                          for u in fold_u[:, i]]))
     result = FitResult(fitted, params, rss, n, ne, k, bic(rss, n, ne, k), rank_def, cond,
                        scorer.evaluations - ev0, time.perf_counter() - t0, r, dead, ju, free,
                        np.asarray(u_hat, dtype=float))

@@ -41,9 +41,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import binom
+from scipy.stats import binom, t as t_dist
 
-__all__ = ["CvResult", "blocked_cv", "compare_cv", "fold_change", "fold_ids", "sign_test_p", "EXCITED", "TRUST_SE", "INFORMATIVE", "MIN_INFORMATIVE", "N_FOLDS"]
+__all__ = ["CvResult", "blocked_cv", "compare_cv", "fold_change", "fold_estimates_u", "fold_ids", "jackknife_half_width",
+           "sign_test_p", "EXCITED", "TRUST_SE", "INFORMATIVE", "MIN_INFORMATIVE", "N_FOLDS"]
 
 N_FOLDS = 8
 INFORMATIVE = 1e-3  # a fold whose held-out RSS changes by less than this share of the mean fold RSS is a tie
@@ -121,6 +122,59 @@ def blocked_cv(residual: np.ndarray, jacobian_u: np.ndarray, u_hat: np.ndarray, 
         e = r[test] + j[test] @ du
         out[f] = float(e @ e)
     return CvResult(out, float(r @ r))
+
+
+def fold_estimates_u(residual: np.ndarray, jacobian_u: np.ndarray, u_hat: np.ndarray, folds: np.ndarray,
+                     order_key: np.ndarray, guard: int, ridge: float = 1e-9) -> np.ndarray:
+    """Leave-one-fold-out re-estimates of the parameters, (K, k) in the bound-mapped coordinate u.
+
+    The same one Gauss-Newton step from the joint fit as :func:`blocked_cv` (training set: every
+    other fold minus the guard band), kept inside the bounds but *without* the ``TRUST_SE`` trust
+    region: the trust region is scaled by the least-squares interval, so clipping to it would cap
+    an interval built from these estimates at a few least-squares widths. Rows of folds with no
+    element are NaN. Used for the delete-a-group jackknife interval (``identify.fit_effects``)."""
+    r = np.asarray(residual, dtype=float)
+    j = np.asarray(jacobian_u, dtype=float).reshape(len(r), -1)
+    k = j.shape[1]
+    folds = np.asarray(folds)
+    nf = int(folds.max()) + 1 if len(folds) else 0
+    out = np.full((nf, k), np.nan)
+    if k == 0:
+        return out
+    order_key = np.asarray(order_key)
+    scale = np.linalg.norm(j, axis=0)
+    scale[scale == 0] = 1.0
+    js = j / scale
+    u_hat = np.asarray(u_hat, dtype=float)
+    for f in range(nf):
+        test = folds == f
+        if not test.any():
+            continue
+        lo, hi = order_key[test].min() - guard, order_key[test].max() + guard
+        train = ~test & ((order_key < lo) | (order_key > hi))
+        jt, rt = js[train], r[train]
+        a = jt.T @ jt
+        a[np.diag_indices_from(a)] += ridge * max(float(np.trace(a)) / k, 1e-300)
+        try:
+            step = -np.linalg.solve(a, jt.T @ rt)
+        except np.linalg.LinAlgError:
+            step = -np.linalg.lstsq(a, jt.T @ rt, rcond=None)[0]
+        out[f] = np.clip(u_hat + step / scale, 0.0, 1.0)
+    return out
+
+
+def jackknife_half_width(estimates: np.ndarray, level: float = 0.95) -> tuple[float, int]:
+    """(half-width, g) of the delete-a-group jackknife interval from the leave-one-group-out
+    ``estimates`` of one parameter (non-finite entries dropped, g the groups left):
+    var_J = (g - 1) / g * sum_i (theta_i - mean)^2, half-width t_{(1+level)/2, g-1} sqrt(var_J).
+    (nan, g) when fewer than two groups re-estimated it."""
+    x = np.asarray(estimates, dtype=float)
+    x = x[np.isfinite(x)]
+    g = int(len(x))
+    if g < 2:
+        return math.nan, g
+    var_j = (g - 1) / g * float(np.sum((x - x.mean()) ** 2))
+    return float(t_dist.ppf(0.5 + 0.5 * level, g - 1) * math.sqrt(var_j)), g
 
 
 def sign_test_p(improved: int, n: int) -> float:
