@@ -1,17 +1,22 @@
 """Parameter intervals that do not claim more than the data supports.
 
 The least-squares interval (Jacobian covariance scaled by the residual) assumes the residual is
-noise; a floor-level model bias or a residual correlated over seconds makes it far too narrow (a
-cable stiffness reported 3.0255e5 .. 3.0255e5 N, 0.9-2.4 % off the truth). The reported interval
-is the wider of it and the delete-a-group jackknife over the blocked cross-validation's time
-folds (identify.ParamEstimate.set_fold_interval, significance.fold_estimates_u).
+noise; a floor-level model bias or a residual correlated over seconds makes it too narrow. The
+reported interval is the wider of it and the delete-a-group jackknife over the blocked
+cross-validation's time folds (identify.ParamEstimate.set_fold_interval,
+significance.fold_estimates_u). The red-team's zero-width cable stiffness interval (3.0255e5 ..
+3.0255e5 N, 0.9 % off the truth) was numerical: the pseudo-inverse of J^T J in physical units
+dropped the stiffness direction (columns 1e8 apart); (c) below checks the covariance against a
+direct inverse.
 
 (a) toy linear regression with AR(1) noise: the fold estimates equal a direct leave-fold-out
     least-squares refit (one Gauss-Newton step is exact for a linear model), the jackknife
     half-width equals the formula computed by hand, and over 50 seeds the jackknife covers the
     truth while the least-squares interval does not;
 (b) the shoulder: hidden payload / cable_compliance, 6 s, 2 seeds: the reported interval is at
-    least the least-squares one, contains the truth, and the JSON states both and which is used.
+    least the least-squares one, contains the truth, and the JSON states both and which is used;
+(c) payload + cable stiffness fitted together: the least-squares half-widths equal the direct
+    inverse in the bound-mapped coordinate (the stiffness' read ~4e-13 N before the fix).
 """
 from __future__ import annotations
 
@@ -149,3 +154,27 @@ def test_shoulder_reported_interval_covers_hidden_effect(effect, param, truth_va
           f"({'covers' if lo_ls <= truth_value <= hi_ls else 'misses'}), reported {p.ci_low:.5g} .. {p.ci_high:.5g} "
           f"({jd['ci95_source']}, {jd['ci95_note']})")
 
+
+def test_least_squares_interval_survives_mixed_units():
+    """The least-squares interval of a cable stiffness (N, ~3e5) fitted beside a payload (kg):
+    their Jacobian columns in physical units differ by ~1e8, so the pseudo-inverse of the
+    unscaled J^T J (rcond 1e-15) dropped the stiffness direction and its half-width read ~4e-13 N
+    (the zero-width interval of the red-team case). It must equal the direct inverse in the
+    bound-mapped coordinate, mapped to physical units."""
+    nominal = load_model("nominal")
+    analyst = nominal.added("payload", {"payload_kg": 0.4})
+    truth = analyst.added("cable_compliance", {"axial_stiffness_n": 3.0e5})
+    rec = to_recording(run_experiment(truth, "identification", 6.0, 1))
+    d = diagnose(ShoulderFamily(analyst), rec, refit=["payload"], candidates=["cable_compliance"], with_clues=False)
+    fit = d.candidates[0].fit
+    from shoulder_ros.analysis.identify import _dx_du
+
+    s2 = fit.rss / (fit.n - fit.k) * fit.n / fit.n_eff
+    inv_u = np.linalg.inv(fit.jacobian_u.T @ fit.jacobian_u)
+    for i, (p, (_e, spec)) in enumerate(zip(fit.params, fit.free)):
+        direct = Z95 * math.sqrt(s2 * inv_u[i, i]) * _dx_du(p.value, spec)
+        assert p.ls_half_width == pytest.approx(direct, rel=1e-6), (p.name, p.ls_half_width, direct)
+        assert p.half_width >= p.ls_half_width
+    stiff = next(p for p in fit.params if p.name == "axial_stiffness_n")
+    assert stiff.ls_relative_ci > 1e-3, stiff  # ~4.5 % here, not 1e-18
+    assert stiff.ci_low <= 3.0e5 <= stiff.ci_high, stiff

@@ -9,9 +9,11 @@ Jacobian, small ``max_nfev``) solves the bounded problem, so a fit costs a few d
 
 Confidence intervals: the least-squares one, cov = s^2 (J^T J)^-1 (N / N_eff), with J the Jacobian
 in physical units, s^2 = RSS / (N - k) and N_eff the effective sample size of the residual
-(metrics.effective_sample_size); 95 % interval = value +- 1.96 sqrt(cov_ii). It assumes the residual
-is noise: a model bias at the floor's level, correlated over seconds, makes it far too narrow (a
-cable stiffness read 3.0255e5 +- 0.0001e5 N, 0.9 % off the truth). So each parameter is also
+(metrics.effective_sample_size); 95 % interval = value +- 1.96 sqrt(cov_ii), (J^T J)^-1 taken of the
+column-normalised Jacobian (a cable stiffness in N beside a payload in kg: columns 1e8 apart, and
+the pseudo-inverse of the unscaled product read the stiffness' variance as 0, the interval
+3.0255e5 .. 3.0255e5 N while it was 0.9 % off). It assumes the residual is noise: a model bias at
+the floor's level, correlated over seconds, makes it too narrow. So each parameter is also
 re-estimated on the ``N_FOLDS`` blocked cross-validation folds (significance.fold_estimates_u: one
 Gauss-Newton step leaving out a contiguous time fold and a guard band) and the delete-a-group
 jackknife half-width t_{0.975, g-1} sqrt((g-1)/g sum_i (theta_i - mean)^2) is formed over the g
@@ -601,7 +603,6 @@ def fit_effects(family: ModelFamily, rec: Recording, mode: str,
     rank_def, cond, dead = False, 1.0, []
     if k:
         x = np.array([_from_u(float(u), s) for u, (_, s) in zip(u_hat, free)])
-        jx = ju / np.array([_dx_du(xi, s) for xi, (_, s) in zip(x, free)])
         norms = np.linalg.norm(ju, axis=0)
         live = norms > 0
         dead = [f"{free[i][0]}.{free[i][1].name}" for i in np.nonzero(~live)[0]]
@@ -611,7 +612,13 @@ def fit_effects(family: ModelFamily, rec: Recording, mode: str,
         rank_def = bool(cond > 1e6)
         s2 = rss / max(n - k, 1)
         try:
-            cov = np.linalg.pinv(jx.T @ jx) * s2 * (n / max(ne, 1.0))
+            # (J_x^T J_x)^-1 = D (J_n^T J_n)^-1 D with J_n the column-normalised Jacobian and D =
+            # diag(dx/du / |J_u col|): the pseudo-inverse of the unscaled J_x^T J_x drops the
+            # direction of a parameter whose unit makes its column 1e-10 x another's (a cable
+            # stiffness in N beside a viscous friction in N m s/rad: its variance read exactly 0)
+            d = np.array([_dx_du(xi, s) for xi, (_, s) in zip(x, free)]) / np.where(live, norms, 1.0)
+            jn = ju / np.where(live, norms, 1.0)
+            cov = d[:, None] * np.linalg.pinv(jn.T @ jn) * d[None, :] * s2 * (n / max(ne, 1.0))
             se = np.sqrt(np.clip(np.diag(cov), 0.0, None))
         except np.linalg.LinAlgError:
             se = np.full(k, math.inf)
