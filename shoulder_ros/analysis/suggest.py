@@ -17,6 +17,17 @@ Residual (what the model misses, per scored sample, parallel-filtered like the i
   transmission (J^-T, 1/18 (1, +-1) for the ratio of 9, :mod:`shoulder_ros.model.kinematics`).
   The map is taken from the model per sample, not assumed. e is the torque *acting on the plant*
   (the convention of :meth:`Effect.generalized_torque`; a friction law comes out negative).
+- shoulder, the method's own error subtracted: the same residual of the model's own *twin* of the
+  recording (:func:`_twin_recording`: the model stepped under the recording's applied torque, its
+  zero-order-held steps and limits kept, plus the force the data need beyond what the twin's
+  first pass leaves, held on the measured motion by a 1 Hz link PD, perfect sensors) is subtracted
+  sample by sample. A perfect model leaves a systematic residual with this method where the
+  torque changes fast: the held torque acts half a sample before the centred differences see it
+  (-dt/2 d(LP u)/dt), 20-30x the noise floor on an identification recording at the +-2 N m
+  limit, where it read as a positive ("negative damping") viscous law on nominal data. The
+  twin's residual RMS is reported per channel (``method_error_rms``, with ``method_floor`` the
+  larger of it and the noise floor: what a perfect model's residual would be without the twin).
+  Cost: two passes of a 1 kHz simulation and of the residual, about 1.5 s for 12 s of data.
 - single axis: the recorded force (band-filtered) minus the model's inverse-dynamics prediction:
   the force the actuator supplies against effects the model lacks (the convention of
   :meth:`AxisEffect.force`), N or N m; standstill samples are left out as in the family.
@@ -237,7 +248,7 @@ def _dilate(mask: np.ndarray, w: int) -> np.ndarray:
     return np.convolve(mask.astype(float), np.ones(2 * w + 1), mode="same") > 0
 
 
-def _shoulder_residual(family: Any, rec: Recording) -> ResidualData:
+def _shoulder_residual(family: Any, rec: Recording, still: np.ndarray | None = None) -> ResidualData:
     from shoulder_ros.analysis.data_check import check_recording, standstill_mask
     from shoulder_ros.model import layout as L
     from shoulder_ros.model.integrator import derivative_kernel
@@ -321,13 +332,17 @@ def _shoulder_residual(family: Any, rec: Recording) -> ResidualData:
         r[:, ok] = e[ok].T
     guard = int(round(2.0 / (fc * dt)))
     # the whole mechanism or one motor at rest: held by static friction, its torque is not a law of the rate
-    chk = check_recording(rec) if not isinstance((rec.meta or {}).get("check"), dict) else None
-    still = chk.standstill.copy() if chk is not None else standstill_mask(rec)
-    for mo in MOTORS:
-        c = f"joint_states/{mo}/position"
-        still = still | (chk.standstill_by_channel.get(c, np.zeros(n, bool)) if chk is not None
-                         else standstill_mask(rec, c))
-    still = _dilate(still, int(round(0.5 / (fc * dt))))
+    given_still = still is not None
+    if still is None:
+        chk = check_recording(rec) if not isinstance((rec.meta or {}).get("check"), dict) else None
+        still = chk.standstill.copy() if chk is not None else standstill_mask(rec)
+        for mo in MOTORS:
+            c = f"joint_states/{mo}/position"
+            still = still | (chk.standstill_by_channel.get(c, np.zeros(n, bool)) if chk is not None
+                             else standstill_mask(rec, c))
+        still = _dilate(still, int(round(0.5 / (fc * dt))))
+    else:  # given (a twin: the recording's unscored samples)
+        still = np.asarray(still, dtype=bool).copy()
     if still.any():
         r[:, still] = np.nan
         notes.append(f"{still.sum() * dt:.2f} s of standstill of the mechanism or of a motor (and half a filter "
@@ -353,12 +368,130 @@ def _shoulder_residual(family: Any, rec: Recording) -> ResidualData:
     units = {s: ("N m", "rad", "rad/s") for s in list(sites) + ["motors"]}
     floor = {}
     for j, mo in enumerate(MOTORS):
+        if given_still:  # a twin: perfect sensors, its floor is not asked
+            break
         try:
             floor[mo] = float(fam.noise_floor(rec, f"motor_driver/applied/{mo}/effort"))
         except Exception:  # noqa: BLE001 - informative only
             pass
     return ResidualData("shoulder", list(MOTORS), r, sites, maps, lp, units, dt, guard,
                         {s: True for s in sites}, notes, floor)
+
+
+TWIN_BANDWIDTH_HZ = 1.0  # the twin's tracking loop (link PD): far below the residual's band (id_filter_hz)
+
+
+def _twin_recording(family: Any, rec: Recording, correction: np.ndarray | None = None,
+                    bandwidth_hz: float = TWIN_BANDWIDTH_HZ) -> Recording:
+    """The model's own twin of a shoulder recording (a :class:`Recording` with its channels).
+
+    The family's plant (the full model: flexible, drive, user torques) is stepped at the
+    recording's samples (:class:`shoulder_ros.model.plant.PlantStream`) from the state the family
+    measures at the first sample (:meth:`ShoulderFamily._state_at`), under the recording's applied
+    torque (zero-order held, its steps and limits kept) plus ``correction`` (N x 2, N m: the
+    band-limited residual, so that the twin gets the torque the model needs for the measured
+    motion) plus a weak link PD (``bandwidth_hz``, critically damped on the link's inertia at the
+    start) towards the measured positions low-passed like the inverse dynamics': the drift of
+    an open-loop simulation (initial rate, noise, a missing force integrated twice) is held off
+    without re-sets, whose jumps the inverse dynamics would read as spikes. The twin's applied
+    torque is that sum and its positions the plant's (true, no quantisation, no noise; the
+    family's sensor delay is applied as an input delay, as the family predicts): the twin is
+    exactly the model's with perfect sensors, so its inverse-dynamics residual is the method's
+    own systematic error on this input and motion (the half-sample lag of a zero-order-held torque
+    against centred differences, the filters' edges and limits, the rigid counterpart of a flexible
+    model), not noise."""
+    from shoulder_ros.analysis.shoulder_family import input_channel
+    from shoulder_ros.model import layout as L
+
+    m = family._meas(rec)
+    n = len(rec)
+    dt = rec.dt
+    plant = family.plant
+    u = np.asarray(m["u"], dtype=float) + (0.0 if correction is None else np.asarray(correction, dtype=float))
+    d = family._delay_s()
+    b, a = _butter_lp(dt, float(family.options["id_filter_hz"]))
+    qm = filtfilt(b, a, np.column_stack([m["p"], m["y"]]), axis=0)
+    vm = np.gradient(qm, dt, axis=0)
+    ratio = 9.0
+    # link inertia (pitch, yaw) at the start: the rigid plant's response to a unit link torque
+    x = np.asarray(family._state_at(m, 0), dtype=float)
+    from shoulder_ros.model.integrator import derivative_kernel
+
+    U0 = plant.input_rows(np.zeros((1, 2)), True)[0]
+    rigid = _rigid_family(family).plant
+    xr = rigid.rest_state(float(m["p"][0]), float(m["y"][0]), 0.0, 0.0)
+    f0 = derivative_kernel(xr, U0, rigid.P, rigid.tab, rigid.flexible)[2:4]
+    inert = []
+    for j, col in enumerate((L.U_EXT_PITCH, L.U_EXT_YAW)):
+        U2 = U0.copy()
+        U2[col] += 1.0
+        acc = derivative_kernel(xr, U2, rigid.P, rigid.tab, rigid.flexible)[2:4] - f0
+        inert.append(1.0 / max(abs(float(acc[j])), 1e-9))
+    w = 2 * math.pi * float(bandwidth_hz)
+    kp = np.array([i * w * w for i in inert])
+    kd = np.array([2.0 * i * w for i in inert])
+    st = plant.stream(dt)
+    pos = np.empty((n, 4))
+    app = np.empty((n, 2))
+    kq = [L.Y_INDEX[f"{j}/position"] for j in ("shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left")]
+    kv = [L.Y_INDEX["shoulder_pitch/velocity"], L.Y_INDEX["shoulder_yaw/velocity"]]
+    hold = max(0, int(round(d / dt)))
+    frac = d / dt - hold if d > 0 else 0.0
+    for k in range(n):
+        y = st.outputs(x)
+        pos[k] = y[kq]
+        tl = kp * (qm[k] - y[kq[:2]]) + kd * (vm[k] - y[kv])  # link PD (pitch, yaw), N m
+        app[k, 0] = u[k, 0] + (tl[0] + tl[1]) / (2 * ratio)
+        app[k, 1] = u[k, 1] + (tl[0] - tl[1]) / (2 * ratio)
+        # the input delay d: the torque applied over this sample is the one of t_k - d
+        j0 = k - hold
+        ua = app[max(j0, 0)] if frac == 0.0 or j0 - 1 < 0 else (1 - frac) * app[j0] + frac * app[j0 - 1]
+        x = st.step(x, float(ua[0]), float(ua[1]), True, float(rec.t[k]))
+    ch = dict(rec.channels)
+    for i, mo in enumerate(MOTORS):
+        ch[input_channel(mo)] = app[:, i].copy()
+    for i, j in enumerate(("shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left")):
+        c = f"joint_states/{j}/position"
+        if c in ch or j.startswith("motor"):
+            ch[c] = pos[:, i].copy()
+    meta = {k: v for k, v in (rec.meta or {}).items() if k != "check"}
+    return Recording(rec.t.copy(), ch, source=f"twin:{rec.source}", meta=meta)
+
+
+def _rigid_family(family: Any) -> Any:
+    """The rigid counterpart of a shoulder family (cable and drive effects left out), as the
+    residual uses."""
+    from shoulder_ros.analysis.shoulder_family import ShoulderFamily
+
+    cfg = family.cfg
+    if not (cfg.flexible or cfg.electrical):
+        return family
+    drop = {"cable_compliance", "cable_slack", "cable_stiffness_nonlinear", "motor_electrical"}
+    return ShoulderFamily(cfg.with_effects({k: v for k, v in cfg.effects.items() if k not in drop}), family.options)
+
+
+def _twin_residual(family: Any, rec: Recording, data: ResidualData) -> np.ndarray:
+    """(C, N) the inverse-dynamics residual the model's own twin (:func:`_twin_recording`, driven
+    by the recording's input plus ``data``'s residual, bridged across its unscored samples) leaves,
+    NaN where ``data`` is not scored."""
+    still = ~np.isfinite(data.r).all(axis=0)
+
+    def bridged(r: np.ndarray) -> np.ndarray:  # (N, C), linear across the unscored samples
+        idx = np.arange(r.shape[1])
+        out = np.zeros((r.shape[1], r.shape[0]))
+        for c in range(r.shape[0]):
+            ok = np.isfinite(r[c])
+            if ok.sum() > 1:
+                out[:, c] = np.interp(idx, idx[ok], r[c, ok])
+        return out
+
+    # pass 1: the recording's input alone gives the method's error to first order (it follows the
+    # input's derivative); pass 2 adds what the data need beyond it (the missing force), so the
+    # twin follows the measured motion. The data's residual itself is not fed back: its method
+    # error part would shift the twin's input by the half sample whose effect is measured
+    rt0 = _shoulder_residual(family, _twin_recording(family, rec), still=still).r
+    twin = _twin_recording(family, rec, bridged(data.r - rt0))
+    return _shoulder_residual(family, twin, still=still).r
 
 
 def _axis_residual(family: Any, rec: Recording) -> ResidualData:
@@ -691,6 +824,11 @@ class Suggestion:
     typical_ratio_after: dict[str, float] = field(default_factory=dict)
     incomplete: bool = False
     warning: str = ""
+    # shoulder: RMS of the residual the model's own twin leaves (the method's systematic error on
+    # this input, subtracted from the residual before the selection) and the method floor, the
+    # larger of it and the noise floor: what a perfect model's residual would be without the twin
+    method_error_rms: dict[str, float] = field(default_factory=dict)
+    method_floor: dict[str, float] = field(default_factory=dict)
 
     def law_text(self) -> str:
         """The law, one line per site: ``site: tau = c1 f1 + c2 f2 ...`` with units."""
@@ -714,13 +852,17 @@ class Suggestion:
                 "cv_curve": self.cv_curve, "notes": self.notes,
                 "floor_ratio_after": self.floor_ratio_after, "typical_ratio_after": self.typical_ratio_after,
                 "incomplete": self.incomplete, "warning": self.warning or None,
+                "method_error_rms": self.method_error_rms, "method_floor": self.method_floor,
                 "rule": {"selection": "greedy forward selection on standardised features, size by blocked "
                                       "cross-validation (one-standard-error rule)", "folds": N_FOLDS,
                          "min_heldout_gain": MIN_GAIN, "sign_test_alpha": ALPHA, "max_terms": MAX_TERMS,
                          "incomplete": f"what the law leaves (no law: the residual) has a channel whose typical "
                                        f"{TYPICAL_WINDOW_S:g} s window is >= {UNEXPLAINED_FACTOR:g} x its noise floor, "
                                        f"or whose RMS is and whose typical window is >= {AT_FLOOR_FACTOR:g} x (the "
-                                       f"diagnosis' 'unexplained residual' rule)"}}
+                                       f"diagnosis' 'unexplained residual' rule)",
+                         "method_floor": "shoulder: the residual of the model's own twin of the recording (the "
+                                         "method's error on this input) is subtracted before the selection and "
+                                         "the floor ratios; method_floor = max(noise floor, its RMS)"}}
 
 
 def _refine_stribeck(data: ResidualData, feats: list[Feature], S: list[int], rows: np.ndarray,
@@ -896,6 +1038,24 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
                      f"sensitivities are projected out of the regression), so refit them with the law (--fit)")
     data = residual_data(family, rec)
     notes += data.notes
+    method_error: dict[str, float] = {}
+    if data.family == "shoulder":  # what a perfect model leaves with this method: subtracted
+        say("suggest: simulating the model's own twin of the recording")
+        rt = _twin_residual(family, rec, data)
+        ok = np.all(np.isfinite(rt), axis=0) & data.valid
+        lost = int(data.valid.sum() - ok.sum())
+        method_error = {c: float(np.sqrt(np.mean(rt[i, ok] ** 2))) if ok.any() else math.nan
+                        for i, c in enumerate(data.channels)}
+        data.r = data.r - rt
+        worst = max(method_error, key=lambda c: method_error[c])
+        fl = data.floor.get(worst)
+        notes.append(f"the model's own twin (the model stepped under this recording's torque plus the force the data "
+                     f"need beyond it, held on the measured motion by a {TWIN_BANDWIDTH_HZ:g} Hz link PD, perfect "
+                     f"sensors) leaves an inverse-dynamics residual of "
+                     f"{method_error[worst]:.3g} N m RMS on {worst}"
+                     + (f" ({method_error[worst] / fl:.3g} x the noise floor)" if fl else "")
+                     + f": the method's own error on this input, subtracted sample by sample before the selection"
+                     + (f" ({lost * data.dt:.2f} s not scored in the twin)" if lost else ""))
     nuisance = _nuisance(family, rec, data, base_fit.free) if fit_base else []
     valid = data.valid
     for col in nuisance:
@@ -1046,7 +1206,9 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
     return Suggestion(data.family, data.channels, terms if significant else [], significant, explained, gain,
                       N_FOLDS, n_inf, improved, p, int(len(rows)), before, after if significant else before,
                       data.floor, [float(x) for x in fit.cv_curve / cv0] if cv0 > 0 else [], notes, conv,
-                      verdict, rms_ratio, typ_ratio, bool(above), warning)
+                      verdict, rms_ratio, typ_ratio, bool(above), warning, method_error,
+                      {c: max(float(data.floor.get(c, 0.0) or 0.0), method_error.get(c, 0.0))
+                       for c in data.channels if c in data.floor or c in method_error})
 
 
 def _floor_ratios(data: ResidualData, rows: np.ndarray, left: np.ndarray) -> tuple[dict[str, float], dict[str, float]]:
@@ -1183,6 +1345,10 @@ def print_suggestion(sug: Suggestion) -> None:
               + (f" (noise floor estimate {fl:.3g}" if fl else "")
               + (f"; left {rr:.3g} x the floor, typical {TYPICAL_WINDOW_S:g} s window {tr:.3g} x" if fl and rr is not None
                  else "") + (")" if fl else ""))
+        me, mf = sug.method_error_rms.get(ch), sug.method_floor.get(ch)
+        if me is not None and mf:
+            print(f"    method floor {mf:.3g} (the model's own twin leaves {me:.3g} RMS with this method"
+                  + (f", {me / fl:.3g} x the noise floor" if fl else "") + "; subtracted: the figures above are beyond it)")
     if sug.warning:
         print(f"  WARNING: {sug.warning}")
     for n in sug.notes:
