@@ -390,7 +390,7 @@ def _twin_recording(family: Any, rec: Recording, correction: np.ndarray | None =
     measures at the first sample (:meth:`ShoulderFamily._state_at`), under the recording's applied
     torque (zero-order held, its steps and limits kept) plus ``correction`` (N x 2, N m: the
     band-limited residual, so that the twin gets the torque the model needs for the measured
-    motion) plus a weak link PD (``bandwidth_hz``, critically damped on the link's inertia at the
+    motion; held at its mid-sample value, as a force that acts continuously) plus a weak link PD (``bandwidth_hz``, critically damped on the link's inertia at the
     start) towards the measured positions low-passed like the inverse dynamics': the drift of
     an open-loop simulation (initial rate, noise, a missing force integrated twice) is held off
     without re-sets, whose jumps the inverse dynamics would read as spikes. The twin's applied
@@ -407,7 +407,12 @@ def _twin_recording(family: Any, rec: Recording, correction: np.ndarray | None =
     n = len(rec)
     dt = rec.dt
     plant = family.plant
-    u = np.asarray(m["u"], dtype=float) + (0.0 if correction is None else np.asarray(correction, dtype=float))
+    u = np.asarray(m["u"], dtype=float)
+    if correction is not None:
+        # a missing force acts continuously, not held: held over [t_k, t_k+1) at its value of
+        # t_k + dt/2 it has no half-sample lag (to second order), as in the data
+        c = np.asarray(correction, dtype=float)
+        u = u + np.column_stack([np.interp(rec.t + 0.5 * dt, rec.t, c[:, j]) for j in range(c.shape[1])])
     d = family._delay_s()
     b, a = _butter_lp(dt, float(family.options["id_filter_hz"]))
     qm = filtfilt(b, a, np.column_stack([m["p"], m["y"]]), axis=0)
