@@ -1051,6 +1051,8 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
         lost = int(data.valid.sum() - ok.sum())
         method_error = {c: float(np.sqrt(np.mean(rt[i, ok] ** 2))) if ok.any() else math.nan
                         for i, c in enumerate(data.channels)}
+        raw_ss = float(np.sum(data.r[:, ok] ** 2))
+        share = math.sqrt(float(np.sum(rt[:, ok] ** 2)) / raw_ss) if raw_ss > 0 else 0.0
         data.r = data.r - rt
         worst = max(method_error, key=lambda c: method_error[c])
         fl = data.floor.get(worst)
@@ -1059,7 +1061,8 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
                      f"sensors) leaves an inverse-dynamics residual of "
                      f"{method_error[worst]:.3g} N m RMS on {worst}"
                      + (f" ({method_error[worst] / fl:.3g} x the noise floor)" if fl else "")
-                     + f": the method's own error on this input, subtracted sample by sample before the selection"
+                     + f": the method's own error on this input (an RMS {100 * share:.3g} % of the residual's), "
+                     f"subtracted sample by sample before the selection"
                      + (f" ({lost * data.dt:.2f} s not scored in the twin)" if lost else ""))
     nuisance = _nuisance(family, rec, data, base_fit.free) if fit_base else []
     valid = data.valid
