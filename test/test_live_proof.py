@@ -63,6 +63,13 @@ report was lost, but the improved model ended 'unexplained residual': the plant 
 every second (979 in all) and the measured current matched the reported input one period later on
 only 92.6 % of the samples (98.9-99.98 % in the passing runs), a misalignment the check does not
 flag. So: one process passes; separate processes pass 3 of 4 payload-or-nominal runs at FIFO 50.
+
+That misalignment was the bag reader's: joint_states skips of 1-4 samples (under the 5-period stall
+rule) were interpolated and scored, 11.8 % of the rows of a loaded multi-process bag; on the measured
+rows the current one period later matched the device's report on 99.996 %. Now they are measurement
+holes (io/bag_io._skipped_samples, test_measurement_holes.py). Whole file at 20:55-20:59 and, on the
+session's final tree, 22:01-22:05: 4 passed each (payload 0.70003 / 0.69986 kg and 0.69997 /
+0.69998 kg, separate processes / one process; nominal 'no significant missing effect' in all).
 """
 from __future__ import annotations
 
