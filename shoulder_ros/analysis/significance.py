@@ -81,23 +81,13 @@ def fold_ids(order_key: np.ndarray, block: np.ndarray | None, n_folds: int = N_F
     return unit_fold[inv]
 
 
-def blocked_cv(residual: np.ndarray, jacobian_u: np.ndarray, u_hat: np.ndarray, folds: np.ndarray,
-               order_key: np.ndarray, guard: int, ridge: float = 1e-9,
-               max_step_u: np.ndarray | None = None) -> CvResult:
-    """Approximate leave-one-fold-out residuals of a fitted model (see the module docstring).
-
-    ``residual``: the normalised residual vector at the fit (length n); ``jacobian_u``: d residual /
-    d u (n x k) at the fit, u the bound-mapped parameters in [0, 1]; ``u_hat`` (k,) the fit;
-    ``folds``: fold id of each element; ``order_key``: sample index of each element (time);
-    ``guard``: samples left out of the training set on each side of the held-out fold."""
-    r = np.asarray(residual, dtype=float)
-    j = np.asarray(jacobian_u, dtype=float).reshape(len(r), -1)
+def _fold_steps(r: np.ndarray, j: np.ndarray, folds: np.ndarray, order_key: np.ndarray, guard: int,
+                ridge: float):
+    """For each non-empty fold f: (f, its test mask, the Gauss-Newton step in u from the joint fit
+    on the other folds minus ``guard`` samples either side, ridge-regularised, unclipped). ``j``
+    has k >= 1 columns; the normal equations are solved on the column-normalised Jacobian."""
     k = j.shape[1]
     nf = int(folds.max()) + 1 if len(folds) else 0
-    out = np.zeros(nf)
-    if k == 0:
-        np.add.at(out, folds, r ** 2)
-        return CvResult(out, float(r @ r))
     order_key = np.asarray(order_key)
     scale = np.linalg.norm(j, axis=0)
     scale[scale == 0] = 1.0
@@ -115,7 +105,27 @@ def blocked_cv(residual: np.ndarray, jacobian_u: np.ndarray, u_hat: np.ndarray, 
             step = -np.linalg.solve(a, jt.T @ rt)
         except np.linalg.LinAlgError:
             step = -np.linalg.lstsq(a, jt.T @ rt, rcond=None)[0]
-        du = step / scale
+        yield f, test, step / scale
+
+
+def blocked_cv(residual: np.ndarray, jacobian_u: np.ndarray, u_hat: np.ndarray, folds: np.ndarray,
+               order_key: np.ndarray, guard: int, ridge: float = 1e-9,
+               max_step_u: np.ndarray | None = None) -> CvResult:
+    """Approximate leave-one-fold-out residuals of a fitted model (see the module docstring).
+
+    ``residual``: the normalised residual vector at the fit (length n); ``jacobian_u``: d residual /
+    d u (n x k) at the fit, u the bound-mapped parameters in [0, 1]; ``u_hat`` (k,) the fit;
+    ``folds``: fold id of each element; ``order_key``: sample index of each element (time);
+    ``guard``: samples left out of the training set on each side of the held-out fold."""
+    r = np.asarray(residual, dtype=float)
+    j = np.asarray(jacobian_u, dtype=float).reshape(len(r), -1)
+    k = j.shape[1]
+    nf = int(folds.max()) + 1 if len(folds) else 0
+    out = np.zeros(nf)
+    if k == 0:
+        np.add.at(out, folds, r ** 2)
+        return CvResult(out, float(r @ r))
+    for f, test, du in _fold_steps(r, j, folds, order_key, guard, ridge):
         if max_step_u is not None:  # the linearisation is trusted within a few standard errors
             du = np.clip(du, -max_step_u, max_step_u)
         du = np.clip(u_hat + du, 0.0, 1.0) - u_hat  # stay inside the bounds
@@ -141,25 +151,9 @@ def fold_estimates_u(residual: np.ndarray, jacobian_u: np.ndarray, u_hat: np.nda
     out = np.full((nf, k), np.nan)
     if k == 0:
         return out
-    order_key = np.asarray(order_key)
-    scale = np.linalg.norm(j, axis=0)
-    scale[scale == 0] = 1.0
-    js = j / scale
     u_hat = np.asarray(u_hat, dtype=float)
-    for f in range(nf):
-        test = folds == f
-        if not test.any():
-            continue
-        lo, hi = order_key[test].min() - guard, order_key[test].max() + guard
-        train = ~test & ((order_key < lo) | (order_key > hi))
-        jt, rt = js[train], r[train]
-        a = jt.T @ jt
-        a[np.diag_indices_from(a)] += ridge * max(float(np.trace(a)) / k, 1e-300)
-        try:
-            step = -np.linalg.solve(a, jt.T @ rt)
-        except np.linalg.LinAlgError:
-            step = -np.linalg.lstsq(a, jt.T @ rt, rcond=None)[0]
-        out[f] = np.clip(u_hat + step / scale, 0.0, 1.0)
+    for f, _test, du in _fold_steps(r, j, folds, order_key, guard, ridge):
+        out[f] = np.clip(u_hat + du, 0.0, 1.0)
     return out
 
 
