@@ -371,7 +371,12 @@ class ShoulderFamily:
         for c in self.output_channels(rec, mode):
             v = np.asarray(rec.channels[c], float)
             if c.endswith("/effort") and mode == "inverse_dynamics":
-                v = self._lowpass(rec, v, float(self.options["id_filter_hz"]))
+                # the applied torque is held over each period and the motion's (zero-phase) second
+                # difference at t_k weighs the periods before and after t_k equally: the torque the
+                # measured motion answers at t_k is the mean of the set-points held either side of it
+                # (a perfect model otherwise leaves -dt/2 d(LP u)/dt, 24-25x the floor where the
+                # command switches at its limits: helper-25's twin in analysis/suggest.py)
+                v = self._lowpass(rec, np.concatenate([v[:1], 0.5 * (v[1:] + v[:-1])]), float(self.options["id_filter_hz"]))
             elif c.endswith("/effort"):  # applied + low-passed (measured - applied)
                 ua = self._effort_baseline(rec)[:, MOTORS.index(c.split("/")[1])]
                 d = _bridge(v - ua, hole)
