@@ -55,7 +55,7 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.signal import butter, filtfilt, savgol_coeffs, savgol_filter
 
-from shoulder_ros.analysis.data_check import unscored_mask
+from shoulder_ros.analysis.data_check import _runs, unscored_mask
 from shoulder_ros.analysis.family import MODES, AxisSignals, ClueSignals, EffectInfo, EffectValues, Recording
 from shoulder_ros.analysis.single_axis import dilate_mask, filter_support_samples
 from shoulder_ros.io.bag_io import STAMP_GAP_PERIODS
@@ -115,13 +115,19 @@ def _bridge(x: np.ndarray, hole: np.ndarray | None) -> np.ndarray:
 
 def _long_runs(mask: np.ndarray, longer_than: int) -> np.ndarray:
     """The runs of ``mask`` (consecutive True rows) longer than ``longer_than`` rows; the rest False."""
-    m = np.asarray(mask, dtype=bool)
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], m.view(np.int8), [0]))))
-    out = np.zeros_like(m)
-    for a, b in zip(edges[::2], edges[1::2]):
+    out = np.zeros(len(mask), dtype=bool)
+    for a, b in _runs(mask):
         if b - a > longer_than:
             out[a:b] = True
     return out
+
+
+def _second_difference_spread(e: np.ndarray) -> float:
+    """Robust spread (median absolute deviation) of the second differences of the finite samples
+    of ``e``: small when ``e`` is the sensor's noise alone, larger when it still carries a
+    set-point's steps (how the drive's current alignment is decided); 0 for fewer than 3."""
+    d2 = np.diff(e[np.isfinite(e)], 2)
+    return float(np.median(np.abs(d2 - np.median(d2)))) if len(d2) else 0.0
 
 
 @functools.lru_cache(maxsize=32)
@@ -666,8 +672,7 @@ class ShoulderFamily:
             meas = np.asarray(rec.channels[c], float)
             ua = np.asarray(rec.channels[input_channel(mo)], float)
             for lag, e in enumerate((meas - ua, meas[1:] - ua[:-1])):
-                d2 = np.diff(e[np.isfinite(e)], 2)
-                score[lag] += float(np.median(np.abs(d2 - np.median(d2)))) if len(d2) else 0.0
+                score[lag] += _second_difference_spread(e)
         return self._cache.put(rec, ("effort_lag",), int(score[1] < score[0]))
 
     def _sensed_setpoint(self, rec: Recording, delay_s: float = 0.0) -> np.ndarray:
@@ -761,9 +766,7 @@ class ShoulderFamily:
                 continue
             meas = np.asarray(rec.channels[c], float)
             for lag, cand in enumerate(cands):
-                e = meas - cand[:, j]
-                d2 = np.diff(e[np.isfinite(e)], 2)
-                score[lag] += float(np.median(np.abs(d2 - np.median(d2)))) if len(d2) else 0.0
+                score[lag] += _second_difference_spread(meas - cand[:, j])
         return int(score[1] < score[0])
 
     def current_noise_nm(self, rec: Recording) -> float:

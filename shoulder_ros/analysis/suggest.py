@@ -481,13 +481,14 @@ def _twin_residual(family: Any, rec: Recording, data: ResidualData) -> np.ndarra
     NaN where ``data`` is not scored."""
     still = ~np.isfinite(data.r).all(axis=0)
 
+    from shoulder_ros.analysis.shoulder_family import _bridge
+
     def bridged(r: np.ndarray) -> np.ndarray:  # (N, C), linear across the unscored samples
-        idx = np.arange(r.shape[1])
         out = np.zeros((r.shape[1], r.shape[0]))
         for c in range(r.shape[0]):
             ok = np.isfinite(r[c])
             if ok.sum() > 1:
-                out[:, c] = np.interp(idx, idx[ok], r[c, ok])
+                out[:, c] = _bridge(r[c], ~ok)
         return out
 
     # pass 1: the recording's input alone gives the method's error to first order (it follows the
