@@ -43,7 +43,9 @@ for a single axis, nearly the family's sign(v)):
   the site's rate range, refined after selection (one-dimensional least squares per term);
 - ``sin(k q)``/``cos(k q)``: harmonics of a motor angle (k = 1..12 per motor revolution) and of a
   joint angle (k = 1..24 per link revolution; single rotary axis 1..24); a prismatic axis's
-  period is scanned (:func:`_scan_period`) and the best sin/cos pair added when it explains 2 %;
+  period is scanned (:func:`_scan_period`, up to the ripple the band passes on half the samples) and
+  the best sin/cos pair added when it explains more than the scan's best pair would of noise
+  (:func:`scan_threshold`, 5 % false alarms, at least 2 %);
   so is a revolute joint's (or rotary axis's) whose stroke is less than a revolution (its angle
   can carry a ripple of any period: 7.5 per revolution is found as such, not as orders 7 and 8),
   over the orders of the integer harmonics, the scanned pair dropped when within 1 %
@@ -910,14 +912,19 @@ def _refine_stribeck(data: ResidualData, feats: list[Feature], S: list[int], row
 
 
 SCAN_MIN_SHARE = 0.02  # a scanned period must explain this share of the residual to enter the library
+SCAN_ALPHA = 0.05  # false-alarm probability of the period scan on a residual of noise (scan_threshold)
 INTEGER_SNAP = 0.01  # a scanned order within this share of an integer harmonic of the library is that harmonic
 
 
 def _scan_range(data: ResidualData, site: str, rows: np.ndarray) -> tuple[float, float, list[float]] | None:
     """(k_min, k_max, integer orders) of the period scan at ``site``, None where no scan is made.
 
-    A prismatic axis: from two periods over the stroke up to the highest wavenumber the band
-    filter passes at the typical speed (95th percentile |v|), no integer orders. A revolute joint
+    A prismatic axis: from two periods over the stroke up to the wavenumber whose ripple the band
+    filter (cut-off fc) still passes on half the scored samples: k_max = 2 pi fc / median |v| (a
+    ripple of wavenumber k is at |v| k / 2 pi Hz, so in band where |v| < 2 pi fc / k); no integer
+    orders. (The limit was 2 pi (fc/2) / the 95th percentile |v|, the ripple in band on nearly
+    every sample: a 7.3 mm screw ripple of a stage moving at 0.06 m/s median, 0.18 m/s p95, was
+    outside the scan, 17.6 mm at the most, though in band on 90 % of the samples.) A revolute joint
     (or single rotary axis) whose stroke is less than a revolution: its angle can carry a ripple
     of any period, so the scan covers the range of the integer harmonics of the library (from
     half a period over the stroke, at least 1 per revolution, up to ``LINK_HARMONICS`` and the
@@ -926,11 +933,11 @@ def _scan_range(data: ResidualData, site: str, rows: np.ndarray) -> tuple[float,
     angle repeats every revolution)."""
     q, v, _u = data.sites[site]
     span = float(np.ptp(q[rows]))
-    v95 = float(np.percentile(np.abs(v[rows]), 95))
-    if span <= 0 or v95 <= 0:
+    v50 = float(np.median(np.abs(v[rows])))
+    if span <= 0 or v50 <= 0:
         return None
     fc = 2.0 / (data.guard * data.dt)  # the band filter's cut-off (guard = two filter lengths)
-    k_filter = 2 * math.pi * 0.5 * fc / v95
+    k_filter = 2 * math.pi * fc / v50
     if not data.rotary.get(site, False):
         return 4.0 * math.pi / span, k_filter, []
     if site in MOTORS or span >= 2 * math.pi:
@@ -961,11 +968,28 @@ def _pair_gains(data: ResidualData, site: str, rows: np.ndarray, y: np.ndarray,
     return g
 
 
+def scan_threshold(data: ResidualData, rows: np.ndarray, kmin: float, kmax: float, span: float,
+                   alpha: float = SCAN_ALPHA) -> float:
+    """Least share of the residual the best scanned sin/cos pair must explain to enter the library:
+    ``SCAN_MIN_SHARE``, or what the best of the scan's pairs explains of pure noise with
+    probability ``alpha``, whichever is larger. On white residual in band the share one pair
+    explains is chi^2_2 / N_eff (exponential, mean 2 / N_eff; N_eff = scored samples x 2 fc dt,
+    the independent samples of the band); pairs further apart than the scan's resolution 2 pi /
+    stroke are nearly independent, M = (k_max - k_min) stroke / 2 pi of them, so
+    P(max share > x) ~ M exp(-x N_eff / 2) and x = 2 ln(M / alpha) / N_eff. The pair is chosen
+    on every sample, before the cross-validation, which does not see that choice: the scan itself
+    must hold the false-alarm rate."""
+    fc = 2.0 / (data.guard * data.dt)
+    n_eff = max(len(rows) * 2.0 * fc * data.dt, 1.0)
+    m = max((kmax - kmin) * span / (2 * math.pi), 1.0)
+    return max(SCAN_MIN_SHARE, 2.0 * math.log(m / alpha) / n_eff)
+
+
 def _scan_period(data: ResidualData, site: str, rows: np.ndarray, y: np.ndarray,
                  project: Callable[[np.ndarray], np.ndarray]) -> float | None:
     """Wavenumber k (rad per unit of q) of the sin/cos pair that explains most of the residual,
     scanned over :func:`_scan_range` spaced so that neighbours drift by an eighth of a period
-    over the stroke, then refined; None when the best explains less than ``SCAN_MIN_SHARE``, or,
+    over the stroke, then refined; None when the best explains less than :func:`scan_threshold`, or,
     on a revolute joint, when it lies within ``INTEGER_SNAP`` (1 %) of an integer order of the
     library (which then stands: a scanned 10.03 per revolution is the 10th harmonic). Otherwise
     the scanned pair competes with the integer harmonics in the same selection."""
@@ -993,7 +1017,7 @@ def _scan_period(data: ResidualData, site: str, rows: np.ndarray, y: np.ndarray,
     res = minimize_scalar(lambda k: -gain(k), bounds=(lo, hi), method="bounded",
                           options={"xatol": 1e-4 * dk})
     k_best, g_best = (float(res.x), -float(res.fun)) if -res.fun > g[j] else (float(ks[j]), float(g[j]))
-    if g_best < SCAN_MIN_SHARE:
+    if g_best < scan_threshold(data, rows, float(ks[0]), float(ks[-1]), span):
         return None
     if any(abs(k_best - h) < INTEGER_SNAP * h for h in integers):
         return None  # the integer harmonic of the library stands (a scanned 10.0003 is the 10th)
