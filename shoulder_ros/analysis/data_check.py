@@ -37,6 +37,11 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
 - **NaN/inf** in a channel the model uses (its inputs and outputs; every channel without a
   model): those rows are cut; a channel with no finite value at all is dropped when the model does
   not need it (an empty link-torque field), refused when it does.
+- **Constant** (``constant_channel``): a channel the model needs whose finite values are all one
+  number (a disconnected sensor, a column of the wrong signal, a stuck logger) is refused: a
+  measured force or position is never exactly constant while anything is identified from it. A
+  mechanism at rest over the whole recording (every position channel within its standstill band
+  throughout, ``no_motion``) is refused too: no sample is scored.
 - **Seams** (two runs joined): position is continuous and velocity bounded, so a step must agree
   with its neighbours: r_k = dq_k - (dq_{k-1} + dq_{k+1}) / 2 is a jump's size at a position jump
   and half the velocity change x T at a velocity jump, and of order a T^2 (plus quantisation and
@@ -781,6 +786,11 @@ class _Checker:
                 self.drop.append(c)  # not looked at again (the error refuses the recording)
                 continue
             bad = ~np.isfinite(x)
+            fin = x[~bad]
+            if c in self.required and len(fin) >= 3 and float(np.ptp(fin)) == 0.0:
+                self.add("constant_channel", "error", c, f"all {len(fin)} finite values are {fin[0]:.6g}: a constant "
+                         "column carries nothing to identify (a disconnected sensor, a wrong column, a stuck logger?)",
+                         int(np.flatnonzero(~bad)[0]))
             if not bad.any():
                 continue
             used = c in self.used
@@ -903,6 +913,10 @@ class _Checker:
         if not masks:
             return np.zeros(self.n, dtype=bool)
         out = np.logical_and.reduce(masks)
+        if self.n and out.all() and not any(f.code == "constant_channel" for f in self.findings):
+            self.add("no_motion", "error", "position", f"the mechanism is at rest over the whole recording (every "
+                     f"position channel within its standstill band, {self.n * self.T:.3g} s): no sample moves, so "
+                     "nothing can be scored or identified", 0)
         segs = _runs(out)
         single = [(c, m) for c, m in self.standstill_by_channel.items() if m.any()]
         if segs or (len(masks) > 1 and single):
