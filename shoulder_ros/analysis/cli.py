@@ -231,7 +231,7 @@ def _print_diagnosis(d) -> None:
         print("  held fixed: " + "; ".join(f"{h['effect']}.{h['name']} = {h['value']:.4g} {h['unit']} ({h['why']})"
                                           for h in d.held))
     for n in d.notes:
-        if "noise floor" in n or "not scored" in n:
+        if "noise floor" in n or "not scored" in n or "cannot be separated" in n:
             print(f"  {n}")
     _print_clues(getattr(d, "clues", None) or {})
 
@@ -312,6 +312,9 @@ def cmd_improve(args) -> int:
         _print_params(s["params"], indent="    ")
         _print_clues(s.get("clues") or {}, indent="    ")
     print(f"final verdict: {out['verdict']}")
+    for n in res.diagnoses[-1].notes if res.diagnoses else ():
+        if "cannot be separated" in n:  # what the recording cannot tell apart (a family's scoring note)
+            print(f"  note: {n}")
     if "validation" in out:
         for ch, m in out["validation"]["metrics"]["channels"].items():
             print(f"validation ({args.validate}): {ch}: nrmse {m['nrmse']:.4f} rel.err {100 * m['relative_error']:.2f} %")

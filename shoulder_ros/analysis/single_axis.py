@@ -536,17 +536,53 @@ class SingleAxisFamily:
                     f"law cannot be told from a smooth position dependence here"]
         return []
 
+    def one_direction_note(self, rec: Recording) -> str:
+        """A note when the axis moves in one direction only: sign(q') is then the same constant as
+        an offset on (nearly) every moving sample, so an offset, a Coulomb friction and a gravity
+        of a vertical prismatic axis are one regressor and no fit can split them; whichever of
+        them the model holds carries their sum. Judged on the moving samples (outside standstill
+        zones and the edges): the other direction counts as present when its samples amount to
+        at least one independent sample of the band (n_other x 2 f_c dt >= 1); fewer carry no
+        information on the split. Empty when both directions are present."""
+        kin = self.kinematics(rec)
+        n = len(rec)
+        edge = int(round(float(self.options["edge_s"]) / rec.dt))
+        moving = ~kin["stuck_zone"]
+        if edge > 0:
+            moving[:edge] = False
+            moving[-edge:] = False
+        v = kin["v_l"][moving]
+        if len(v) == 0:
+            return ""
+        pos, neg = int(np.count_nonzero(v > 0)), int(np.count_nonzero(v < 0))
+        fc = min(float(self.options["id_filter_hz"]), 0.45 / rec.dt)
+        if min(pos, neg) * 2.0 * fc * rec.dt >= 1.0 or n == 0:
+            return ""
+        way = "positive" if pos >= neg else "negative"
+        held = [e for e in ("offset", "coulomb_friction", "directional_coulomb_friction") if e in self._effects]
+        if self.options.get("gravity_form") == "prismatic" and "gravity" in self._effects:
+            held.append("gravity")
+        return (f"the axis moves in the {way} direction only ({max(pos, neg)} of {len(v)} moving samples, "
+                f"{min(pos, neg)} the other way): an offset and a Coulomb friction Fc sign(q') are the same "
+                f"constant here and cannot be separated; the model's "
+                f"{' / '.join(held) if held else 'offset'} value is their sum (offset + Fc"
+                f"{' + weight' if 'gravity' in held else ''}), not either alone. Moves in both directions "
+                f"separate them")
+
     def scoring_notes(self, rec: Recording, mode: str) -> list[str]:
-        """What the scoring leaves out and why (standstill samples in inverse dynamics)."""
+        """What the scoring leaves out and why (standstill samples in inverse dynamics), and what
+        the recording cannot separate (:meth:`one_direction_note`)."""
+        one_way = self.one_direction_note(rec)
+        out = [one_way] if one_way else []
         if mode != "inverse_dynamics" or self.options.get("score_standstill", False):
-            return []
+            return out
         kin = self.kinematics(rec)
         stuck = kin["stuck"]
         if not stuck.any():
-            return []
+            return out
         runs = int(np.count_nonzero(np.diff(stuck.astype(int)) == 1) + int(stuck[0]))
         extra = float((kin["stuck_zone"] & ~stuck).sum() * rec.dt)
-        return [f"{stuck.sum() * rec.dt:.2f} s of standstill in {runs} span(s) not scored: the axis is held by "
+        return out + [f"{stuck.sum() * rec.dt:.2f} s of standstill in {runs} span(s) not scored: the axis is held by "
                 f"static friction there, so the force is not determined by any friction law of the velocity; "
                 f"nor {extra:.2f} s next to them, where the band-filtered force is made of the held force "
                 f"(the filter kernel's {FILTER_SUPPORT_MASS:.0%} half-width) (options.score_standstill: true "

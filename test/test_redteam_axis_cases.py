@@ -1,0 +1,69 @@
+"""Red team (single axis, round 2): single-axis truths the library was not built from, made by
+realistic.py's independent Karnopp simulator (or its core, ``_run_axis``, for a drive dead time
+and a time-varying law), seeds and magnitudes off the other tests' and off any grid. Each case
+checks the verdict class the analysis must give (the right effect with the truth in its
+interval, or an honest "unexplained residual" / "cannot be separated"), never a confident wrong.
+
+Fix guarded here: a one-direction run (open-loop steps, the velocity never reverses) fitted the
+offset as 9.59 N (95 % CI 9.56 .. 9.62) for a truth offset 1.9 N + Coulomb 7.7 N with "no
+significant missing effect" and no word that the two are one regressor there; the single-axis
+family now notes it (scoring_notes -> every diagnosis' notes, printed by ``improve``/``diagnose``).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import realistic as R
+from shoulder_ros.analysis.cli import main
+from shoulder_ros.analysis.diagnose import NO_MISSING, UNEXPLAINED, improve
+from shoulder_ros.analysis.single_axis import SingleAxisFamily
+from shoulder_ros.io.bag_io import write_csv
+from shoulder_ros.io.recording import Recording
+
+START = {"inertia": {"mass_or_inertia": 50.0}, "offset": {"offset": 0.0}}
+PRIS = {"gravity_form": "prismatic"}
+SEPARATE = "cannot be separated"
+
+
+def _params(res) -> dict:
+    return {(p["effect"], p["name"]): p for p in res.steps[-1]["params"]}
+
+
+def _inside(p: dict, truth: float) -> bool:
+    lo, hi = p["ci95"]
+    return lo <= truth <= hi
+
+
+# -- one direction: offset and Coulomb friction are one regressor ------------------------------
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_one_direction_run_says_offset_and_coulomb_cannot_be_separated(direction):
+    law = R.truth_law(mass=33.0, viscous=97.0, coulomb=7.7, offset=1.9 * direction)
+    rec = R.open_loop_steps(law, 10.0, seed=79, direction=direction)
+    res = improve(SingleAxisFamily(START, options=PRIS), rec, fit_base=True)
+    p = _params(res)
+    # the fitted offset is the sum (what the data hold), and the analysis says so
+    assert p[("offset", "offset")]["value"] == pytest.approx(direction * (7.7 + 1.9), rel=0.03)
+    notes = [n for n in res.diagnoses[-1].notes if SEPARATE in n]
+    assert len(notes) == 1, res.diagnoses[-1].notes
+    assert ("positive" if direction > 0 else "negative") in notes[0]
+
+
+def test_both_directions_carry_no_such_note():
+    law = R.truth_law(mass=33.0, viscous=97.0, coulomb=7.7, offset=1.9)
+    rec = R.pd_servo(law, 10.0, seed=79)
+    fam = SingleAxisFamily(START, options=PRIS)
+    assert not [n for n in fam.scoring_notes(rec, "inverse_dynamics") if SEPARATE in n]
+
+
+def test_one_direction_note_printed_by_improve(tmp_path, capsys):
+    law = R.truth_law(mass=33.0, viscous=97.0, coulomb=7.7, offset=1.9)
+    p = write_csv(R.open_loop_steps(law, 6.0, seed=97), tmp_path / "oneway.csv")
+    m = tmp_path / "m.yaml"
+    m.write_text("model: single_axis\noptions: {gravity_form: prismatic}\neffects:\n"
+                 "  inertia: {mass_or_inertia: 50.0}\n  offset: {offset: 0.0}\n")
+    assert main(["improve", str(p), "--model", str(m), "--fit", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "note: the axis moves in the positive direction only" in out and SEPARATE in out
