@@ -39,7 +39,17 @@ def test_initial_error_verdict_and_final_error(run):
     assert 0.15 <= e0 <= 0.21
     assert 0.035 <= e1 <= 0.065
     assert [s["effect"] for s in res.steps] == [None, "coulomb_friction"]
-    assert res.diagnoses[-1].verdict == "no significant missing effect"
+    # what the published model leaves (1.9 N RMS) is 40x the current-sensor floor (0.047 N, the
+    # effort's content above 4x the band); measured from the band's edge the floor read 1.1 N (the
+    # PD loop's own force content just above the band) and this said "no significant missing
+    # effect" at 1.7x. A smooth position dependence is left: the library's only position law
+    # (axis_cogging at its default period, more than the stroke) gains 29 % held out but cannot be
+    # called found. Honest answer: unexplained
+    final = res.diagnoses[-1]
+    assert final.verdict == "unexplained residual"
+    assert final.floor_ratio[CH] > 10.0
+    cog = next(c for c in final.candidates if c.effect == "axis_cogging")
+    assert cog.heldout_gain > 0.1 and not cog.found
 
 
 def test_parameters_near_published(run):

@@ -67,3 +67,45 @@ def test_one_direction_note_printed_by_improve(tmp_path, capsys):
     assert main(["improve", str(p), "--model", str(m), "--fit", "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "note: the axis moves in the positive direction only" in out and SEPARATE in out
+
+
+# -- the effort's noise floor on a stiff servo --------------------------------------------------
+def _stiff_servo(seed: int, drag: float):
+    base = R.random_truth_law(seed, ("viscous", "coulomb", "offset")).describe()
+    law = R.truth_law(mass=base["mass_or_inertia"], viscous=base["viscous"]["Fv"], coulomb=base["coulomb"]["Fc"],
+                      offset=base["offset"]["offset"], extra=(lambda q, v: drag * v * abs(v)) if drag else None)
+    # a 40 Hz position loop (EMPS-like gains at 15 Hz elsewhere): its reaction to the encoder's
+    # quantisation puts real force content at 40-100 Hz, just above the 20 Hz band
+    return base, R.pd_servo(law, 15.0, seed=seed, bandwidth_hz=40.0, move_hz=(0.5, 2.0))
+
+
+def _true_family(base: dict) -> SingleAxisFamily:
+    return SingleAxisFamily({"inertia": {"mass_or_inertia": base["mass_or_inertia"]},
+                             "offset": {"offset": base["offset"]["offset"]},
+                             "viscous_friction": {"Fv": base["viscous"]["Fv"]},
+                             "coulomb_friction": {"Fc": base["coulomb"]["Fc"]}}, options=PRIS)
+
+
+@pytest.mark.parametrize("seed", [113, 114])
+def test_true_model_residual_is_the_noise_floor_on_a_stiff_servo(seed):
+    # independent check: the residual the truth's own model leaves is what a perfect model leaves;
+    # the floor measured from the force's content above the band read 1.9x it (0.32 vs 0.17 N)
+    base, rec = _stiff_servo(seed, 0.0)
+    fam = _true_family(base)
+    ch = R.axis_channels()[0]
+    pred = fam.predict(rec, "inverse_dynamics")[ch]
+    r = fam.targets(rec, "inverse_dynamics")[ch] - pred
+    rms = float(np.sqrt(np.nanmean(r ** 2)))
+    assert 0.7 <= rms / fam.noise_floor(rec, ch) <= 1.3, (rms, fam.noise_floor(rec, ch))
+
+
+def test_drag_left_at_five_times_the_real_noise_is_not_called_explained():
+    # v|v| drag (outside the built-in library) at 20 N s^2/m^2: the fitted library model leaves
+    # 0.89 N RMS where the truth's own model leaves 0.17 N. Before: floor 0.32 N, 2.8x, "no
+    # significant missing effect"; now 4.5x, "unexplained residual"
+    base, rec = _stiff_servo(113, 20.0)
+    start = {**START, "viscous_friction": {"Fv": 100.0}, "coulomb_friction": {"Fc": 10.0}}
+    res = improve(SingleAxisFamily(start, options=PRIS), rec, fit_base=True)
+    ratio = max(res.diagnoses[-1].floor_ratio.values())
+    assert res.verdict == UNEXPLAINED, (res.verdict, ratio)
+    assert ratio > 3.0

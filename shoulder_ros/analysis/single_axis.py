@@ -611,10 +611,24 @@ class SingleAxisFamily:
         cmds = {input_channel(self.axis): kin["F"]} if "F" in kin else {}
         return ClueSignals({self.axis: AxisSignals(kin["q"], kin["v"], bool(rotary))}, cmds)
 
+    NOISE_BAND_FACTOR = LIGHT_FACTOR  # the effort's noise is measured above this x the band's cut-off
+    NOISE_BAND_MAX_SHARE = 0.3  # ... but below 0.3 fs, leaving 0.2 fs (two fifths of the spectrum) to measure on
+
     def noise_floor(self, rec: Recording, channel: str) -> float:
         """Expected RMS residual of a perfect model: ``noise:`` from the YAML if given (keys
-        ``effort``/``position``), else the in-band share of the channel's content above the
-        filter band, assuming it is white: rms(x - lowpass x) sqrt(fc / (fs/2 - fc))."""
+        ``effort``/``position``), else the in-band share of white noise measured where the signal
+        has no content of its own.
+
+        Effort: the content above f_h = ``NOISE_BAND_FACTOR`` x the band's cut-off fc (at most
+        ``NOISE_BAND_MAX_SHARE`` fs), taken as white: rms(F - LP_fh F) sqrt(fc / (fs/2 - f_h)).
+        A position loop's own reaction to its feedback noise, its corners and steps put force
+        content just above the band (a 40 Hz servo at 40-100 Hz), which is real force, matched by
+        M q'' in band, not noise: measured from fc (as until this round) it made the floor of a
+        40 Hz PD servo 1.9x the residual of the true model (0.32 vs 0.17 N), so that a v|v| drag
+        leaving 5x the real noise read 2.8x the floor and "no significant missing effect". Above
+        4 fc (where the light kinematics filter stops) the white current-sensor noise is what
+        remains: the true model's residual reads 0.83-1.02x this floor on 15 and 40 Hz servos.
+        Position: the content above fc, white, as before (the free-run modes' scale)."""
         field = channel.rsplit("/", 1)[-1]
         if field in self.noise:
             return float(self.noise[field])
@@ -622,7 +636,13 @@ class SingleAxisFamily:
         fs = 1.0 / rec.dt
         fc = min(float(self.options["id_filter_hz"]), 0.45 * fs)
         if field == "effort" and "F" in kin:
-            hf = kin["F"] - kin["F_filt"]
+            f = np.asarray(kin["F"], dtype=float)
+            fh = min(self.NOISE_BAND_FACTOR * fc, self.NOISE_BAND_MAX_SHARE * fs)
+            if fh > fc:
+                b, a = butter(int(self.options["filter_order"]), fh / (0.5 * fs))
+                hf = f - filtfilt(b, a, f)
+                return float(np.sqrt(np.mean(hf ** 2)) * np.sqrt(fc / (0.5 * fs - fh)))
+            hf = f - kin["F_filt"]
         else:
             hf = kin["q_raw"] - kin["q"]
         return float(np.sqrt(np.mean(hf ** 2)) * np.sqrt(fc / (0.5 * fs - fc)))
