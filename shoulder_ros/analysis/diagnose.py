@@ -499,7 +499,29 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
         notes.append(f"explains {100 * frac:.1f} % in sample but only {100 * cv['gain']:.1f} % on held-out folds: "
                      f"it fits the noise or one stretch of the recording")
     principal = own[0] if own else None
-    cond_own = fit.condition_of(name)
+    # a parameter the fit left at its neutral value, at the bound where the effect is absent, is
+    # an absent part of the effect (the other motor's levels of a one-motor directional friction,
+    # a yaw damping when yaw never moves): it is held there, and the identifiability is judged on
+    # the effect's other parameters. Judged with them, a one-motor directional friction truth
+    # fitted to 0.1 % (0.01998 / 0.00599 / 0 / 0 N m, held-out gain 75 % on 7 of 7 folds) was
+    # 'cannot be identified': the absent levels' columns read 0 (the fit's finite-difference
+    # step is relative to the bound-mapped value, 1e-21 at 1e-15: condition inf), or the
+    # principal was the absent level, its interval wider than its value 4e-11 N m (left motor)
+    neutral_own = _neutral(lib, {name})
+
+    def _at_neutral(p: ParamEstimate) -> bool:
+        nv = neutral_own.get(f"{name}.{p.name}")
+        return nv is not None and (math.isclose(p.value, nv, rel_tol=1e-9, abs_tol=1e-12)
+                                   or (p.at_bound and p.bound_value == nv))
+
+    absent = [f"{name}.{p.name}" for p in own if _at_neutral(p)]
+    live_own = [p for p in own if f"{name}.{p.name}" not in absent]
+    # the effect's magnitude is determined when one of the parameters that are there is (its
+    # interval narrower than its value); the others get a note. The first parameter alone read a
+    # left-motor-only truth (0.009 / 0.017 N m, to 0.1 %) as 'not identifiable' through the
+    # right motor's 2e-5 +- 6e-4 N m
+    judged = min(live_own, key=lambda p: p.ls_relative_ci) if live_own else principal
+    cond_own = fit.condition_of(name, skip=absent) if live_own else math.inf
     if not refined and base.jacobian_u.size and fit.jacobian_u.size:
         # a screened-only fit has its own columns only: judge its collinearity with the model's
         # free parameters against the base fit's Jacobian (the same residual, nearby parameters)
@@ -522,12 +544,15 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
         notes.append(f"cannot be identified from this recording (its parameters' Jacobian is rank-deficient "
                      f"or collinear with the model's, condition {cond_own:.3g}); excitation that would "
                      f"reveal it: {info.reveal or 'unknown'}")
-    elif passes and not principal.ls_relative_ci <= 1.0:
+    elif passes and not judged.ls_relative_ci <= 1.0:
         cand.identifiable = False
-        notes.append(f"cannot be identified from this recording (95 % CI of {principal.name} wider than "
+        notes.append(f"cannot be identified from this recording (95 % CI of {judged.name} wider than "
                      f"the estimate); excitation that would reveal it: {info.reveal or 'unknown'}")
     elif passes:
-        wide = [p.name for p in own[1:] if p.ls_relative_ci > 1.0]
+        if absent:
+            notes.append(f"{', '.join(a.split('.', 1)[1] for a in absent)} at the neutral value, the bound where "
+                         f"that part of the effect is absent (or not excited): held there")
+        wide = [p.name for p in live_own if p is not judged and p.ls_relative_ci > 1.0]
         if wide:
             notes.append(f"secondary parameter(s) {', '.join(wide)} poorly determined (95 % CI wider than the value)")
     # identifiability above is the least-squares (local information) rule the verdicts were

@@ -212,6 +212,7 @@ class ParamEstimate:
     ci_high: float
     unit: str
     at_bound: bool = False
+    bound_value: float | None = None  # the bound (physical units) the fit sits at, when at_bound
     ci_ls: tuple[float, float] | None = None  # None: the reported interval is the least-squares one
     ci_jackknife: tuple[float, float] | None = None
     ci_source: str = CI_LS
@@ -294,13 +295,14 @@ class FitResult:
     def values(self) -> EffectValues:
         return self.family.effects()
 
-    def condition_of(self, effect: str) -> float:
+    def condition_of(self, effect: str, skip: Sequence[str] = ()) -> float:
         """Identifiability of ``effect``'s parameters: 1 / (smallest singular value of their
         column-normalised Jacobian block after projecting out every other free parameter's
         columns). Large when the effect's parameters are collinear with each other or with the
         other free parameters; a poorly determined *other* parameter does not count against it.
-        inf when one of its parameters has no influence."""
-        cols = [i for i, (e, _) in enumerate(self.free) if e == effect]
+        inf when one of its parameters has no influence. ``skip``: "effect.param" names of own
+        parameters left out (absent parts of the effect, see diagnose)."""
+        cols = [i for i, (e, sp) in enumerate(self.free) if e == effect and f"{e}.{sp.name}" not in skip]
         if not cols or self.jacobian_u.size == 0:
             return math.inf
         others = [i for i in range(self.jacobian_u.shape[1]) if i not in cols]
@@ -384,6 +386,12 @@ def screen_parameter(family: ModelFamily, effect: str, spec: ParamSpec, scorer: 
             for x in (typical * f, -typical * f) if spec.lower < 0 else (typical * f,):
                 if spec.lower <= x <= spec.upper:
                     pts.add(float(np.clip(_to_u(x, spec), 0.0, 1.0)))
+    # values the family reads off the data for this parameter (a delay the measured currents imply)
+    hint = getattr(family, "screen_points", None)
+    if hint is not None:
+        for x in hint(scorer.rec, effect, spec.name):
+            if spec.lower <= x <= spec.upper:
+                pts.add(float(np.clip(_to_u(float(x), spec), 0.0, 1.0)))
     for u in sorted(pts - done):
         evaluate(u)
     if refine_steps > 0 and best[1] is not None:
@@ -625,8 +633,10 @@ def fit_effects(family: ModelFamily, rec: Recording, mode: str,
         se = np.where(live, se, math.inf)
         for xi, sei, ui, (name, spec) in zip(x, se, u_hat, free):
             half = Z95 * float(sei) if math.isfinite(sei) else math.inf
+            at_lo, at_hi = bool(ui <= 1e-6), bool(ui >= 1 - 1e-6)
             params.append(ParamEstimate(name, spec.name, float(xi), float(xi - half), float(xi + half), spec.unit,
-                                        bool(ui <= 1e-6 or ui >= 1 - 1e-6)))
+                                        at_lo or at_hi,
+                                        float(spec.lower) if at_lo else float(spec.upper) if at_hi else None))
         # the same parameters re-estimated leaving out each contiguous time fold: the jackknife
         ids, order, guard = fold_layout(scorer)
         fold_u = fold_estimates_u(r, ju, u_hat, ids, order, guard)

@@ -11,7 +11,9 @@ Where the ranges come from:
   the stated assumptions). Constants of a known part (stiffness, inertia, gains, Eq. 18's
   coefficient, the groove friction) are plausible within a factor ``FACTOR`` (5) of d; losses whose
   design value is a rough assumption (motor Coulomb and viscous friction) from 0 to 10 d; the
-  payload within Table 1's 0-10 kg; a sensor delay up to 20 ms (beyond that it is not a sensor
+  payload within Table 1's 0-10 kg; the drive-friction refinements (each level of the
+  direction-dependent Coulomb friction, the Stribeck stiction excess, the motor viscous friction)
+  as the motor friction's Coulomb and viscous terms; a sensor delay up to 20 ms (beyond that it is not a sensor
   but a link problem); a bus between 5 V (the lowest supply a 48 V drive runs from) and 100 V;
 - any family: ``options: {plausible: {"effect.param": [low, high]}}`` in the model YAML overrides
   or adds ranges (the single-axis family has no priors of its own: its axes are anyone's);
@@ -46,6 +48,16 @@ def _shoulder_priors(robot: Any) -> dict[str, tuple[float, float, str]]:
                                                  f"0 to 10x the assumed {m.coulomb_friction_nm:.3g} N m")
     out["motor_friction.viscous_friction_nm_s_per_rad"] = (
         0.0, 10 * m.viscous_friction_nm_s_per_rad, f"0 to 10x the assumed {m.viscous_friction_nm_s_per_rad:.3g} N m s/rad")
+    # the drive-friction refinements are the same losses split differently: each level of a
+    # direction-dependent Coulomb friction and a Stribeck stiction excess are Coulomb levels, a
+    # motor viscous friction is the motor's viscous term. Without these a one-motor Stribeck truth
+    # (0.006 + 0.012 N m) was 'missing: motor_directional_friction' at 0.33 N m (right, forward)
+    # and 0.16 N m (left, backward), 33x and 16x the assumed level, with no flag
+    for m_side in ("right", "left"):
+        for d_side in ("positive", "negative"):
+            out[f"motor_directional_friction.{m_side}_{d_side}_nm"] = out["motor_friction.coulomb_friction_nm"]
+    out["motor_stribeck_friction.stiction_excess_nm"] = out["motor_friction.coulomb_friction_nm"]
+    out["motor_viscous_friction.viscous_friction_nm_s_per_rad"] = out["motor_friction.viscous_friction_nm_s_per_rad"]
     out["transmission_loss.loss_scale"] = (1.0 / FACTOR, FACTOR, f"within {FACTOR:g}x of Eq. 17 (scale 1)")
     out["payload.payload_kg"] = (0.0, 10.0, "Table 1: payload up to 10 kg")
     out["sensor_delay.delay_s"] = (0.0, 0.02, "a sensor delay up to 20 ms")
@@ -78,7 +90,12 @@ def flag_params(params: list, ranges: Mapping[str, tuple[float, float, str]],
     neutral = neutral or {}
     for p in params:
         key = f"{p.effect}.{p.name}"
-        if p.at_bound and not math.isclose(p.value, neutral.get(key, math.nan), rel_tol=1e-9, abs_tol=1e-12):
+        # at the bound that is the effect's neutral value: that part of the effect is simply absent
+        # (the left motor's share of a one-motor directional friction fitted to 2e-6 of a 0..2 N m
+        # range is u = 1e-6 from its bound, not 1e-12 N m from 0)
+        at_neutral = key in neutral and (math.isclose(p.value, neutral[key], rel_tol=1e-9, abs_tol=1e-12)
+                                         or getattr(p, "bound_value", None) == neutral[key])
+        if p.at_bound and not at_neutral:
             flags.append(f"{key} = {p.value:.4g} {p.unit} is at a bound of the fit: the optimum lies outside the "
                          f"physical bounds, so the parameter absorbs something else")
         if key in ranges:

@@ -719,42 +719,76 @@ class ShoulderFamily:
         noise is estimated on the measured departure from it. It must follow the measured current
         closely, or the windows' filter edges leave a residual of the departure itself: the
         sensed set-point (:meth:`_sensed_setpoint`, a lag of 0 or 1 sample), unless the
-        set-point read at a fractional lag tau (0-20 samples, by least squares on the measured
-        current) leaves less than half its RMS departure (a measurement delay: 1.2 ms made the
-        0/1 choice leave 0.07 N m RMS against 0.0024 N m of sensor noise)."""
+        set-point read at a fractional lag tau (:meth:`_effort_shift`) leaves less than half its
+        RMS departure (a measurement delay: 1.2 ms made the 0/1 choice leave 0.07 N m RMS against
+        0.0024 N m of sensor noise)."""
         hit = self._cache.get(rec, ("effort_baseline",))
         if hit is not None:
             return hit
         base = self._sensed_setpoint(rec)
-        u = self._meas(rec)["u"]
-        meas = [np.asarray(rec.channels[effort_channel(mo)], float) if effort_channel(mo) in rec.channels else None
-                for mo in MOTORS]
-        t = np.asarray(rec.t, float)
-        dt = float(rec.dt)
-
-        def shifted(tau: float) -> np.ndarray:
-            return np.column_stack([np.interp(t - tau * dt, t, u[:, j], left=u[0, j]) for j in range(2)])
-
-        def rms(x: np.ndarray) -> float:
-            tot, cnt = 0.0, 0
-            for j, mj in enumerate(meas):
-                if mj is None:
-                    continue
-                e = mj - x[:, j]
-                ok = np.isfinite(e)
-                tot += float(e[ok] @ e[ok])
-                cnt += int(ok.sum())
-            return math.sqrt(tot / cnt) if cnt else 0.0
-
-        if all(mj is None for mj in meas):
+        shift = self._effort_shift(rec)
+        if shift is None:
             return self._cache.put(rec, ("effort_baseline",), base)
+        tau, best_rms = shift
+        best = self._set_point_shifted(rec, tau)
+        return self._cache.put(rec, ("effort_baseline",),
+                               best if best_rms < 0.5 * self._effort_rms(rec, base) else base)
+
+    def _set_point_shifted(self, rec: Recording, tau: float) -> np.ndarray:
+        """(N, 2) the applied torque (N m) read ``tau`` samples late (linear interpolation)."""
+        u = self._meas(rec)["u"]
+        t = np.asarray(rec.t, float)
+        return np.column_stack([np.interp(t - tau * float(rec.dt), t, u[:, j], left=u[0, j]) for j in range(2)])
+
+    def _effort_rms(self, rec: Recording, x: np.ndarray) -> float:
+        """RMS (N m) of the measured efforts minus ``x`` (N, 2) over the finite samples."""
+        tot, cnt = 0.0, 0
+        for j, mo in enumerate(MOTORS):
+            c = effort_channel(mo)
+            if c not in rec.channels:
+                continue
+            e = np.asarray(rec.channels[c], float) - x[:, j]
+            ok = np.isfinite(e)
+            tot += float(e[ok] @ e[ok])
+            cnt += int(ok.sum())
+        return math.sqrt(tot / cnt) if cnt else 0.0
+
+    def _effort_shift(self, rec: Recording) -> tuple[float, float] | None:
+        """(tau, RMS): the fractional lag tau (samples, 0-20, to 0.01) at which the applied torque
+        best matches the measured currents (least squares: a 0.25-sample grid, then 0.01 about its
+        best) and the RMS departure (N m) left there; None without effort channels."""
+        hit = self._cache.get(rec, ("effort_shift",))
+        if hit is not None:
+            return hit[0]
+        if not any(effort_channel(mo) in rec.channels for mo in MOTORS):
+            return self._cache.put(rec, ("effort_shift",), (None,))[0]
         grid = np.arange(0.0, 20.0 + 1e-9, 0.25)
-        scores = [rms(shifted(g)) for g in grid]
+        scores = [self._effort_rms(rec, self._set_point_shifted(rec, g)) for g in grid]
         g0 = float(grid[int(np.argmin(scores))])
         fine = np.arange(max(0.0, g0 - 0.25), g0 + 0.25 + 1e-9, 0.01)
-        fs = [rms(shifted(g)) for g in fine]
-        best = shifted(float(fine[int(np.argmin(fs))]))
-        return self._cache.put(rec, ("effort_baseline",), best if min(fs) < 0.5 * rms(base) else base)
+        fs = [self._effort_rms(rec, self._set_point_shifted(rec, g)) for g in fine]
+        k = int(np.argmin(fs))
+        return self._cache.put(rec, ("effort_shift",), ((float(fine[k]), float(fs[k])),))[0]
+
+    def screen_points(self, rec: Recording, effect: str, param: str) -> list[float]:
+        """Values of ``effect.param`` the data single out, screened beside the generic grid
+        (``identify.screen_parameter``). ``sensor_delay.delay_s``: the delays (s) the measured
+        currents are consistent with, tau dt - latency and (tau - 1) dt - latency, tau the fractional
+        lag (samples) of the measured current behind the set-point (least squares, as the effort
+        baseline) and 1 the drive's own 0-or-1 sample lag, which the effort model decides anew for
+        each delay (:meth:`_sensed_setpoint`). The efforts cannot tell those two delays apart, so
+        the screened error is periodic in the delay with period dt, and the positions (which can)
+        decide by a few tenths of a per cent: with the generic grid (0, 0.32, 1, 3 ms ...) a 1.5 ms
+        truth was bracketed at 0.5 ms, and fitted 0.496-0.508 ms. Empty for other parameters."""
+        if (effect, param) != ("sensor_delay", "delay_s"):
+            return []
+        shift = self._effort_shift(rec)
+        if shift is None:
+            return []
+        tau = shift[0]
+        lat = float(self.cfg.robot.sensors.latency_s)
+        dt = float(rec.dt)
+        return [d for d in (tau * dt - lat, (tau - 1.0) * dt - lat) if d >= 0.0]
 
     def _delayed_effort_lag(self, rec: Recording, cands: list[np.ndarray]) -> int:
         """0 or 1: which delayed set-point of ``cands`` (lag 0, lag 1) the measured currents follow,
