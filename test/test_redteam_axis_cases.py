@@ -8,6 +8,14 @@ Fix guarded here: a one-direction run (open-loop steps, the velocity never rever
 offset as 9.59 N (95 % CI 9.56 .. 9.62) for a truth offset 1.9 N + Coulomb 7.7 N with "no
 significant missing effect" and no word that the two are one regressor there; the single-axis
 family now notes it (scoring_notes -> every diagnosis' notes, printed by ``improve``/``diagnose``).
+
+Fix guarded here: the effort's noise floor counted the position loop's own force content above
+the band (its reaction at every encoder count, real force that M q'' matches) as sensor noise. A
+40 Hz servo's floor read 1.9x the true model's residual, so a v|v| drag left at 5x the real noise
+was "no significant missing effect"; a 50 um encoder's floor read 12 N for a true-model residual of
+0.99 N, so a missing viscous friction (99.7 % held-out gain) was "at the floor" and Coulomb friction
+came out 35.1 N (CI 23.9-46.3) for 22.16. The floor is now the force sensor's robust white noise in
+band plus the encoder's noise through M q'' and Fv q' (independent check: the truth's own model).
 """
 from __future__ import annotations
 
@@ -109,3 +117,34 @@ def test_drag_left_at_five_times_the_real_noise_is_not_called_explained():
     ratio = max(res.diagnoses[-1].floor_ratio.values())
     assert res.verdict == UNEXPLAINED, (res.verdict, ratio)
     assert ratio > 3.0
+
+
+# -- a coarse encoder: the servo's force steps at every count are force, not noise --------------
+def _coarse(counts_per_m: float):
+    law = R.random_truth_law(61, ("viscous", "coulomb", "offset"))
+    return law.describe(), R.pd_servo(law, 20.0, seed=61, counts_per_unit=counts_per_m)
+
+
+@pytest.mark.parametrize("counts_per_m", [2.0e4, 1.0e5])
+def test_coarse_encoder_floor_is_what_the_true_model_leaves(counts_per_m):
+    # 50 um and 10 um counts: the floor read 12 N and 2.44 N for true-model residuals of 0.99 N
+    # and 0.275 N (the PD loop's force jumps kp x quantum at each count were counted as noise)
+    base, rec = _coarse(counts_per_m)
+    fam = _true_family(base)
+    ch = R.axis_channels()[0]
+    r = fam.targets(rec, "inverse_dynamics")[ch] - fam.predict(rec, "inverse_dynamics")[ch]
+    rms = float(np.sqrt(np.nanmean(r ** 2)))
+    assert 0.5 <= rms / fam.noise_floor(rec, ch) <= 1.5, (rms, fam.noise_floor(rec, ch))
+
+
+def test_coarse_encoder_viscous_friction_not_hidden_under_the_floor():
+    # before: 'no significant missing effect' after Coulomb alone (residual 15 N, 'at 1.26x' a
+    # 12 N floor) though viscous friction gained 99.7 % held out; Fc 35.1 (CI 23.9-46.3, truth 22.16)
+    base, rec = _coarse(2.0e4)
+    res = improve(SingleAxisFamily(START, options=PRIS), rec, fit_base=True)
+    assert {s["effect"] for s in res.steps[1:]} == {"viscous_friction", "coulomb_friction"}, res.verdict
+    assert res.verdict == NO_MISSING
+    p = _params(res)
+    assert _inside(p[("viscous_friction", "Fv")], base["viscous"]["Fv"])
+    assert _inside(p[("coulomb_friction", "Fc")], base["coulomb"]["Fc"])
+    assert _inside(p[("inertia", "mass_or_inertia")], base["mass_or_inertia"])

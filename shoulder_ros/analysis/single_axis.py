@@ -611,23 +611,57 @@ class SingleAxisFamily:
         cmds = {input_channel(self.axis): kin["F"]} if "F" in kin else {}
         return ClueSignals({self.axis: AxisSignals(kin["q"], kin["v"], bool(rotary))}, cmds)
 
-    NOISE_BAND_FACTOR = LIGHT_FACTOR  # the effort's noise is measured above this x the band's cut-off
-    NOISE_BAND_MAX_SHARE = 0.3  # ... but below 0.3 fs, leaving 0.2 fs (two fifths of the spectrum) to measure on
+    NOISE_BAND_FACTOR = LIGHT_FACTOR  # a sampled force's content above this x the band's cut-off ...
+    NOISE_BAND_MAX_SHARE = 0.3  # ... (at most 0.3 fs) stands for what it does between its samples
+
+    @staticmethod
+    def _white_sigma(x: np.ndarray) -> float:
+        """Standard deviation of the white noise on ``x``, robust to the signal and to sparse steps:
+        the median absolute deviation of the third difference (a smooth signal's third difference is
+        nearly zero at the sample rate; white noise's has variance 20 sigma^2)."""
+        x = np.asarray(x, dtype=float)
+        if len(x) < 8:
+            return 0.0
+        d3 = np.diff(x, 3)
+        return float(1.4826 * np.median(np.abs(d3 - np.median(d3))) / np.sqrt(20.0))
+
+    def _kinematic_gains(self, rec: Recording) -> tuple[float, float]:
+        """(G_a, G_v): RMS band-filtered acceleration and velocity the inverse dynamics reads from
+        unit white noise on the position (the light filter, two central differences, the band
+        filter: the pipeline of :meth:`predict`), in 1/s^2 and 1/s per unit of position noise."""
+        n = 2048
+        x = np.zeros(2 * n + 1)
+        x[n] = 1.0
+        bl, al = self._filter(rec, LIGHT_FACTOR)
+        b, a = self._filter(rec)
+        v = np.gradient(filtfilt(bl, al, x, padlen=0), rec.dt)
+        acc = np.gradient(v, rec.dt)
+        return (float(np.sqrt(np.sum(filtfilt(b, a, acc, padlen=0) ** 2))),
+                float(np.sqrt(np.sum(filtfilt(b, a, v, padlen=0) ** 2))))
 
     def noise_floor(self, rec: Recording, channel: str) -> float:
         """Expected RMS residual of a perfect model: ``noise:`` from the YAML if given (keys
-        ``effort``/``position``), else the in-band share of white noise measured where the signal
-        has no content of its own.
+        ``effort``/``position``), else estimated from the data.
 
-        Effort: the content above f_h = ``NOISE_BAND_FACTOR`` x the band's cut-off fc (at most
-        ``NOISE_BAND_MAX_SHARE`` fs), taken as white: rms(F - LP_fh F) sqrt(fc / (fs/2 - f_h)).
-        A position loop's own reaction to its feedback noise, its corners and steps put force
-        content just above the band (a 40 Hz servo at 40-100 Hz), which is real force, matched by
-        M q'' in band, not noise: measured from fc (as until this round) it made the floor of a
-        40 Hz PD servo 1.9x the residual of the true model (0.32 vs 0.17 N), so that a v|v| drag
-        leaving 5x the real noise read 2.8x the floor and "no significant missing effect". Above
-        4 fc (where the light kinematics filter stops) the white current-sensor noise is what
-        remains: the true model's residual reads 0.83-1.02x this floor on 15 and 40 Hz servos.
+        Effort (inverse dynamics): what the sensors put in band, sqrt(s_F^2 + s_K^2):
+
+        - s_F: the force sensor's white noise in band, sigma_F sqrt(fc / (fs/2)), sigma_F robust
+          (:meth:`_white_sigma`, the MAD of the third difference);
+        - s_K: the position's noise (sigma_q: one quantum / sqrt 12, or the position's own white
+          noise if larger) through the kinematics, sigma_q sqrt((M G_a)^2 + (Fv G_v)^2)
+          (:meth:`_kinematic_gains`; M, Fv the model's).
+
+        Until this round the floor was the force's whole content above the band, taken as white.
+        That content is mostly the position loop's own reaction to its feedback (its steps at
+        every encoder count, its corners), real force that M q'' matches in band: a 50 um encoder
+        under a 15 Hz PD loop read a floor of 12 N where the true model leaves 0.99 N (s_F, s_K:
+        0.42, 0.77 N), a 10 um one 2.44 N for 0.275 N, a 40 Hz loop 0.32 for 0.17 N; a missing
+        viscous friction with 99.7 % held-out gain then read "at the floor" and was not added.
+        A force not known to be held between its samples (``input_hold`` other than ``zoh``: a
+        commanded torque logged from a faster loop, ``sample``; the EMPS method's ``none``) also
+        varies between them, unseen: its content above
+        ``NOISE_BAND_FACTOR`` x the band stands for that (the true model's residual read
+        0.7-1.4x it at 250 Hz), and the floor is the larger of the two.
         Position: the content above fc, white, as before (the free-run modes' scale)."""
         field = channel.rsplit("/", 1)[-1]
         if field in self.noise:
@@ -637,14 +671,23 @@ class SingleAxisFamily:
         fc = min(float(self.options["id_filter_hz"]), 0.45 * fs)
         if field == "effort" and "F" in kin:
             f = np.asarray(kin["F"], dtype=float)
-            fh = min(self.NOISE_BAND_FACTOR * fc, self.NOISE_BAND_MAX_SHARE * fs)
-            if fh > fc:
-                b, a = butter(int(self.options["filter_order"]), fh / (0.5 * fs))
-                hf = f - filtfilt(b, a, f)
-                return float(np.sqrt(np.mean(hf ** 2)) * np.sqrt(fc / (0.5 * fs - fh)))
-            hf = f - kin["F_filt"]
-        else:
-            hf = kin["q_raw"] - kin["q"]
+            s_f = self._white_sigma(f) * np.sqrt(fc / (0.5 * fs))
+            q = kin["q_raw"]
+            d = np.abs(np.diff(q))
+            nz = d[d > 0]
+            sigma_q = max(float(np.min(nz)) / np.sqrt(12.0) if len(nz) else 0.0, self._white_sigma(q))
+            m, _d = self._total()
+            fv = float(self._effects.get("viscous_friction", {}).get("Fv", 0.0))
+            ga, gv = self._kinematic_gains(rec)
+            floor = float(np.hypot(s_f, sigma_q * np.hypot(m * ga, fv * gv)))
+            if self.options.get("input_hold", "zoh") != "zoh":
+                fh = min(self.NOISE_BAND_FACTOR * fc, self.NOISE_BAND_MAX_SHARE * fs)
+                if fh > fc:
+                    b, a = butter(int(self.options["filter_order"]), fh / (0.5 * fs))
+                    hf = f - filtfilt(b, a, f)
+                    floor = max(floor, float(np.sqrt(np.mean(hf ** 2)) * np.sqrt(fc / (0.5 * fs - fh))))
+            return floor
+        hf = kin["q_raw"] - kin["q"]
         return float(np.sqrt(np.mean(hf ** 2)) * np.sqrt(fc / (0.5 * fs - fc)))
 
     def to_config(self) -> dict[str, Any]:
