@@ -96,3 +96,33 @@ def test_one_motor_stribeck_is_not_called_a_large_directional_friction(fx):
     if d.best is not None:
         big = [(p.name, p.value) for p in d.best.params if p.unit == "N m" and abs(p.value) > 0.1]
         assert not big, (d.verdict, big)
+
+
+def test_a_friction_acting_one_way_only_is_not_found():
+    # symmetric motor Coulomb 0.012 N m + payload 0.35 kg + spring tension 15 N (seed 67): from
+    # the nominal model a direction-dependent friction soaked up the missing gravity-like torques
+    # of the moves as 0.035 / 0.032 N m forward and 0 backward on both motors (held-out gain 91 %)
+    # and was called found; a friction 10x weaker one way is a load acting while the shaft turns,
+    # so the flag keeps it out and the payload (the largest physical term) is found first
+    truth = load_model("nominal").to_dict()
+    truth["effects"] = {**truth["effects"], "payload": {"payload_kg": 0.35},
+                        "motor_friction": {"coulomb_friction_nm": 0.012, "viscous_friction_nm_s_per_rad": 0.0,
+                                           "friction_velocity_rad_s": 0.05},
+                        "spring_initial_tension": {"initial_tension_n": 15.0}}
+    rec = R.shoulder_pd_moves(truth, [], 10.0, 1000.0, seed=67)
+    d = diagnose(ShoulderFamily(load_model("nominal")), rec, with_clues=False)
+    by = {c.effect: c for c in d.candidates}
+    dirf = by["motor_directional_friction"]
+    assert not dirf.found and any("not a friction" in f for f in dirf.flags), (dirf.flags, dirf.note)
+    assert d.verdict == "missing: payload", d.verdict
+
+
+def test_check_candidate_one_way_rule():
+    fam = ShoulderFamily(load_model("nominal"))
+    rec = None  # the rule reads the values only
+    one_way = {"right_positive_nm": 0.035, "right_negative_nm": 0.0, "left_positive_nm": 0.03, "left_negative_nm": 0.002}
+    assert len(fam.check_candidate(rec, "motor_directional_friction", one_way)) == 2
+    # one motor absent (both levels next to 0) and the other asymmetric by 3.3x: a friction
+    absent = {"right_positive_nm": 0.02, "right_negative_nm": 0.006, "left_positive_nm": 3e-6, "left_negative_nm": 0.0}
+    assert fam.check_candidate(rec, "motor_directional_friction", absent) == []
+    assert fam.check_candidate(rec, "payload", {"payload_kg": 0.3}) == []

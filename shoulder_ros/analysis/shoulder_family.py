@@ -770,6 +770,35 @@ class ShoulderFamily:
         k = int(np.argmin(fs))
         return self._cache.put(rec, ("effort_shift",), ((float(fine[k]), float(fs[k])),))[0]
 
+    ONE_WAY_RATIO = 0.1  # a motor's friction this many times weaker one way than the other is not friction
+    MATERIAL_SHARE = 0.1  # a motor whose larger level is below this share of the effect's largest is absent
+
+    def check_candidate(self, rec: Recording, name: str, values: Mapping[str, float]) -> list[str]:
+        """Flags that keep a candidate from being called found (diagnose's checks).
+
+        ``motor_directional_friction``: a motor whose friction is material (its larger level at
+        least ``MATERIAL_SHARE`` of the effect's largest) but ``ONE_WAY_RATIO`` times weaker, or
+        absent, in the other direction. The law is (F+ + F-)/2 sigma + (F+ - F-)/2 |sigma|: with F-
+        near 0 the second term, a torque offset whenever the shaft turns one way, is as large as
+        the friction itself: a load the model lacks, acting while the shaft moves, not a friction
+        (motor and gearbox Coulomb levels differ between directions by tens of per cent, a factor
+        2-3 at most). A symmetric friction + payload + spring tension truth was 'missing:
+        motor_directional_friction' at F+ = 0.035 / 0.032 N m, F- = 0 on both motors (0.012 N m
+        symmetric in the truth): the missing gravity-like torques during the moves, soaked up."""
+        if name != "motor_directional_friction":
+            return []
+        levels = {m: (float(values.get(f"{m}_positive_nm", 0.0)), float(values.get(f"{m}_negative_nm", 0.0)))
+                  for m in ("right", "left")}
+        top = max(max(v) for v in levels.values())
+        out = []
+        for m, (fp, fn) in levels.items():
+            hi, lo = max(fp, fn), min(fp, fn)
+            if top > 0 and hi >= self.MATERIAL_SHARE * top and lo < self.ONE_WAY_RATIO * hi:
+                out.append(f"{name}: the {m} motor's friction is {fp:.3g} N m forward and {fn:.3g} N m backward, "
+                           f"less than {self.ONE_WAY_RATIO:g}x in one direction: a torque acting while the shaft "
+                           f"turns one way (a load the model lacks), not a friction")
+        return out
+
     def screen_points(self, rec: Recording, effect: str, param: str) -> list[float]:
         """Values of ``effect.param`` the data single out, screened beside the generic grid
         (``identify.screen_parameter``). ``sensor_delay.delay_s``: the delays (s) the measured
