@@ -126,3 +126,32 @@ def test_check_candidate_one_way_rule():
     absent = {"right_positive_nm": 0.02, "right_negative_nm": 0.006, "left_positive_nm": 3e-6, "left_negative_nm": 0.0}
     assert fam.check_candidate(rec, "motor_directional_friction", absent) == []
     assert fam.check_candidate(rec, "payload", {"payload_kg": 0.3}) == []
+
+
+def test_unexplained_residual_says_which_values_hang_on_the_missing_physics():
+    # the same truth (seed 67) after the loop's two steps: payload + motor friction fitted, the
+    # 15 N spring tension gains 76 % held out but acts in only 4 of 8 folds (not confirmed), and
+    # the payload reads 0.13 kg with an interval that excludes the truth's 0.35 kg. The verdict
+    # must say that interval holds only if nothing else is missing, and give the value beside
+    # the unconfirmed candidate (the truth's)
+    truth = load_model("nominal").to_dict()
+    truth["effects"] = {**truth["effects"], "payload": {"payload_kg": 0.35},
+                        "motor_friction": {"coulomb_friction_nm": 0.012, "viscous_friction_nm_s_per_rad": 0.0,
+                                           "friction_velocity_rad_s": 0.05},
+                        "spring_initial_tension": {"initial_tension_n": 15.0}}
+    rec = R.shoulder_pd_moves(truth, [], 10.0, 1000.0, seed=67)
+    start = load_model("nominal").to_dict()
+    start["effects"] = {**start["effects"], "payload": {"payload_kg": 0.13},
+                        "motor_friction": {"coulomb_friction_nm": 0.0134, "viscous_friction_nm_s_per_rad": 0.0,
+                                           "friction_velocity_rad_s": 0.05}}
+    from shoulder_ros.model import model_from_dict
+
+    d = diagnose(ShoulderFamily(model_from_dict(start, source="test")), rec, refit=["payload", "motor_friction"],
+                 with_clues=False)
+    assert d.verdict == "unexplained residual", d.verdict
+    pay = {(p.effect, p.name): p for p in d.base.params}[("payload", "payload_kg")]
+    assert not pay.ci_low <= 0.35 <= pay.ci_high  # the conditional interval (what the flag is about)
+    cond = [f for f in d.flags if f.startswith("values conditional") and "spring_initial_tension" in f]
+    assert cond and "payload.payload_kg" in cond[0], d.flags
+    alt = float(cond[0].split("payload.payload_kg = ")[1].split(" reads ")[1].split()[0])
+    assert alt == pytest.approx(0.35, rel=0.05)

@@ -312,6 +312,8 @@ def cmd_improve(args) -> int:
         _print_params(s["params"], indent="    ")
         _print_clues(s.get("clues") or {}, indent="    ")
     print(f"final verdict: {out['verdict']}")
+    for f in res.diagnoses[-1].flags if res.diagnoses else ():
+        print(f"  flag: {f}")
     for n in res.diagnoses[-1].notes if res.diagnoses else ():
         if "cannot be separated" in n:  # what the recording cannot tell apart (a family's scoring note)
             print(f"  note: {n}")

@@ -389,6 +389,7 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
             verdict = UNEXPLAINED
             notes.append(f"the residual stays well above the noise floor ({text}) and no candidate of the library "
                          f"passes: the missing physics is not in the library (see the clues)")
+            flags.extend(_conditional_values(base, fitted, min_fraction))
         else:
             verdict = NO_MISSING
             notes.append(f"residual near the noise floor ({text}; the typical window below {floor_factor:g}x, or all "
@@ -417,6 +418,36 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
     return Diagnosis(mode, base, ranking, verdict, best, at_floor, noise, notes, time.perf_counter() - t0,
                      held, significance_rule(min_fraction, alpha, floor_factor, unexplained_factor), rival, flags,
                      found_clues)
+
+
+def _conditional_values(base: FitResult, fitted: Sequence[Candidate], min_fraction: float) -> list[str]:
+    """When the residual stays unexplained: the model's free parameters whose value depends on what
+    is missing. For each candidate that gains at least ``min_fraction`` held out but is not
+    confirmed (too few folds where it acts, inconsistent, flagged), the parameters of the base fit
+    that its joint fit moves beyond their 95 % interval by its width: their intervals hold only if nothing
+    else is missing, and the value beside that candidate is said. A payload + motor friction fit
+    read 0.131 kg (0.115 .. 0.147) while the truth held 0.35 kg and a 15 N spring tension, which
+    gained 76 % held out but acted in 4 of 8 folds; fitted with it the payload read 0.35 kg."""
+    out = []
+    base_p = {(p.effect, p.name): p for p in base.params}
+    for c in fitted:
+        if c.found or c.fit is None or not c.refined or not (c.heldout_gain >= min_fraction):
+            continue
+        moved = []
+        for q in c.fit.params:
+            b = base_p.get((q.effect, q.name))
+            if b is None or not (math.isfinite(b.ci_low) and math.isfinite(b.ci_high)):
+                continue
+            # outside the interval by its own width at least (a value at the edge is what the
+            # interval says already)
+            if abs(q.value - b.value) >= (b.ci_high - b.ci_low):
+                moved.append(f"{q.effect}.{q.name} = {b.value:.4g} ({b.ci_low:.4g} .. {b.ci_high:.4g}) reads "
+                             f"{q.value:.4g} {q.unit}")
+        if moved:
+            out.append(f"values conditional on nothing else missing: fitted jointly with {c.effect} (held-out gain "
+                       f"{100 * c.heldout_gain:.0f} %, not confirmed) {'; '.join(moved)}: their intervals do not "
+                       f"cover what the missing physics may be")
+    return out
 
 
 def _clues(family: ModelFamily, rec: Recording, mode: str, scorer: Scorer, noise: dict,
