@@ -63,7 +63,25 @@ def test_both_directions_carry_no_such_note():
     law = R.truth_law(mass=33.0, viscous=97.0, coulomb=7.7, offset=1.9)
     rec = R.pd_servo(law, 10.0, seed=79)
     fam = SingleAxisFamily(START, options=PRIS)
-    assert not [n for n in fam.scoring_notes(rec, "inverse_dynamics") if SEPARATE in n]
+    notes = fam.scoring_notes(rec, "inverse_dynamics")
+    assert not [n for n in notes if "direction only" in n]
+    assert [n for n in notes if "(Fc+ - Fc-)/2" in n]  # what no recording separates (below)
+
+
+def test_direction_dependent_coulomb_beside_an_offset_said_inseparable():
+    # truth Fc+ 14.24, Fc- 8.18, offset 5.94 (seed 131): on moving samples that is exactly
+    # Fc = 11.21 sign(v) + offset 8.97. Before: offset 8.95 (CI 8.91 .. 9.00) with no word; the
+    # force per direction is right, the split is not in the data, and now the notes say so
+    law = R.random_truth_law(131, ("viscous", "coulomb_directional", "offset"))
+    t = law.describe()
+    rec = R.pd_servo(law, 20.0, seed=131)
+    res = improve(SingleAxisFamily(START, options=PRIS), rec, fit_base=True)
+    p = _params(res)
+    off, fc = p[("offset", "offset")]["value"], p[("coulomb_friction", "Fc")]["value"]
+    cd = t["coulomb_directional"]
+    assert off + fc == pytest.approx(t["offset"]["offset"] + cd["Fc_pos"], rel=0.02)
+    assert off - fc == pytest.approx(t["offset"]["offset"] - cd["Fc_neg"], rel=0.05)
+    assert [n for n in res.diagnoses[-1].notes if SEPARATE in n and "(Fc+ - Fc-)/2" in n]
 
 
 def test_one_direction_note_printed_by_improve(tmp_path, capsys):

@@ -569,11 +569,26 @@ class SingleAxisFamily:
                 f"{' + weight' if 'gravity' in held else ''}), not either alone. Moves in both directions "
                 f"separate them")
 
+    def asymmetry_note(self) -> str:
+        """A note when the model holds an offset: a Coulomb friction whose level differs between
+        the directions, Fc+ sigma(q') for q' > 0 and Fc- sigma(q') for q' < 0, is
+        (Fc+ + Fc-)/2 sign(q') + (Fc+ - Fc-)/2 |sign(q')|, and |sign(q')| = 1 on every moving
+        (scored) sample: its asymmetry is the offset's regressor. Whatever the recording, the
+        offset value carries offset + (Fc+ - Fc-)/2 (and ``directional_coulomb_friction`` beside
+        an offset is collinear with it)."""
+        if "offset" not in self._effects:
+            return ""
+        return ("an offset and the asymmetry of a Coulomb friction that differs between the directions, "
+                "(Fc+ - Fc-)/2, are the same constant on every moving sample and cannot be separated: the "
+                "offset value is offset + (Fc+ - Fc-)/2 and the Coulomb level the mean of the two directions "
+                "(the force at rest, unscored, or a known offset in options.fixed would split them)")
+
     def scoring_notes(self, rec: Recording, mode: str) -> list[str]:
         """What the scoring leaves out and why (standstill samples in inverse dynamics), and what
-        the recording cannot separate (:meth:`one_direction_note`)."""
+        the recording cannot separate (:meth:`one_direction_note`, else :meth:`asymmetry_note`)."""
         one_way = self.one_direction_note(rec)
-        out = [one_way] if one_way else []
+        asym = "" if one_way else self.asymmetry_note()
+        out = [n for n in (one_way, asym) if n]
         if mode != "inverse_dynamics" or self.options.get("score_standstill", False):
             return out
         kin = self.kinematics(rec)
