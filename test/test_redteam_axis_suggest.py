@@ -84,3 +84,23 @@ def test_wider_period_scan_proposes_nothing_on_a_complete_model(seed):
     rec = R.pd_servo(law, 15.0, seed=seed)
     sug = suggest(SingleAxisFamily(START, options=OPTIONS), rec, fit_base=True)
     assert not sug.terms, sug.law_text()
+
+
+def test_stribeck_terms_not_refined_onto_one_speed():
+    # random truth seed 137: viscous, Coulomb, a Gaussian Stribeck hump (Fs 3.52 N, v_st 5.9 mm/s),
+    # a 7.41 mm ripple (1.03 N), offset. Two exponential Stribeck terms were selected and the
+    # refinement moved both onto 6.38/6.40 mm/s: +579 N and -573.6 N, a difference quotient. Now
+    # kept a grid step apart: coefficients of the hump's size; the ripple as before
+    law = R.random_truth_law(137, ("viscous", "coulomb", "stribeck", "cogging", "offset"))
+    t = law.describe()
+    rec = R.pd_servo(law, 20.0, seed=137)
+    sug = suggest(SingleAxisFamily(START, options=OPTIONS), rec, fit_base=True)
+    s, c = _ripple_terms(sug)
+    assert 2 * math.pi / s.feature.k == pytest.approx(t["cogging"]["period"], rel=0.005)
+    assert math.hypot(s.coef, c.coef) == pytest.approx(t["cogging"]["amplitude"], rel=0.1)
+    st = [tt for tt in sug.terms if tt.feature.kind.startswith("stribeck")]
+    assert st, sug.law_text()
+    assert all(abs(tt.coef) < 10 * t["stribeck"]["Fs"] for tt in st), sug.law_text()
+    speeds = sorted(tt.feature.vs for tt in st)
+    assert all(b / a > 1.05 for a, b in zip(speeds, speeds[1:])), speeds
+    assert max(sug.as_dict()["floor_ratio_after"].values()) < 1.5

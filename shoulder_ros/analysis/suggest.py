@@ -900,6 +900,22 @@ def _refine_stribeck(data: ResidualData, feats: list[Feature], S: list[int], row
         # highest rates seen is a slope, not a Stribeck effect (Coulomb and viscous tell that apart)
         lo = max(lv0 - math.log(3.0), math.log(min(grid)))
         hi = min(lv0 + math.log(3.0), math.log(max(grid)))
+        # and at least one grid step from another selected Stribeck term of the same kind and site
+        # (half a step each): two such terms refined onto one speed make a difference quotient,
+        # d/dv_s of one exponential with huge opposite coefficients (+579 / -573.6 N at v_s 6.38 /
+        # 6.40 mm/s for a 3.5 N Gaussian hump), a law no one can read; the selection itself never
+        # resolved them closer than its grid
+        gs = sorted(set(grid))
+        half = 0.5 * math.log(gs[1] / gs[0]) if len(gs) > 1 else 0.0
+        for j in S:
+            g = feats[j]
+            if j == i or g.kind != f.kind or g.site != f.site or g.vs <= 0:
+                continue
+            lg = math.log(g.vs)
+            if lg < lv0:
+                lo = max(lo, lg + half)
+            elif lg > lv0:
+                hi = min(hi, lg - half)
         if hi - lo < 1e-6:
             continue
         res = minimize_scalar(rss_of, bounds=(lo, hi), method="bounded",
