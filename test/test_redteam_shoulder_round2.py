@@ -155,3 +155,15 @@ def test_unexplained_residual_says_which_values_hang_on_the_missing_physics():
     assert cond and "payload.payload_kg" in cond[0], d.flags
     alt = float(cond[0].split("payload.payload_kg = ")[1].split(" reads ")[1].split()[0])
     assert alt == pytest.approx(0.35, rel=0.05)
+
+
+@pytest.mark.parametrize("amp,order,phase,seed", [(0.3, 9.0, 1.0, 37), (0.25, 11.0, 0.3, 83)])
+def test_pitch_angle_ripple_is_not_called_motor_friction(fx, amp, order, phase, seed):
+    # a torque ripple periodic in the pitch angle (outside the library) on pitch only: a motor
+    # Coulomb friction takes most of the pitch residual held out, on every fold, and was called
+    # found while it pushed the yaw position from 7x to 26x its floor (seed 37)
+    f = E.write_pitch_brake(fx / f"ripple_{seed}.py",
+                            f"(-{amp} * math.sin({order} * signals['shoulder_pitch/position'] + {phase}), 0.0, 0.0, 0.0)")
+    rec = R.shoulder_pd_moves("nominal", [f], 10.0, 1000.0, seed=seed, amplitude_deg=(40.0, 25.0))
+    d = diagnose(ShoulderFamily(load_model("nominal")), rec, with_clues=False)
+    assert d.verdict == "unexplained residual", (d.verdict, [(c.effect, c.flags) for c in d.candidates[:3]])

@@ -83,6 +83,7 @@ UNEXPLAINED = "unexplained residual"
 AMBIGUITY_RATIO = 1.25  # a runner-up leaving a held-out error within this factor of the best is a rival
 UNEXPLAINED_FACTOR = 3.0  # residual RMS / noise floor beyond which "nothing passes" means "unexplained"
 WORSE_CHANNEL = 0.10  # a channel whose sum of squares rises by more than this share makes the effect suspect
+WORSENED_RMS = 2.0  # a channel left >= 3x its floor and this many times its base RMS: the effect is suspect
 
 
 def significance_rule(min_fraction: float, alpha: float, floor_factor: float,
@@ -619,6 +620,20 @@ def _score(name, info, fit: FitResult, base: FitResult, base_cv: CvResult, base_
     if passes and spoiled:
         flags.append("makes " + ", ".join(f"{c} read {b:.1f}x -> {a:.1f}x its noise floor" for c, (b, a) in spoiled.items())
                      + ": a channel the model already explained to the noise is spoiled, so it is not the missing physics")
+    # the same in general: a channel the candidate leaves at or beyond unexplained_factor x its floor
+    # with WORSENED_RMS x the base model's residual RMS or more. The share-of-gain rule above
+    # weighs the channel by its own scale (std of its target): a torque ripple in the pitch angle
+    # (0.3 N m, sin 9 q, outside the library) was 'missing: motor_friction' (0.0125 N m, held out
+    # 81 % on 8 of 8 folds, all of it on pitch) with the yaw position pushed from 7.2x to 26.5x
+    # its floor, a small sum of squares beside pitch's. A missing effect, added, explains what it
+    # does and leaves the rest; it does not double another channel's distance from its floor
+    worsened = {c: (math.sqrt(base_ch[c] / floor_ss[c]), math.sqrt(ch[c] / floor_ss[c]))
+                for c in ch if c not in worse and c not in spoiled and (floor_ss or {}).get(c, 0.0) > 0
+                and ch[c] >= unexplained_factor ** 2 * floor_ss[c] and ch[c] >= WORSENED_RMS ** 2 * base_ch[c]}
+    if passes and worsened:
+        flags.append("makes " + ", ".join(f"{c} read {b:.1f}x -> {a:.1f}x its noise floor" for c, (b, a) in worsened.items())
+                     + f": it leaves a channel {WORSENED_RMS:g}x or more further from its floor, so it is not the "
+                       f"missing physics")
     check = getattr(base.family, "check_candidate", None)
     if passes and check is not None:
         flags.extend(check(scorer.rec, name, fit.family.effects().get(name, {})))
