@@ -15,7 +15,9 @@ Verdicts:
   the re-set windows, or horizon blocks, of the per-window RMS) is at or above
   ``UNEXPLAINED_FACTOR`` (3) x its floor, or its RMS is and the typical window is above 1.5x (a
   perfect model with a sharp friction law leaves a few windows far off, where a re-set falls on
-  a velocity reversal in a saturated move: 14x in RMS, about 1x typical, on 8 s of data). The per-channel residual-to-floor ratios say how far from
+  a velocity reversal in a saturated move: 14x in RMS, about 1x typical, on 8 s of data; a family
+  whose perfect model leaves no such windows says so with ``local_misfit_expected = False``, and
+  there an RMS at or above 3x is unexplained whatever the typical window). The per-channel residual-to-floor ratios say how far from
   the floor the model is. Between 1.5x and 3x with nothing passing the verdict stays "no significant
   missing effect", with the ratios: a perfect model's residual measured on simulated data with the
   reference sensors is 0.9-2.0x the sensor floor at 500 Hz-1 kHz (the re-set state estimates add
@@ -384,8 +386,13 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
 
         text = ", ".join(f"{c} {ratio(v, 'residual_rms'):.3g}x (typical window {ratio(v, 'typical_block_rms'):.3g}x)"
                          if v["noise_floor"] > 0 else f"{c} (floor unknown)" for c, v in noise.items())
+        # a family whose perfect model leaves no local misfit (local_misfit_expected False: the
+        # single axis, whose held force no longer leaks out of its standstills) has no excuse for
+        # a few windows far off: its RMS alone decides
+        local_ok = bool(getattr(family, "local_misfit_expected", True))
         well_above = [c for c, v in noise.items() if ratio(v, "typical_block_rms") >= unexplained_factor
-                      or (ratio(v, "residual_rms") >= unexplained_factor and ratio(v, "typical_block_rms") >= floor_factor)]
+                      or (ratio(v, "residual_rms") >= unexplained_factor
+                          and (ratio(v, "typical_block_rms") >= floor_factor or not local_ok))]
         if well_above:
             verdict = UNEXPLAINED
             notes.append(f"the residual stays well above the noise floor ({text}) and no candidate of the library "

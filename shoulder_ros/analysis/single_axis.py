@@ -359,6 +359,18 @@ class SingleAxisFamily:
 
     default_mode = "inverse_dynamics"
 
+    @property
+    def local_misfit_expected(self) -> bool:
+        """Whether a perfect model may leave a few windows far above the floor (diagnose's
+        unexplained rule). Not with a force held between its samples (``input_hold`` zoh): the
+        truth's own law leaves 0.85-1.33x the sensor floor in RMS on PD servos (applied or
+        noise-free commanded force), one-direction steps and stiff servos, with no window far off
+        (the held force is the measured one while stuck: see :meth:`predict`). With a force not
+        known between its samples (``sample``: a 1 kHz loop's command logged at 250 Hz; ``none``)
+        it may: where the command changes within a log period (the moves' starts and stops) the
+        truth's own law left 3.5x in RMS at a typical window under 1.5x (robot axis, seed 211)."""
+        return self.options.get("input_hold", "zoh") != "zoh"
+
     def input_channels(self, rec: Recording) -> list[str]:
         return [input_channel(self.axis)]
 
@@ -403,6 +415,10 @@ class SingleAxisFamily:
                 # (F_k-1 + F_k)/2, the held signal's value at t_k - dt/2
                 f = np.concatenate([[f[0]], 0.5 * (f[1:] + f[:-1])])
             out["F_filt"] = filtfilt(b, a, f)
+            # the force held while stuck, band-filtered alone: predict puts it in place of the law
+            # on the stuck samples, so that what the law cannot say there does not leak into the
+            # scored samples through the filter's tails
+            out["F_stuck_filt"] = filtfilt(b, a, np.where(stuck, f, 0.0))
         self._cache.put(rec, key, out)
         return out
 
@@ -450,6 +466,14 @@ class SingleAxisFamily:
                 cache.pop(next(iter(cache)))
         return hit
 
+    @staticmethod
+    def _masked(force: Any, free: np.ndarray | None) -> Any:
+        """``force`` (a scalar or per-sample array) on the free samples, 0 on the stuck ones
+        (``free`` None: unchanged)."""
+        if free is None:
+            return force
+        return np.broadcast_to(np.asarray(force, dtype=float), free.shape) * free
+
     def predict(self, rec: Recording, mode: str, horizon_s: float = 0.2) -> dict[str, np.ndarray]:
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}")
@@ -467,25 +491,39 @@ class SingleAxisFamily:
                 ts = t + d
                 q, v, a = (np.interp(ts, t, x) for x in (q, v, a))
             b, a_f = self._filter(rec)
+            # While the axis is stuck the force is held by static friction, undetermined by the law:
+            # there the prediction is the measured force itself (F_stuck_filt, added below), the law
+            # acts on the free samples only. Evaluated everywhere, the law's mismatch over a hold
+            # (up to the Coulomb level) leaked into the neighbouring scored samples through the
+            # band filter's IIR tails: a complete model left 0.022 N beside a 0.0007 N floor on a
+            # noise-free commanded force (PD servo, seed 207), 99 % of it that leak.
+            held = "F_stuck_filt" in kin and not self.options.get("score_standstill", False)
+            free = (~kin["stuck"]).astype(float) if held else None
+            tag = ("free",) if held else ()
             if d > 0:
-                f = filtfilt(b, a_f, m * a + self._forces(q, v))
+                law = m * a + self._forces(q, v)
+                f = filtfilt(b, a_f, law * free if held else law)
             else:  # the filter is linear: band-filtered contributions of each effect, cached by value
-                f = m * self._filtered(kin, "_inertia", (), lambda: a, b, a_f)
+                f = m * self._filtered(kin, "_inertia", tag, lambda: a * free if held else a, b, a_f)
                 form = self.options["gravity_form"]
                 for n, p in self._effects.items():
                     inst = self._instances[n]
                     lin = getattr(inst, "linear_in", "")
                     if lin:  # force proportional to one parameter: filter the unit contribution once
                         unit = {**p, lin: 1.0}
-                        f = f + p[lin] * self._filtered(kin, n, tuple(sorted(unit.items())),
-                                                        lambda n=n, u=unit: self._instances[n].force(q, v, u, v_eps=0.0, form=form),
-                                                        b, a_f)
+                        f = f + p[lin] * self._filtered(
+                            kin, n, tuple(sorted(unit.items())) + tag,
+                            lambda n=n, u=unit: self._masked(self._instances[n].force(q, v, u, v_eps=0.0, form=form), free),
+                            b, a_f)
                         continue
-                    f = f + self._filtered(kin, n, tuple(sorted(p.items())),
-                                           lambda n=n, p=p: inst.force(q, v, p, v_eps=0.0, form=form), b, a_f)
+                    f = f + self._filtered(kin, n, tuple(sorted(p.items())) + tag,
+                                           lambda n=n, p=p: self._masked(inst.force(q, v, p, v_eps=0.0, form=form), free),
+                                           b, a_f)
             g = self._input_gain()
             if g != 1.0:
                 f = f / g  # the recorded force that produced it
+            if held:
+                f = f + kin["F_stuck_filt"]
             if not self.options.get("score_standstill", False):
                 f[kin["stuck_zone"]] = np.nan  # held by static friction: the force there is undetermined
             if edge > 0:
