@@ -379,6 +379,8 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
     flags: list[str] = []
     if at_floor:
         notes.append("the model explains the data to the noise floor")
+        if best is not None:  # said, not hidden: the floor may be read too high, the values hang on it
+            flags.append(_passing_at_floor(base, best))
         verdict, best, rival = NO_MISSING, None, None
     elif best is None:
         def ratio(v: dict, key: str) -> float:
@@ -428,6 +430,32 @@ def diagnose(family: ModelFamily, rec: Recording, mode: str | None = None, *, fi
                      found_clues)
 
 
+def _moved_values(base: FitResult, c: Candidate) -> list[str]:
+    """The base fit's parameters that candidate ``c``'s joint fit moves beyond their 95 % interval
+    by the interval's width at least (a value at the edge is what the interval says already)."""
+    base_p = {(p.effect, p.name): p for p in base.params}
+    moved = []
+    for q in (c.fit.params if c.fit is not None else ()):
+        b = base_p.get((q.effect, q.name))
+        if b is None or not (math.isfinite(b.ci_low) and math.isfinite(b.ci_high)):
+            continue
+        if abs(q.value - b.value) >= (b.ci_high - b.ci_low):
+            moved.append(f"{q.effect}.{q.name} = {b.value:.4g} ({b.ci_low:.4g} .. {b.ci_high:.4g}) reads "
+                         f"{q.value:.4g} {q.unit}")
+    return moved
+
+
+def _passing_at_floor(base: FitResult, c: Candidate) -> str:
+    """The flag of a candidate that passes every test while the residual is within the floor
+    factor of the noise floor (the verdict stays "no significant missing effect": an effect is not
+    added below the floor). A Stribeck hump in a 250 Hz robot log (seed 17) passed held out (7 %)
+    at 0.97x the floor; without it the viscous and Coulomb intervals excluded the truth."""
+    moved = _moved_values(base, c)
+    return (f"{c.effect} passes the held-out test (gain {100 * c.heldout_gain:.0f} %) though the residual is "
+            f"within the noise floor: a floor read too high would hide it"
+            + (f"; fitted with it {'; '.join(moved)}: the intervals assume nothing is missing" if moved else ""))
+
+
 def _conditional_values(base: FitResult, fitted: Sequence[Candidate], min_fraction: float) -> list[str]:
     """When the residual stays unexplained: the model's free parameters whose value depends on what
     is missing. For each candidate that gains at least ``min_fraction`` held out but is not
@@ -437,20 +465,10 @@ def _conditional_values(base: FitResult, fitted: Sequence[Candidate], min_fracti
     read 0.131 kg (0.115 .. 0.147) while the truth held 0.35 kg and a 15 N spring tension, which
     gained 76 % held out but acted in 4 of 8 folds; fitted with it the payload read 0.35 kg."""
     out = []
-    base_p = {(p.effect, p.name): p for p in base.params}
     for c in fitted:
         if c.found or c.fit is None or not c.refined or not (c.heldout_gain >= min_fraction):
             continue
-        moved = []
-        for q in c.fit.params:
-            b = base_p.get((q.effect, q.name))
-            if b is None or not (math.isfinite(b.ci_low) and math.isfinite(b.ci_high)):
-                continue
-            # outside the interval by its own width at least (a value at the edge is what the
-            # interval says already)
-            if abs(q.value - b.value) >= (b.ci_high - b.ci_low):
-                moved.append(f"{q.effect}.{q.name} = {b.value:.4g} ({b.ci_low:.4g} .. {b.ci_high:.4g}) reads "
-                             f"{q.value:.4g} {q.unit}")
+        moved = _moved_values(base, c)
         if moved:
             out.append(f"values conditional on nothing else missing: fitted jointly with {c.effect} (held-out gain "
                        f"{100 * c.heldout_gain:.0f} %, not confirmed) {'; '.join(moved)}: their intervals do not "
