@@ -98,18 +98,24 @@ def test_one_motor_stribeck_is_not_called_a_large_directional_friction(fx):
         assert not big, (d.verdict, big)
 
 
+def _payload_friction_spring_recording():
+    """Realistic PD moves (10 s, seed 67) of nominal + payload 0.35 kg + symmetric motor Coulomb
+    0.012 N m + spring initial tension 15 N."""
+    truth = load_model("nominal").to_dict()
+    truth["effects"] = {**truth["effects"], "payload": {"payload_kg": 0.35},
+                        "motor_friction": {"coulomb_friction_nm": 0.012, "viscous_friction_nm_s_per_rad": 0.0,
+                                           "friction_velocity_rad_s": 0.05},
+                        "spring_initial_tension": {"initial_tension_n": 15.0}}
+    return R.shoulder_pd_moves(truth, [], 10.0, 1000.0, seed=67)
+
+
 def test_a_friction_acting_one_way_only_is_not_found():
     # symmetric motor Coulomb 0.012 N m + payload 0.35 kg + spring tension 15 N (seed 67): from
     # the nominal model a direction-dependent friction soaked up the missing gravity-like torques
     # of the moves as 0.035 / 0.032 N m forward and 0 backward on both motors (held-out gain 91 %)
     # and was called found; a friction 10x weaker one way is a load acting while the shaft turns,
     # so the flag keeps it out and the payload (the largest physical term) is found first
-    truth = load_model("nominal").to_dict()
-    truth["effects"] = {**truth["effects"], "payload": {"payload_kg": 0.35},
-                        "motor_friction": {"coulomb_friction_nm": 0.012, "viscous_friction_nm_s_per_rad": 0.0,
-                                           "friction_velocity_rad_s": 0.05},
-                        "spring_initial_tension": {"initial_tension_n": 15.0}}
-    rec = R.shoulder_pd_moves(truth, [], 10.0, 1000.0, seed=67)
+    rec = _payload_friction_spring_recording()
     d = diagnose(ShoulderFamily(load_model("nominal")), rec, with_clues=False)
     by = {c.effect: c for c in d.candidates}
     dirf = by["motor_directional_friction"]
@@ -134,12 +140,7 @@ def test_unexplained_residual_says_which_values_hang_on_the_missing_physics():
     # the payload reads 0.13 kg with an interval that excludes the truth's 0.35 kg. The verdict
     # must say that interval holds only if nothing else is missing, and give the value beside
     # the unconfirmed candidate (the truth's)
-    truth = load_model("nominal").to_dict()
-    truth["effects"] = {**truth["effects"], "payload": {"payload_kg": 0.35},
-                        "motor_friction": {"coulomb_friction_nm": 0.012, "viscous_friction_nm_s_per_rad": 0.0,
-                                           "friction_velocity_rad_s": 0.05},
-                        "spring_initial_tension": {"initial_tension_n": 15.0}}
-    rec = R.shoulder_pd_moves(truth, [], 10.0, 1000.0, seed=67)
+    rec = _payload_friction_spring_recording()
     start = load_model("nominal").to_dict()
     start["effects"] = {**start["effects"], "payload": {"payload_kg": 0.13},
                         "motor_friction": {"coulomb_friction_nm": 0.0134, "viscous_friction_nm_s_per_rad": 0.0,
