@@ -382,7 +382,13 @@ class ShoulderFamily:
                 # measured motion answers at t_k is the mean of the set-points held either side of it
                 # (a perfect model otherwise leaves -dt/2 d(LP u)/dt, 24-25x the floor where the
                 # command switches at its limits: helper-25's twin in analysis/suggest.py)
-                v = self._lowpass(rec, np.concatenate([v[:1], 0.5 * (v[1:] + v[:-1])]), float(self.options["id_filter_hz"]))
+                # The prediction is the torque of the low-passed motion, low-passed again: its part linear
+                # in the torque (inertia, damping) has passed the filter TWICE, so the target does too
+                # (parallel filtering). Filtered once, the complete nominal model read 35-39x its floor
+                # on the 8 s identification recording (seeds 3, 4: 0.0177/0.0192 N m, of it all but
+                # 0.0037 N m the once-versus-twice mismatch; helper-34).
+                fc = float(self.options["id_filter_hz"])
+                v = self._lowpass(rec, self._lowpass(rec, np.concatenate([v[:1], 0.5 * (v[1:] + v[:-1])]), fc), fc)
             elif c.endswith("/effort"):  # applied + low-passed (measured - applied)
                 ua = self._effort_baseline(rec)[:, MOTORS.index(c.split("/")[1])]
                 d = _bridge(v - ua, hole)
