@@ -113,7 +113,13 @@ def test_gain_error_on_one_motor_points_at_that_motor_and_the_command(fx, motor,
     assert top["r2"] > 0.7 and top["r2_predicted"] > 0.7
     other = "motor_left" if motor == "motor_right" else "motor_right"
     t = {x["target"]: x for x in c["targets"]}
-    assert t[f"{motor} torque"]["ratio"] > 2 * t[f"{other} torque"]["ratio"]
+    # the gain's excess over what the complete model leaves on the same moves (1.6-1.9x its floor on
+    # seeds 2, 5: the encoder quantum through the inverse dynamics) is on that motor: its excess
+    # (in quadrature) is more than twice the other motor's
+    c0, _ = _shoulder_clues([], seed)
+    t0 = {x["target"]: x["ratio"] for x in c0["targets"]}
+    excess = {m: math.sqrt(max(t[f"{m} torque"]["ratio"] ** 2 - t0[f"{m} torque"] ** 2, 0.0)) for m in (motor, other)}
+    assert excess[motor] > 2 * excess[other], (excess, t0)
 
 
 @pytest.mark.parametrize("fpos,seed", [(0.02, 2), (0.01, 5)])

@@ -31,5 +31,6 @@ def test_inverse_dynamics_target_is_the_mean_of_the_held_set_points():
     for c in res:  # the target is the low-passed mean of the set-points held either side of each sample
         u = np.asarray(rec.channels[c], float)
         mid = np.concatenate([u[:1], 0.5 * (u[1:] + u[:-1])])
-        fc = float(fam.options["id_filter_hz"])  # filtered twice, like the prediction's linear part
-        np.testing.assert_allclose(tg[c], fam._lowpass(rec, fam._lowpass(rec, mid, fc), fc))
+        fc = float(fam.options["id_filter_hz"])  # through the motion's and the torque's filters, like
+        # the prediction's linear part (test_inverse_dynamics_parallel_filter.py)
+        np.testing.assert_allclose(tg[c], fam._lowpass(rec, fam._lowpass(rec, mid, fam._id_motion_hz()), fc))

@@ -171,7 +171,11 @@ def test_inverse_dynamics_leaves_out_what_the_filters_carry_from_a_hole():
         assert not np.isfinite(filled_m[c][rows[0] - 60:rows[-1] + 61]).any()  # the hole and the filters' reach
         ok = np.isfinite(filled_m[c])
         assert np.array_equal(ok, np.isfinite(true_m[c]))
-        assert np.max(np.abs(filled_m[c][ok] - true_m[c][ok])) < 0.1 * rms
+        # the filled line's trace in the scored torques: a small share of the sensor floor (RMS), where
+        # the complete model's residual itself is 1.6-1.9x the floor (once 80x: the tenth of the
+        # residual RMS this compared with was 0.002-0.004 N m)
+        floor = fam.noise_floor(rec, c)
+        assert float(np.sqrt(np.mean((filled_m[c][ok] - true_m[c][ok]) ** 2))) < 0.25 * floor
         assert np.nanmax(np.abs(filled_u[c] - true_u[c])) > rms
 
 
@@ -243,7 +247,9 @@ def test_inverse_dynamics_scores_around_short_skips():
         ok = np.isfinite(filled_m[c])
         assert not ok[rows].any()
         assert ok.sum() >= 0.8 * np.isfinite(true_u[c]).sum()  # the rest is scored
-        assert np.max(np.abs(filled_m[c][ok] - true_u[c][ok])) < 0.1 * rms
+        # the lines through the 12 % of rows lost: below the sensor floor in RMS (0.6x with the motion
+        # low-passed at 40 Hz, 0.46x at 20 Hz); the residual RMS this once compared with was 80x the floor
+        assert float(np.sqrt(np.mean((filled_m[c][ok] - true_u[c][ok]) ** 2))) < fam.noise_floor(rec, c)
     # the short-horizon re-sets avoid the filled rows themselves, not everything near them
     idx, starts = fam._windows(variant(True, True), "short_horizon", 0.2)
     first = idx[starts]

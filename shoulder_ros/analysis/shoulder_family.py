@@ -23,9 +23,11 @@ Modes:
   the others are NaN (the engine does not score them).
 - ``free_run``: one simulation from the measured initial state.
 - ``inverse_dynamics``: rigid models only. The motor torques the rigid model needs for the measured
-  link motion (positions low-passed, zero-phase Butterworth ``id_filter_hz``, order 4; rates and
-  accelerations by central differences), solved per sample from the plant's derivative
-  (qdd = a(x) + B(x) tau), compared with the equally filtered applied torque. A flexible or
+  link motion (positions low-passed, zero-phase Butterworth ``id_motion_filter_hz``, by default twice
+  ``id_filter_hz``, order 4; rates and accelerations by central differences), solved per sample from
+  the plant's derivative (qdd = a(x) + B(x) tau), low-passed at ``id_filter_hz`` and compared with the
+  applied torque passed through the same two filters (its kernel's support beside the record's
+  solved ends not scored). A flexible or
   drive-model candidate raises ValueError in this mode (the motor angle is not a function of the
   link angle there), which the diagnosis reports as a failed candidate.
 
@@ -98,7 +100,8 @@ CANDIDATE_FIXED: dict[str, tuple[str, ...]] = {
     "motor_electrical": ("current_kp_v_per_a",),
 }
 
-_DEFAULT_OPTIONS = {"max_scored_s": 15.0, "effort_filter_hz": 20.0, "id_filter_hz": 20.0, "edge_s": 0.05,
+_DEFAULT_OPTIONS = {"max_scored_s": 15.0, "effort_filter_hz": 20.0, "id_filter_hz": 20.0, "id_motion_filter_hz": None,
+                    "edge_s": 0.05,
                     "rate_fit_s": 1.0, "rate_fit_quadratic": True}
 
 
@@ -331,6 +334,13 @@ class ShoulderFamily:
             res = (np.concatenate(idx), np.asarray(pos, dtype=np.int64))
         return self._cache.put(rec, key, res)
 
+    def _id_motion_hz(self) -> float:
+        """Cut-off (Hz) of the measured motion's low-pass in inverse dynamics: ``id_motion_filter_hz``
+        (at least ``id_filter_hz``), by default twice ``id_filter_hz``."""
+        fc = float(self.options["id_filter_hz"])
+        given = self.options.get("id_motion_filter_hz")
+        return max(fc, float(given)) if given else 2.0 * fc
+
     def _delay_s(self) -> float:
         d = float(self.cfg.robot.sensors.latency_s)
         if "sensor_delay" in self.cfg.effects:
@@ -364,7 +374,8 @@ class ShoulderFamily:
     def targets(self, rec: Recording, mode: str) -> dict[str, np.ndarray]:
         """Scored measurements: positions raw, motor efforts and (inverse dynamics) applied torques
         low-passed like the prediction (parallel filtering)."""
-        key = ("targets", mode, float(self.options["effort_filter_hz"]), float(self.options["id_filter_hz"]))
+        key = ("targets", mode, float(self.options["effort_filter_hz"]), float(self.options["id_filter_hz"]),
+               self._id_motion_hz())
         hit = self._cache.get(rec, key)
         if hit is not None:
             return hit
@@ -382,13 +393,14 @@ class ShoulderFamily:
                 # measured motion answers at t_k is the mean of the set-points held either side of it
                 # (a perfect model otherwise leaves -dt/2 d(LP u)/dt, 24-25x the floor where the
                 # command switches at its limits: helper-25's twin in analysis/suggest.py)
-                # The prediction is the torque of the low-passed motion, low-passed again: its part linear
-                # in the torque (inertia, damping) has passed the filter TWICE, so the target does too
-                # (parallel filtering). Filtered once, the complete nominal model read 35-39x its floor
-                # on the 8 s identification recording (seeds 3, 4: 0.0177/0.0192 N m, of it all but
-                # 0.0037 N m the once-versus-twice mismatch; helper-34).
+                # The prediction is the torque of the motion low-passed at id_motion_filter_hz, low-passed
+                # again at id_filter_hz: its part linear in the torque (inertia, damping) has passed both
+                # filters, so the target does too (parallel filtering). Filtered once, the complete
+                # nominal model read 35-39x its floor on the 8 s identification recording (seeds 3, 4:
+                # 0.0177/0.0192 N m, 96 % of its power the once-versus-twice mismatch; helper-34).
                 fc = float(self.options["id_filter_hz"])
-                v = self._lowpass(rec, self._lowpass(rec, np.concatenate([v[:1], 0.5 * (v[1:] + v[:-1])]), fc), fc)
+                mid = np.concatenate([v[:1], 0.5 * (v[1:] + v[:-1])])
+                v = self._lowpass(rec, self._lowpass(rec, mid, self._id_motion_hz()), fc)
             elif c.endswith("/effort"):  # applied + low-passed (measured - applied)
                 ua = self._effort_baseline(rec)[:, MOTORS.index(c.split("/")[1])]
                 d = _bridge(v - ua, hole)
@@ -577,13 +589,19 @@ class ShoulderFamily:
         if plant.flexible or self.cfg.electrical or any(self.cfg.library[e].has_torque for e in self.cfg.effects):
             raise ValueError("inverse_dynamics applies to rigid models with an ideal drive and no user torque "
                              "effects only (use short_horizon for this candidate)")
-        key = ("id_kin", float(self.options["id_filter_hz"]), self._delay_s())
+        key = ("id_kin", self._id_motion_hz(), self._delay_s())
         kin = self._cache.get(rec, key)
         m = self._meas(rec)
         dt = rec.dt
         if kin is None:
             q = np.column_stack([m["p"], m["y"]])
-            qf = self._lowpass(rec, q, float(self.options["id_filter_hz"]))
+            # the motion is low-passed wider than the torque (id_motion_filter_hz): the nonlinear terms
+            # (M(q) qdd, the velocity products, gravity) of the band-limited motion are not the band-
+            # limited torque; at the torque's own 20 Hz that non-commutation was 0.0016 N m of a
+            # complete model's 0.0018 (seeds 3, 4), at 40 Hz 0.0006, while the encoder quantum through
+            # the differences (re-quantised smooth motion) grows only 0.00036 -> 0.00048 N m: the
+            # torque's low-pass bounds the noise band either way.
+            qf = self._lowpass(rec, q, self._id_motion_hz())
             d = self._delay_s()
             if d > 0:
                 qf = np.column_stack([np.interp(rec.t + d, rec.t, qf[:, j]) for j in range(2)])
@@ -610,13 +628,23 @@ class ShoulderFamily:
             fc = float(self.options["id_filter_hz"])
             b, a = _butter4(min(fc / (0.5 / dt), 0.99))
             hole = hole | dilate_mask(_long_runs(hole, int(STAMP_GAP_PERIODS)), 2 * filter_support_samples(b, a))
+        fc_id = float(self.options["id_filter_hz"])
+        bb, ab = _butter4(min(fc_id / (0.5 / dt), 0.99))
+        sup = filter_support_samples(bb, ab)
         for j, mo in enumerate(MOTORS):
             c = input_channel(mo)
             col = tau[:, j]
             ok = np.isfinite(col)
             f = np.full(n, np.nan)
             if ok.sum() > 30:
-                f[ok] = self._lowpass(rec, col[ok], float(self.options["id_filter_hz"]))
+                f[ok] = self._lowpass(rec, col[ok], fc_id)
+                # the torque is filtered over the solved samples only (the target over the record):
+                # the filter's start-up at the two truncations is not the target's, so the kernel's
+                # support beside each end is not scored (this leak was 81 % of the complete nominal
+                # model's residual power once the target was filtered like the prediction; seeds 3, 4)
+                sol = np.flatnonzero(ok)
+                f[sol[:sup]] = np.nan
+                f[sol[len(sol) - sup:]] = np.nan
             if hole is not None:
                 f[hole] = np.nan
             out[c] = f
