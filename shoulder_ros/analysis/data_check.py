@@ -128,6 +128,44 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   input has no fast content (a smooth multisine, an axis at rest) is not found, nor one shorter than
   the 3 informative rows it needs.
 
+- **Effort units and signs** (every finding names the channel and the row; refused, no fix: a
+  wrong unit or sign is not cut away):
+
+  - ``effort_unit`` (shoulder motor efforts, measured or input): |effort| beyond
+    ``EFFORT_LIMIT_FACTOR`` = 2 x K_t I_max (2 x 2.46 N m, the driver's clip, robot.yaml) is not a
+    torque in N m at this motor; the message names the conversion that brings it within the limit
+    (a current in A: x K_t; mA or mN m: /1000) and, when the first rows are within it, the row the
+    unit switched at. Clean closed-loop recordings stay under 1 x K_t I_max by construction (the
+    driver clips there); noise on a measured effort is 1e-3 of it.
+  - ``effort_sign`` (measured effort against its input): the drive model of *Input misaligned*
+    has static gain +1 (K_t x the sensed current against the commanded torque); a gain below 0
+    with R^2 > ``ALIGN_SIGN_R2`` = 0.5 is a column with its sign flipped (clean: gain 1.00, R^2
+    0.996+). Single axis: the effort regressed on the motion (smoothed acceleration, velocity,
+    sign(velocity), position, 1; a linear stand-in for f = M q'' + friction + gravity) dissipates
+    energy through its friction terms: the fitted friction power sum v (Fv v + Fc sign v) is
+    positive. Below zero by more than ``RELATION_SIGN_T`` = 5 standard errors, with a negative
+    inertia (the acceleration coefficient) too, is a flipped sign. Clean recordings (27: pd_servo,
+    250 Hz robot logs, open-loop steps, seeds 0-8): none flagged, friction power t >= +35; the
+    same flipped: all 27 flagged. The inertia alone is loose on a light axis (-6.4 standard errors
+    on a clean 0.02 kg m^2 servo of test_data_check), hence both.
+  - ``effort_scale_change`` (single axis: a unit switched mid-file, e.g. N to mN from row k):
+    the best split of the record into two such fits (two-phase regression on 400 block sums,
+    each part 10 % of the rows and ``RELATION_MIN_MOTION_S`` = 0.5 s of motion; the row then
+    refined and both parts refitted on exactly their rows); the inertia (acceleration
+    coefficient) after the split over the one before, g, is 1 when force levels change (a
+    standstill and a move, a load: the relation holds) and 1000 or 1/1000 for a unit change
+    (990-1010 on the test cases). Flagged when |g| or 1/|g| > ``RELATION_SCALE_RATIO`` = 20,
+    both inertias are determined (> ``RELATION_SIGN_T`` = 5 standard errors: a part with little
+    motion gives a loose ratio, 0.0009 at 2 standard errors on a clean joined run) and the split
+    removes 90 % of the single fit's squared residual. Clean recordings (pd_servo, 250 Hz robot
+    logs, open-loop steps, seeds 0-8: 27 recordings) give 0.27 <= g <= 2.3, 1/4.5 of the
+    threshold in log. A switch inside a standstill is dated to the standstill's first rows; one
+    inside the first or last 0.5 s of motion, or a standstill at the start or end (no motion on
+    one side), is not seen. The shoulder is covered by ``effort_unit`` (its gravity and coupling
+    defeat the linear stand-in: clean inertia t-values of -15..+25).
+  - ``angle_sign`` (shoulder): the link-motor slope of *Units of angles* at -1 (within the same
+    0.8..1.25) is motor_right / motor_left swapped (yaw changes sign) or a reversed direction.
+
 A cut keeps the longest clean segment, and is applied only when it keeps at least
 ``MIN_KEEP_FRACTION`` = 80 % of the samples (typically a bad start or end): a shorter remainder is
 a different experiment (other excitation) and the user chooses; the message names the longest
@@ -187,6 +225,12 @@ ALIGN_AGREE = 0.8
 ALIGN_MIN_R2 = 0.5
 ALIGN_FIT_ROWS = 8000
 ALIGN_MAX_POLE = 0.9
+EFFORT_LIMIT_FACTOR = 2.0
+RELATION_SMOOTH_S = 0.0125
+RELATION_SCALE_RATIO = 20.0
+RELATION_MIN_MOTION_S = 0.5
+RELATION_SIGN_T = 5.0
+ALIGN_SIGN_R2 = 0.5
 SHOULDER_LINKS = ("shoulder_pitch", "shoulder_yaw")
 SHOULDER_MOTORS = ("motor_right", "motor_left")
 
@@ -996,7 +1040,15 @@ class _Checker:
                 if span < max(50 * q_link_from_motor, 1e-3):
                     continue
                 slope = float(np.sum(xm0 * y0) / np.sum(xm0 * xm0))  # no BLAS call (thread start-up)
-                if not 0.8 <= abs(slope) <= 1.25:
+                self.thresholds.setdefault("link_motor_slope", {})[j] = slope
+                if -1.25 <= slope <= -0.8:
+                    c = f"joint_states/{j}/position"
+                    self.add("angle_sign", "error", c,
+                             f"link angle = {slope:.4g} x the angle the motors give (Eqs. 1-6: +1): "
+                             + ("the motor_right / motor_left columns look swapped (yaw = (right - left) / 18 "
+                                "changes sign, pitch does not)" if j == "shoulder_yaw" else
+                                "a motor direction or the pitch sign is reversed"), 0)
+                elif not 0.8 <= abs(slope) <= 1.25:
                     c = f"joint_states/{j}/position"
                     deg = 180 / math.pi
                     why = ("the link looks like degrees" if abs(abs(slope) / deg - 1) < 0.15 else
@@ -1087,6 +1139,13 @@ class _Checker:
             info[joint] = {"input": uc, "lag": res.lag, "gain": res.gain, "sigma": res.sigma, "r2": res.r2,
                            "taps": res.taps, "pole": res.pole, "sigma_increment": res.sigma_increment,
                            "checked": res.checked, "rows": res.rows}
+            if res.gain < 0 and res.r2 > ALIGN_SIGN_R2:
+                # the drive measures the torque it was asked for: its static gain is K_t x (1 / K_t) ~ +1;
+                # a negative gain explaining most of the variance is a sign flipped on one side
+                self.add("effort_sign", "error", yc,
+                         f"the measured effort follows the input {uc} with gain {res.gain:.3g} (R^2 {res.r2:.3f}): "
+                         "one of the two columns has its sign flipped (the drive's gain is +1 for torques in the "
+                         "same convention)", 0)
             if res.spans:
                 found.append((uc, yc, res))
         if info:
@@ -1118,6 +1177,235 @@ class _Checker:
                  "through a misaligned input is wrong after it (a plant stall or lost steps?)",
                  a0, "cut", len(spans))
         self.cut_rows |= rows
+
+    # effort plausibility and the effort ~ motion relation ---------------------------------------
+    def effort_limits(self) -> None:
+        """``effort_unit`` (shoulder): a motor effort beyond ``EFFORT_LIMIT_FACTOR`` x K_t I_max (the
+        driver's clip, robot.yaml) is not a torque in N m at this motor: mA, mN m (x1000) or a current
+        in A (x 1/K_t) are the usual causes. The first row beyond the bound is named (a unit switched
+        mid-file starts there)."""
+        kind = getattr(self.family, "kind", None)
+        if kind not in (None, "shoulder"):
+            return
+        chans = [c for c in self.rec.channels if c.endswith("/effort") and _joint(c) in SHOULDER_MOTORS
+                 and c not in self.drop]
+        if not chans:
+            return
+        try:
+            cfg = getattr(self.family, "cfg", None)
+            if cfg is None:
+                from shoulder_ros.model import load_model
+
+                cfg = load_model("nominal")
+            m = cfg.robot.motor
+            tmax = float(m.torque_constant_nm_per_a) * float(m.current_limit_a)
+            kt = float(m.torque_constant_nm_per_a)
+        except Exception:  # noqa: BLE001 - robot.yaml unavailable: no bound
+            return
+        if not tmax > 0:
+            return
+        lim = EFFORT_LIMIT_FACTOR * tmax
+        self.thresholds["effort_limit_nm"] = lim
+        for c in chans:
+            x = np.asarray(self.rec.channels[c], dtype=float)
+            with np.errstate(invalid="ignore"):
+                over = np.abs(x) > lim
+            if not over.any():
+                continue
+            k = int(np.flatnonzero(over)[0])
+            peak = float(np.nanmax(np.abs(x)))
+            ratio = peak / tmax
+            # the conversions that bring the column within the limit (A-current x K_t first: the smaller)
+            why = (f"a current in A instead of N m? (x K_t = {kt:.3g} N m/A gives a peak of {peak * kt:.3g} N m)"
+                   if peak * kt <= lim else
+                   f"x1000: mA or mN m instead of A-based N m? (/1000 gives a peak of {peak / 1000:.3g} N m)"
+                   if peak / 1000.0 <= lim else
+                   f"a current in mA? (x K_t / 1000 gives a peak of {peak * kt / 1000:.3g} N m)"
+                   if peak * kt / 1000.0 <= lim else "wrong units or not this robot's motor")
+            self.add("effort_unit", "error", c,
+                     f"{int(over.sum())} rows beyond {lim:.3g} N m ({EFFORT_LIMIT_FACTOR:g} x K_t I_max = "
+                     f"{tmax:.3g} N m, the driver's limit), peak {peak:.4g} N m = {ratio:.3g} x the limit: {why}"
+                     + (f"; the first {k} rows are within the limit (a unit switched from row {k}?)" if k > 0
+                        and not over[:k].any() and over[k:].mean() > 0.5 else ""), k, None, int(over.sum()))
+
+    def _motion_features(self, rows: np.ndarray | None = None) -> tuple[np.ndarray, int, np.ndarray] | None:
+        """Regressors of an effort on the motion: per position channel the smoothed acceleration,
+        velocity, sign(velocity) (0 within the standstill band), position; and 1. (X, index of the
+        first channel's acceleration, the rows kept: finite, not cut, not unscored)."""
+        pos = self._positions()
+        if not pos or self.T <= 0:
+            return None
+        w = max(3, int(round(RELATION_SMOOTH_S / self.T)))
+        ker = np.ones(w) / w
+        cols: list[np.ndarray] = []
+        ok = ~(self.cut_rows | self.unscored)
+        for c in pos:
+            x = np.asarray(self.rec.channels[c], dtype=float)
+            ok &= np.isfinite(x)
+            xf = np.where(np.isfinite(x), x, 0.0)
+            xs = np.convolve(np.convolve(xf, ker, "same"), ker, "same")
+            v = np.gradient(xs, self.T)
+            a = np.gradient(v, self.T)
+            band = (self.thresholds.get("standstill_band", {}).get(c) or 0.0) / STANDSTILL_S
+            cols += [a, v, np.where(np.abs(v) > band, np.sign(v), 0.0), xs]
+        edge = 2 * w
+        ok[:edge] = False
+        ok[-edge:] = False
+        cols.append(np.ones(self.n))
+        return np.column_stack(cols), 0, ok
+
+    def effort_relation(self) -> None:
+        """``effort_scale_change`` and ``effort_sign``: every effort channel the model uses (input or
+        measured) regressed on the motion (:meth:`_motion_features`, a linear stand-in for
+        f = M q'' + friction + gravity: no model needed).
+
+        Scale change and sign: the rules of the module docstring (*Effort units and signs*)."""
+        kind = getattr(self.family, "kind", None)
+        shoulder = kind == "shoulder" or any(_joint(c) in SHOULDER_MOTORS for c in self.rec.channels)
+        if shoulder or kind not in (None, "single_axis"):
+            return  # the shoulder's motor efforts: effort_limits (a linear stand-in misses its gravity and coupling)
+        eff = [c for c in self.used if c.endswith("/effort") and c not in self.drop]
+        if not eff or self.resample:
+            return
+        feat = self._motion_features()
+        if feat is None:
+            return
+        X0, ia, ok0 = feat
+        pos = self._positions()
+        moving = ~self.standstill_by_channel.get(pos[0], np.zeros(self.n, bool)) if pos else np.ones(self.n, bool)
+        info: dict[str, Any] = {}
+        for c in eff:
+            y0 = np.asarray(self.rec.channels[c], dtype=float)
+            ok = ok0 & np.isfinite(y0)
+            if ok.sum() < 200:
+                continue
+            idx = np.flatnonzero(ok)
+            # the own acceleration: the joint's column block (its position channel among pos)
+            j = _joint(c)
+            pj = next((i for i, p in enumerate(pos) if _joint(p) == j), 0 if len(pos) == 1 else None)
+            X, y = X0[idx], y0[idx]
+            w = max(3, int(round(RELATION_SMOOTH_S / self.T)))
+            ker = np.ones(w) / w
+            # y itself, not smoothed: a smoothed y would leak a unit switch into the rows before it
+            # (the features are smoothed symmetrically: no phase between them and y)
+            ys = y
+            sc = np.sqrt(np.einsum("ij,ij->j", X, X))
+            sc[sc == 0] = 1.0
+            Xs = X / sc
+            p = Xs.shape[1]
+            nb = min(400, len(idx) // 20)
+            if nb < 10:
+                continue
+            edges = np.linspace(0, len(idx), nb + 1).astype(int)
+            G = np.zeros((nb, p, p))
+            h = np.zeros((nb, p))
+            yy = np.zeros(nb)
+            mv = np.zeros(nb)
+            for b in range(nb):
+                a0, a1 = edges[b], edges[b + 1]
+                G[b] = Xs[a0:a1].T @ Xs[a0:a1]
+                h[b] = Xs[a0:a1].T @ ys[a0:a1]
+                yy[b] = ys[a0:a1] @ ys[a0:a1]
+                mv[b] = moving[idx[a0:a1]].sum()
+            cG, ch, cy, cm = (np.cumsum(G, 0), np.cumsum(h, 0), np.cumsum(yy), np.cumsum(mv))
+
+            def sse(Gs, hs, ys_):
+                beta = np.linalg.lstsq(Gs, hs, rcond=None)[0]
+                return max(float(ys_ - hs @ beta), 0.0), beta
+
+            def t_of(Gs, s_, m_, beta, j_):
+                """beta[j_] over its standard error (m_ rows, residual sum of squares s_)."""
+                try:
+                    v = float(np.linalg.pinv(Gs)[j_, j_]) * s_ / max(m_ - p, 1)
+                except np.linalg.LinAlgError:
+                    return 0.0
+                return float(beta[j_]) / math.sqrt(v) if v > 0 else 0.0
+
+            s_all, b_all = sse(cG[-1], ch[-1], cy[-1])
+            min_rows = 0.1 * len(idx)
+            need_mv = RELATION_MIN_MOTION_S / self.T
+            best = (math.inf, -1, None, None)
+            for b in range(1, nb):
+                if edges[b] < min_rows or len(idx) - edges[b] < min_rows:
+                    continue
+                if cm[b - 1] < need_mv or cm[-1] - cm[b - 1] < need_mv:
+                    continue
+                s1, b1 = sse(cG[b - 1], ch[b - 1], cy[b - 1])
+                s2, b2 = sse(cG[-1] - cG[b - 1], ch[-1] - ch[b - 1], cy[-1] - cy[b - 1])
+                if s1 + s2 < best[0]:
+                    best = (s1 + s2, b, b1, b2)
+            g = 1.0
+            if best[1] > 0:
+                _s, b, b1, b2 = best
+                # the exact row: the split minimising the two block fits' squared residuals near the
+                # block boundary; then both parts refitted on exactly their rows (a block straddling a
+                # unit switch would put 1000x rows into the first part's fit)
+                lo, hi = edges[max(b - 1, 0)], edges[min(b + 1, nb)]
+                yr = ys[lo:hi]
+                e1, e2 = (yr - Xs[lo:hi] @ b1) ** 2, (yr - Xs[lo:hi] @ b2) ** 2
+                cost = np.concatenate(([0.0], np.cumsum(e1))) + np.concatenate((np.cumsum(e2[::-1])[::-1], [0.0]))
+                a0 = lo + int(np.argmin(cost))
+                G1, G2 = Xs[:a0].T @ Xs[:a0], Xs[a0:].T @ Xs[a0:]
+                s1_, b1 = sse(G1, Xs[:a0].T @ ys[:a0], float(ys[:a0] @ ys[:a0]))
+                s2_, b2 = sse(G2, Xs[a0:].T @ ys[a0:], float(ys[a0:] @ ys[a0:]))
+                # the inertia (own acceleration coefficient) after against before: a mass does not
+                # change with the force level; a payload changes it by a few x at most
+                ja = 4 * (pj if pj is not None else 0) + ia
+                g = float(b2[ja] / b1[ja]) if b1[ja] != 0 else 1.0
+                # both inertias determined (a part with little motion leaves it loose: no ratio)
+                t1 = t_of(G1, s1_, a0, b1, ja)
+                t2 = t_of(G2, s2_, len(idx) - a0, b2, ja)
+                determined = min(abs(t1), abs(t2)) > RELATION_SIGN_T
+                gain = 1.0 - (s1_ + s2_) / s_all if s_all > 0 else 0.0
+                r = int(idx[min(a0, len(idx) - 1)])
+                info[c] = {"scale_ratio": g, "split_row": r, "sse_reduction": gain, "inertia_t_parts": (t1, t2)}
+                if (determined and (abs(g) > RELATION_SCALE_RATIO or 0 < abs(g) < 1 / RELATION_SCALE_RATIO)
+                        and gain > 0.9):
+                    mv_b, mv_a = moving & (np.arange(self.n) < r) & ok, moving & (np.arange(self.n) >= r) & ok
+                    rms_b = float(np.sqrt(np.mean(y0[mv_b] ** 2))) if mv_b.any() else 0.0
+                    rms_a = float(np.sqrt(np.mean(y0[mv_a] ** 2))) if mv_a.any() else 0.0
+                    lvl = (f"; while moving its RMS is {rms_a:.4g} after and {rms_b:.4g} before "
+                           f"({rms_a / rms_b:.4g} x)" if rms_b > 0 else "")
+                    big = max(abs(g), 1 / abs(g), rms_a / max(rms_b, 1e-300), rms_b / max(rms_a, 1e-300)) > 300
+                    self.add("effort_scale_change", "error", c,
+                             f"the relation of this effort to the motion changes scale by {abs(g):.4g} x from row "
+                             f"{r} on (the inertia fitted after / before; two fits remove {100 * gain:.1f} % of one "
+                             f"fit's squared residual; a mechanism changing force level keeps the relation, scale 1)"
+                             f"{lvl}: a unit switched mid-file ({'N to mN or A to mA' if big else 'a scale change'}?);"
+                             " fix the column's units", r)
+                    continue
+            if pj is not None:
+                ia_j = 4 * pj + ia
+                beta = b_all
+                res = ys - Xs @ beta
+                dof = max(len(ys) - p, 1)
+                s2r = float(res @ res) / dof
+                try:
+                    cov = np.linalg.inv(cG[-1]) * s2r
+                    tval = float(beta[ia_j] / math.sqrt(max(cov[ia_j, ia_j], 1e-300)))
+                except np.linalg.LinAlgError:
+                    tval = 0.0
+                # the dissipated power sum_k v_k (Fv v_k + Fc sign v_k) of the fit: friction takes energy
+                # out, so it is positive for an effort in the motion's convention; its t-value (the
+                # inertia's alone is loose on a light axis: -6 on a clean 0.02 kg m^2 servo)
+                iv, is_ = 4 * pj + 1, 4 * pj + 2
+                vraw = X[:, iv]
+                wv = np.zeros(p)
+                wv[iv], wv[is_] = float(vraw @ Xs[:, iv]), float(vraw @ Xs[:, is_])
+                try:
+                    var_p = float(wv @ cov @ wv)
+                except NameError:
+                    var_p = 0.0
+                t_p = float(wv @ beta) / math.sqrt(var_p) if var_p > 0 else 0.0
+                info.setdefault(c, {}).update({"inertia_t": tval, "dissipation_t": t_p})
+                if t_p < -RELATION_SIGN_T and tval < 0:
+                    self.add("effort_sign", "error", c,
+                             f"this effort feeds energy into the motion of {pos[pj]} where friction takes it out "
+                             f"(the fitted friction power {t_p:.3g} standard errors below zero) and opposes its "
+                             f"acceleration (inertia {tval:.3g} standard errors): the effort's sign is flipped, or "
+                             "it belongs to another joint", int(idx[0]))
+        if info:
+            self.thresholds["effort_relation"] = info
 
     # metadata ------------------------------------------------------------------------------------
     def input_source(self) -> None:
@@ -1338,6 +1626,8 @@ def check_recording(rec: Recording, family: Any = None, *, min_keep: float = MIN
         standstill = ck.standstill()
         saturated = ck.saturation()
         ck.input_alignment()
+        ck.effort_limits()
+        ck.effort_relation()
     keep = ck.keep() if n else (0, 0)
     ck.finish_cut(keep)
     res = CheckResult(rec.source, n, ck.T, ck.findings, standstill, ck.standstill_by_channel, saturated, keep,
