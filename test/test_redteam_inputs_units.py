@@ -29,7 +29,7 @@ F, Q = R.axis_channels()
 MODEL = ("model: single_axis\noptions: {gravity_form: prismatic}\neffects:\n  inertia: {mass_or_inertia: 50.0}\n"
          "  offset: {offset: 0.0}\n  viscous_friction: {Fv: 100.0}\n  coulomb_friction: {Fc: 10.0}\n")
 JS_R, APP_R = "joint_states/motor_right/effort", "motor_driver/applied/motor_right/effort"
-NEW = {"effort_unit", "effort_scale_change", "effort_sign", "angle_sign"}
+NEW = {"effort_unit", "effort_scale_change", "effort_sign", "angle_sign"}  # effort_scale: start-dependent
 
 
 @pytest.fixture(scope="module")
@@ -82,6 +82,17 @@ def test_axis_force_unit_switch_refused_by_improve_not_unexplained(tmp_path, axi
     p = _write(axis, tmp_path / "mN2.csv", _scale_from(F, 1000.0, 2000))
     err = _refused(capsys, ["improve", str(p), "--model", str(model), "--fit", "--quiet"])
     assert f"{F} row 2000" in err and "unexplained" not in err
+
+
+def test_axis_force_in_mN_over_the_whole_file_is_warned(tmp_path, axis, model, capsys):
+    # no unit is known for a single axis: the fitted inertia against the model's start (50 kg) says it
+    p = _write(axis, tmp_path / "mN_all.csv", _scale_from(F, 1000.0, 0))
+    assert main(["check", str(p), "--model", str(model)]) == 0
+    out = capsys.readouterr()
+    line = next(ln for ln in (out.out + out.err).splitlines() if "starting inertia" in ln)
+    assert "warning" in line and F in line and "a force in mN or a current in mA (x1000)" in line
+    res = check_recording(axis, load_family(str(model)))
+    assert 0.5 < res.thresholds["effort_relation"][F]["inertia_over_start"] < 2  # truth 45.5 kg, start 50
 
 
 def test_axis_force_sign_flipped_refused(tmp_path, axis, model, capsys):

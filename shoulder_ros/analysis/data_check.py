@@ -163,6 +163,12 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
     inside the first or last 0.5 s of motion, or a standstill at the start or end (no motion on
     one side), is not seen. The shoulder is covered by ``effort_unit`` (its gravity and coupling
     defeat the linear stand-in: clean inertia t-values of -15..+25).
+  - ``effort_scale`` (single axis, a warning): the inertia of that fit against the model's
+    starting ``inertia.mass_or_inertia``, beyond ``INERTIA_START_RATIO`` = 300 x either way (a
+    force in mN or a current in mA over the whole file: 1000 x; clean recordings against a start
+    within 2 x of the truth: 0.6-1.9 x, 18 recordings), when the fit's inertia is determined (5
+    standard errors). A warning, not a refusal: a starting model that far off gives it too (the
+    250 Hz rotary axes, 0.05-2 kg m^2, against a 50 kg start: 0.0014-0.032 x, a true statement).
   - ``angle_sign`` (shoulder): the link-motor slope of *Units of angles* at -1 (within the same
     0.8..1.25) is motor_right / motor_left swapped (yaw changes sign) or a reversed direction.
 
@@ -231,6 +237,7 @@ RELATION_SCALE_RATIO = 20.0
 RELATION_MIN_MOTION_S = 0.5
 RELATION_SIGN_T = 5.0
 ALIGN_SIGN_R2 = 0.5
+INERTIA_START_RATIO = 300.0
 SHOULDER_LINKS = ("shoulder_pitch", "shoulder_yaw")
 SHOULDER_MOTORS = ("motor_right", "motor_left")
 
@@ -1398,6 +1405,25 @@ class _Checker:
                     var_p = 0.0
                 t_p = float(wv @ beta) / math.sqrt(var_p) if var_p > 0 else 0.0
                 info.setdefault(c, {}).update({"inertia_t": tval, "dissipation_t": t_p})
+                # the fitted inertia against the model's starting value: a force in mN (or a current in
+                # mA) over the whole file makes it 1000x; a starting guess is rarely 300x off
+                try:
+                    eff_v = getattr(self.family, "effects", None)
+                    eff_v = eff_v() if callable(eff_v) else (eff_v or {})
+                    m0 = float((eff_v.get("inertia") or {}).get("mass_or_inertia", 0.0))
+                except (TypeError, ValueError, AttributeError):
+                    m0 = 0.0
+                m_fit = float(beta[ia_j]) / float(sc[ia_j])
+                if m0 > 0 and tval > RELATION_SIGN_T:
+                    ratio = m_fit / m0
+                    info[c]["inertia_over_start"] = ratio
+                    if not 1 / INERTIA_START_RATIO <= ratio <= INERTIA_START_RATIO:
+                        self.add("effort_scale", "warning", c,
+                                 f"the motion needs {ratio:.3g} x the model's starting inertia ({m_fit:.4g} against "
+                                 f"{m0:.4g}; a linear fit of this effort on the motion, {tval:.3g} standard errors): "
+                                 + ("a force in mN or a current in mA (x1000), or a starting model that far off?"
+                                    if 300 <= ratio <= 3000 else "the effort's units, or a starting model that far off?")
+                                 + " (any fitted value scales with it)", int(idx[0]))
                 if t_p < -RELATION_SIGN_T and tval < 0:
                     self.add("effort_sign", "error", c,
                              f"this effort feeds energy into the motion of {pos[pj]} where friction takes it out "
