@@ -156,3 +156,14 @@ def test_clean_shoulder_recordings_raise_none_of_the_new_findings(seed):
     res = check_recording(R.shoulder_pd_moves(duration_s=10.0, seed=seed), load_family("nominal"))
     assert not [f.line() for f in res.findings if f.code in NEW]
     assert all(0.9 < s < 1.1 for s in res.thresholds["link_motor_slope"].values())
+
+
+def test_shoulder_pitch_yaw_columns_swapped_named(tmp_path, shoulder, capsys):
+    def edit(ch):
+        for s in ("position", "velocity"):
+            a, b = f"joint_states/shoulder_pitch/{s}", f"joint_states/shoulder_yaw/{s}"
+            ch[a], ch[b] = ch[b].copy(), ch[a].copy()
+    p = _write(shoulder, tmp_path / "swap_py.csv", edit)
+    err = _refused(capsys, ["check", str(p)])
+    assert "joint_states/shoulder_pitch/position row 0" in err
+    assert "shoulder_pitch / shoulder_yaw columns look swapped" in err

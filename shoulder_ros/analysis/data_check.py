@@ -170,7 +170,9 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
     standard errors). A warning, not a refusal: a starting model that far off gives it too (the
     250 Hz rotary axes, 0.05-2 kg m^2, against a 50 kg start: 0.0014-0.032 x, a true statement).
   - ``angle_sign`` (shoulder): the link-motor slope of *Units of angles* at -1 (within the same
-    0.8..1.25) is motor_right / motor_left swapped (yaw changes sign) or a reversed direction.
+    0.8..1.25) is motor_right / motor_left swapped (yaw changes sign) or a reversed direction; a
+    slope off 1 whose link instead follows the *other* link's angle from the motors (0.8..1.25) is
+    named as shoulder_pitch / shoulder_yaw swapped.
 
 A cut keeps the longest clean segment, and is applied only when it keeps at least
 ``MIN_KEEP_FRACTION`` = 80 % of the samples (typically a bad start or end): a shorter remainder is
@@ -1058,8 +1060,15 @@ class _Checker:
                 elif not 0.8 <= abs(slope) <= 1.25:
                     c = f"joint_states/{j}/position"
                     deg = 180 / math.pi
+                    other = est["shoulder_yaw" if j == "shoulder_pitch" else "shoulder_pitch"]
+                    ok2 = ok & np.isfinite(other)
+                    xo = other[ok2] - other[ok2].mean()
+                    yo = y[ok2] - y[ok2].mean()
+                    cross = float(np.sum(xo * yo) / np.sum(xo * xo)) if np.sum(xo * xo) > 0 else 0.0
                     why = ("the link looks like degrees" if abs(abs(slope) / deg - 1) < 0.15 else
                            "the motors look like degrees" if abs(abs(slope) * deg - 1) < 0.15 else
+                           f"the shoulder_pitch / shoulder_yaw columns look swapped (it is {cross:.3g} x the "
+                           "other link's angle from the motors)" if 0.8 <= abs(cross) <= 1.25 else
                            "wrong units, transmission ratio or encoder counts")
                     self.add("angle_unit", "error", c,
                              f"link angle = {slope:.4g} x the angle the motors give (Eqs. 1-6: 1): {why}", 0)
