@@ -11,21 +11,18 @@ row and time: kept here as guards. Data: realistic.pd_servo (seed 89, off the ot
 """
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import realistic as R
+from edited_inputs import AXIS_MODEL, refused as _refused, write_edited as _write
 from shoulder_ros.analysis.cli import main
 from shoulder_ros.io.bag_io import write_csv
-from shoulder_ros.io.recording import Recording
 
 F, Q = R.axis_channels()
-MODEL = ("model: single_axis\noptions: {gravity_form: prismatic}\neffects:\n  inertia: {mass_or_inertia: 50.0}\n"
-         "  offset: {offset: 0.0}\n  viscous_friction: {Fv: 100.0}\n  coulomb_friction: {Fc: 10.0}\n")
+MODEL = AXIS_MODEL
 
 
 @pytest.fixture(scope="module")
@@ -41,19 +38,6 @@ def model(tmp_path_factory) -> Path:
     return p
 
 
-def _write(rec: Recording, path: Path, edit) -> Path:
-    ch = {k: np.array(v, dtype=float) for k, v in rec.channels.items()}
-    edit(ch)
-    write_csv(Recording(rec.t.copy(), ch), path)
-    return path
-
-
-def _refused(capsys, args) -> str:
-    rc = main(args)
-    err = capsys.readouterr().err
-    assert rc == 2, err
-    assert "Traceback" not in err
-    return err
 
 
 def test_constant_force_column_refused(tmp_path, base, model, capsys):

@@ -19,15 +19,14 @@ import numpy as np
 import pytest
 
 import realistic as R
+from edited_inputs import AXIS_MODEL, refused as _refused, write_edited as _write
 from shoulder_ros.analysis.cli import main
 from shoulder_ros.analysis.data_check import check_recording
 from shoulder_ros.analysis.families import load_family
-from shoulder_ros.io.bag_io import write_csv
 from shoulder_ros.io.recording import Recording
 
 F, Q = R.axis_channels()
-MODEL = ("model: single_axis\noptions: {gravity_form: prismatic}\neffects:\n  inertia: {mass_or_inertia: 50.0}\n"
-         "  offset: {offset: 0.0}\n  viscous_friction: {Fv: 100.0}\n  coulomb_friction: {Fc: 10.0}\n")
+MODEL = AXIS_MODEL
 JS_R, APP_R = "joint_states/motor_right/effort", "motor_driver/applied/motor_right/effort"
 NEW = {"effort_unit", "effort_scale_change", "effort_sign", "angle_sign"}  # effort_scale: start-dependent
 
@@ -49,19 +48,6 @@ def model(tmp_path_factory) -> Path:
     return p
 
 
-def _write(rec: Recording, path: Path, edit) -> Path:
-    ch = {k: np.array(v, dtype=float) for k, v in rec.channels.items()}
-    edit(ch)
-    write_csv(Recording(rec.t.copy(), ch), path)
-    return path
-
-
-def _refused(capsys, args) -> str:
-    rc = main(args)
-    err = capsys.readouterr().err
-    assert rc == 2, err
-    assert "Traceback" not in err
-    return err
 
 
 def _scale_from(c: str, f: float, k: int):
