@@ -1244,10 +1244,10 @@ class _Checker:
                      + (f"; the first {k} rows are within the limit (a unit switched from row {k}?)" if k > 0
                         and not over[:k].any() and over[k:].mean() > 0.5 else ""), k, None, int(over.sum()))
 
-    def _motion_features(self, rows: np.ndarray | None = None) -> tuple[np.ndarray, int, np.ndarray] | None:
-        """Regressors of an effort on the motion: per position channel the smoothed acceleration,
-        velocity, sign(velocity) (0 within the standstill band), position; and 1. (X, index of the
-        first channel's acceleration, the rows kept: finite, not cut, not unscored)."""
+    def _motion_features(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Regressors of an effort on the motion: per position channel (block of 4 columns) the
+        smoothed acceleration, velocity, sign(velocity) (0 within the standstill band), position;
+        and 1. (X, the rows kept: finite, not cut, not unscored)."""
         pos = self._positions()
         if not pos or self.T <= 0:
             return None
@@ -1268,7 +1268,7 @@ class _Checker:
         ok[:edge] = False
         ok[-edge:] = False
         cols.append(np.ones(self.n))
-        return np.column_stack(cols), 0, ok
+        return np.column_stack(cols), ok
 
     def effort_relation(self) -> None:
         """``effort_scale_change`` and ``effort_sign``: every effort channel the model uses (input or
@@ -1286,7 +1286,7 @@ class _Checker:
         feat = self._motion_features()
         if feat is None:
             return
-        X0, ia, ok0 = feat
+        X0, ok0 = feat
         pos = self._positions()
         moving = ~self.standstill_by_channel.get(pos[0], np.zeros(self.n, bool)) if pos else np.ones(self.n, bool)
         info: dict[str, Any] = {}
@@ -1300,8 +1300,6 @@ class _Checker:
             j = _joint(c)
             pj = next((i for i, p in enumerate(pos) if _joint(p) == j), 0 if len(pos) == 1 else None)
             X, y = X0[idx], y0[idx]
-            w = max(3, int(round(RELATION_SMOOTH_S / self.T)))
-            ker = np.ones(w) / w
             # y itself, not smoothed: a smoothed y would leak a unit switch into the rows before it
             # (the features are smoothed symmetrically: no phase between them and y)
             ys = y
@@ -1366,7 +1364,7 @@ class _Checker:
                 s2_, b2 = sse(G2, Xs[a0:].T @ ys[a0:], float(ys[a0:] @ ys[a0:]))
                 # the inertia (own acceleration coefficient) after against before: a mass does not
                 # change with the force level; a payload changes it by a few x at most
-                ja = 4 * (pj if pj is not None else 0) + ia
+                ja = 4 * (pj if pj is not None else 0)  # the own acceleration column
                 g = float(b2[ja] / b1[ja]) if b1[ja] != 0 else 1.0
                 # both inertias determined (a part with little motion leaves it loose: no ratio)
                 t1 = t_of(G1, s1_, a0, b1, ja)
@@ -1391,7 +1389,7 @@ class _Checker:
                              " fix the column's units", r)
                     continue
             if pj is not None:
-                ia_j = 4 * pj + ia
+                ia_j = 4 * pj
                 beta = b_all
                 res = ys - Xs @ beta
                 dof = max(len(ys) - p, 1)
@@ -1400,7 +1398,7 @@ class _Checker:
                     cov = np.linalg.inv(cG[-1]) * s2r
                     tval = float(beta[ia_j] / math.sqrt(max(cov[ia_j, ia_j], 1e-300)))
                 except np.linalg.LinAlgError:
-                    tval = 0.0
+                    cov, tval = None, 0.0
                 # the dissipated power sum_k v_k (Fv v_k + Fc sign v_k) of the fit: friction takes energy
                 # out, so it is positive for an effort in the motion's convention; its t-value (the
                 # inertia's alone is loose on a light axis: -6 on a clean 0.02 kg m^2 servo)
@@ -1408,10 +1406,7 @@ class _Checker:
                 vraw = X[:, iv]
                 wv = np.zeros(p)
                 wv[iv], wv[is_] = float(vraw @ Xs[:, iv]), float(vraw @ Xs[:, is_])
-                try:
-                    var_p = float(wv @ cov @ wv)
-                except NameError:
-                    var_p = 0.0
+                var_p = float(wv @ cov @ wv) if cov is not None else 0.0
                 t_p = float(wv @ beta) / math.sqrt(var_p) if var_p > 0 else 0.0
                 info.setdefault(c, {}).update({"inertia_t": tval, "dissipation_t": t_p})
                 # the fitted inertia against the model's starting value: a force in mN (or a current in
