@@ -208,15 +208,20 @@ def fmt(v) -> str:
 
 
 # ---------------------------------------------------------------- child: all nodes in one process --
-def child_one_process(params: dict[str, dict], threaded: bool | None = None, stagger: bool = False) -> None:
+def child_one_process(params: dict[str, dict], threaded: bool | None = None, stagger: bool = False,
+                      local_delivery: bool = True) -> None:
     import importlib
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.utilities import get_default_context
 
+    from shoulder_ros.nodes.local_delivery import LocalDelivery
     from shoulder_ros.nodes.shutdown import make_executor, spin_executor
 
     rclpy.init()
+    if local_delivery:  # as the one-process shoulder-stack (harness.Stack local_delivery=True)
+        LocalDelivery.attach(get_default_context())
     nodes = []
     try:
         for name in STACK_NODES:
@@ -471,7 +476,7 @@ JOINT_STATE_NAMES_FOR_CHECK = ("shoulder_pitch", "shoulder_yaw", "motor_right", 
 def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mode: str | None = None,
                write_on_command: bool = True, plant_sync: str | None = None, realtime_priority: int = 0,
                cpu_dma_latency_us: int = -1, latency_from: str = "trace", one_process_loops: str = "auto",
-               one_process_stagger: str = "off") -> dict:
+               one_process_stagger: str = "off", one_process_delivery: str = "local") -> dict:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
@@ -494,7 +499,8 @@ def run_layout(layout: str, seconds: float, warmup: float, domain: int, loop_mod
         logs["stack"] = open(ROOT / "out" / f"bench_{layout}.log", "w")
         procs["stack"] = subprocess.Popen([sys.executable, __file__, "--child", json.dumps(params),
                                            "--one-process-loops", one_process_loops,
-                                           "--one-process-stagger", one_process_stagger], env=env,
+                                           "--one-process-stagger", one_process_stagger,
+                                           "--one-process-delivery", one_process_delivery], env=env,
                                           stdout=logs["stack"], stderr=subprocess.STDOUT)
     else:
         for name in STACK_NODES:
@@ -913,6 +919,9 @@ def main(argv=None) -> int:
     ap.add_argument("--one-process-stagger", default="off", choices=["on", "off"],
                     help="one_process: the loops' deadlines staggered over the period (on) or one grid (off, "
                          "default, as shoulder-stack; see LoopDriver)")
+    ap.add_argument("--one-process-delivery", default="local", choices=["local", "dds"],
+                    help="one_process: the loop topics delivered in process while nobody else subscribes (local, "
+                         "default, as shoulder-stack; nodes/local_delivery.py) or every message through DDS")
     ap.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)  # the raw round trip's echo process
     ap.add_argument("--echo-realtime", default="0,-1", help=argparse.SUPPRESS)  # its priority,cpu_dma_latency_us
     ap.add_argument("--round-trip-seconds", type=float, default=10.0,
@@ -920,7 +929,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.child is not None:
         child_one_process(json.loads(a.child), {"thread": True, "spin": False, "auto": None}[a.one_process_loops],
-                          a.one_process_stagger == "on")
+                          a.one_process_stagger == "on", a.one_process_delivery == "local")
         return 0
     if a.echo:
         prio_s, lat_s = a.echo_realtime.split(",")
@@ -972,9 +981,11 @@ def main(argv=None) -> int:
               f"python loop {anchor['python_loop_ms']:.1f} ms)", flush=True)
         load0 = os.getloadavg()
         result[layout] = run_layout(layout, a.seconds, a.warmup, a.domain + i, a.loop_mode, not a.no_write_on_command,
-                                    a.plant_sync, prio, lat, a.latency_from, a.one_process_loops, a.one_process_stagger)
+                                    a.plant_sync, prio, lat, a.latency_from, a.one_process_loops, a.one_process_stagger,
+                                    a.one_process_delivery)
         if LAYOUTS[layout][0] == "one":
             result[layout]["one_process_loops"] = a.one_process_loops
+            result[layout]["one_process_delivery"] = a.one_process_delivery
             result[layout]["one_process_stagger"] = a.one_process_stagger
         result[layout]["host_anchor"] = anchor
         if LAYOUTS[layout][0] == "one" and result[layout].get("rate_hz", 0) > 0:

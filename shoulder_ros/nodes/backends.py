@@ -33,6 +33,7 @@ from shoulder_ros.control.backend import MotorBackend
 from shoulder_ros.control.state_estimation import EncoderReading
 
 from .contract import LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, NameIndex, hw_topic, set_stamp_ns, stamp_to_s
+from .local_delivery import loop_publisher, loop_subscription
 from .loop import now_ns
 
 __all__ = ["SimTopicBackend", "make_sim_backend", "encoders_to_reading"]
@@ -69,9 +70,11 @@ class SimTopicBackend(MotorBackend):
     def __init__(self, node: Node, enable_period_s: float = 0.1) -> None:
         super().__init__()
         self._node = node
-        self._pub_set = node.create_publisher(JointState, hw_topic("hw/current_setpoint"), PUB_QOS)
-        self._pub_en = node.create_publisher(Bool, hw_topic("hw/enable"), PUB_QOS)
-        self._sub = node.create_subscription(JointState, hw_topic("hw/encoders"), self._on_encoders, LOOP_SUB_QOS)
+        # the enable state and the set-points through the same delivery (local in one process, see
+        # nodes/local_delivery.py), so the enable still reaches the device before the set-point
+        self._pub_set = loop_publisher(node, JointState, hw_topic("hw/current_setpoint"), PUB_QOS)
+        self._pub_en = loop_publisher(node, Bool, hw_topic("hw/enable"), PUB_QOS)
+        self._sub = loop_subscription(node, JointState, hw_topic("hw/encoders"), self._on_encoders, LOOP_SUB_QOS)
         self._latest: EncoderReading | None = None
         self._enabled: bool | None = None
         self._last_en_pub = -math.inf

@@ -112,11 +112,14 @@ class Stack:
         loop_thread: one_process: tick the nodes' loops in a thread of their own (True), in the
             spinning thread (False), or (None, default) as :meth:`LoopDriver.auto_threaded` decides
             (the spinning thread: the driver's round robin serves loops, callbacks and timers in turn).
+        local_delivery: one_process: the loop topics between the stack's nodes are delivered in
+            process while nobody else subscribes to them (:mod:`~shoulder_ros.nodes.local_delivery`,
+            default True); False: every message through DDS.
     """
 
     def __init__(self, nodes: Sequence[NodeSpec | str], mode: str = "one_process", domain_id: int | None = None,
                  params_files: Sequence[str | Path] = (), parameter_overrides: Mapping[str, Mapping[str, Any]] | None = None,
-                 log_dir: str | Path | None = None, loop_thread: bool | None = None):
+                 log_dir: str | Path | None = None, loop_thread: bool | None = None, local_delivery: bool = True):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
         self.specs = [NodeSpec(n) if isinstance(n, str) else n for n in nodes]
@@ -138,6 +141,7 @@ class Stack:
                 raise FileNotFoundError(f"params file {p} does not exist")
         self._log_dir_arg = log_dir
         self.loop_thread = loop_thread
+        self.local_delivery = bool(local_delivery)
         self.log_dir: Path | None = None
         self.context = None
         self.executor = None
@@ -160,6 +164,10 @@ class Stack:
             if self.params_files and self.mode == "one_process" else None
         self.context = Context()
         rclpy.init(args=args, context=self.context, domain_id=self.domain_id)
+        if self.mode == "one_process" and self.local_delivery:
+            from .local_delivery import LocalDelivery
+
+            LocalDelivery.attach(self.context)  # before the nodes: they pick it up when created
         # the executor the node processes use (EventsExecutor): with SingleThreadedExecutor and the
         # loops on rcl timers, six nodes in one process ran their 1 kHz loops at 250-500 Hz
         from .shutdown import make_executor

@@ -49,6 +49,7 @@ from shoulder_ros.model.parameters import load_robot_parameters
 
 from .contract import CMD_SUB_QOS, LINK_JOINTS, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, NameIndex, set_stamp_ns, stamp_to_s, topic
 from .diagnostics import ThrottledLog
+from .local_delivery import loop_publisher, loop_subscription
 from .loop_node import LoopNode
 from .shutdown import run_node
 
@@ -142,8 +143,8 @@ class JointController(LoopNode):
                                      reference_max_step_s=p["reference_max_step_s"])
         self.ctl_clock = ControllerClock()  # the core's time base: loop clock_ns since the first joint_states
         self._warn = ThrottledLog(self)
-        self.pub = self.create_publisher(JointState, topic("motor_commands"), PUB_QOS)
-        self.create_subscription(JointState, topic("joint_states"), self.guarded(self._on_states), LOOP_SUB_QOS)
+        self.pub = loop_publisher(self, JointState, topic("motor_commands"), PUB_QOS)
+        loop_subscription(self, JointState, topic("joint_states"), self.guarded(self._on_states), LOOP_SUB_QOS)
         self.create_subscription(JointState, topic("joint_command"), self.guarded(self._on_command), CMD_SUB_QOS)
         self._cmd = JointState(name=list(MOTOR_JOINTS), position=[math.nan] * 2, velocity=[math.nan] * 2)
         self._motor_index = NameIndex(MOTOR_JOINTS)

@@ -51,6 +51,7 @@ from shoulder_ros.model.parameters import load_robot_parameters
 from .contract import CMD_SUB_QOS, LINK_JOINTS, PUB_QOS, named, topic
 from .diagnostics import DiagnosticsPublisher, ThrottledLog, make_status
 from .latest import LatestMessage
+from .local_delivery import copy_stamp
 from .parameters import declare_parameters, normalize_overrides
 from .shutdown import run_node
 
@@ -162,7 +163,7 @@ class Kinematics(Node):
         pos = tip_position(p, y, self.lo)
         quat = link_quaternion(p, y)
         pose = self._pose_msg
-        pose.header.stamp = msg.header.stamp
+        copy_stamp(pose.header.stamp, msg.header.stamp)  # msg may be a local-delivery snapshot
         pp = pose.pose.position
         pp.x, pp.y, pp.z = float(pos[0]), float(pos[1]), float(pos[2])
         o = pose.pose.orientation
@@ -171,7 +172,7 @@ class Kinematics(Node):
         v = tip_velocity(p, y, float(qd[0]), float(qd[1]), self.lo)
         w = rotation_matrix(p, y) @ np.array([math.cos(y) * qd[0], qd[1], math.sin(y) * qd[0]])
         tw = self._twist_msg
-        tw.header.stamp = msg.header.stamp
+        copy_stamp(tw.header.stamp, msg.header.stamp)
         lin, ang = tw.twist.linear, tw.twist.angular
         lin.x, lin.y, lin.z = float(v[0]), float(v[1]), float(v[2])
         ang.x, ang.y, ang.z = float(w[0]), float(w[1]), float(w[2])

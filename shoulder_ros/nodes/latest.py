@@ -23,6 +23,7 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 
 from .contract import LOOP_SUB_QOS
+from .local_delivery import LocalDelivery, latest_slot
 
 __all__ = ["LatestMessage", "reader_node"]
 
@@ -55,6 +56,9 @@ class LatestMessage:
         # raw=True: the wire bytes, decoded only when taken (rclpy's conversion of each message
         # to a Python object is part of what a callback per message costs)
         self._sub = self._reader.create_subscription(msg_type, self.topic, _never_called, qos, raw=True)
+        # with local delivery (one process, nodes/local_delivery.py) the newest local message is
+        # written here instead (a snapshot, not an rclpy message); DDS still brings other processes'
+        self._slot = latest_slot(self._reader, self.topic, msg_type)
         self.taken = 0
         self.taken_mono_s = -float("inf")
 
@@ -62,6 +66,12 @@ class LatestMessage:
         """The message that arrived since the last call (the newest), or None."""
         if self._reader is None:
             return None
+        if self._slot is not None:
+            local = self._slot.take()
+            if local is not None:
+                self.taken += 1
+                self.taken_mono_s = time.monotonic()
+                return local
         with self._sub.handle:
             got = self._sub.handle.take_message(self.msg_type, True)
         if got is None:
@@ -75,6 +85,9 @@ class LatestMessage:
         """Remove the reader node (idempotent)."""
         if self._reader is not None:
             reader, self._reader = self._reader, None
+            delivery = LocalDelivery.of(reader.context)
+            if delivery is not None:
+                delivery.forget(reader)
             reader.destroy_node()
 
 

@@ -18,7 +18,7 @@ Because the driver, the controller and the device are the objects the virtual ex
 (:func:`shoulder_ros.analysis.virtual_experiment.run_experiment`), a recording of this stack and a
 virtual experiment with the same model, seed, experiment and clock origin agree sample for sample
 (``test/test_nodes_lockstep.py``). Other nodes of the stack (recorder, kinematics) are spun
-between the phases; :meth:`LockstepStack.drain` lets them take what is still queued.
+between the phases and once at the end of each cycle; :meth:`LockstepStack.drain` lets them take what is still queued.
 """
 from __future__ import annotations
 
@@ -98,6 +98,9 @@ class LockstepStack:
             drv.write_now()
         if self.plant is not None:
             self._wait(lambda: drv.readings_held > held0, "the plant's sample at the driver")
+        # the other nodes' ready callbacks and timers (kinematics, a recorder): with local delivery
+        # (nodes/local_delivery.py) every wait above is met at once, so nothing else spun them
+        self.stack.spin_once(timeout_sec=0.0)
         self.cycles += 1
         return t
 

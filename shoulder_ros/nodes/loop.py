@@ -42,6 +42,7 @@ from rclpy.clock import ClockType
 from rclpy.node import Node
 
 from .gc_pauses import GcPauses, freeze_startup_heap, thaw_startup_heap
+from .local_delivery import LocalDelivery
 
 __all__ = ["LOOP_MODES", "RateLoop", "CallbackCpu", "rate_loops", "event_runner", "LoopDriver", "follows_ros_time",
            "now_ns", "now_s", "clock_s"]
@@ -128,6 +129,9 @@ class RateLoop:
         self._context_down = False
         node.context.on_shutdown(self._on_context_shutdown)
         self._timer = None if mode == "stepped" else node.create_timer(self.period_s, self._on_timer)
+        delivery = LocalDelivery.of(node.context)
+        if delivery is not None:  # a tick is a callback boundary: what it publishes locally runs after it
+            self._run_tick = delivery.scoped(self._run_tick)
 
     def _on_context_shutdown(self) -> None:
         self._context_down = True

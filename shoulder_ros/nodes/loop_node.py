@@ -21,6 +21,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 
 from .diagnostics import DiagnosticsPublisher, make_status
+from .local_delivery import LocalDelivery
 from .loop import CallbackCpu, RateLoop
 from .parameters import declare_parameters, normalize_overrides
 from .realtime import configure_realtime, realtime_values, release_realtime
@@ -72,8 +73,18 @@ class LoopNode(Node):
         self._final_diagnostics = False
 
     def guarded(self, callback: Callable[..., Any]) -> Callable[..., Any]:
-        """``callback`` holding the node's lock, its thread CPU counted in ``callback_cpu_s``."""
-        return self.callback_cpu.wrap(callback, self.lock)
+        """``callback`` holding the node's lock, its thread CPU counted in ``callback_cpu_s``; with
+        local delivery (:mod:`~shoulder_ros.nodes.local_delivery`) a callback boundary, so what it
+        publishes locally runs after it returns."""
+        charged = self.callback_cpu.wrap(callback, self.lock)
+        delivery = LocalDelivery.of(self.context)
+        return delivery.scoped(charged) if delivery is not None else charged
+
+    def as_callback(self, fn: Callable[[], Any]) -> Any:
+        """Run ``fn`` (called from outside any callback, e.g. by the lockstep stack) as a callback
+        boundary: what it publishes locally is delivered after it returns, not inside it."""
+        delivery = LocalDelivery.of(self.context)
+        return delivery.scoped(fn)() if delivery is not None else fn()
 
     def start_loop(self, tick: Callable[[float, int], None], rate_hz: float | None = None) -> None:
         """Create the loop (``rate_hz``, default the parameter), the diagnostics publisher and,
@@ -98,6 +109,9 @@ class LoopNode(Node):
         values = dict(self.loop.stats())
         values.update(realtime_values(self.realtime_setup, self.callback_cpu))
         values.update({f"window_{k}": v for k, v in self.loop.window_stats(self.params["loop_stats_window_s"]).items()})
+        delivery = LocalDelivery.of(self.context)  # the process's, counted over every loop topic
+        values["local_delivery"] = "off" if delivery is None else \
+            "on: {local_messages} local, {dds_messages} to DDS, {unsubscribed_messages} unsubscribed".format(**delivery.stats())
         return values
 
     def _diagnostics(self) -> list[DiagnosticStatus]:
@@ -128,6 +142,9 @@ class LoopNode(Node):
     def destroy_node(self) -> None:
         if self.loop is not None:
             self.loop.stop()
+        delivery = LocalDelivery.of(self.context)
+        if delivery is not None:
+            delivery.forget(self)
         self.publish_final_diagnostics()
         try:
             try:

@@ -65,6 +65,7 @@ from shoulder_ros.sim.device import format_gaps
 from .contract import JOINT_STATE_NAMES, LATEST_SUB_QOS, MOTOR_JOINTS, PUB_QOS, set_stamp_ns, topic
 from .diagnostics import ThrottledLog
 from .loop import now_ns
+from .local_delivery import loop_publisher, loop_subscription
 from .loop_node import LoopNode
 from .shutdown import run_node
 
@@ -111,10 +112,10 @@ class MotorDriver(LoopNode):
         self._warn = ThrottledLog(self)
         # stepped (lockstep): a pushed sample waits for the tick (the cycle's read phase)
         self._held = None
-        self.pub_states = self.create_publisher(JointState, topic("joint_states"), PUB_QOS)
-        self.pub_applied = self.create_publisher(JointState, topic("motor_driver/applied"), PUB_QOS)
-        self.create_subscription(JointState, topic("motor_commands"), self.guarded(self._on_motor_commands),
-                                 LATEST_SUB_QOS)
+        self.pub_states = loop_publisher(self, JointState, topic("joint_states"), PUB_QOS)
+        self.pub_applied = loop_publisher(self, JointState, topic("motor_driver/applied"), PUB_QOS)
+        loop_subscription(self, JointState, topic("motor_commands"), self.guarded(self._on_motor_commands),
+                          LATEST_SUB_QOS)
         self.create_subscription(Float64MultiArray, topic("effort_controller/commands"),
                                  self.guarded(self._on_array_commands), LATEST_SUB_QOS)
         self.create_service(SetBool, "motor_driver/enable", self.guarded(self._on_enable))
@@ -196,8 +197,10 @@ class MotorDriver(LoopNode):
     def write_now(self) -> None:
         """Write the supervisor's output now, at the loop clock (the lockstep cycle's write phase
         when no command came)."""
-        with self.lock:
-            self._write(self.clock_s())
+        def write() -> None:
+            with self.lock:
+                self._write(self.clock_s())
+        self.as_callback(write)
 
     def _publish_reading(self, reading) -> None:
         """Counts/currents -> joint_states, published as soon as the sample is available."""

@@ -91,6 +91,7 @@ from shoulder_ros.sim.device_sync import SYNC_MODES, SyncStepper
 from .contract import (CMD_SUB_QOS, DEVICE_APPLIED, LOOP_SUB_QOS, MOTOR_JOINTS, PUB_QOS, NameIndex, hw_topic, s_to_stamp,
                        set_stamp_ns, stamp_to_s)
 from .loop import now_ns
+from .local_delivery import loop_publisher, loop_subscription
 from .loop_node import LoopNode
 from .shutdown import run_node
 
@@ -159,15 +160,15 @@ class PlantSim(LoopNode):
         self._true = JointState(name=list(self.signals))
         self._true.velocity = [math.nan] * len(self.signals)
         self._true.effort = [math.nan] * len(self.signals)
-        self.pub_enc = self.create_publisher(JointState, hw_topic("hw/encoders"), PUB_QOS)
-        self.pub_true = self.create_publisher(JointState, hw_topic("plant_sim/true_state"), PUB_QOS)
+        self.pub_enc = loop_publisher(self, JointState, hw_topic("hw/encoders"), PUB_QOS)
+        self.pub_true = loop_publisher(self, JointState, hw_topic("plant_sim/true_state"), PUB_QOS)
         self._applied = JointState(name=list(MOTOR_JOINTS), position=[math.nan] * 2, velocity=[math.nan] * 2)
         self._prev_stamp_ns: int | None = None  # the stamp of the latest hw/encoders sample (ns)
-        self.pub_applied = self.create_publisher(JointState, DEVICE_APPLIED, PUB_QOS)
+        self.pub_applied = loop_publisher(self, JointState, DEVICE_APPLIED, PUB_QOS)
         self.pub_clock = self.create_publisher(Clock, "/clock", PUB_QOS) if p["publish_clock"] else None
-        self.create_subscription(JointState, hw_topic("hw/current_setpoint"), self.guarded(self._on_setpoint),
-                                 LOOP_SUB_QOS)
-        self.create_subscription(Bool, hw_topic("hw/enable"), self.guarded(self._on_enable), CMD_SUB_QOS)
+        loop_subscription(self, JointState, hw_topic("hw/current_setpoint"), self.guarded(self._on_setpoint),
+                          LOOP_SUB_QOS)
+        loop_subscription(self, Bool, hw_topic("hw/enable"), self.guarded(self._on_enable), CMD_SUB_QOS)
         self.start_loop(self._tick, p["rate_hz"] * p["realtime_factor"])
 
     # --- the device's state, as views ---------------------------------------------------------------
@@ -238,8 +239,10 @@ class PlantSim(LoopNode):
     def prime(self) -> None:
         """Publish the sample of the current state without stepping (the lockstep stack's first
         read: the state at the device clock's origin)."""
-        with self.lock:
-            self._advance(0)
+        def sample() -> None:
+            with self.lock:
+                self._advance(0)
+        self.as_callback(sample)
 
     def _tick(self, now_s: float, deadlines: int) -> None:
         if self.sync_mode == "lockstep":
