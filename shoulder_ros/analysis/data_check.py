@@ -240,6 +240,14 @@ RELATION_MIN_MOTION_S = 0.5
 RELATION_SIGN_T = 5.0
 ALIGN_SIGN_R2 = 0.5
 INERTIA_START_RATIO = 300.0
+#: least noise spread, relative to the level, that effort_scale_at_rest takes as a sensor's noise: a
+#: noise-free held force's second differences are 0 or float round-off (1e-16 of the level), which
+#: scales with the level and would pass any level change as a scale change
+NOISE_MIN_SHARE = 1e-6
+#: stamp clock against the bag's receive clock (``meta["stamp_clock_ratio"]``) beyond this factor
+#: either way is warned: the live stack's plant clock ran 0.985-1.002x real time (demo runs), a rate
+#: claimed wrong by a factor (2x, 10x) is far out; 25 % leaves room for a loaded simulation
+STAMP_CLOCK_TOL = 1.25
 SHOULDER_LINKS = ("shoulder_pitch", "shoulder_yaw")
 SHOULDER_MOTORS = ("motor_right", "motor_left")
 
@@ -1270,6 +1278,137 @@ class _Checker:
         cols.append(np.ones(self.n))
         return np.column_stack(cols), ok
 
+    def effort_model_sign(self) -> None:
+        """``effort_sign`` (shoulder): the model-input efforts against the torques the model's rigid
+        inverse dynamics needs for the measured motion (``family.predict(rec, "inverse_dynamics")``
+        on its own targets; the nominal model when the check has none). The measured-vs-input gain of
+        ``input_alignment`` is +1 when both columns of a motor are negated together (the measured
+        effort still follows its input), and the linear stand-in of :meth:`effort_relation` does not
+        hold on the shoulder (gravity, coupling); the dynamics do: clean recordings give a gain of
+        +0.99..1.00 with R^2 0.99+ (shoulder_pd_moves seeds 1-8), so a gain below 0 with R^2 >
+        ``ALIGN_SIGN_R2`` = 0.5 is an effort convention of the opposite sign (a wrong model leaves
+        R^2 low or the gain positive: it does not predict the torque's negative). Skipped when the
+        model offers no inverse dynamics (elastic or user torque effects) or its prediction fails on
+        this recording (the other checks report why)."""
+        kind = getattr(self.family, "kind", None)
+        if kind not in (None, "shoulder") or self.resample:
+            return
+        chans = [f"motor_driver/applied/{m}/effort" for m in SHOULDER_MOTORS]
+        if not all(c in self.rec.channels and c not in self.drop for c in chans):
+            return
+        try:
+            fam = self.family
+            if fam is None:
+                from shoulder_ros.analysis.families import load_family
+
+                fam = load_family("nominal")
+            if "inverse_dynamics" not in fam.modes():
+                return
+            pred = fam.predict(self.rec, "inverse_dynamics")
+            targ = fam.targets(self.rec, "inverse_dynamics")
+        except Exception:  # noqa: BLE001 - a recording the model cannot read: the other checks say why
+            return
+        info: dict[str, Any] = {}
+        for c in chans:
+            if c not in pred or c not in targ:
+                continue
+            x, y = np.asarray(pred[c], dtype=float), np.asarray(targ[c], dtype=float)
+            ok = np.isfinite(x) & np.isfinite(y) & ~(self.cut_rows | self.unscored)
+            if ok.sum() < 200:
+                continue
+            xs, ys = x[ok] - x[ok].mean(), y[ok] - y[ok].mean()
+            if not (xs @ xs > 0 and ys @ ys > 0):
+                continue
+            g = float(xs @ ys / (xs @ xs))
+            r2 = float(1.0 - np.sum((ys - g * xs) ** 2) / np.sum(ys ** 2))
+            info[c] = {"gain": g, "r2": r2}
+            if g < 0 and r2 > ALIGN_SIGN_R2:
+                self.add("effort_sign", "error", c,
+                         f"this input effort is the model's inverse-dynamics torque for the measured motion times "
+                         f"{g:.3g} (R^2 {r2:.3g}; clean recordings +1): its sign is flipped (every effort column of "
+                         "this motor negated together leaves the measured-vs-input gain at +1); fix the sign "
+                         "convention", int(np.flatnonzero(ok)[0]))
+        if info:
+            self.thresholds["effort_model_gain"] = info
+
+    def effort_scale_at_rest(self) -> None:
+        """``effort_scale_change`` inside a standstill (single axis): a unit switched while the axis is
+        at rest. The motion relation of :meth:`effort_relation` needs motion on both sides of the
+        switch, so a switch in the first or last standstill of a file (no motion before or after it)
+        was not seen, and one in a middle standstill was dated to the standstill's first rows. At rest
+        the effort is a held force plus the sensor's noise; a unit switch multiplies both by the same
+        factor g at one row, so on the two sides of it the noise scale (the robust spread of the
+        second difference, which a held level or a slow ramp of the integral action does not reach)
+        and the level (median |effort|) change by g together. Blocks of ``w`` rows (0.05 s, at least
+        50) within each standstill are compared with their next and next-but-one (a switch inside a
+        block mixes it): flagged when both ratios pass ``RELATION_SCALE_RATIO`` = 20 the same way and
+        agree within 3x. The noise scale of a block of w rows has a relative standard error of about
+        1.2 / sqrt(w / 2) (the MAD's efficiency, second differences correlated over 2 rows): 0.24 at
+        w = 50, so ln 20 = 3.0 is 9 standard errors of the log ratio of two blocks (sqrt 2 x 0.24):
+        clean recordings (pd_servo, 250 Hz robot logs, open-loop steps) stay under 3x. The row is
+        the split of the pair's rows that maximises the two-part Gaussian likelihood (a level and a
+        spread per part). A noise-free held force (a commanded effort with the axis still: second
+        differences 0, or float round-off below ``NOISE_MIN_SHARE`` = 1e-6 of the level) gives no
+        scale and is not judged."""
+        kind = getattr(self.family, "kind", None)
+        shoulder = kind == "shoulder" or any(_joint(c) in SHOULDER_MOTORS for c in self.rec.channels)
+        if shoulder or kind not in (None, "single_axis") or self.resample:
+            return
+        pos = self._positions()
+        rest = self.standstill_by_channel.get(pos[0]) if pos else None
+        if rest is None or not rest.any():
+            return
+        w = max(50, int(round(0.05 / self.T))) if self.T > 0 else 50
+        ok_all = rest & ~(self.cut_rows | self.unscored)
+        self._scale_flagged: set[str] = set()
+        worst: dict[str, float] = {}
+        for c in [c for c in self.used if c.endswith("/effort") and c not in self.drop]:
+            y = np.asarray(self.rec.channels[c], dtype=float)
+            ok = ok_all & np.isfinite(y)
+            best = (0.0, None)
+            for a, b in _runs(ok):
+                nb = (b - a) // w
+                if nb < 2:
+                    continue
+                blocks = [y[a + i * w:a + (i + 1) * w] for i in range(nb)]
+                sig = np.array([1.4826 * float(np.median(np.abs(np.diff(x, 2) - np.median(np.diff(x, 2)))))
+                                for x in blocks])
+                lev = np.array([float(np.median(np.abs(x))) for x in blocks])
+                for i in range(nb):
+                    for j in (i + 1, i + 2):
+                        if j >= nb or not (lev[i] > 0 and lev[j] > 0 and sig[i] > NOISE_MIN_SHARE * lev[i]
+                                           and sig[j] > NOISE_MIN_SHARE * lev[j]):
+                            continue  # no noise (a noise-free or quantised held force): no scale to compare
+                        rs, rl = math.log(sig[j] / sig[i]), math.log(lev[j] / lev[i])
+                        if abs(rs) > abs(best[0]):
+                            best = (rs, (a, i, j, rl))
+            worst[c] = math.exp(abs(best[0]))
+            if best[1] is None:
+                continue
+            rs, (a, i, j, rl) = best
+            lim = math.log(RELATION_SCALE_RATIO)
+            if not (abs(rs) > lim and abs(rl) > lim and rs * rl > 0 and abs(rs - rl) < math.log(3.0)):
+                continue
+            lo, hi = a + i * w, a + (j + 1) * w
+            seg = y[lo:hi]
+            cand = np.arange(5, len(seg) - 5)
+
+            def nll(x: np.ndarray) -> float:
+                return len(x) * math.log(max(float(np.mean((x - np.median(x)) ** 2)), 1e-300))
+
+            k = lo + int(cand[int(np.argmin([nll(seg[:m]) + nll(seg[m:]) for m in cand]))])
+            before, after = np.abs(y[max(lo, k - w):k]), np.abs(y[k:min(hi, k + w)])
+            g = float(np.median(after) / np.median(before)) if np.median(before) > 0 else math.exp(rs)
+            big = max(g, 1 / g) > 300
+            self._scale_flagged.add(c)
+            self.add("effort_scale_change", "error", c,
+                     f"while the axis is at rest its effort changes scale by {g:.4g} x from row {k} on (its level; its noise "
+                     f"spread {math.exp(rs):.4g} x on the 0.05 s blocks around it: a held force "
+                     "changes level, not its noise): a unit switched mid-file "
+                     f"({'N to mN or A to mA' if big else 'a scale change'}?); fix the column's units", k)
+        if worst:
+            self.thresholds["effort_scale_at_rest"] = worst
+
     def effort_relation(self) -> None:
         """``effort_scale_change`` and ``effort_sign``: every effort channel the model uses (input or
         measured) regressed on the motion (:meth:`_motion_features`, a linear stand-in for
@@ -1291,6 +1430,8 @@ class _Checker:
         moving = ~self.standstill_by_channel.get(pos[0], np.zeros(self.n, bool)) if pos else np.ones(self.n, bool)
         info: dict[str, Any] = {}
         for c in eff:
+            if c in getattr(self, "_scale_flagged", ()):
+                continue  # a unit switched at rest (effort_scale_at_rest): no one relation holds
             y0 = np.asarray(self.rec.channels[c], dtype=float)
             ok = ok0 & np.isfinite(y0)
             if ok.sum() < 200:
@@ -1536,6 +1677,18 @@ class _Checker:
                 self.add("bag_gaps", "warning", f"meta:counts",
                          f"{base} has {int(counts[base])} messages for {self.n} grid samples: at least {missing} "
                          "samples were interpolated over gaps in the bag (not located: no bad_spans)")
+        ratios = meta.get("stamp_clock_ratio") or {}
+        off = {k: float(r) for k, r in ratios.items() if isinstance(r, (int, float)) and r > 0
+               and not 1 / STAMP_CLOCK_TOL <= float(r) <= STAMP_CLOCK_TOL}
+        if off:
+            k, r = next(iter(off.items()))
+            self.add("stamp_clock", "warning", "meta:stamp_clock_ratio",
+                     f"{k}'s header stamps advance {r:.3g} x as fast as the bag's receive times (" +
+                     ", ".join(f"{t} {v:.3g} x" for t, v in off.items()) + "): a device or simulation clock not in "
+                     "real time, or stamps with a wrong period (a 500 Hz stream stamped as 1 kHz reads 0.5 x); the "
+                     f"time axis is the stamps, so if the receive times are the true clock every fitted inertia is "
+                     f"{1 / r ** 2:.3g} x, every viscous friction {1 / r:.3g} x its value (forces and friction levels "
+                     "are not scaled): values conditional on the stamps' clock")
         tb = meta.get("time_base") or {}
         if len(tb) >= 2:
             kinds = {k: ("header" if v.get("header_stamp", 0) and not v.get("receive_time", 0) else
@@ -1657,7 +1810,9 @@ def check_recording(rec: Recording, family: Any = None, *, min_keep: float = MIN
         saturated = ck.saturation()
         ck.input_alignment()
         ck.effort_limits()
+        ck.effort_scale_at_rest()
         ck.effort_relation()
+        ck.effort_model_sign()
     keep = ck.keep() if n else (0, 0)
     ck.finish_cut(keep)
     res = CheckResult(rec.source, n, ck.T, ck.findings, standstill, ck.standstill_by_channel, saturated, keep,

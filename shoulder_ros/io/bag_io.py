@@ -781,6 +781,7 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     }
     meta["topic_time_ranges"] = {t: ((int(tab["time_ns"].min()) - t0) * 1e-9, (int(tab["time_ns"].max()) - t0) * 1e-9)
                                  for t, tab in tables.items()}
+    meta["stamp_clock_ratio"] = _stamp_clock_ratios(tables)
     spans = []
     holes: list[tuple[float, float, str]] = []  # measurement rows missing, the input known through them
     comparison: list[tuple[float, float, str]] = []  # stalls of a topic the analysis does not use
@@ -814,6 +815,22 @@ def recording_from_bag(path: str | Path, remap: Mapping[str, str] | None = None,
     meta["measurement_holes"] = clip(holes)
     meta["comparison_stalls"] = clip(comparison)
     return Recording(grid_s, channels, source=str(path), meta=meta)
+
+
+def _stamp_clock_ratios(tables: Mapping[str, Mapping[str, Any]]) -> dict[str, float]:
+    """Per topic whose messages all carry header stamps: the stamps' span over the receive times'
+    span (first to last message). 1 when the stamping clock runs with the recorder's; the
+    recording's time axis is the stamps, so a ratio r scales every time-derived value (a 500 Hz
+    stream stamped as 1 kHz: r = 0.5, fitted inertia x 1/r^2 = 4, viscous friction x 2)."""
+    out: dict[str, float] = {}
+    for t, tab in tables.items():
+        st, rc = np.asarray(tab["stamp_ns"]), np.asarray(tab["receive_ns"])
+        if len(st) < 2 or not (st != 0).all():
+            continue
+        span_r = float(rc.max() - rc.min())
+        if span_r > 0:
+            out[t] = float(st.max() - st.min()) / span_r
+    return out
 
 
 def _topic_role(topic: str, device_source: bool, base_topic: str = "joint_states") -> str:

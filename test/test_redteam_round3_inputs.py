@@ -1,0 +1,121 @@
+"""Red team round 3 (input checks): bad inputs the checks were not built from, through the CLI.
+
+Before this round each case here passed the recording check: a single-axis force switched to mN
+(or from mN) inside the first or last standstill of a file (no motion on one side of the switch,
+so the motion relation of ``effort_relation`` cannot see it; ``improve`` then read "unexplained" at
+the start, "no significant missing effect" at the end); shoulder recordings with every effort
+column of both motors negated (measured and input: the measured-vs-input gain stays +1); a 500 Hz
+bag whose header stamps claim 1 kHz (inertia fitted 11.4 kg for 45.5, viscous 80.7 for 160, "no
+significant missing effect"); a whole-file x1000 force was warned by the check but the diagnosis
+said nothing of it; a step (PRBS) reference to a stiff servo, whose moves are all shorter than the
+band filter's reach, ended in a ValueError traceback. Clean recordings stay silent (guards below).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import realistic as R
+import redteam3_cases as C
+from edited_inputs import AXIS_MODEL, refused, write_edited
+from shoulder_ros.analysis.cli import main
+import shoulder_ros.analysis.data_check as DC
+from shoulder_ros.analysis.data_check import check_recording
+from shoulder_ros.analysis.families import load_family
+from shoulder_ros.io.bag_io import recording_from_bag, write_csv
+from shoulder_ros.io.recording import Recording
+
+F = C.F
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    p = tmp_path_factory.mktemp("m") / "axis.yaml"
+    p.write_text(AXIS_MODEL)
+    return p
+
+
+@pytest.mark.parametrize("where", ["start", "end"])
+@pytest.mark.parametrize("factor", [1000.0, 0.001])
+@pytest.mark.parametrize("seed", [89, 4])
+def test_unit_switch_in_an_end_standstill_is_refused_at_its_row(tmp_path, model, capsys, where, factor, seed):
+    rec, k = C.switched_at_rest(R.pd_servo(C.STAGE, 8.0, seed=seed), where, factor)
+    p = tmp_path / "sw.csv"
+    write_csv(rec, p)
+    err = refused(capsys, ["check", str(p), "--model", str(model)])
+    line = next(ln for ln in err.splitlines() if "at rest" in ln and "changes scale" in ln)
+    assert f"{F} row {k} (line {k + 2}" in line and f"from row {k} on" in line, line
+    assert "N to mN or A to mA" in line
+
+
+@pytest.mark.parametrize("seed", range(1, 9))
+def test_clean_recordings_keep_their_noise_scale_at_rest(seed, model):
+    """False-alarm guard: the largest noise-spread ratio of two 0.05 s blocks at rest (the statistic
+    the rule thresholds at 20x) stays under 5x on clean recordings (under 3.1x on 80: pd_servo with
+    applied or commanded force, 250 Hz robot logs, open-loop steps, drifting friction; seeds 0-15)."""
+    fam = load_family(str(model))
+    law = R.truth_law(mass=30 + 5 * seed, viscous=100.0 + 20 * seed, coulomb=5.0 + seed, offset=0.3 * seed)
+    for rec in (R.pd_servo(law, 8.0, seed=seed), R.robot_axis_250hz(seed=seed), R.open_loop_steps(law, seed=seed)):
+        res = check_recording(rec, fam)
+        assert not [f.line() for f in res.findings if f.severity == "error"]
+        assert res.thresholds["effort_scale_at_rest"][F] < DC.RELATION_SCALE_RATIO / 4
+
+
+def _all_efforts_negated(ch):
+    for c in list(ch):
+        if c.endswith("/effort") and ("motor_right" in c or "motor_left" in c):
+            ch[c] = -ch[c]
+
+
+def test_shoulder_efforts_all_negated_refused(tmp_path, capsys):
+    rec = R.shoulder_pd_moves(duration_s=10.0, seed=3)
+    p = write_edited(rec, tmp_path / "neg_all.csv", _all_efforts_negated)
+    err = refused(capsys, ["check", str(p)])
+    for m in ("motor_right", "motor_left"):
+        line = next(ln for ln in err.splitlines() if f"motor_driver/applied/{m}/effort row" in ln)
+        assert "inverse-dynamics torque" in line and "times -0.9" in line and "sign is flipped" in line, line
+
+
+@pytest.mark.parametrize("seed", range(1, 9))
+def test_clean_shoulder_efforts_follow_the_model_with_gain_one(seed):
+    res = check_recording(R.shoulder_pd_moves(duration_s=10.0, seed=seed), load_family("nominal"))
+    assert not [f.line() for f in res.findings if f.code == "effort_sign"]
+    gains = res.thresholds["effort_model_gain"]
+    assert len(gains) == 2 and all(0.95 < g["gain"] < 1.05 and g["r2"] > 0.95 for g in gains.values())
+
+
+def test_bag_stamped_at_twice_its_rate_is_warned_and_the_diagnosis_says_so(tmp_path, model, capsys):
+    rec = R.pd_servo(C.STAGE, 8.0, fs_hz=500.0, seed=5)
+    bag = C.axis_bag(tmp_path / "claim1k", rec, stamp_scale=0.5)
+    r = recording_from_bag(bag)
+    assert r.meta["stamp_clock_ratio"]["joint_states"] == pytest.approx(0.5, rel=1e-3)
+    assert main(["improve", str(bag), "--model", str(model), "--fit"]) == 0
+    out = capsys.readouterr()
+    warn = next(ln for ln in out.err.splitlines() if ln.startswith("warning:") and "header stamps" in ln)
+    assert "0.5 x as fast" in warn and "inertia is 4 x" in warn
+    after = out.out.split("final verdict:")[1]
+    assert "(stamp_clock" in after and "conditional on the units and clock" in after
+    # the same recording with stamps on the receive clock: no warning
+    clean = recording_from_bag(C.axis_bag(tmp_path / "ok500", rec))
+    res = check_recording(clean, load_family(str(model)))
+    assert not [f for f in res.findings if f.code == "stamp_clock"]
+    assert 1 / DC.STAMP_CLOCK_TOL < clean.meta["stamp_clock_ratio"]["joint_states"] < DC.STAMP_CLOCK_TOL
+
+
+def test_whole_file_mN_force_makes_every_value_conditional(tmp_path, model, capsys):
+    rec = R.pd_servo(C.STAGE, 8.0, seed=89)
+    p = write_edited(rec, tmp_path / "mN_all.csv", lambda ch: ch.__setitem__(F, ch[F] * 1000.0))
+    assert main(["improve", str(p), "--model", str(model), "--fit"]) == 0
+    out = capsys.readouterr()
+    after = out.out.split("final verdict:")[1]
+    note = next(ln for ln in after.splitlines() if "(effort_scale" in ln)
+    assert "a force in mN or a current in mA (x1000)" in note and "conditional" in note
+
+
+def test_step_reference_with_no_scorable_move_is_refused_not_a_traceback(tmp_path, model, capsys):
+    ref = C.step_reference(10.0, seed=13, amplitude=0.005, hold_s=0.3)
+    rec = R.pd_servo(C.STAGE, 10.0, seed=13, reference=ref)
+    p = tmp_path / "prbs.csv"
+    write_csv(rec, p)
+    err = refused(capsys, ["improve", str(p), "--model", str(model), "--fit", "--quiet"])
+    assert "no sample left to score in inverse dynamics" in err and "longest move between standstills" in err
