@@ -531,6 +531,8 @@ class SingleAxisFamily:
                 f[-edge:] = np.nan
             if d > 0:
                 f[t + d > t[-1]] = np.nan
+            if not np.isfinite(f).any():
+                self._refuse_unscorable(rec, kin, edge)
             return {input_channel(self.axis): f}
         force = self._input_gain() * np.asarray(rec.channels[input_channel(self.axis)], dtype=float)
         if d > 0:
@@ -556,6 +558,28 @@ class SingleAxisFamily:
             vs[ok] = vs[ok] + acc * dt
             qs[ok] = qs[ok] + vs[ok] * dt
         return {output_channel(self.axis): out}
+
+    def _refuse_unscorable(self, rec: Recording, kin: Mapping[str, np.ndarray], edge: int) -> None:
+        """Raise :class:`~shoulder_ros.analysis.data_check.RecordingError` for a recording whose every
+        sample is unscored in inverse dynamics: each move between standstills is shorter than the band
+        filter's reach around them (step or PRBS commands to a stiff servo: moves of a few tens of ms
+        between holds), so the band-filtered force on every moving sample is made of held,
+        undetermined force. Without it the scorer failed with a bare ValueError (a traceback)."""
+        from shoulder_ros.analysis.data_check import RecordingError
+
+        stuck, zone = kin["stuck"], kin["stuck_zone"]
+        moving = float((~stuck).sum() * rec.dt)
+        b, a = self._filter(rec)
+        reach = filter_support_samples(b, a) * rec.dt
+        runs = np.flatnonzero(np.diff(np.concatenate([[1], stuck.astype(int), [1]])) != 0).reshape(-1, 2)
+        longest = float(max((e - s for s, e in runs), default=0) * rec.dt)
+        raise RecordingError(
+            f"{rec.source or 'recording'}: no sample left to score in inverse dynamics: the axis moves "
+            f"{moving:.3g} s in all, its longest move between standstills lasts {longest:.3g} s, and every moving "
+            f"sample is within {reach:.3g} s (the {self.options['id_filter_hz']:g} Hz band filter's reach) of a "
+            f"standstill, where the held force is undetermined, or within {edge * rec.dt:.3g} s of the ends "
+            f"(options.edge_s). Record moves longer than {2 * reach:.3g} s (slower or longer strokes than steps), "
+            "use --mode short_horizon or free_run, or options.score_standstill: true")
 
     def check_candidate(self, rec: Recording, name: str, values: Mapping[str, float]) -> list[str]:
         """Flags that keep a candidate from being called found on this recording: a law periodic
@@ -621,12 +645,72 @@ class SingleAxisFamily:
                 "offset value is offset + (Fc+ - Fc-)/2 and the Coulomb level the mean of the two directions "
                 "(the force at rest, unscored, or a known offset in options.fixed would split them)")
 
+    #: the diagnosis' resolution: a force left below this many noise floors is not told from noise
+    #: (diagnose.UNEXPLAINED_FACTOR, repeated here to keep the family free of the engine)
+    RESOLVED_FLOORS = 3.0
+
+    def gravity_spring_note(self, rec: Recording) -> str:
+        """A note when the model holds a rotary ``gravity`` and the recording's angles are too narrow
+        to tell mgl sin q from a linear spring k q (plus a constant, which the offset takes): the part
+        of sin q no straight line of q matches, least squares over the moving (scored) samples,
+        times |mgl|, bounds the force by which gravity and the best spring differ (the other terms'
+        refit only lowers it). Below ``RESOLVED_FLOORS`` x the effort's noise floor that difference is
+        not resolved, so the fitted mgl is gravity or a spring or any smooth load of the angle alike
+        (a spring k = 2 N m/rad over -0.36..0.51 rad was fitted as gravity mgl 1.61 (1.30-1.92) with
+        the inertia 0.277 (0.167-0.387) for 0.4 kg m^2, 1.5x the floor, and no word). Empty
+        otherwise: over wider angles (a spring over +-1.2 rad: 3.5-9.8x) the mismatch shows."""
+        if self.options.get("gravity_form") != "rotary" or "gravity" not in self._effects:
+            return ""
+        mgl = abs(float(self._effects["gravity"].get("mgl", 0.0)))
+        kin = self.kinematics(rec)
+        edge = int(round(float(self.options["edge_s"]) / rec.dt))
+        moving = ~kin["stuck_zone"]
+        if edge > 0:
+            moving[:edge] = False
+            moving[-edge:] = False
+        q = kin["q"][moving]
+        if len(q) < 3 or mgl == 0.0 or np.ptp(q) == 0.0:
+            return ""
+        X = np.column_stack([q, np.ones_like(q)])
+        coef, *_ = np.linalg.lstsq(X, np.sin(q), rcond=None)
+        dev = float(np.sqrt(np.mean((np.sin(q) - X @ coef) ** 2)))
+        floor = self.noise_floor(rec, input_channel(self.axis))
+        if not floor > 0 or mgl * dev >= self.RESOLVED_FLOORS * floor:
+            return ""
+        return (f"over the angles this recording scores ({float(q.min()):.3g} to {float(q.max()):.3g} rad) gravity "
+                f"mgl sin(q) and a linear spring k q + a constant differ by at most {mgl * dev:.3g} N m RMS "
+                f"({mgl * dev / floor:.2g}x the noise floor, under the {self.RESOLVED_FLOORS:g}x resolved): gravity and a "
+                f"spring (or any smooth load of the angle) cannot be separated here; the gravity value, and the "
+                f"inertia fitted beside it, hold only if the load is gravity. Moves over a wider angle separate them")
+
+    #: data-check warnings that scale fitted values without changing the fit's quality (a unit or a
+    #: clock the recording cannot confirm): repeated on every diagnosis by :meth:`scale_warning_notes`
+    SCALE_WARNINGS = ("effort_scale", "stamp_clock")
+
+    @classmethod
+    def scale_warning_notes(cls, rec: Recording) -> list[str]:
+        """The recording check's warnings that every value hangs on (``rec.meta["check"]``, attached
+        by ``check_and_clean``): an effort whose motion needs 300x+ the starting inertia (a force
+        in mN over the whole file fits 1000x every force parameter and fits as well as in N) and a
+        stamp clock off the receive clock (every time-derived value scales). The data cannot tell a
+        unit or clock factor from the parameters' own scale; before, the warning was printed once
+        among the check's notes and the diagnosis said nothing of it."""
+        chk = (rec.meta or {}).get("check") or {}
+        out = []
+        for f in chk.get("findings") or ():
+            if isinstance(f, dict) and f.get("severity") == "warning" and f.get("code") in cls.SCALE_WARNINGS:
+                out.append(f"the recording check warned ({f.get('code')}, {f.get('channel')}): {f.get('message')}; "
+                           "a unit or clock factor and the parameters' scale cannot be separated from the data: "
+                           "every fitted value here is conditional on the units and clock being right")
+        return out
+
     def scoring_notes(self, rec: Recording, mode: str) -> list[str]:
         """What the scoring leaves out and why (standstill samples in inverse dynamics), and what
-        the recording cannot separate (:meth:`one_direction_note`, else :meth:`asymmetry_note`)."""
+        the recording cannot separate (:meth:`one_direction_note`, else :meth:`asymmetry_note`;
+        :meth:`gravity_spring_note`)."""
         one_way = self.one_direction_note(rec)
         asym = "" if one_way else self.asymmetry_note()
-        out = [n for n in (one_way, asym) if n]
+        out = self.scale_warning_notes(rec) + [n for n in (one_way, asym, self.gravity_spring_note(rec)) if n]
         if mode != "inverse_dynamics" or self.options.get("score_standstill", False):
             return out
         kin = self.kinematics(rec)
