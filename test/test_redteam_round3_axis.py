@@ -49,3 +49,36 @@ def test_wide_angles_separate_them(make):
     res, notes = _run(make(11, stroke=2.4))
     assert not notes
     assert res.verdict == (UNEXPLAINED if make is C.spring_axis else NO_MISSING)
+
+
+def test_suggest_without_fit_does_not_call_an_absorbed_spring_outside_the_library(tmp_path, capsys):
+    """A prismatic stage with a spring 400 N/m (outside the model, seed 31): improve ends 'unexplained'
+    (69x) with the spring absorbed in part by the inertia and the offset it refits. ``suggest`` on
+    that fitted model, its parameters held, proposed nothing and said the missing physics "is not in
+    the feature library"; with --fit it finds k = 400.4 (+-0.59) N/m. Without --fit it now says the
+    held parameters may hide it and to run with --fit."""
+    import numpy as np
+
+    import realistic as R
+    from edited_inputs import AXIS_MODEL
+    from shoulder_ros.analysis.cli import main
+    from shoulder_ros.io.bag_io import write_csv
+
+    law = R.truth_law(mass=45.5, viscous=160.0, coulomb=12.2, offset=0.7, extra=lambda q, v: 400.0 * q,
+                      extra_name="spring")
+    p = write_csv(R.pd_servo(law, 10.0, seed=31), tmp_path / "spring.csv")
+    m = tmp_path / "axis.yaml"
+    m.write_text(AXIS_MODEL)
+    fitted = tmp_path / "fitted.yaml"
+    assert main(["improve", str(p), "--model", str(m), "--fit", "--quiet", "--out-model", str(fitted)]) == 0
+    assert "unexplained residual" in capsys.readouterr().out
+    main(["suggest", str(p), "--model", str(fitted)])
+    out = capsys.readouterr().out
+    if "proposed law" not in out:
+        line = next(ln for ln in out.splitlines() if "WARNING" in ln)
+        assert "run again with --fit" in line, line
+    main(["suggest", str(p), "--model", str(m), "--fit"])
+    out = capsys.readouterr().out
+    law_line = next(ln for ln in out.splitlines() if "axis: f =" in ln)
+    k = float(law_line.split("f =")[1].split("N/m")[0])
+    assert np.isclose(k, 400.0, rtol=0.01), law_line

@@ -1252,6 +1252,17 @@ def suggest(family: ModelFamily, rec: Recording, *, fit_base: bool = False, max_
         else:
             warning = (f"no law proposed and the residual stays at {at}: what the model misses is not in the "
                        f"feature library (see shoulder-analyze diagnose and its clues)")
+        if not fit_base:
+            # the model's parameters were held at their values: a law they absorbed in part when fitted
+            # without it (a spring k q into the inertia and the offset of a PD-servoed stage: 'nothing
+            # significant' held, k = 400.4 (+-0.59) N/m for 400 with them free) is only seen with them free
+            warning = warning.replace(
+                "not in the feature library" if not significant else "what it leaves is not in the feature library",
+                ("not in the feature library with the model's parameters held at their values (no --fit); "
+                 "a law those values absorbed in part when they were fitted without it shows only with them "
+                 "free: run again with --fit before taking it as outside the library") if not significant else
+                ("what it leaves, with the model's parameters held at their values (no --fit), may be a law those "
+                 "values absorbed in part; run again with --fit; otherwise it is not in the feature library"))
     return Suggestion(data.family, data.channels, terms if significant else [], significant, explained, gain,
                       N_FOLDS, n_inf, improved, p, int(len(rows)), before, after if significant else before,
                       data.floor, [float(x) for x in fit.cv_curve / cv0] if cv0 > 0 else [], notes, conv,
