@@ -119,3 +119,25 @@ def test_step_reference_with_no_scorable_move_is_refused_not_a_traceback(tmp_pat
     write_csv(rec, p)
     err = refused(capsys, ["improve", str(p), "--model", str(model), "--fit", "--quiet"])
     assert "no sample left to score in inverse dynamics" in err and "longest move between standstills" in err
+
+
+@pytest.mark.parametrize("seed", [13, 14])
+def test_step_reference_is_not_taken_for_joined_runs(tmp_path, model, capsys, seed):
+    """Step commands to a 3 Hz servo (moves of 0.2-0.3 s between holds): each step starts an
+    acceleration from rest, which the seam test read as 'a step of 0 where the neighbouring steps
+    (0, -3.4e-06) allow 7.5e-07 at most (two runs joined?)' and refused the file (40-50 % kept). The
+    sum of r over k-2..k+2 (the acceleration change) tells them apart; the fit then holds the truth."""
+    ref = C.step_reference(12.0, seed=seed, amplitude=0.01, hold_s=0.4)
+    rec = R.pd_servo(C.STAGE, 12.0, seed=seed, reference=ref, bandwidth_hz=3.0)
+    res = check_recording(rec, load_family(str(model)))
+    assert not [f.line() for f in res.findings if f.code == "seam"]
+    p = tmp_path / "steps.csv"
+    write_csv(rec, p)
+    assert main(["improve", str(p), "--model", str(model), "--fit"]) == 0
+    out = capsys.readouterr().out
+    assert "final verdict: no significant missing effect" in out
+    for name, truth in (("inertia.mass_or_inertia", 45.5), ("viscous_friction.Fv", 160.0),
+                        ("coulomb_friction.Fc", 12.2)):
+        line = next(ln for ln in out.splitlines() if name in ln)
+        lo, hi = (float(v) for v in line.split("CI ")[1].split(";")[0].rstrip(")").split(" .. "))
+        assert lo <= truth <= hi, line

@@ -50,7 +50,10 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   jump's own echo), above 10 x the channel's 99th percentile of |r|, and above the floor
   3 q + 8 s_r (q the encoder quantum: a noise-free quantised smooth motion never gives |r| > 1.5
   q; s_r the robust spread of r). A torque step changes the acceleration, not the velocity, and
-  an impact is spread over the end stop's 30 Hz contact, so neither is isolated. A break (cut).
+  an impact is spread over the end stop's 30 Hz contact; a torque step from rest does give an
+  isolated r (-a T^2/4 on two neighbours, same sign), so a seam also needs the sum of r over
+  k-2..k+2, which telescopes to the change of acceleration x T^2/2, below half |r_k| + 2 q (a
+  position or velocity jump leaves it ~0). A break (cut).
   The limit is physical: a velocity jump dv alone is seen only when dv T / 2 clears that floor
   (several encoder counts per sample: a fine encoder or a fast axis); joined runs almost always
   also jump in position, which is seen from a few counts. No r_k is judged on samples inside a
@@ -943,7 +946,16 @@ class _Checker:
                     nb = np.concatenate((lo, hi))
                     nb = nb[np.isfinite(nb)]
                     m = float(nb.max()) if len(nb) else 0.0
-                    if a[k] > SEAM_RATIO * m and not (seams and k - seams[-1] <= 2):
+                    # a force step from rest (a step or PRBS command) starts an acceleration a between
+                    # two samples: r there is -a T^2/4 on two neighbours (same sign), not a jump's
+                    # (-J/2, J, -J/2) or a velocity jump's (-dv T/2, +dv T/2). The sum of r over k-2..k+2
+                    # telescopes to -(dd_{k+2} - dd_{k-2})/2 (dd the second difference of the steps):
+                    # the change of acceleration x T^2 / 2, ~0 across a jump (within 2 quanta), a T^2/2
+                    # across an acceleration step (before: 'seam ... two runs joined?' on every step
+                    # of a step reference, pd_servo seeds 13/14, and the file refused)
+                    w5 = r[max(0, k - 2): k + 3]
+                    acc_step = abs(float(np.nansum(w5))) > 0.5 * a[k] + 2.0 * q
+                    if a[k] > SEAM_RATIO * m and not acc_step and not (seams and k - seams[-1] <= 2):
                         seams.append(int(k))
                 if seams:
                     k0 = seams[0]
