@@ -122,3 +122,24 @@ def test_multi_process_stack_clean_run_on_env_domain(ros_env, ros_context):
         assert "FATAL" not in text and "Traceback" not in text, (name, text[-3000:])
     # the stack's nodes were on the environment's domain: this test's listener heard them
     assert len(heard) > 100, len(heard)
+
+
+@pytest.mark.parametrize("dds_only", [False, True], ids=["local_delivery", "dds_only"])
+def test_one_process_stack_cli_says_how_messages_travel(ros_env, dds_only):
+    """The one-process stack says whether the loop topics travel in process (default) or through
+    DDS (``--dds-only``), and runs its loops either way: health summary with a rate per loop node,
+    exit 0, no FATAL or traceback."""
+    _warm_plant_kernels()
+    nodes = ["plant_sim", "motor_driver", "joint_controller"]
+    cmd = [sys.executable, "-m", "shoulder_ros.nodes.stack", "--duration", "3", "--health-period", "0",
+           "--startup-timeout", "240", *(["--dds-only"] if dds_only else []), *nodes]
+    res = subprocess.run(cmd, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=400)
+    out = res.stdout
+    assert res.returncode == 0, out
+    assert ("every message through DDS (--dds-only)" if dds_only
+            else "loop topics delivered in process while nobody else subscribes") in out, out
+    final = out[out.index("health at exit"):]
+    for label in nodes:
+        line = next((ln for ln in final.splitlines() if ln.split()[:1] == [label]), None)
+        assert line is not None and re.search(r"rate +[1-9]\d*\.\d Hz", line), (label, out)
+    assert "FATAL" not in out and "Traceback" not in out, out

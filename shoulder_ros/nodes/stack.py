@@ -245,6 +245,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="longest wait for every node to be up (s, default 60)")
     ap.add_argument("--health-period", type=float, default=5.0, help="health summary every S s (0: at exit only)")
     ap.add_argument("--graph-json", action="store_true", help="print the ROS graph as JSON at exit")
+    ap.add_argument("--dds-only", action="store_true",
+                    help="one process: every message through DDS (default: the loop topics between the stack's "
+                         "nodes are delivered in process while nobody else subscribes; nodes/local_delivery.py)")
     ap.add_argument("--params-file", action="append", default=[], help="ROS parameters YAML (repeatable)")
     ap.add_argument("-p", dest="params", action="append", default=[], metavar="NODE.PARAM:=VALUE")
     ap.add_argument("nodes", nargs="+", help="node names (or module:Class)")
@@ -267,7 +270,8 @@ def main(argv: list[str] | None = None) -> int:
         domain, source = resolve_domain(args.domain, args.isolated, os.environ)
         overrides = parse_overrides(args.params, labels)
         stack = Stack([NodeSpec(n) for n in args.nodes], mode="multi_process" if args.multi_process else "one_process",
-                      domain_id=domain, params_files=args.params_file, parameter_overrides=overrides)
+                      domain_id=domain, params_files=args.params_file, parameter_overrides=overrides,
+                      local_delivery=not args.dds_only)
     except (ValueError, StackError, FileNotFoundError) as exc:
         _say(str(exc))
         return 2
@@ -277,7 +281,10 @@ def main(argv: list[str] | None = None) -> int:
     stop_signal: list[int] = []
     previous = {s: signal.signal(s, lambda signum, _frame: stop_signal.append(signum))
                 for s in (signal.SIGINT, signal.SIGTERM)}
-    _say(f"{stack.mode}, ROS domain {stack.domain_id} ({source}), nodes {labels}")
+    delivery = ("" if stack.mode != "one_process" else
+                "; loop topics delivered in process while nobody else subscribes (--dds-only: all through DDS)"
+                if stack.local_delivery else "; every message through DDS (--dds-only)")
+    _say(f"{stack.mode}, ROS domain {stack.domain_id} ({source}), nodes {labels}{delivery}")
     rc = 0
     graph: dict[str, Any] = {}
     monitor: HealthMonitor | None = None
