@@ -26,6 +26,9 @@ from shoulder_ros.io.bag_io import recording_from_bag, write_csv
 from shoulder_ros.io.recording import Recording
 
 F = C.F
+AXIS_MODEL_DICT = {"model": "single_axis", "options": {"gravity_form": "prismatic"},
+                   "effects": {"inertia": {"mass_or_inertia": 50.0}, "offset": {"offset": 0.0},
+                               "viscous_friction": {"Fv": 100.0}, "coulomb_friction": {"Fc": 10.0}}}
 
 
 @pytest.fixture(scope="module")
@@ -141,3 +144,35 @@ def test_step_reference_is_not_taken_for_joined_runs(tmp_path, model, capsys, se
         line = next(ln for ln in out.splitlines() if name in ln)
         lo, hi = (float(v) for v in line.split("CI ")[1].split(";")[0].rstrip(")").split(" .. "))
         assert lo <= truth <= hi, line
+
+
+def test_jittered_stamps_of_uniform_samples_are_put_on_the_grid_not_interpolated(tmp_path):
+    """A 250 Hz robot log (seed 3) whose stamps jitter +-15 % of the period (receive times) while the
+    samples were taken on the controller's clock: interpolating the positions at the grid times from
+    the jittered stamps re-made the jitter as position error, and ``improve`` added a sensor delay of
+    3.4 ms (none in the truth) and read 16x the floor (the clean log: 4x). The positions are 13x
+    smoother on the uniform grid than on the stamps, so the rows now go on the grid as they are and
+    the fit equals the clean log's. Truly irregular samples (taken at their stamps) stay resampled."""
+    from shoulder_ros.analysis.data_check import check_and_clean
+
+    fam = load_family({"model": "single_axis", "options": {"gravity_form": "rotary"},
+                       "effects": {"inertia": {"mass_or_inertia": 0.5}, "offset": {"offset": 0.0},
+                                   "viscous_friction": {"Fv": 1.0}, "coulomb_friction": {"Fc": 1.0},
+                                   "gravity": {"mgl": 1.0}}})
+    clean = R.robot_axis_250hz(seed=3)
+    rng = np.random.default_rng(1)
+    jit = Recording(clean.t + rng.uniform(-0.15, 0.15, len(clean.t)) * clean.dt, dict(clean.channels))
+    assert check_recording(jit, fam).thresholds["stamp_roughness_ratio"] < 1 / DC.STAMP_SNAP_RATIO
+    out, _res, notes = check_and_clean(jit, fam)
+    assert any("nothing interpolated" in n for n in notes)
+    for c in clean.channels:
+        np.testing.assert_array_equal(out.channels[c], clean.channels[c])
+    # the grid fitted to the stamps (least squares): its start within 1 % of a period, its period 1e-5
+    assert np.max(np.abs(out.t - clean.t)) < 0.01 * clean.dt and abs(out.dt / clean.dt - 1) < 1e-5
+    # samples truly taken off the grid (10 kHz servo sampled at 1 kHz +-20 %): resampled as before
+    fine = R.pd_servo(C.STAGE, 4.0, fs_hz=10000.0, seed=5)
+    idx = np.arange(3990) * 10 + 10 + np.rint(np.random.default_rng(5).uniform(-0.2, 0.2, 3990) * 10).astype(int)
+    irr = Recording(fine.t[idx], {k: v[idx] for k, v in fine.channels.items()})
+    assert check_recording(irr, load_family(AXIS_MODEL_DICT)).thresholds["stamp_roughness_ratio"] > DC.STAMP_SNAP_RATIO
+    _out, _res2, notes2 = check_and_clean(irr, load_family(AXIS_MODEL_DICT))
+    assert any("resampled" in n for n in notes2) and not any("nothing interpolated" in n for n in notes2)

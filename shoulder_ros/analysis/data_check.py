@@ -32,6 +32,11 @@ Rules (N samples, periods dt_k = t_{k+1} - t_k, median period T):
   above the rounding of stamps stored in us at 1 kHz, 0.1 %) are repaired by resampling onto the
   uniform grid t_0 + k T (measurements linearly, model inputs ``motor_driver/applied``,
   ``motor_commands`` held, as :func:`shoulder_ros.io.bag_io.recording_from_bag` aligns bags).
+  Except stamps that jitter around a uniform clock (receive times of uniform samples): with no
+  sample missing, when the measured positions are ``STAMP_SNAP_RATIO`` = 4 x smoother on the
+  uniform grid than on the stamps (:meth:`_Checker._stamp_roughness_ratio`; truly irregular
+  samples read the reverse), the rows are put on the least-squares grid of the stamps as they are:
+  interpolating them at the jittered stamps re-made the jitter as position error.
   Linear interpolation over at most 3 T errs by a T_gap^2 / 8: 1e-4 rad at 1 kHz and 1.8e-3 rad at
   250 Hz for 100 rad/s^2, below one count of a 1000 counts/rev encoder (6.3e-3 rad).
 - **NaN/inf** in a channel the model uses (its inputs and outputs; every channel without a
@@ -251,6 +256,10 @@ NOISE_MIN_SHARE = 1e-6
 #: either way is warned: the live stack's plant clock ran 0.985-1.002x real time (demo runs), a rate
 #: claimed wrong by a factor (2x, 10x) is far out; 25 % leaves room for a loaded simulation
 STAMP_CLOCK_TOL = 1.25
+#: stamps are taken as jittered receive times of uniform samples (and the rows snapped to the grid,
+#: not interpolated) when the positions are this many times smoother on the uniform grid than on the
+#: stamps; truly irregular samples read the reverse (>= 1: the grid adds v x the timing error)
+STAMP_SNAP_RATIO = 4.0
 SHOULDER_LINKS = ("shoulder_pitch", "shoulder_yaw")
 SHOULDER_MOTORS = ("motor_right", "motor_left")
 
@@ -834,12 +843,40 @@ class _Checker:
             k = int(np.flatnonzero(jit)[np.argmax(np.abs(rel[jit]))])
             miss = int((small & (dt > MISSING_PERIODS * T)).sum())
             lo, hi = np.percentile(dt[small], [1, 99])
+            snap = ""
+            if miss == 0 and bool(ok.all()) and float(dt.min()) > 0.5 * T:
+                rho = self._stamp_roughness_ratio(T)
+                self.thresholds["stamp_roughness_ratio"] = rho
+                if rho is not None and rho < 1.0 / STAMP_SNAP_RATIO:
+                    self.thresholds["stamp_snap"] = True
+                    snap = (f"; the positions are {1 / rho:.3g} x smoother on the uniform grid t0 + k T than on "
+                            "the stamps: the samples are uniform and the stamps jittered (receive times), so the "
+                            "rows are put on the grid as they are, not interpolated")
             self.add("non_uniform", "error", "t",
                      f"non-uniform stamps: {int(jit.sum())} periods off the median {T:.6g} s by more than "
                      f"{100 * JITTER_TOL:g} % (1-99 % range {lo:.6g}..{hi:.6g} s, {miss} with 1-2 samples "
-                     f"missing; worst {dt[k]:.6g} s)", k + 1, "resample", int(jit.sum()))
+                     f"missing; worst {dt[k]:.6g} s){snap}", k + 1, "resample", int(jit.sum()))
             self.resample = True
         return True
+
+    def _stamp_roughness_ratio(self, T: float) -> float | None:
+        """RMS second difference of the measured positions' slopes on the uniform grid (t0 + k T)
+        over the same on the stamps. Samples taken at their stamps (irregular sampling) are smooth
+        on the stamps and rough on the grid (v x the timing error per row); samples taken on a
+        uniform clock whose stamps jitter (receive times) the reverse: 0.018-0.08 for stamps
+        jittered 5-20 % (1 kHz servo, 250 Hz robot log), 54 for samples truly taken 20 % off the
+        grid. None without a measured position or any motion."""
+        pos = [c for c in self.used if c.endswith("/position") and not _is_input(c)]
+        t = np.asarray(self.t, dtype=float)
+        tu = t[0] + np.arange(self.n) * T
+        num = den = 0.0
+        for c in pos:
+            x = np.asarray(self.rec.channels[c], dtype=float)
+            ru, rs = np.diff(np.diff(x) / np.diff(tu)), np.diff(np.diff(x) / np.diff(t))
+            fin = np.isfinite(ru) & np.isfinite(rs)
+            num += float(np.sum(ru[fin] ** 2))
+            den += float(np.sum(rs[fin] ** 2))
+        return math.sqrt(num / den) if den > 0 and num > 0 else None
 
     # values ----------------------------------------------------------------------------------
     def values(self) -> None:
@@ -1889,7 +1926,15 @@ def clean_recording(rec: Recording, result: CheckResult) -> tuple[Recording, lis
         lines.append(f"cut to rows {i0}..{i1 - 1} (t={t[i0]:.6g}..{t[i1 - 1]:.6g} s, {i1 - i0} of {result.n} "
                      f"samples, {100 * (i1 - i0) / result.n:.1f} %), the longest span without "
                      + ", ".join(sorted({_WHAT.get(f.code, f.code) for f in fixed if f.fix == 'cut'})))
-    if any(f.fix == "resample" for f in fixed):
+    if any(f.fix == "resample" for f in fixed) and result.thresholds.get("stamp_snap"):
+        # uniform samples with jittered stamps: each row is put on its grid time, nothing interpolated
+        # (interpolating the positions at the jittered times re-created the jitter as position error)
+        k = np.arange(len(out))
+        slope, icpt = np.polyfit(k, np.asarray(out.t, dtype=float), 1)  # the sampling clock (the median of
+        out = Recording(icpt + k * slope, dict(out.channels), out.source, dict(out.meta))  # jittered periods errs)
+        lines.append(f"put {len(out)} rows on a uniform {slope:.6g} s grid as they are (stamps "
+                     "jittered, samples uniform: nothing interpolated)")
+    elif any(f.fix == "resample" for f in fixed):
         m = len(out)
         out = _resample(out, result.period_s)
         out.meta.pop("csv_first_data_line", None)  # rows no longer match file lines
