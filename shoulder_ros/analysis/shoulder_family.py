@@ -15,10 +15,13 @@ Modes:
   :meth:`Plant.state_from_bodies` with the measured motor angles; a drive model gets the measured,
   smoothed current and the PI integrator that holds it). All windows run in ONE
   ``Plant.simulate`` call with ``reset_index``/``reset_states``. The rates are then re-estimated
-  per window from the window's own measurements (:meth:`ShoulderFamily._correct_initial_rates`:
+  per window from the window's own measurements (:meth:`ShoulderFamily._rate_slopes`:
   dv t + c t^2 fitted to the link-position error, dv t applied as a rigid-body shift): the
   Savitzky-Golay rate is biased in fast moves and its drift dv t dominated the residual of short
-  recordings (8 s of nominal data read as "missing: bearing_friction"). For speed at most
+  recordings (8 s of nominal data read as "missing: bearing_friction"). Where a velocity-dependent
+  torque makes the motion depend on the rate otherwise than by that shift (a 10 ms probe
+  simulation tells), the window is simulated again from the fitted rate and the fit repeated
+  (:meth:`ShoulderFamily._resimulate_nonlinear_windows`, option ``rate_resimulate``). For speed at most
   ``max_scored_s`` seconds of windows (evenly spread over the record) are simulated and scored;
   the others are NaN (the engine does not score them).
 - ``free_run``: one simulation from the measured initial state.
@@ -72,6 +75,11 @@ __all__ = ["ShoulderFamily", "CANDIDATE_DEFAULTS", "CANDIDATE_FIXED",
 JOINTS = ("shoulder_pitch", "shoulder_yaw", "motor_right", "motor_left")
 MOTORS = ("motor_right", "motor_left")
 SG_WINDOW_S = 0.041  # Savitzky-Golay rate window (s): 41 samples at 1 kHz
+# re-set rates re-estimated through the simulation (ShoulderFamily._resimulate_nonlinear_windows): the
+# probe's length (s) and the change of a window's positions (RMS, in link quantum sigmas) from which a
+# window is simulated again (RESIM_FULL) or below which it is not (RESIM_NONE); blended in between
+RESIM_PROBE_S = 0.01
+RESIM_NONE, RESIM_FULL = 0.1, 0.2
 
 
 def sg_window(dt: float, n: int) -> int:
@@ -102,7 +110,7 @@ CANDIDATE_FIXED: dict[str, tuple[str, ...]] = {
 
 _DEFAULT_OPTIONS = {"max_scored_s": 15.0, "effort_filter_hz": 20.0, "id_filter_hz": 20.0, "id_motion_filter_hz": None,
                     "edge_s": 0.05,
-                    "rate_fit_s": 1.0, "rate_fit_quadratic": True}
+                    "rate_fit_s": 1.0, "rate_fit_quadratic": True, "rate_resimulate": 1}
 
 
 def _bridge(x: np.ndarray, hole: np.ndarray | None) -> np.ndarray:
@@ -415,8 +423,6 @@ class ShoulderFamily:
         if mode == "inverse_dynamics":
             return self._inverse_dynamics(rec)
         m = self._meas(rec)
-        n = len(rec)
-        dt = rec.dt
         idx, starts = self._windows(rec, mode, horizon_s)
         u = m["u"]
         d = self._delay_s()
@@ -424,32 +430,15 @@ class ShoulderFamily:
             tt = rec.t
             u = np.column_stack([np.interp(tt - d, tt, u[:, j], left=u[0, j]) for j in range(2)])
         X = self._reset_states(rec, m, idx, starts, (mode, round(horizon_s, 9)))
-        tsim = np.arange(len(idx)) * dt
-        res = self.plant.simulate(tsim, u[idx], X[0], reset_index=starts[1:], reset_states=X[1:])
-        sig = res.signals
-        transforms = output_transforms(self.cfg)
-        if transforms:  # the same application as the recording's devices (effects.outputs)
-            sig = apply_output_transforms(transforms, rec.t[idx], sig,
-                                          OutputContext(np.asarray(starts, dtype=np.int64),
-                                                        self._measured_signals(rec, m, idx)))
-        kt = self.cfg.robot.motor.torque_constant_nm_per_a
-        out = {}
-        for c in self.output_channels(rec, mode):
-            full = np.full(n, np.nan)
-            joint = c.split("/")[1]
-            if c.endswith("/position"):
-                full[idx] = sig[f"{joint}/position"]
-            elif self.cfg.electrical:
-                full[idx] = kt * sig[f"{joint}/current"]  # a state: sampled before the new set-point acts
-            else:
-                # ideal current-mode drive: the current follows the set-point within the period, so the
-                # current sensed at t_k is the one of the set-point held over [t_k-1, t_k); a
-                # measurement delay d delays this sampled current like every other output
-                # (SensorModel: linear interpolation at t_k - d), not only the positions
-                full[idx] = self._sensed_setpoint(rec, d)[idx, MOTORS.index(joint)]
-            out[c] = full
+        out, sig = self._simulate_windows(rec, m, idx, starts, X, u, d, mode)
         if mode == "short_horizon":
-            self._correct_initial_rates(rec, m, out, idx, starts)
+            dv = self._rate_slopes(rec, m, out, idx, starts)
+            if dv is not None and bool(self.options.get("rate_resimulate", 1)):
+                # the windows whose motion does not shift rigidly with the re-set rate are simulated
+                # again from the fitted rates (``rate_resimulate`` Gauss-Newton steps; 0: none)
+                out, dv = self._resimulate_nonlinear_windows(rec, m, idx, starts, u, d, mode, out, sig, dv)
+            if dv is not None:
+                self._apply_rate_shift(out, idx, starts, dv, rec.dt)
         # parallel filtering of the effort prediction's departure from the applied torque, window
         # by window (zero-phase, like the target)
         fc = float(self.options["effort_filter_hz"])
@@ -469,6 +458,140 @@ class ShoulderFamily:
                 filt[rows] = self._lowpass(rec, dev[rows], fc, axis=1)
             out[c][idx] = ua + filt
         return out
+
+    def _simulate_windows(self, rec: Recording, m: dict, idx: np.ndarray, starts: np.ndarray, X: np.ndarray,
+                          u: np.ndarray, d: float, mode: str, channels: list[str] | None = None
+                          ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """(the predicted output channels, full length, NaN off the simulated samples ``idx``; the
+        true signals on ``idx``) of one ``Plant.simulate`` call over the windows re-set to ``X``
+        (rows: the windows at ``starts``), driven by the (delayed) input ``u``; efforts before the
+        parallel filter. ``channels``: only these (default: every output channel of ``mode``)."""
+        n = len(rec)
+        dt = rec.dt
+        tsim = np.arange(len(idx)) * dt
+        res = self.plant.simulate(tsim, u[idx], X[0], reset_index=starts[1:], reset_states=X[1:])
+        sig = res.signals
+        transforms = output_transforms(self.cfg)
+        if transforms:  # the same application as the recording's devices (effects.outputs)
+            sig = apply_output_transforms(transforms, rec.t[idx], sig,
+                                          OutputContext(np.asarray(starts, dtype=np.int64),
+                                                        self._measured_signals(rec, m, idx)))
+        kt = self.cfg.robot.motor.torque_constant_nm_per_a
+        out = {}
+        for c in (self.output_channels(rec, mode) if channels is None else channels):
+            full = np.full(n, np.nan)
+            joint = c.split("/")[1]
+            if c.endswith("/position"):
+                full[idx] = sig[f"{joint}/position"]
+            elif self.cfg.electrical:
+                full[idx] = kt * sig[f"{joint}/current"]  # a state: sampled before the new set-point acts
+            else:
+                # ideal current-mode drive: the current follows the set-point within the period, so the
+                # current sensed at t_k is the one of the set-point held over [t_k-1, t_k); a
+                # measurement delay d delays this sampled current like every other output
+                # (SensorModel: linear interpolation at t_k - d), not only the positions
+                full[idx] = self._sensed_setpoint(rec, d)[idx, MOTORS.index(joint)]
+            out[c] = full
+        return out, res.signals
+
+    def _resimulate_nonlinear_windows(self, rec: Recording, m: dict, idx: np.ndarray, starts: np.ndarray,
+                                      u: np.ndarray, d: float, mode: str, out: dict[str, np.ndarray],
+                                      sig: dict[str, np.ndarray], dv: tuple[np.ndarray, np.ndarray]
+                                      ) -> tuple[dict[str, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+        """The re-set rates re-estimated through the simulation where the model's motion does not shift
+        rigidly with them: (the predicted channels before the rate shift, the per-window rate shift dv).
+
+        The shift dv t that :meth:`_rate_slopes`' fit adds is what a rate error does to a model whose
+        motion shifts rigidly with its initial rate (no torque depends on the rate). A
+        velocity-dependent torque breaks that, and a sharp one badly: a motor Coulomb friction (tanh at 0.05 rad/s of motor speed,
+        0.006 rad/s of link rate) re-set near standstill from a Savitzky-Golay rate whose error is
+        ~0.01 rad/s (the 16-bit link quantum through the 41-sample derivative) pushes the whole window
+        the way of the rate's noise, which no shift undoes (nominal + 0.0025 N m motor Coulomb, seed
+        52: the true model read 3.2x its position floor; with the true rates 1.16x). So each window is
+        probed: simulated for ``RESIM_PROBE_S`` from the re-set rates plus dv, its link rates at the
+        end compared with the first simulation's plus dv; the difference over the probe, an
+        acceleration Delta a, would change the window's positions by RMS Delta a h^2 / (2 sqrt 5)
+        over its h seconds. Where that is at least ``RESIM_FULL`` x the link position quantum's
+        sigma (q / sqrt 12) the window is simulated again from the shifted rates and dv fitted again
+        on it (a Gauss-Newton step of the rate fit); below ``RESIM_NONE`` x the first simulation is
+        kept (skipping a change of RMS 0.1 sigma adds 1 % to that window's floor variance), and in
+        between the two are blended linearly (the prediction stays continuous in the parameters,
+        which the fits' finite differences need). Where no torque depends on the rate every window
+        falls below and the prediction is the first one; the nominal model's few (rate products
+        in fast moves) move its residual by a few per cent of the floor."""
+        dt = rec.dt
+        nw = len(idx)
+        lens = np.diff(np.append(starts, nw))
+        m2 = self._rates_shifted(m, idx, starts, dv)
+        X2 = np.array([self._state_at(m2, int(idx[s])) for s in starts])
+        k = np.minimum(max(2, int(round(RESIM_PROBE_S / dt)) + 1), lens)  # probe samples per window
+        ok = np.flatnonzero(k >= 2)
+        if not len(ok):
+            return out, dv
+        pk = k[ok]
+        pstart = np.concatenate([[0], np.cumsum(pk)[:-1]]).astype(np.int64)
+        prow = np.concatenate([starts[w] + np.arange(kk) for w, kk in zip(ok, pk)])  # positions in idx
+        probe = self.plant.simulate(np.arange(len(prow)) * dt, u[idx[prow]], X2[ok[0]],
+                                    reset_index=pstart[1:], reset_states=X2[ok[1:]]).signals
+        last_p, last_1 = pstart + pk - 1, starts[ok] + pk - 1
+        dacc = np.zeros(len(starts))
+        for name, dvj in (("shoulder_pitch/velocity", dv[0]), ("shoulder_yaw/velocity", dv[1])):
+            diff = probe[name][last_p] - sig[name][last_1] - dvj[ok]
+            dacc[ok] = np.maximum(dacc[ok], np.abs(diff) / ((pk - 1) * dt))
+        h = lens * dt
+        r = dacc * h**2 / (2.0 * math.sqrt(5.0)) / self._link_position_sigma(rec)
+        w = np.clip((r - RESIM_NONE) / (RESIM_FULL - RESIM_NONE), 0.0, 1.0)
+        sel = np.flatnonzero(w > 0)
+        if not len(sel):
+            return out, dv
+        slen = lens[sel]
+        sstart = np.concatenate([[0], np.cumsum(slen)[:-1]]).astype(np.int64)
+        srow = np.concatenate([starts[j] + np.arange(ln) for j, ln in zip(sel, slen)])
+        # the second simulation's channels: the positions, and the efforts where they are a state
+        # (a simulated drive); an ideal drive's effort is the sensed set-point, the same in both
+        redo = [c for c in out if c.endswith("/position") or self.cfg.electrical]
+        rows = idx[srow]
+        dv2 = dv
+        for it in range(max(1, int(self.options.get("rate_resimulate", 1)))):
+            if it:  # a further Gauss-Newton step from the last fit, on the same windows
+                m2 = self._rates_shifted(m2, idx, starts, dv2)
+                Xs = np.array([self._state_at(m2, int(idx[starts[j]])) for j in sel])
+            else:
+                Xs = X2[sel]
+            sub, _ = self._simulate_windows(rec, m2, rows, sstart, Xs, u, d, mode, redo)
+            out2 = dict(out)
+            for c in redo:
+                out2[c] = out[c].copy()
+                out2[c][rows] = sub[c][rows]
+            dv2 = self._rate_slopes(rec, m, out2, idx, starts)
+            if dv2 is None:
+                return out, dv
+        # (1 - w) (out + dv t) + w (out2 + dv2 t) = [(1 - w) out + w out2] + [(1 - w) dv + w dv2] t,
+        # in place on the first simulation's channels (w = 0 off the windows simulated again)
+        wr = w[np.repeat(sel, slen)]
+        for c in redo:
+            out[c][rows] = (1.0 - wr) * out[c][rows] + wr * out2[c][rows]
+        return out, ((1.0 - w) * dv[0] + w * dv2[0], (1.0 - w) * dv[1] + w * dv2[1])
+
+    def _link_position_sigma(self, rec: Recording) -> float:
+        """The link position measurement's quantisation sigma (rad): the link encoder's quantum / sqrt 12,
+        or the motor encoder's through the 9:1 transmission without link encoders."""
+        s = self.cfg.robot.sensors
+        if bool(self._meas(rec)["have_link"]):
+            return 2 * math.pi / s.link_counts_per_rev / math.sqrt(12)
+        return 2 * math.pi / s.motor_counts_per_rev / math.sqrt(12) / MOTOR_TO_PULLEY
+
+    @staticmethod
+    def _rates_shifted(m: dict, idx: np.ndarray, starts: np.ndarray, dv: tuple[np.ndarray, np.ndarray]) -> dict:
+        """A copy of the measured quantities ``m`` whose link rates at the windows' re-set rows are
+        increased by the fitted (dv_pitch, dv_yaw) (rad/s; one per window)."""
+        m2 = dict(m)
+        rows = idx[starts]
+        for key, add in zip(("dp", "dy"), dv):
+            r = np.array(m[key], dtype=float)
+            r[rows] += add
+            m2[key] = r
+        return m2
 
     def _reset_states(self, rec: Recording, m: dict, idx: np.ndarray, starts: np.ndarray, wkey: tuple) -> np.ndarray:
         """(windows, nx) the state each window is re-set to (``_state_at`` at its first sample).
@@ -503,17 +626,18 @@ class ShoulderFamily:
                 out[f"{mo}/current"] = np.asarray(rec.channels[c], float)[idx] / kt
         return out
 
-    def _correct_initial_rates(self, rec: Recording, m: dict, out: dict[str, np.ndarray], idx: np.ndarray,
-                               starts: np.ndarray) -> None:
-        """Model-based re-estimate of each window's initial link rates (in place on ``out``).
+    def _rate_slopes(self, rec: Recording, m: dict, out: dict[str, np.ndarray], idx: np.ndarray,
+                     starts: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Model-based re-estimate of each window's initial link rates: (dv_pitch, dv_yaw) per window
+        (rad/s), to be added to the re-set rates; None when there is nothing to fit.
 
         The Savitzky-Golay rate at a re-set sample is biased where the motion is not polynomial over
         its 41 ms (torque steps, fast moves); a rate error dv makes the prediction drift as dv t.
         Per window and link coordinate (pitch, yaw), (measured - predicted) position over the
         window's first ``rate_fit_s`` seconds (default: the whole window) is fitted by least
-        squares as dv t + c t^2 (``rate_fit_quadratic``; else dv t), and only dv t is added to the
-        prediction over the whole window; motors get 9 (dv_p +- dv_y) t (Eqs. 1-6), a rigid-body
-        shift that leaves the cable stretch alone. A missing effect acts through a force, so its
+        squares as dv t + c t^2 (``rate_fit_quadratic``; else dv t); :meth:`predict` re-simulates
+        the windows from the re-set rates plus dv (``rate_resimulate`` times, default once) and adds
+        the last fit's dv t to the prediction over the whole window (:meth:`_apply_rate_shift`). A missing effect acts through a force, so its
         position error starts as t^2: the curvature term keeps it out of dv (and it stays in
         the residual). Fitting over the whole window also averages out the cable-mode ringing
         of a flexible model's quasi-static re-set (a 50 ms slope-only fit biased mu of
@@ -523,7 +647,7 @@ class ShoulderFamily:
         fit_s = float(self.options.get("rate_fit_s", 0.0) or 0.0)
         n_fit = int(round(fit_s / rec.dt))
         if n_fit < 3:
-            return
+            return None
         ch = rec.channels
         nw = len(idx)
         nwin = len(starts)
@@ -571,18 +695,28 @@ class ShoulderFamily:
             return np.where(ok, (et * s4 - et2 * s3) / np.where(ok, det, 1.0), 0.0)
 
         if have_link:
-            dvp = slopes(pc, out[pc])
-            dvy = slopes(yc, out[yc])
-        elif mrc in out and mlc in out:
+            return slopes(pc, out[pc]), slopes(yc, out[yc])
+        if mrc in out and mlc in out:
             dr = slopes(mrc, out[mrc])
             dl = slopes(mlc, out[mlc])
-            dvp, dvy = (dr + dl) / 18.0, (dr - dl) / 18.0
-        else:
-            return
+            return (dr + dl) / 18.0, (dr - dl) / 18.0
+        return None
+
+    def _apply_rate_shift(self, out: dict[str, np.ndarray], idx: np.ndarray, starts: np.ndarray,
+                          dv: tuple[np.ndarray, np.ndarray], dt: float) -> None:
+        """Add the rigid-body drift of a re-set rate error (dv_pitch, dv_yaw per window, rad/s) to the
+        predicted positions in place: links dv t, motors 9 (dv_p +- dv_y) t (Eqs. 1-6), which leaves
+        the cable stretch alone; t the time since the window's re-set (s)."""
+        nw, nwin = len(idx), len(starts)
+        win = np.repeat(np.arange(nwin), np.diff(np.append(starts, nw)))
+        tau = (np.arange(nw) - starts[win]) * dt
+        dvp, dvy = dv
+        pc, yc = position_channel("shoulder_pitch"), position_channel("shoulder_yaw")
+        mrc, mlc = position_channel("motor_right"), position_channel("motor_left")
         add = {pc: dvp, yc: dvy, mrc: MOTOR_TO_PULLEY * (dvp + dvy), mlc: MOTOR_TO_PULLEY * (dvp - dvy)}
-        for c, dv in add.items():
+        for c, d in add.items():
             if c in out:
-                out[c][idx] += dv[win] * tau
+                out[c][idx] += d[win] * tau
 
     def _inverse_dynamics(self, rec: Recording) -> dict[str, np.ndarray]:
         plant = self.plant
@@ -898,9 +1032,7 @@ class ShoulderFamily:
         s = self.cfg.robot.sensors
         dt = rec.dt
         res_m = 2 * math.pi / s.motor_counts_per_rev
-        res_l = 2 * math.pi / s.link_counts_per_rev
-        m = self._meas(rec)
-        sig_l = res_l / math.sqrt(12) if bool(m["have_link"]) else res_m / math.sqrt(12) / MOTOR_TO_PULLEY
+        sig_l = self._link_position_sigma(rec)
         n_fit = min(int(round(float(self.options.get("rate_fit_s", 0.0) or 0.0) / dt)),
                     max(2, int(round(horizon_s / dt))))
         if n_fit >= 3:
