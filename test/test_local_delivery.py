@@ -43,14 +43,20 @@ def _msg(i: int) -> JointState:
     return m
 
 
-def test_exactly_once_in_order_across_local_and_dds(context):
+def _publisher_and_subscriber(context, topic: str):
+    """A loop publisher and a registered loop subscriber on ``topic`` in two nodes of ``context``
+    (with a delivery attached); the subscriber's received effort[0] values in ``got``."""
     delivery = LocalDelivery.attach(context)
-    a = Node("pub_node", context=context)
-    b = Node("sub_node", context=context)
-    got = []
-    loop_subscription(b, JointState, "loop_topic", lambda m: got.append(int(m.effort[0])), QOS)
-    pub = loop_publisher(a, JointState, "loop_topic", QOS)
-    ex = make_executor(context, a, b)
+    a = Node(f"pub_{topic}", context=context)
+    b = Node(f"sub_{topic}", context=context)
+    got: list[int] = []
+    loop_subscription(b, JointState, topic, lambda m: got.append(int(m.effort[0])), QOS)
+    pub = loop_publisher(a, JointState, topic, QOS)
+    return delivery, pub, got, make_executor(context, a, b)
+
+
+def test_exactly_once_in_order_across_local_and_dds(context):
+    delivery, pub, got, ex = _publisher_and_subscriber(context, "loop_topic")
     for i in range(5):  # only the registered subscriber: local, no DDS message
         pub.publish(_msg(i))
     assert got == [0, 1, 2, 3, 4]
@@ -106,13 +112,7 @@ def test_snapshot_fields():
 
 
 def test_other_thread_publishes_through_dds(context):
-    delivery = LocalDelivery.attach(context)
-    a = Node("a3", context=context)
-    b = Node("b3", context=context)
-    got = []
-    loop_subscription(b, JointState, "t3", lambda m: got.append(int(m.effort[0])), QOS)
-    pub = loop_publisher(a, JointState, "t3", QOS)
-    ex = make_executor(context, a, b)
+    delivery, pub, got, ex = _publisher_and_subscriber(context, "t3")
     th = threading.Thread(target=lambda: [pub.publish(_msg(i)) for i in range(3)])
     th.start()
     th.join()

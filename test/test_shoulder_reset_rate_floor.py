@@ -90,3 +90,18 @@ def test_friction_found_and_not_left_unexplained_more_seeds(coulomb_nm, seed):
     est = {p["name"]: p["value"] for p in res.steps[-1]["params"]}["coulomb_friction_nm"]
     assert est == pytest.approx(coulomb_nm, rel=0.1)
     assert res.verdict == NO_MISSING, (res.verdict, res.diagnoses[-1].floor_ratio)
+
+
+@pytest.mark.parametrize("seed", [51, 56])
+def test_a_friction_too_small_to_pass_is_not_called_absent(seed):
+    # a motor Coulomb friction of 0.001 N m: fitted right but gaining under 5 % held out, so no
+    # candidate passes. The residual is 6-9x the floor in RMS with the typical window under 1.5x;
+    # the shoulder had excused that as "a few windows far off" (a perfect model's re-set rates near
+    # zero speed), read "no significant missing effect". With the rates re-simulated a perfect
+    # model no longer leaves such windows (local_misfit_expected False), so: 'unexplained residual'
+    rec = R.shoulder_pd_moves(_truth(0.001), [], 10.0, 1000.0, seed=seed)
+    fam = ShoulderFamily(load_model("nominal"))
+    assert fam.local_misfit_expected is False
+    res = improve(fam, rec, max_steps=2)
+    assert res.verdict != NO_MISSING, (res.verdict, res.diagnoses[-1].floor_ratio)
+    assert max(res.diagnoses[-1].floor_ratio.values()) >= 3.0  # the residual it must not hide

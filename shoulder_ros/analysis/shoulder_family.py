@@ -225,6 +225,20 @@ class ShoulderFamily:
             self._plant = Plant(self.cfg)
         return self._plant
 
+    @property
+    def local_misfit_expected(self) -> bool:
+        """Whether a perfect model may leave a few windows far above the floor (diagnose's
+        unexplained rule: with True a residual whose typical window is within 1.5x the floor is
+        excused at any RMS). Not with the re-set rates re-estimated through the simulation
+        (``rate_resimulate``, default): the true model's residual over 32 realistic PD-move
+        recordings with motor Coulomb friction 0.001-0.01 N m (seeds 50-57) fell from 2.2-5.0x the
+        floor (a few windows whose straight-line rate correction near zero motor speed was wrong)
+        to 0.87-2.3x, and perfect payload, bearing-friction, delay and directional-friction models
+        read 1.1-1.9x, so the excuse only hid real misfits (a 0.001 N m Coulomb friction, not
+        passing the held-out test, read "no significant missing effect" at 6-9x in RMS). With
+        ``rate_resimulate`` 0 the windows can be far off and the excuse stays."""
+        return not int(self.options.get("rate_resimulate", 1))
+
     # -- ModelFamily ----------------------------------------------------------------------------
     def effects(self) -> EffectValues:
         return copy.deepcopy(self.cfg.effects)

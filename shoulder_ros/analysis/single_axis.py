@@ -608,11 +608,7 @@ class SingleAxisFamily:
         information on the split. Empty when both directions are present."""
         kin = self.kinematics(rec)
         n = len(rec)
-        edge = int(round(float(self.options["edge_s"]) / rec.dt))
-        moving = ~kin["stuck_zone"]
-        if edge > 0:
-            moving[:edge] = False
-            moving[-edge:] = False
+        moving = self._scored_moving(rec, kin)
         v = kin["v_l"][moving]
         if len(v) == 0:
             return ""
@@ -630,6 +626,15 @@ class SingleAxisFamily:
                 f"{' / '.join(held) if held else 'offset'} value is their sum (offset + Fc"
                 f"{' + weight' if 'gravity' in held else ''}), not either alone. Moves in both directions "
                 f"separate them")
+
+    def _scored_moving(self, rec: Recording, kin: Mapping[str, np.ndarray]) -> np.ndarray:
+        """The moving samples the fit scores: outside the standstill zones and ``edge_s`` from the ends."""
+        edge = int(round(float(self.options["edge_s"]) / rec.dt))
+        moving = ~kin["stuck_zone"]
+        if edge > 0:
+            moving[:edge] = False
+            moving[-edge:] = False
+        return moving
 
     def asymmetry_note(self) -> str:
         """A note when the model holds an offset: a Coulomb friction whose level differs between
@@ -663,11 +668,7 @@ class SingleAxisFamily:
             return ""
         mgl = abs(float(self._effects["gravity"].get("mgl", 0.0)))
         kin = self.kinematics(rec)
-        edge = int(round(float(self.options["edge_s"]) / rec.dt))
-        moving = ~kin["stuck_zone"]
-        if edge > 0:
-            moving[:edge] = False
-            moving[-edge:] = False
+        moving = self._scored_moving(rec, kin)
         q = kin["q"][moving]
         if len(q) < 3 or mgl == 0.0 or np.ptp(q) == 0.0:
             return ""
