@@ -234,3 +234,27 @@ def test_sim_backend_applied_equals_setpoint_times_kt(ros_context):
         assert drv.last_applied == pytest.approx([0.8 * math.sin(9.9), 0.5], abs=1e-12)  # the clipped last command
     finally:
         shutdown(ex, plant, drv, probe)
+
+
+def test_tick_does_not_write_over_a_command_that_came_since_the_last_tick(ros_context):
+    """The driver's tick writes the supervisor's output only when commands stopped: no command
+    written since its previous tick and none for 1.5 periods. A tick run late (a one-process round
+    after a stall) saw the last write more than 1.5 periods ago although the controller had sent
+    one since the previous tick, wrote the old command and took the plant's step with it."""
+    from shoulder_ros.nodes.motor_driver import MotorDriver
+
+    drv = MotorDriver(context=ros_context, parameter_overrides={"backend": "emulator", "emulator_model": "nominal"})
+    try:
+        log = log_writes(drv)
+        drv._tick(0.0, 1)  # no command yet: the tick writes (the watchdog's zero torque)
+        assert len(log) == 1
+        msg = JointState(name=MOTORS, effort=[0.1, -0.1])
+        drv._on_motor_commands(msg)  # written on arrival
+        assert len(log) == 2 and log[-1][1] == pytest.approx([0.1, -0.1])
+        time.sleep(3 * drv.loop.period_s)  # the next tick comes late: 3 periods after the write
+        drv._tick(0.003, 1)
+        assert len(log) == 2  # a command came since the previous tick: no write over it
+        drv._tick(0.004, 1)  # no command since that tick and none for 1.5 periods: commands stopped
+        assert len(log) == 3
+    finally:
+        drv.destroy_node()

@@ -128,6 +128,7 @@ class MotorDriver(LoopNode):
         self.applied_unstamped = 0  # writes before the device reported a time: not published on applied
         self.readings_held = 0
         self._last_command_write = -math.inf  # monotonic s of the last write on command arrival
+        self._command_writes = self._command_writes_at_tick = 0  # writes on command arrival (total; at the last tick)
         self._now = 0.0
         # last: a backend may push samples from its own thread at once (canopen)
         self._push = self.backend.set_reading_callback(self.guarded(self._hold_reading if self.stepped
@@ -157,6 +158,7 @@ class MotorDriver(LoopNode):
         if self.params["write_on_command"] or self.stepped:
             self._write(now)
             self._last_command_write = time.monotonic()
+            self._command_writes += 1
 
     def _on_motor_commands(self, msg: JointState) -> None:
         self._accept(lambda: validate_named_command(msg.name, msg.effort, MOTOR_JOINTS))
@@ -241,7 +243,15 @@ class MotorDriver(LoopNode):
         # synchronous device's step (plant_sim sync: command) and delay the new one by a period.
         # When commands stop, the tick writes the supervisor's output (the watchdog's zero torque).
         # Stepped: writes only on command (the lockstep cycle's write phase).
-        if not self.stepped and time.monotonic() - self._last_command_write > 1.5 * self.loop.period_s:
+        # A command written since the previous tick also counts as arriving: a tick run late (one
+        # process, the round of plant, driver and controller ticks after a stall) saw the last
+        # write more than 1.5 periods ago although the controller had not missed one, wrote the old
+        # command, took the plant's step with it and the controller's command of that round was
+        # never applied (12 % of the commands in a loaded one-process run).
+        commanded = self._command_writes != self._command_writes_at_tick
+        self._command_writes_at_tick = self._command_writes
+        if (not self.stepped and not commanded
+                and time.monotonic() - self._last_command_write > 1.5 * self.loop.period_s):
             self._write(now_s)
         if self._held is not None:
             reading, self._held = self._held, None
