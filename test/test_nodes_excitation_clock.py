@@ -72,6 +72,13 @@ def test_plant_sim_publishes_clock_faster_than_real_time(ros_context):
         spin_for(ex, 2.0)
         books1 = (plant.loop.ticks + plant.loop.missed, plant.steps, plant.dropped_steps, plant.sim_time_s)
         w1, c1 = probe.msgs["/clock"][-1][0], probe.msgs["/clock"][-1][1].clock
+
+        def clock_s(m):  # a /clock message's simulated time (s)
+            return m.clock.sec + 1e-9 * m.clock.nanosec
+        # the /clock the node published with the books just read may still be in flight to the
+        # probe (1 s of simulated time behind, once beside two CPU hogs): wait for it, by content
+        assert spin_until(ex, lambda: clock_s(probe.msgs["/clock"][-1][1]) >= books1[3] - 1e-6, 20.0)
+        received = np.array([clock_s(m) for _, m in probe.msgs["/clock"]])
     finally:
         shutdown(ex, plant, probe)
     # /clock as received: simulated time beats real time by far (about 3x unloaded, 1.9x measured
@@ -85,7 +92,8 @@ def test_plant_sim_publishes_clock_faster_than_real_time(ros_context):
     served, steps, dropped, sim_books_dt = (b - a for a, b in zip(books0, books1))
     assert steps + dropped == served and served > 600, (served, steps, dropped)
     assert sim_books_dt == pytest.approx(steps * 0.005, abs=1e-9)
-    assert sim_books_dt == pytest.approx(sim_dt, abs=0.1)  # what /clock said is the node's time
+    # what /clock said is the node's time: the simulated time of the books was published as it is
+    assert np.min(np.abs(received - books1[3])) < 1e-6, (books1[3], received[-5:])
     enc = probe.last("hw/encoders")
     assert list(enc.name)[:2] == ["motor_right", "motor_left"]
     assert enc.header.stamp == c1 or (enc.header.stamp.sec, enc.header.stamp.nanosec) <= (c1.sec + 1, 0)
