@@ -134,21 +134,3 @@ def test_rejects_unknown_mode():
     with pytest.raises(ValueError, match="sync"):
         SyncStepper(T, "fast")
     assert math.isfinite(SyncStepper(T).period_s)
-
-
-def test_a_setpoint_steps_at_once_when_the_device_is_a_period_behind():
-    """A set-point arriving within half a period of the previous command step still runs the step
-    the device owes when it is a period or more behind its grid (a late tick served two deadlines):
-    with the spacing rule alone it was latched, and in a one-process stack catching up, the
-    master's next set-point 0.2 ms later replaced it before any step used it. On time, a second
-    write within the period stays latched (the spacing rule's purpose)."""
-    s = SyncStepper(T, "command", 3)
-    assert s.on_setpoint(0.0)  # credit -1
-    assert s.on_tick(0.0001, 1) == 0 and s.credit == 0  # the master's step was taken
-    assert s.on_setpoint(0.0010)  # credit -1
-    assert s.on_tick(0.0011, 2) == 0 and s.credit == 1  # late: two deadlines, one step owed to the master
-    assert s.on_setpoint(0.0012)  # 0.2 ms after the last command step, owed: steps
-    assert s.credit == 0
-    assert not s.on_setpoint(0.0014)  # on time now: a second write within the period is latched
-    assert s.credit == 0 and s.latched == 1
-    assert s.steps + s.dropped + s.credit == s.periods

@@ -24,10 +24,7 @@ Modes:
     ahead of the loop's wall-time grid, and
   * *spacing*: at least ``min_spacing_periods`` T (default T/2) after the previous step run by a
     set-point (a loop step in between does not count: it only made up for a missing set-point, and
-    counting it could lock the master out for good, each set-point arriving just after a loop step),
-    unless the device is a period or more behind its grid (credit >= 1 after a late tick): that
-    step is owed, and a master catching up after a stall writes faster than T/2 (the one-process
-    stack's back-to-back rounds, 0.2 ms apart), so latching it let the next write replace it unused.
+    counting it could lock the master out for good, each set-point arriving just after a loop step).
 
   A set-point that fails either test is latched (counted in :attr:`latched`): the next step uses it.
   So a master writing twice per period never makes simulated time run fast (the second write
@@ -90,7 +87,7 @@ class SyncStepper:
         """A set-point arrived at ``now``; True: run one step now (with it), else it is latched."""
         self._last_setpoint = now
         if (self.mode == "command" and self.credit - 1 >= -self.max_lead
-                and (now - self._last_command_step >= self.min_spacing_s or self.credit >= 1)):
+                and now - self._last_command_step >= self.min_spacing_s):
             self.credit -= 1
             self.steps += 1
             self.command_steps += 1
