@@ -182,10 +182,6 @@ class LocalDelivery:
                     lst.remove(item)
                     self._registered[topic] -= 1
 
-    def registered(self, topic: str) -> int:
-        """Local subscribers (callbacks and latest slots) of the resolved ``topic``."""
-        return self._registered.get(topic, 0)
-
     # --- delivery --------------------------------------------------------------------------------
     def post(self, topic: str, snapshot: Any) -> None:
         """Deliver ``snapshot`` to the local subscribers of ``topic`` (queued; served now when
@@ -213,16 +209,6 @@ class LocalDelivery:
                 cb(m)
         finally:
             self._draining = False
-
-    def enter(self) -> None:
-        """A tick or callback starts (publishes queue until it ends)."""
-        self._depth += 1
-
-    def leave(self) -> None:
-        """A tick or callback ended: at the outermost one, serve the queue."""
-        self._depth -= 1
-        if not self._depth and self._queue and threading.get_ident() == self.owner_thread:
-            self.drain()
 
     def scoped(self, fn: Callable[..., Any]) -> Callable[..., Any]:
         """``fn`` as a callback boundary: what it publishes locally runs after it returns."""
