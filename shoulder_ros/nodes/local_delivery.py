@@ -157,11 +157,6 @@ class LocalDelivery:
         return d
 
     @staticmethod
-    def detach(context) -> None:
-        if getattr(context, _ATTR, None) is not None:
-            setattr(context, _ATTR, None)
-
-    @staticmethod
     def of(context) -> "LocalDelivery | None":
         """The delivery attached to ``context``, or None."""
         return getattr(context, _ATTR, None)
